@@ -1,0 +1,286 @@
+# Charter: the paper's closed-form analysis as pure, numpy-vectorised functions: the
+# segment chain (eqs. 5, 6, 8, 9, 15, 23, 25, 45), n_min (eq. 42), Algorithm 1 and the
+# clearance sweeps of Fig. 5 and Fig. 10d. No I/O; angles in radians.
+"""Closed-form prediction of a sequential-beacon PN flight (Suresh & Ratnoo 2020).
+
+Everything here works in the wall frame of :mod:`companion.geometry`: beacons on
+``y = 0`` at along-track positions ``x_k``, the vehicle starting at ``(x0, y0)`` with
+``y0 > 0``. Functions accept numpy arrays for the initial heading ``alpha1_rad`` and the
+field of view ``sigma_max_rad`` and broadcast them, so one call sweeps thousands of
+flights.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+HALF_PI = 0.5 * math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class Layout:
+    """A beacon layout in the wall frame.
+
+    Parameters
+    ----------
+    beacon_ids : tuple of int
+        Beacon ids in flight order.
+    beacon_x_m : tuple of float
+        Along-track position of each beacon (strictly increasing), metres.
+    start_x_m, start_y_m : float
+        Vehicle start in the wall frame, metres (``start_y_m > 0``).
+    sigma_max_rad : float
+        Sensor field-of-view half-angle, radians, in (0, pi/2).
+    """
+
+    beacon_ids: tuple[int, ...]
+    beacon_x_m: tuple[float, ...]
+    start_x_m: float
+    start_y_m: float
+    sigma_max_rad: float
+
+    @property
+    def theta1_rad(self) -> float:
+        """Initial line-of-sight angle to the first beacon, radians (negative)."""
+        return math.atan2(-self.start_y_m, self.beacon_x_m[0] - self.start_x_m)
+
+    @property
+    def alpha1_max_rad(self) -> float:
+        """Largest initial heading keeping B1 in view: sigma_max + theta_1i (eq. 1), rad."""
+        return self.sigma_max_rad + self.theta1_rad
+
+    def without(self, beacon_ids: set[int] | frozenset[int]) -> Layout:
+        """The same layout with some beacons removed (failed beacons, paper Case 3)."""
+        keep = [(i, x) for i, x in zip(self.beacon_ids, self.beacon_x_m, strict=True)
+                if i not in beacon_ids]
+        return Layout(tuple(i for i, _ in keep), tuple(x for _, x in keep),
+                      self.start_x_m, self.start_y_m, self.sigma_max_rad)
+
+
+@dataclass(frozen=True, slots=True)
+class Chain:
+    """The closed-form chain, one row per segment (arrays broadcast over the inputs).
+
+    Attributes are arrays of shape ``(n_segments,) + broadcast(alpha1, sigma_max).shape``:
+    ``gain`` (eq. 9), ``alpha_i_rad``, ``theta_i_rad``, ``range_i_m`` (eqs. 8, 19, 25),
+    ``alpha_f_rad`` (eq. 15), ``theta_f_rad`` (eq. 11), ``range_f_m`` (eq. 6), ``beta``
+    (eq. 23), ``clearance_m`` (eq. 45) and ``x_f_m``, the along-track position at the
+    segment's end.
+    """
+
+    gain: np.ndarray
+    alpha_i_rad: np.ndarray
+    theta_i_rad: np.ndarray
+    range_i_m: np.ndarray
+    alpha_f_rad: np.ndarray
+    theta_f_rad: np.ndarray
+    range_f_m: np.ndarray
+    beta: np.ndarray
+    clearance_m: np.ndarray
+    x_f_m: np.ndarray
+
+
+def chain(layout: Layout, alpha1_rad, sigma_max_rad=None, n_segments: int | None = None,
+          ) -> Chain:
+    """Run the paper's closed-form chain over the segments of a layout.
+
+    Parameters
+    ----------
+    layout : Layout
+        Beacons and start; ``layout.sigma_max_rad`` is used unless ``sigma_max_rad``
+        is given.
+    alpha1_rad : float or array_like
+        Initial heading alpha_1i, radians.
+    sigma_max_rad : float or array_like, optional
+        Field of view, radians; broadcast against ``alpha1_rad``.
+    n_segments : int, optional
+        Number of segments (default: one per beacon). Beyond the last beacon the
+        spacing of the last two beacons is repeated (the paper's Fig. 5 extrapolation).
+
+    Returns
+    -------
+    Chain
+    """
+    sm = np.asarray(layout.sigma_max_rad if sigma_max_rad is None else sigma_max_rad, float)
+    alpha = np.asarray(alpha1_rad, dtype=float)
+    alpha, sm = np.broadcast_arrays(alpha, sm)
+    xs = list(layout.beacon_x_m)
+    n = len(xs) if n_segments is None else n_segments
+    spacing = xs[-1] - xs[-2] if len(xs) >= 2 else 0.0
+    while len(xs) < n:
+        xs.append(xs[-1] + spacing)
+    sin_sm = np.sin(sm)
+    x = np.full(alpha.shape, float(layout.start_x_m))
+    y = np.full(alpha.shape, float(layout.start_y_m))
+    rows: dict[str, list[np.ndarray]] = {k: [] for k in Chain.__dataclass_fields__}
+    for k in range(n):
+        dx = xs[k] - x
+        r_i = np.hypot(dx, y)                                   # eq. 8
+        th_i = np.arctan2(-y, dx)                               # eq. 25
+        gain = alpha / (HALF_PI + th_i)                         # eq. 9
+        look_i = alpha - th_i
+        r_f = r_i * (sin_sm / np.sin(look_i)) ** (1.0 / (gain - 1.0))   # eq. 6
+        a_f = (gain * sm - (alpha - gain * th_i)) / (gain - 1.0)        # eq. 15
+        th_f = a_f - sm                                         # eq. 11
+        beta = (HALF_PI - sm) / (HALF_PI - look_i)              # eq. 23
+        d_f = -r_f * np.sin(th_f)                               # eq. 45
+        x_f = xs[k] - r_f * np.cos(th_f)
+        for name, val in (("gain", gain), ("alpha_i_rad", alpha), ("theta_i_rad", th_i),
+                          ("range_i_m", r_i), ("alpha_f_rad", a_f), ("theta_f_rad", th_f),
+                          ("range_f_m", r_f), ("beta", beta), ("clearance_m", d_f),
+                          ("x_f_m", x_f)):
+            rows[name].append(val)
+        x, y, alpha = x_f, d_f, a_f                             # eq. 19
+    return Chain(**{k: np.stack(v) for k, v in rows.items()})
+
+
+def n_min(beta1, beta2, final_heading_fraction: float = 0.01):
+    """Minimum number of segments for |alpha| < fraction * alpha_1i (eq. 42).
+
+    Parameters
+    ----------
+    beta1, beta2 : float or array_like
+        beta of the first two segments (eq. 23).
+    final_heading_fraction : float
+        The 0.01 of eq. 41.
+
+    Returns
+    -------
+    int or ndarray of int
+        At least 1.
+    """
+    b1 = np.asarray(beta1, float)
+    b2 = np.asarray(beta2, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = 1.0 + np.log(final_heading_fraction / b1) / np.log(b2)
+    out = np.maximum(1, np.ceil(np.where(np.isfinite(k), k, 1.0))).astype(int)
+    return int(out) if out.ndim == 0 else out
+
+
+def clearance_after_n_min(layout: Layout, alpha1_rad, sigma_max_rad=None,
+                          final_heading_fraction: float = 0.01, extrapolate: bool = False):
+    """Clearance at the end of segment min(n_min, n_beacons), vectorised (Fig. 5, Fig. 10d).
+
+    Parameters
+    ----------
+    layout : Layout
+    alpha1_rad, sigma_max_rad : float or array_like
+        Broadcast together; ``sigma_max_rad`` defaults to the layout's.
+    final_heading_fraction : float
+        The 0.01 of eq. 41.
+    extrapolate : bool
+        When true, segments beyond the last beacon continue the spacing (as the paper
+        does for Fig. 5) instead of stopping at the last beacon.
+
+    Returns
+    -------
+    clearance_m : ndarray
+        Clearance, metres.
+    n_used : ndarray of int
+        The segment at whose end the clearance is taken.
+    """
+    n_beacons = len(layout.beacon_x_m)
+    c = chain(layout, alpha1_rad, sigma_max_rad)
+    nm = np.asarray(n_min(c.beta[0], c.beta[1], final_heading_fraction))
+    if extrapolate and int(nm.max()) > n_beacons:
+        c = chain(layout, alpha1_rad, sigma_max_rad, n_segments=int(nm.max()))
+        n_used = nm
+    else:
+        n_used = np.minimum(nm, n_beacons)
+    d = np.take_along_axis(c.clearance_m, (n_used - 1)[np.newaxis, ...], axis=0)[0]
+    return d, n_used
+
+
+class ClearanceOutOfRange(ValueError):
+    """A desired clearance this layout cannot give (Algorithm 1's (d_min, d_max)).
+
+    Attributes
+    ----------
+    clearance_m, d_min_m, d_max_m : float
+        Desired clearance and the open interval of achievable ones, metres.
+    """
+
+    def __init__(self, clearance_m: float, d_min_m: float, d_max_m: float, detail: str = ""):
+        self.clearance_m, self.d_min_m, self.d_max_m = clearance_m, d_min_m, d_max_m
+        super().__init__(detail or f"must be in ({d_min_m:.4g}, {d_max_m:.4g}) m for this layout")
+
+
+@dataclass(frozen=True, slots=True)
+class Design:
+    """Result of Algorithm 1.
+
+    Attributes
+    ----------
+    alpha1_rad : float
+        Initial heading giving the desired clearance, radians.
+    n_min : int
+        Segments used (min(n_min(alpha1), n_beacons)).
+    achieved_clearance_m : float
+        Closed-form clearance at the end of that segment, metres.
+    """
+
+    alpha1_rad: float
+    n_min: int
+    achieved_clearance_m: float
+
+
+def design_initial_heading(layout: Layout, clearance_m: float,
+                           final_heading_fraction: float = 0.01,
+                           tolerance_m: float = 1e-6) -> Design:
+    """Algorithm 1: the initial heading alpha_1i that gives a desired final clearance.
+
+    The clearance at the end of segment min(n_min(alpha_1i), n) grows with alpha_1i from
+    d_min (alpha_1i = 0, where it equals the start offset) to d_max (alpha_1i = sigma_max
+    + theta_1i). A grid scan brackets the answer and bisection refines it.
+
+    Parameters
+    ----------
+    layout : Layout
+    clearance_m : float
+        Desired clearance, metres.
+    final_heading_fraction : float
+        The 0.01 of eq. 41.
+    tolerance_m : float
+        Largest accepted mismatch between the desired and achieved clearance, metres.
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    ClearanceOutOfRange
+        If the clearance is outside (d_min, d_max), or falls in a gap where n_min jumps.
+    """
+    a_max = layout.alpha1_max_rad
+    grid = np.linspace(0.0, a_max, 4097)
+    d, _ = clearance_after_n_min(layout, grid, final_heading_fraction=final_heading_fraction)
+    d_min, d_max = float(d[0]), float(d[-1])
+    if not (d_min < clearance_m < d_max) or not math.isfinite(clearance_m):
+        raise ClearanceOutOfRange(clearance_m, d_min, d_max)
+    idx = int(np.argmax(d >= clearance_m))
+    lo, hi = float(grid[idx - 1]), float(grid[idx])
+
+    def f(a: float) -> float:
+        return float(clearance_after_n_min(layout, a, final_heading_fraction=final_heading_fraction)[0])
+
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if f(mid) >= clearance_m:
+            hi = mid
+        else:
+            lo = mid
+        if hi - lo < 1e-13:
+            break
+    d_lo, d_hi = f(lo), f(hi)
+    best = lo if abs(d_lo - clearance_m) < abs(d_hi - clearance_m) else hi
+    d_best, n_used = clearance_after_n_min(layout, best, final_heading_fraction=final_heading_fraction)
+    if abs(float(d_best) - clearance_m) > tolerance_m:
+        raise ClearanceOutOfRange(
+            clearance_m, d_min, d_max,
+            f"{clearance_m:g} m falls in a gap ({d_lo:.4f}, {d_hi:.4f}) m where n_min changes"
+            f" at alpha_1i = {math.degrees(best):.3f} deg; pick a clearance outside it")
+    return Design(best, int(n_used), float(d_best))

@@ -1,0 +1,104 @@
+# Charter: the command line. Parses arguments, calls the pure core or an adapter, prints a
+# table or JSON, and turns every CompanionError into one line on stderr and its exit code.
+"""``beacon-companion``: plan, design, run and simulate wall-following beacon flights.
+
+Exit codes are those of :mod:`companion.errors` (0 ok, 2 bad input, 3 no autopilot,
+4 autopilot refused or took over, 5 flight not completed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from companion.analysis import ClearanceOutOfRange, design_initial_heading
+from companion.config import load_scenario
+from companion.errors import CompanionError, ConfigError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line and exit 2, like every other bad input
+        self.print_usage(sys.stderr)
+        raise ConfigError("command line", message)
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
+    line = "  ".join(h.rjust(w) for h, w in zip(header, widths, strict=True))
+    out = [line, "-" * len(line)]
+    out += ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    return "\n".join(out)
+
+
+def cmd_plan(args) -> int:
+    from companion.plan import plan_scenario
+
+    scenario = load_scenario(args.config)
+    plan = plan_scenario(scenario)
+    if args.json:
+        print(json.dumps(plan.to_json(), indent=2))
+        return 0
+    g = scenario.guidance
+    src = (f"Algorithm 1 for {g.desired_clearance_m:g} m" if g.desired_clearance_m is not None
+           else "configured")
+    print(f"scenario {args.config}: {len(scenario.beacons)} beacons, fov "
+          f"{math.degrees(g.fov_rad):g} deg, alpha_1i {plan.alpha1_deg:.3f} deg ({src})")
+    rows = [[str(s.k), str(s.beacon_id), f"{s.gain:.4f}", f"{s.alpha_i_deg:.3f}",
+             f"{s.theta_i_deg:.3f}", f"{s.range_i_m:.3f}", f"{s.alpha_f_deg:.3f}",
+             f"{s.theta_f_deg:.3f}", f"{s.range_f_m:.3f}", f"{s.beta:.4f}",
+             f"{s.clearance_m:.4f}"] for s in plan.segments]
+    print(_table(["k", "beacon", "N_k", "alpha_i deg", "theta_i deg", "R_i m", "alpha_f deg",
+                  "theta_f deg", "R_f m", "beta", "clearance m"], rows))
+    print(f"n_min (eq. 42): {plan.n_min}   final clearance: {plan.final_clearance_m:.4f} m")
+    return 0
+
+
+def cmd_design(args) -> int:
+    scenario = load_scenario(args.config)
+    layout = scenario.layout
+    fraction = scenario.guidance.final_heading_fraction
+    try:
+        d = design_initial_heading(layout, args.clearance, fraction)
+    except ClearanceOutOfRange as exc:
+        raise ConfigError("--clearance", str(exc), args.clearance) from None
+    if args.json:
+        print(json.dumps({"clearance_m": args.clearance, "alpha1_deg": math.degrees(d.alpha1_rad),
+                          "n_min": d.n_min, "achieved_clearance_m": d.achieved_clearance_m}))
+        return 0
+    print(f"desired clearance {args.clearance:g} m -> alpha_1i = "
+          f"{math.degrees(d.alpha1_rad):.4f} deg, clearance {d.achieved_clearance_m:.6f} m "
+          f"after {d.n_min} segments (Algorithm 1)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="beacon-companion", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sp = sub.add_parser("plan", help="closed-form prediction of every segment")
+    sp.add_argument("config")
+    sp.add_argument("--json", action="store_true")
+    sp.set_defaults(func=cmd_plan)
+    sd = sub.add_parser("design", help="Algorithm 1: initial heading for a clearance")
+    sd.add_argument("config")
+    sd.add_argument("--clearance", type=float, required=True, metavar="METRES")
+    sd.add_argument("--json", action="store_true")
+    sd.set_defaults(func=cmd_design)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the process exit code."""
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except CompanionError as exc:
+        print(f"beacon-companion: error: {exc.one_line()}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,375 @@
+# Charter: the scenario YAML loader. It reads one file, validates every key against the
+# schema and returns frozen, typed objects in SI units and radians. Every problem is a
+# ConfigError naming the key path and the value. The only module here that opens a file.
+"""Scenario loading and validation.
+
+The schema (degrees in the file, radians in the objects)::
+
+    beacons:  [{id, north_m, east_m}, ...]          # >= 2, ordered along the path
+    vehicle:  {start: {north_m, east_m, altitude_m}, speed_m_s}
+    guidance: {fov_deg, initial_heading_deg | desired_clearance_m,
+               final_heading_fraction, yaw_gain_1_s, beacon_timeout_s}
+    mavlink:  {...}   sensor: {...}                  # the companion's adapters
+    sim:      {...}                                  # read by sitl_stub only
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from companion.analysis import ClearanceOutOfRange, Layout, design_initial_heading
+from companion.errors import ConfigError
+from companion.geometry import WallFrame
+
+COLLINEAR_TOLERANCE = 1e-3  # lateral beacon offset allowed, as a fraction of line length
+
+
+@dataclass(frozen=True, slots=True)
+class Beacon:
+    """One beacon: id (LANDING_TARGET.target_num, 0..255) and NED position, metres."""
+
+    id: int
+    north_m: float
+    east_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleConfig:
+    """Start position (NED metres, altitude positive up) and constant speed (m/s)."""
+
+    start_north_m: float
+    start_east_m: float
+    start_altitude_m: float
+    speed_m_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class GuidanceConfig:
+    """Guidance parameters (radians inside).
+
+    ``initial_heading_rad`` is always set: from ``initial_heading_deg``, or from
+    Algorithm 1 when ``desired_clearance_m`` was given.
+    """
+
+    fov_rad: float
+    initial_heading_rad: float
+    desired_clearance_m: float | None
+    final_heading_fraction: float = 0.01
+    yaw_gain_1_s: float = 4.0
+    beacon_timeout_s: float = 0.2
+
+
+@dataclass(frozen=True, slots=True)
+class MavlinkConfig:
+    """The autopilot link (companion side)."""
+
+    url: str = "udpin:127.0.0.1:14540"
+    connect_timeout_s: float = 10.0
+    setpoint_rate_hz: float = 50.0
+    frame: str = "local_ned"
+    arm: bool = False
+    end_action: str = "hold"
+    system_id: int = 1
+    component_id: int = 191
+    heartbeat_timeout_s: float = 3.0
+
+
+@dataclass(frozen=True, slots=True)
+class SensorConfig:
+    """Where bearings come from."""
+
+    source: str = "mavlink"
+    url: str | None = None
+    timeout_s: float = 0.5
+    hold_max_s: float = 3.0
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """A whole validated scenario."""
+
+    beacons: tuple[Beacon, ...]
+    vehicle: VehicleConfig
+    guidance: GuidanceConfig
+    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    sim: Mapping[str, Any] = field(default_factory=dict)
+    source_path: str | None = None
+
+    @property
+    def frame(self) -> WallFrame:
+        """The wall frame: line from the first to the last beacon, side from the start."""
+        b0, bn = self.beacons[0], self.beacons[-1]
+        return WallFrame.from_line((b0.north_m, b0.east_m), (bn.north_m, bn.east_m),
+                                   (self.vehicle.start_north_m, self.vehicle.start_east_m))
+
+    @property
+    def layout(self) -> Layout:
+        """The layout in the wall frame, for :mod:`companion.analysis`."""
+        return _layout(self.beacons, self.vehicle, self.frame, self.guidance.fov_rad)
+
+
+def _layout(beacons, vehicle, frame: WallFrame, fov_rad: float) -> Layout:
+    xs = tuple(frame.ned2wall(b.north_m, b.east_m)[0] for b in beacons)
+    x0, y0 = frame.ned2wall(vehicle.start_north_m, vehicle.start_east_m)
+    return Layout(tuple(b.id for b in beacons), xs, x0, y0, fov_rad)
+
+
+# --- small typed readers ----------------------------------------------------------------
+_MISSING = object()
+
+
+def _mapping(node: Any, path: str) -> Mapping[str, Any]:
+    if not isinstance(node, Mapping):
+        raise ConfigError(path, f"must be a mapping, not {type(node).__name__}")
+    return node
+
+
+def _check_keys(node: Mapping[str, Any], path: str, allowed: set[str]) -> None:
+    for key in node:
+        if key not in allowed:
+            where = f"{path}.{key}" if path else str(key)
+            raise ConfigError(where, f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _number(node: Mapping[str, Any], key: str, path: str, default: Any = _MISSING, *,
+            lo: float | None = None, hi: float | None = None, lo_open: bool = True,
+            hi_open: bool = True, integer: bool = False) -> Any:
+    where = f"{path}.{key}"
+    if key not in node:
+        if default is _MISSING:
+            raise ConfigError(where, "is required")
+        return default
+    value = node[key]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(where, "must be a number", value)
+    if integer and not isinstance(value, int):
+        raise ConfigError(where, "must be an integer", value)
+    if not math.isfinite(value):
+        raise ConfigError(where, "must be finite", value)
+    if lo is not None or hi is not None:
+        below = lo is not None and (value <= lo if lo_open else value < lo)
+        above = hi is not None and (value >= hi if hi_open else value > hi)
+        if below or above:
+            left = "(" if lo_open else "["
+            right = ")" if hi_open else "]"
+            lo_s = "-inf" if lo is None else f"{lo:g}"
+            hi_s = "inf" if hi is None else f"{hi:g}"
+            raise ConfigError(where, f"must be in {left}{lo_s}, {hi_s}{right}", value)
+    return int(value) if integer else float(value)
+
+
+def _choice(node: Mapping[str, Any], key: str, path: str, choices: tuple[str, ...],
+            default: str) -> str:
+    value = node.get(key, default)
+    if value not in choices:
+        raise ConfigError(f"{path}.{key}", f"must be one of {', '.join(choices)}", value)
+    return value
+
+
+def _bool(node: Mapping[str, Any], key: str, path: str, default: bool) -> bool:
+    value = node.get(key, default)
+    if not isinstance(value, bool):
+        raise ConfigError(f"{path}.{key}", "must be true or false", value)
+    return value
+
+
+def _string(node: Mapping[str, Any], key: str, path: str, default: str | None) -> str | None:
+    value = node.get(key, default)
+    if value is not None and not isinstance(value, str):
+        raise ConfigError(f"{path}.{key}", "must be a string", value)
+    return value
+
+
+# --- sections ---------------------------------------------------------------------------
+def _beacons(node: Any) -> tuple[Beacon, ...]:
+    if not isinstance(node, list):
+        raise ConfigError("beacons", "must be a list of {id, north_m, east_m}")
+    if len(node) < 2:
+        raise ConfigError("beacons", "needs at least 2 beacons", len(node))
+    out: list[Beacon] = []
+    seen: set[int] = set()
+    for i, item in enumerate(node):
+        path = f"beacons[{i}]"
+        item = _mapping(item, path)
+        _check_keys(item, path, {"id", "north_m", "east_m"})
+        bid = _number(item, "id", path, lo=0, hi=255, lo_open=False, hi_open=False, integer=True)
+        if bid in seen:
+            raise ConfigError(f"{path}.id", "duplicate beacon id", bid)
+        seen.add(bid)
+        out.append(Beacon(bid, _number(item, "north_m", path), _number(item, "east_m", path)))
+    return tuple(out)
+
+
+def _vehicle(node: Any) -> VehicleConfig:
+    node = _mapping(node, "vehicle")
+    _check_keys(node, "vehicle", {"start", "speed_m_s"})
+    if "start" not in node:
+        raise ConfigError("vehicle.start", "is required")
+    start = _mapping(node["start"], "vehicle.start")
+    _check_keys(start, "vehicle.start", {"north_m", "east_m", "altitude_m"})
+    return VehicleConfig(
+        _number(start, "north_m", "vehicle.start"),
+        _number(start, "east_m", "vehicle.start"),
+        _number(start, "altitude_m", "vehicle.start", lo=0.0, hi=500.0),
+        _number(node, "speed_m_s", "vehicle", lo=0.0, hi=30.0),
+    )
+
+
+def _mavlink(node: Any) -> MavlinkConfig:
+    node = _mapping(node, "mavlink")
+    path = "mavlink"
+    _check_keys(node, path, set(MavlinkConfig.__dataclass_fields__))
+    d = MavlinkConfig()
+    return MavlinkConfig(
+        url=_string(node, "url", path, d.url),
+        connect_timeout_s=_number(node, "connect_timeout_s", path, d.connect_timeout_s,
+                                  lo=0.0, hi=3600.0),
+        setpoint_rate_hz=_number(node, "setpoint_rate_hz", path, d.setpoint_rate_hz,
+                                 lo=10.0, hi=500.0, lo_open=False),
+        frame=_choice(node, "frame", path, ("local_ned", "body_ned"), d.frame),
+        arm=_bool(node, "arm", path, d.arm),
+        end_action=_choice(node, "end_action", path, ("hold", "land"), d.end_action),
+        system_id=_number(node, "system_id", path, d.system_id, lo=1, hi=255,
+                          lo_open=False, hi_open=False, integer=True),
+        component_id=_number(node, "component_id", path, d.component_id, lo=1, hi=255,
+                             lo_open=False, hi_open=False, integer=True),
+        heartbeat_timeout_s=_number(node, "heartbeat_timeout_s", path, d.heartbeat_timeout_s,
+                                    lo=0.0, hi=60.0),
+    )
+
+
+def _sensor(node: Any) -> SensorConfig:
+    node = _mapping(node, "sensor")
+    path = "sensor"
+    _check_keys(node, path, set(SensorConfig.__dataclass_fields__))
+    d = SensorConfig()
+    source = _choice(node, "source", path, ("mavlink", "udp_json", "virtual"), d.source)
+    url = _string(node, "url", path, d.url)
+    if source == "udp_json" and url is None:
+        raise ConfigError("sensor.url", "is required with source udp_json (e.g. udp:127.0.0.1:14600)")
+    return SensorConfig(
+        source=source, url=url,
+        timeout_s=_number(node, "timeout_s", path, d.timeout_s, lo=0.0, hi=60.0),
+        hold_max_s=_number(node, "hold_max_s", path, d.hold_max_s, lo=0.0, hi=600.0,
+                           lo_open=False),
+    )
+
+
+def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
+    path = "guidance"
+    node = _mapping(node, path)
+    _check_keys(node, path, {"fov_deg", "initial_heading_deg", "desired_clearance_m",
+                             "final_heading_fraction", "yaw_gain_1_s", "beacon_timeout_s"})
+    fov_rad = math.radians(_number(node, "fov_deg", path, lo=0.0, hi=90.0))
+    fraction = _number(node, "final_heading_fraction", path, 0.01, lo=0.0, hi=1.0)
+    yaw_gain = _number(node, "yaw_gain_1_s", path, 4.0, lo=0.0, hi=100.0)
+    beacon_timeout = _number(node, "beacon_timeout_s", path, 0.2, lo=0.0, hi=10.0,
+                             lo_open=False)
+    has_heading = "initial_heading_deg" in node
+    has_clearance = "desired_clearance_m" in node
+    if has_heading == has_clearance:
+        raise ConfigError(f"{path}.initial_heading_deg",
+                          "give exactly one of initial_heading_deg or desired_clearance_m")
+    b0, bn = beacons[0], beacons[-1]
+    try:
+        frame = WallFrame.from_line((b0.north_m, b0.east_m), (bn.north_m, bn.east_m),
+                                    (vehicle.start_north_m, vehicle.start_east_m))
+    except ValueError as exc:
+        raise ConfigError("vehicle.start", str(exc),
+                          f"({vehicle.start_north_m}, {vehicle.start_east_m})") from None
+    _check_line(beacons, frame)
+    layout = _layout(beacons, vehicle, frame, fov_rad)
+    if has_heading:
+        heading_deg = _number(node, "initial_heading_deg", path, lo=-90.0, hi=90.0)
+        alpha1 = math.radians(heading_deg)
+        look_deg = math.degrees(alpha1 - layout.theta1_rad)
+        if not 0.0 < look_deg < math.degrees(fov_rad):
+            raise ConfigError(
+                f"{path}.initial_heading_deg",
+                f"initial look angle to beacon {beacons[0].id} is {look_deg:.2f} deg, outside"
+                f" (0, fov {math.degrees(fov_rad):g}) (eq. 1); the heading must be in"
+                f" ({math.degrees(layout.theta1_rad):.2f}, {math.degrees(layout.alpha1_max_rad):.2f})",
+                heading_deg)
+        return GuidanceConfig(fov_rad, alpha1, None, fraction, yaw_gain, beacon_timeout)
+    clearance = _number(node, "desired_clearance_m", path, lo=0.0)
+    try:
+        design = design_initial_heading(layout, clearance, fraction)
+    except ClearanceOutOfRange as exc:
+        raise ConfigError(f"{path}.desired_clearance_m", str(exc), clearance) from None
+    return GuidanceConfig(fov_rad, design.alpha1_rad, clearance, fraction, yaw_gain,
+                          beacon_timeout)
+
+
+def _check_line(beacons, frame: WallFrame) -> None:
+    pts = [frame.ned2wall(b.north_m, b.east_m) for b in beacons]
+    length = pts[-1][0] - pts[0][0]
+    for i, (x, y) in enumerate(pts):
+        if abs(y) > COLLINEAR_TOLERANCE * length:
+            raise ConfigError(f"beacons[{i}]", "beacons must lie on one straight line"
+                              f" (this one is {abs(y):.3f} m off the first-last line)")
+        if i and x <= pts[i - 1][0]:
+            raise ConfigError(f"beacons[{i}]", "beacons must be ordered along the path"
+                              " (each farther from the first than the one before)")
+
+
+def parse_scenario(doc: Any, source_path: str | None = None) -> Scenario:
+    """Validate a parsed YAML document into a :class:`Scenario`.
+
+    Parameters
+    ----------
+    doc : object
+        The result of ``yaml.safe_load``.
+    source_path : str, optional
+        Where it came from, kept for messages and for the simulator.
+
+    Raises
+    ------
+    ConfigError
+        On the first problem found, naming its key path.
+    """
+    doc = _mapping(doc, "(top level)")
+    _check_keys(doc, "", {"beacons", "vehicle", "guidance", "mavlink", "sensor", "sim"})
+    for key in ("beacons", "vehicle", "guidance"):
+        if key not in doc:
+            raise ConfigError(key, "section is required")
+    beacons = _beacons(doc["beacons"])
+    vehicle = _vehicle(doc["vehicle"])
+    guidance = _guidance(doc["guidance"], beacons, vehicle)
+    mav = _mavlink(doc.get("mavlink") or {})
+    sensor = _sensor(doc.get("sensor") or {})
+    sim = dict(_mapping(doc.get("sim") or {}, "sim"))
+    return Scenario(beacons, vehicle, guidance, mav, sensor, sim, source_path)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The YAML file.
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing, is not YAML, or breaks the schema.
+    """
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(str(path), f"cannot read: {exc.strerror or exc}") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "invalid YAML"
+        raise ConfigError(str(path), f"not valid YAML{where}: {problem}") from None
+    return parse_scenario(doc, str(path))

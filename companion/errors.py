@@ -1,0 +1,123 @@
+# Charter: the error hierarchy. Each error says whose fault it is and carries structured
+# fields; the CLI turns any of them into one line on stderr and the documented exit code.
+"""Errors raised by the companion, each with the exit code the CLI uses for it.
+
+Exit codes
+----------
+0  flight completed / command succeeded
+1  internal error (a bug: please report the traceback)
+2  bad input: configuration or command line (:class:`ConfigError`)
+3  no autopilot, or the link to it was lost (:class:`LinkTimeout`)
+4  the autopilot refused or took over (:class:`AutopilotRejected`, :class:`OffboardLost`)
+5  the flight could not be completed (:class:`FlightAborted`)
+"""
+
+from __future__ import annotations
+
+
+class CompanionError(Exception):
+    """Base of every error the companion reports to a user without a traceback."""
+
+    exit_code: int = 1
+
+    def one_line(self) -> str:
+        """The message the CLI prints (one line, no traceback)."""
+        return " ".join(str(self).split())
+
+
+class ConfigError(CompanionError):
+    """The scenario or the command line is wrong: the user's fault.
+
+    Parameters
+    ----------
+    key_path : str
+        Dotted path of the offending key, e.g. ``guidance.fov_deg``.
+    problem : str
+        What is wrong, e.g. ``must be in (0, 90)``.
+    value : object, optional
+        The offending value, shown as ``got <value>``.
+    """
+
+    exit_code = 2
+    _NO_VALUE = object()
+
+    def __init__(self, key_path: str, problem: str, value: object = _NO_VALUE):
+        self.key_path = key_path
+        self.problem = problem
+        self.value = None if value is ConfigError._NO_VALUE else value
+        text = f"{key_path}: {problem}"
+        if value is not ConfigError._NO_VALUE:
+            text += f", got {value!r}" if isinstance(value, str) else f", got {value}"
+        super().__init__(text)
+
+
+class LinkTimeout(CompanionError):
+    """No autopilot answered, or its heartbeat stopped: the link's fault.
+
+    Parameters
+    ----------
+    what : str
+        What was awaited (``heartbeat``, ``COMMAND_ACK``...).
+    timeout_s : float
+        How long we waited, seconds.
+    url : str
+        The MAVLink connection URL.
+    """
+
+    exit_code = 3
+
+    def __init__(self, what: str, timeout_s: float, url: str):
+        self.what, self.timeout_s, self.url = what, timeout_s, url
+        super().__init__(f"no {what} from the autopilot on {url} within {timeout_s:g} s")
+
+
+class AutopilotRejected(CompanionError):
+    """The autopilot refused a command or a mode: the autopilot's decision.
+
+    Parameters
+    ----------
+    command : str
+        The command or mode asked for.
+    result : str
+        The autopilot's answer (MAV_RESULT name or the mode it stayed in).
+    """
+
+    exit_code = 4
+
+    def __init__(self, command: str, result: str):
+        self.command, self.result = command, result
+        super().__init__(f"autopilot rejected {command}: {result}")
+
+
+class OffboardLost(CompanionError):
+    """The autopilot left OFFBOARD mid-flight (pilot takeover or failsafe).
+
+    Parameters
+    ----------
+    mode : str
+        The mode the autopilot is now in.
+    t_s : float
+        Autopilot time at which it was noticed, seconds.
+    """
+
+    exit_code = 4
+
+    def __init__(self, mode: str, t_s: float):
+        self.mode, self.t_s = mode, t_s
+        super().__init__(f"autopilot left OFFBOARD (now {mode}) at t={t_s:.2f} s; stopped commanding")
+
+
+class FlightAborted(CompanionError):
+    """The flight ended before completion for a reason the companion decided on.
+
+    Parameters
+    ----------
+    reason : str
+        Why, in words.
+    """
+
+    exit_code = 5
+
+    def __init__(self, reason: str):
+        self.reason = reason
+        super().__init__(f"flight aborted: {reason}")

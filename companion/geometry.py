@@ -1,0 +1,150 @@
+# Charter: frames and angles. NED <-> wall frame, which side the wall is on, angle
+# wrapping, and relative bearing <-> look angle, exactly per DESIGN section 2. Pure math.
+"""Wall frame and angle conventions (DESIGN section 2).
+
+The wall frame has x along the beacon line in the direction of travel and y away from
+the wall toward the vehicle, angles counter-clockwise positive in that frame, so that a
+heading ``alpha > 0`` points away from the wall and a beacon below the vehicle has a
+line-of-sight angle ``theta < 0``.
+
+With ``A`` the NED azimuth of the beacon line and ``s = +1`` when the wall is on the
+vehicle's right (``s = -1`` on its left):
+
+* heading:        ``psi = A - s * alpha``
+* line of sight:  ``lambda = A - s * theta``
+* bearing:        ``b = s * sigma`` with ``sigma = alpha - theta`` the look angle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+WALL_RIGHT = 1
+WALL_LEFT = -1
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Wrap an angle to [-pi, pi).
+
+    Parameters
+    ----------
+    angle_rad : float
+        Any angle, radians.
+
+    Returns
+    -------
+    float
+        The same direction in [-pi, pi), radians.
+    """
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class WallFrame:
+    """The wall frame of a straight beacon line.
+
+    Parameters
+    ----------
+    origin_ned_m : tuple of float
+        (north, east) of the frame origin (the first beacon), metres.
+    azimuth_rad : float
+        NED azimuth A of the beacon line, clockwise from north, radians.
+    side : int
+        ``WALL_RIGHT`` (+1) when the wall is on the vehicle's right, ``WALL_LEFT`` (-1).
+    """
+
+    origin_ned_m: tuple[float, float]
+    azimuth_rad: float
+    side: int
+
+    @classmethod
+    def from_line(
+        cls, first_ned_m: tuple[float, float], last_ned_m: tuple[float, float],
+        vehicle_ned_m: tuple[float, float],
+    ) -> WallFrame:
+        """Build the frame of the line first -> last, with the side taken from the vehicle.
+
+        Parameters
+        ----------
+        first_ned_m, last_ned_m : tuple of float
+            (north, east) of the first and last beacons, metres.
+        vehicle_ned_m : tuple of float
+            (north, east) of the vehicle at the start, metres; must not lie on the line.
+
+        Returns
+        -------
+        WallFrame
+
+        Raises
+        ------
+        ValueError
+            If the two beacons coincide or the vehicle is on the line.
+        """
+        dn, de = last_ned_m[0] - first_ned_m[0], last_ned_m[1] - first_ned_m[1]
+        length = math.hypot(dn, de)
+        if length == 0.0:
+            raise ValueError("first and last beacons coincide")
+        un, ue = dn / length, de / length
+        rn, re = vehicle_ned_m[0] - first_ned_m[0], vehicle_ned_m[1] - first_ned_m[1]
+        # Component of the vehicle offset to the right of the direction of travel.
+        right_m = -ue * rn + un * re
+        if abs(right_m) < 1e-9 * max(1.0, length):
+            raise ValueError("vehicle is on the beacon line")
+        side = WALL_LEFT if right_m > 0.0 else WALL_RIGHT
+        return cls((first_ned_m[0], first_ned_m[1]), math.atan2(de, dn), side)
+
+    # --- positions --------------------------------------------------------------------
+    def ned2wall(self, north_m: float, east_m: float) -> tuple[float, float]:
+        """NED (north, east) -> wall frame (x along the line, y away from the wall), metres."""
+        un, ue = math.cos(self.azimuth_rad), math.sin(self.azimuth_rad)
+        rn, re = north_m - self.origin_ned_m[0], east_m - self.origin_ned_m[1]
+        x_m = un * rn + ue * re
+        y_m = self.side * (ue * rn - un * re)
+        return x_m, y_m
+
+    def wall2ned(self, x_m: float, y_m: float) -> tuple[float, float]:
+        """Wall frame (x, y) -> NED (north, east), metres."""
+        un, ue = math.cos(self.azimuth_rad), math.sin(self.azimuth_rad)
+        s = self.side
+        north_m = self.origin_ned_m[0] + un * x_m + s * ue * y_m
+        east_m = self.origin_ned_m[1] + ue * x_m - s * un * y_m
+        return north_m, east_m
+
+    # --- directions -------------------------------------------------------------------
+    def ned2wall_angle(self, azimuth_rad: float) -> float:
+        """NED azimuth (yaw, course or LOS) -> wall-frame angle (alpha or theta), radians."""
+        return wrap_pi(self.side * (self.azimuth_rad - azimuth_rad))
+
+    def wall2ned_angle(self, wall_angle_rad: float) -> float:
+        """Wall-frame angle (alpha or theta) -> NED azimuth in [-pi, pi), radians."""
+        return wrap_pi(self.azimuth_rad - self.side * wall_angle_rad)
+
+    def bearing2look(self, bearing_rad: float) -> float:
+        """Relative bearing (clockwise from the nose) -> look angle sigma, radians."""
+        return self.side * bearing_rad
+
+    def look2bearing(self, look_rad: float) -> float:
+        """Look angle sigma -> relative bearing (clockwise from the nose), radians."""
+        return self.side * look_rad
+
+
+def relative_bearing(
+    vehicle_ned_m: tuple[float, float], yaw_rad: float, target_ned_m: tuple[float, float]
+) -> float:
+    """Relative bearing of a target from the vehicle's nose, clockwise positive.
+
+    Parameters
+    ----------
+    vehicle_ned_m, target_ned_m : tuple of float
+        (north, east) positions, metres.
+    yaw_rad : float
+        Vehicle yaw, clockwise from north, radians.
+
+    Returns
+    -------
+    float
+        Bearing in [-pi, pi), radians.
+    """
+    los_rad = math.atan2(target_ned_m[1] - vehicle_ned_m[1], target_ned_m[0] - vehicle_ned_m[0])
+    return wrap_pi(los_rad - yaw_rad)

@@ -1,0 +1,338 @@
+# Charter: the sans-IO guidance core. Fed bearing samples, it returns heading commands:
+# sequential-beacon proportional navigation in its integrated form (eqs. 9, 12-14),
+# switching beacons when the look angle reaches the field of view (eq. 7). It never reads
+# a clock, a socket, a file or a logger; time comes in with each sample.
+"""Sequential-beacon PN guidance (Suresh & Ratnoo 2020, Sections II-III).
+
+In segment k the law is the integrated form of PN (eqs. 12-14)::
+
+    alpha = alpha_ki + N_k (theta - theta_ki),  N_k = -alpha_ki / (-pi/2 - theta_ki)  (eq. 9)
+
+with ``alpha_ki`` and ``theta_ki`` captured at the segment start. Because the commanded
+heading is a function of the measured line of sight, not of its derivative, bearing noise
+enters the heading once, scaled by ``N_k < 1``, instead of being differentiated.
+
+The segment ends when the look angle to the active beacon reaches ``sigma_max``; the
+next beacon in sequence that is in view becomes active, with ``alpha_k+1,i = alpha_kf``
+(eq. 19). A beacon missing from the samples for longer than ``beacon_timeout_s`` is
+declared lost and handled the same way (the paper's Case 3 failed beacon). After the last
+beacon the flight is complete.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from companion.geometry import WallFrame, wrap_pi
+
+HALF_PI = 0.5 * math.pi
+NAN = float("nan")
+
+
+class Phase(enum.Enum):
+    """Where the guidance core is in a flight."""
+
+    READY = "ready"            # no sample yet
+    TRACKING = "tracking"      # flying PN on the active beacon
+    COASTING = "coasting"      # active beacon briefly missing: heading held
+    SEARCHING = "searching"    # no usable beacon in view: heading held
+    COMPLETE = "complete"      # past the last beacon: heading held
+
+
+class Trigger(enum.Enum):
+    """What moves the core from one phase to another."""
+
+    ACQUIRED = "acquired"      # a beacon became active
+    MISSING = "missing"        # the active beacon is absent from a sample
+    REACQUIRED = "reacquired"  # the active beacon is back before the timeout
+    NONE_IN_VIEW = "none"      # no later beacon is in view
+    FINISHED = "finished"      # the last beacon's segment ended
+
+
+#: The one place that decides every phase transition. Anything else raises.
+TRANSITIONS: dict[tuple[Phase, Trigger], Phase] = {
+    (Phase.READY, Trigger.ACQUIRED): Phase.TRACKING,
+    (Phase.READY, Trigger.NONE_IN_VIEW): Phase.SEARCHING,
+    (Phase.TRACKING, Trigger.ACQUIRED): Phase.TRACKING,
+    (Phase.TRACKING, Trigger.MISSING): Phase.COASTING,
+    (Phase.TRACKING, Trigger.NONE_IN_VIEW): Phase.SEARCHING,
+    (Phase.TRACKING, Trigger.FINISHED): Phase.COMPLETE,
+    (Phase.COASTING, Trigger.REACQUIRED): Phase.TRACKING,
+    (Phase.COASTING, Trigger.ACQUIRED): Phase.TRACKING,
+    (Phase.COASTING, Trigger.NONE_IN_VIEW): Phase.SEARCHING,
+    (Phase.COASTING, Trigger.FINISHED): Phase.COMPLETE,
+    (Phase.SEARCHING, Trigger.ACQUIRED): Phase.TRACKING,
+    (Phase.SEARCHING, Trigger.FINISHED): Phase.COMPLETE,
+}
+
+
+class IllegalTransition(RuntimeError):
+    """A phase change that :data:`TRANSITIONS` does not allow (a bug, never user input)."""
+
+
+class EventKind(enum.Enum):
+    """Things the core reports once, on the sample where they happen."""
+
+    SEGMENT_START = "segment_start"    # first segment began
+    SEGMENT_SWITCH = "segment_switch"  # look angle reached sigma_max, next beacon active
+    BEACON_LOST = "beacon_lost"        # active beacon missing for beacon_timeout_s
+    COMPLETE = "complete"              # past the last beacon
+
+
+@dataclass(frozen=True, slots=True)
+class GuidanceEvent:
+    """One event.
+
+    Attributes
+    ----------
+    kind : EventKind
+    t_s : float
+        Sample time, seconds.
+    from_beacon, to_beacon : int or None
+        Beacon ids before and after (None where there is none).
+    segment : int
+        Segment number after the event (1-based).
+    """
+
+    kind: EventKind
+    t_s: float
+    from_beacon: int | None
+    to_beacon: int | None
+    segment: int
+
+
+@dataclass(frozen=True, slots=True)
+class BearingSample:
+    """What the core is fed.
+
+    Attributes
+    ----------
+    t_s : float
+        Sample time, seconds (any monotonic origin).
+    yaw_rad : float
+        Vehicle yaw at the sample, NED, clockwise from north, radians.
+    bearings_rad : Mapping[int, float]
+        Relative bearing of each beacon seen, by id, clockwise from the nose, radians.
+        Any subset of the beacons.
+    course_rad : float or None
+        Course over ground, NED, radians; used for alpha_1i when given, else the yaw.
+    """
+
+    t_s: float
+    yaw_rad: float
+    bearings_rad: Mapping[int, float]
+    course_rad: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class GuidanceCommand:
+    """What the core returns for each sample.
+
+    Attributes
+    ----------
+    t_s : float
+        Time of the sample this answers, seconds.
+    course_rad : float
+        Commanded course (heading of the velocity), NED, radians.
+    yaw_rate_rad_s : float
+        Commanded heading rate keeping the nose on the course, rad/s (clockwise +).
+    alpha_rad : float
+        Commanded heading in the wall frame, radians.
+    look_rad : float
+        Look angle sigma to the active beacon at this sample (nan when not seen), rad.
+    active_beacon : int or None
+        Id of the beacon being tracked.
+    segment : int
+        Segment number k (1-based; 0 before the first).
+    gain : float
+        Navigation gain N_k of the segment (eq. 9).
+    phase : Phase
+    events : tuple of GuidanceEvent
+        Events that happened at this sample.
+    """
+
+    t_s: float
+    course_rad: float
+    yaw_rate_rad_s: float
+    alpha_rad: float
+    look_rad: float
+    active_beacon: int | None
+    segment: int
+    gain: float
+    phase: Phase
+    events: tuple[GuidanceEvent, ...]
+
+    @property
+    def done(self) -> bool:
+        """True once the flight is past the last beacon."""
+        return self.phase is Phase.COMPLETE
+
+
+class SequentialPN:
+    """The guidance core: one object per flight.
+
+    Parameters
+    ----------
+    frame : WallFrame
+        Wall frame of the beacon line.
+    beacon_ids : sequence of int
+        Beacons in flight order.
+    sigma_max_rad : float
+        Field-of-view half-angle that ends a segment, radians.
+    yaw_gain_1_s : float
+        Proportional gain of the yaw-rate command on the yaw error, 1/s.
+    beacon_timeout_s : float
+        How long the active beacon may be missing before it is declared lost, s.
+    rate_filter_tau_s : float
+        Time constant of the low-pass filter on the course-rate feed-forward, s.
+    """
+
+    __slots__ = ("_frame", "_ids", "_sigma_max", "_yaw_gain", "_timeout", "_tau",
+                 "_phase", "_index", "_segment", "_gain", "_alpha_ki", "_theta_ki",
+                 "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
+                 "_azimuth")
+
+    def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
+                 yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
+                 rate_filter_tau_s: float = 0.05):
+        if not 0.0 < sigma_max_rad < HALF_PI:
+            raise ValueError("sigma_max_rad must be in (0, pi/2)")
+        self._frame = frame
+        self._side = frame.side
+        self._azimuth = frame.azimuth_rad
+        self._ids = tuple(beacon_ids)
+        self._sigma_max = sigma_max_rad
+        self._yaw_gain = yaw_gain_1_s
+        self._timeout = beacon_timeout_s
+        self._tau = rate_filter_tau_s
+        self._phase = Phase.READY
+        self._index = -1          # index of the active beacon in self._ids
+        self._segment = 0
+        self._gain = NAN
+        self._alpha_ki = NAN
+        self._theta_ki = NAN
+        self._alpha = NAN         # commanded wall-frame heading
+        self._last_seen_s = NAN
+        self._prev_t = NAN
+        self._prev_course = NAN
+        self._rate_ff = 0.0
+
+    @property
+    def phase(self) -> Phase:
+        """Current phase."""
+        return self._phase
+
+    @property
+    def active_beacon(self) -> int | None:
+        """Id of the active beacon, or None."""
+        return self._ids[self._index] if self._index >= 0 else None
+
+    def _go(self, trigger: Trigger) -> None:
+        new = TRANSITIONS.get((self._phase, trigger))
+        if new is None:
+            raise IllegalTransition(f"{self._phase.value} --{trigger.value}-->")
+        self._phase = new
+
+    def _theta(self, yaw_rad: float, bearing_rad: float) -> float:
+        # LOS azimuth lambda = yaw + b; theta = s (A - lambda), wrapped.
+        return wrap_pi(self._side * (self._azimuth - yaw_rad - bearing_rad))
+
+    def _acquire(self, start: int, sample: BearingSample) -> bool:
+        """Make the first beacon at or after ``start`` that is in view active."""
+        bearings = sample.bearings_rad
+        for i in range(start, len(self._ids)):
+            b = bearings.get(self._ids[i])
+            if b is not None and abs(self._side * b) < self._sigma_max:
+                theta = self._theta(sample.yaw_rad, b)
+                self._index = i
+                self._segment += 1
+                self._alpha_ki = self._alpha
+                self._theta_ki = theta
+                self._gain = -self._alpha / (-HALF_PI - theta)        # eq. 9
+                self._last_seen_s = sample.t_s
+                self._go(Trigger.ACQUIRED)
+                return True
+        return False
+
+    def _advance(self, sample: BearingSample, events: list, lost: bool) -> None:
+        """End the active segment: next beacon in view, or searching, or complete."""
+        prev = self.active_beacon
+        if lost:
+            events.append(GuidanceEvent(EventKind.BEACON_LOST, sample.t_s, prev, None,
+                                        self._segment))
+        if self._index == len(self._ids) - 1:
+            self._go(Trigger.FINISHED)
+            events.append(GuidanceEvent(EventKind.COMPLETE, sample.t_s, prev, None,
+                                        self._segment))
+        elif self._acquire(self._index + 1, sample):
+            events.append(GuidanceEvent(EventKind.SEGMENT_SWITCH, sample.t_s, prev,
+                                        self.active_beacon, self._segment))
+        else:
+            self._go(Trigger.NONE_IN_VIEW)
+
+    def step(self, sample: BearingSample) -> GuidanceCommand:
+        """Process one sample and return the command that answers it.
+
+        Parameters
+        ----------
+        sample : BearingSample
+
+        Returns
+        -------
+        GuidanceCommand
+        """
+        events: list[GuidanceEvent] = []
+        phase = self._phase
+        look = NAN
+        if phase is Phase.READY:
+            course = sample.course_rad if sample.course_rad is not None else sample.yaw_rad
+            self._alpha = wrap_pi(self._side * (self._azimuth - course))
+            if self._acquire(0, sample):
+                events.append(GuidanceEvent(EventKind.SEGMENT_START, sample.t_s, None,
+                                            self.active_beacon, self._segment))
+            else:
+                self._go(Trigger.NONE_IN_VIEW)
+        elif phase is Phase.SEARCHING:
+            prev = self.active_beacon
+            if self._acquire(self._index + 1, sample):
+                events.append(GuidanceEvent(EventKind.SEGMENT_SWITCH, sample.t_s, prev,
+                                            self.active_beacon, self._segment))
+        phase = self._phase
+        if phase is Phase.TRACKING or phase is Phase.COASTING:
+            b = sample.bearings_rad.get(self._ids[self._index])
+            if b is None:
+                if phase is Phase.TRACKING:
+                    self._go(Trigger.MISSING)
+                if sample.t_s - self._last_seen_s > self._timeout:
+                    self._advance(sample, events, lost=True)
+            else:
+                if phase is Phase.COASTING:
+                    self._go(Trigger.REACQUIRED)
+                self._last_seen_s = sample.t_s
+                theta = self._theta(sample.yaw_rad, b)
+                self._alpha = self._alpha_ki + self._gain * (theta - self._theta_ki)
+                look = self._side * b
+                if look >= self._sigma_max:                           # eq. 7
+                    self._advance(sample, events, lost=False)
+            if events and self._phase is Phase.TRACKING:
+                look = self._side * sample.bearings_rad[self._ids[self._index]]
+        course = wrap_pi(self._azimuth - self._side * self._alpha)
+        yaw_rate = self._yaw_rate(sample, course)
+        return GuidanceCommand(sample.t_s, course, yaw_rate, self._alpha, look,
+                               self.active_beacon, self._segment, self._gain, self._phase,
+                               tuple(events))
+
+    def _yaw_rate(self, sample: BearingSample, course: float) -> float:
+        """Feed-forward of the commanded course's rate plus P on the yaw error."""
+        t = sample.t_s
+        dt = t - self._prev_t
+        if dt > 0.0 and self._phase is not Phase.COMPLETE:
+            raw = wrap_pi(course - self._prev_course) / dt
+            self._rate_ff += (raw - self._rate_ff) * (dt / (self._tau + dt))
+        elif self._phase is Phase.COMPLETE:
+            self._rate_ff = 0.0
+        self._prev_t, self._prev_course = t, course
+        return self._rate_ff + self._yaw_gain * wrap_pi(course - sample.yaw_rad)

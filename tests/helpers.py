@@ -1,0 +1,41 @@
+# Charter: small test helpers: scenario documents, writing them to files, running the CLIs.
+"""Shared helpers for the tests."""
+
+from __future__ import annotations
+
+import copy
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+
+CASE1 = {
+    "beacons": [{"id": i + 1, "north_m": 7.0 + 5.0 * i, "east_m": 0.0} for i in range(5)],
+    "vehicle": {"start": {"north_m": 0.0, "east_m": -1.0, "altitude_m": 2.0}, "speed_m_s": 2.0},
+    "guidance": {"fov_deg": 70, "initial_heading_deg": 20},
+}
+
+
+def case1(**sections) -> dict:
+    """Case 1 with some sections replaced or added."""
+    doc = copy.deepcopy(CASE1)
+    doc.update(copy.deepcopy(sections))
+    return doc
+
+
+def write_yaml(tmp_path: Path, doc, name: str = "scenario.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(doc if isinstance(doc, str) else yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def run_cli(*args: str, module: str = "companion", timeout: float = 120.0,
+            **kw) -> subprocess.CompletedProcess:
+    """Run ``python -m <module> args`` from the repo root; text output."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT, env=env, **kw)

@@ -1,0 +1,138 @@
+"""Closed-form analysis: the paper's checkpoints, Proposition IV.1, n_min, Algorithm 1, sweeps."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from companion.analysis import (
+    ClearanceOutOfRange,
+    Layout,
+    chain,
+    clearance_after_n_min,
+    design_initial_heading,
+    n_min,
+)
+from tests.layouts import cases
+
+SIGMA70 = math.radians(70)
+
+
+def paper_layout(n=5, first=7.0) -> Layout:
+    return Layout(tuple(range(1, n + 1)), tuple(first + 5.0 * k for k in range(n)), 0.0, 1.0,
+                  SIGMA70)
+
+
+def test_section_v_initial_los():
+    assert math.degrees(paper_layout().theta1_rad) == pytest.approx(-8.13, abs=0.005)
+
+
+def test_case1_five_segments_beta_032():
+    c = chain(paper_layout(), math.radians(20))
+    assert n_min(c.beta[0], c.beta[1]) == 5
+    assert np.all(np.abs(c.beta - 0.32) < 0.01)
+
+
+def test_fig5_layout_limits():
+    lay = paper_layout(40, first=5.0)
+    assert math.degrees(lay.theta1_rad) == pytest.approx(-11.31, abs=0.005)
+    assert math.degrees(lay.alpha1_max_rad) == pytest.approx(58.69, abs=0.005)
+    d, _ = clearance_after_n_min(lay, 0.0, extrapolate=True)
+    assert float(d) == pytest.approx(1.0, abs=1e-12)  # d_min = y_u0
+
+
+@given(cases(max_beacons=8))
+def test_proposition_iv1_heading_decreases_to_zero(case):
+    c = chain(case.layout(), case.alpha1, n_segments=60)
+    a = c.alpha_f_rad
+    assert np.all(a > 0.0)
+    assert np.all(np.diff(a) < 0.0)
+    assert a[0] < case.alpha1
+    assert a[-1] < 1e-3 * case.alpha1
+    # beta_k < 1 in every segment, eq. (24) and what follows
+    assert np.all(c.beta < 1.0)
+
+
+@given(cases())
+def test_closed_form_internal_consistency(case):
+    # eq. 11 at each end and eq. 5 with sin(sigma_max); the chain's end point lies at
+    # clearance R_f sin(-theta_f) and the next segment starts there.
+    c = chain(case.layout(), case.alpha1)
+    assert np.allclose(c.alpha_f_rad - c.theta_f_rad, case.sigma_max_rad)
+    assert np.allclose(c.alpha_i_rad[1:], c.alpha_f_rad[:-1])                  # eq. 19
+    xs = np.array(case.xs)
+    ranges_next = np.hypot(xs[1:] - c.x_f_m[:-1], c.clearance_m[:-1])          # eq. 8
+    assert np.allclose(c.range_i_m[1:], ranges_next)
+    # eq. 9: the gain would bring alpha to 0 when theta reaches -pi/2
+    assert np.allclose(c.alpha_i_rad + c.gain * (-math.pi / 2 - c.theta_i_rad), 0.0)
+
+
+def test_n_min_eq42():
+    assert n_min(0.5, 0.5) == math.ceil(1 + math.log(0.02) / math.log(0.5))
+    assert n_min(0.005, 0.3) == 1  # already below the fraction after one segment
+    assert n_min(0.3, 0.3, final_heading_fraction=0.1) == math.ceil(
+        1 + math.log(0.1 / 0.3) / math.log(0.3))
+
+
+@given(cases())
+def test_sweep_is_vectorised_scalar(case):
+    lay = case.layout()
+    grid = np.linspace(0.0, lay.alpha1_max_rad * 0.99, 7)
+    d, n = clearance_after_n_min(lay, grid)
+    for a, dv, nv in zip(grid, d, n, strict=True):
+        ds, ns = clearance_after_n_min(lay, float(a))
+        assert float(ds) == pytest.approx(float(dv), rel=1e-12)
+        assert int(ns) == int(nv)
+
+
+def test_sigma_sweep_matches_per_value_chain():
+    lay = paper_layout()
+    sig = np.radians([50.0, 60.0, 70.0, 80.0])
+    d, _ = clearance_after_n_min(lay, math.radians(20), sig)
+    for s, dv in zip(sig, d, strict=True):
+        ref = Layout(lay.beacon_ids, lay.beacon_x_m, 0.0, 1.0, float(s))
+        assert float(clearance_after_n_min(ref, math.radians(20))[0]) == pytest.approx(dv)
+
+
+def test_clearance_grows_with_alpha1():
+    lay = paper_layout(7)
+    grid = np.linspace(0.0, lay.alpha1_max_rad, 3000)
+    d, _ = clearance_after_n_min(lay, grid)
+    assert d[0] == pytest.approx(1.0)
+    assert np.all(np.diff(d) >= -1e-12)
+
+
+@pytest.mark.parametrize("desired", [4.0, 5.0, 7.0])
+def test_algorithm1_case2(desired):
+    lay = paper_layout(7)
+    des = design_initial_heading(lay, desired)
+    assert des.achieved_clearance_m == pytest.approx(desired, abs=1e-6)
+    c = chain(lay, des.alpha1_rad)
+    assert float(c.clearance_m[des.n_min - 1]) == pytest.approx(desired, abs=1e-6)
+    assert 0.0 < des.alpha1_rad < lay.alpha1_max_rad
+
+
+@given(st.floats(0.0, 1.0), cases())
+def test_algorithm1_inverts_the_sweep(u, case):
+    lay = case.layout()
+    grid = np.linspace(0.0, lay.alpha1_max_rad, 4097)
+    d, _ = clearance_after_n_min(lay, grid)
+    target = float(d[0] + (0.02 + 0.96 * u) * (d[-1] - d[0]))
+    try:
+        des = design_initial_heading(lay, target)
+    except ClearanceOutOfRange as exc:
+        # only allowed when the target falls in a jump where n_min changes
+        assert "gap" in str(exc)
+        return
+    assert des.achieved_clearance_m == pytest.approx(target, abs=1e-6)
+
+
+def test_algorithm1_out_of_range():
+    lay = paper_layout(5)
+    with pytest.raises(ClearanceOutOfRange) as err:
+        design_initial_heading(lay, 0.5)
+    assert err.value.d_min_m == pytest.approx(1.0)
+    with pytest.raises(ClearanceOutOfRange):
+        design_initial_heading(lay, 100.0)

@@ -1,0 +1,72 @@
+"""Wall frame, side detection, angle wrapping and bearing <-> look angle (DESIGN section 2)."""
+
+import math
+
+from hypothesis import given
+from hypothesis import strategies as st
+
+from companion.geometry import WALL_LEFT, WALL_RIGHT, WallFrame, relative_bearing, wrap_pi
+
+angles = st.floats(-math.pi, math.pi, exclude_max=True)
+coords = st.floats(-100.0, 100.0)
+
+
+@given(st.floats(-50.0, 50.0))
+def test_wrap_pi_range_and_identity(a):
+    w = wrap_pi(a)
+    assert -math.pi <= w < math.pi
+    assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
+    assert math.isclose(math.sin(w), math.sin(a), abs_tol=1e-9)
+
+
+def test_side_detection_paper_layout():
+    # Wall along north at east=0, vehicle west of it heading north: wall on its right.
+    f = WallFrame.from_line((7.0, 0.0), (27.0, 0.0), (0.0, -1.0))
+    assert f.side == WALL_RIGHT
+    assert f.ned2wall(0.0, -1.0) == (-7.0, 1.0)
+    g = WallFrame.from_line((7.0, 0.0), (27.0, 0.0), (0.0, 1.0))
+    assert g.side == WALL_LEFT
+    assert g.ned2wall(0.0, 1.0) == (-7.0, 1.0)
+
+
+@given(angles, coords, coords, coords, coords, st.sampled_from([1, -1]))
+def test_position_round_trip_and_y_positive_on_vehicle_side(az, n0, e0, x, y, side):
+    f = WallFrame((n0, e0), az, side)
+    n, e = f.wall2ned(x, y)
+    x2, y2 = f.ned2wall(n, e)
+    assert math.isclose(x2, x, abs_tol=1e-9) and math.isclose(y2, y, abs_tol=1e-9)
+
+
+@given(angles, st.floats(1.0, 50.0), st.floats(0.1, 20.0), st.sampled_from([1, -1]))
+def test_from_line_puts_vehicle_at_positive_y(az, length, offset, side):
+    frame = WallFrame((0.0, 0.0), az, side)
+    last = frame.wall2ned(length, 0.0)
+    veh = frame.wall2ned(-2.0, offset)
+    f = WallFrame.from_line((0.0, 0.0), last, veh)
+    assert f.side == side
+    assert math.isclose(f.ned2wall(*veh)[1], offset, rel_tol=1e-9)
+
+
+@given(angles, st.sampled_from([1, -1]), st.floats(-1.4, 1.4), st.floats(-1.4, 1.4))
+def test_angles_match_conventions(az, side, alpha, theta):
+    f = WallFrame((0.0, 0.0), az, side)
+    psi = f.wall2ned_angle(alpha)
+    lam = f.wall2ned_angle(theta)
+    # DESIGN: psi = A - s alpha, lambda = A - s theta, b = s sigma.
+    assert math.isclose(wrap_pi(psi - (az - side * alpha)), 0.0, abs_tol=1e-9)
+    assert math.isclose(f.ned2wall_angle(psi), alpha, abs_tol=1e-9)
+    b = wrap_pi(lam - psi)
+    assert math.isclose(f.bearing2look(b), wrap_pi(alpha - theta), abs_tol=1e-9)
+    assert math.isclose(f.look2bearing(f.bearing2look(b)), b, abs_tol=1e-12)
+
+
+@given(angles, st.sampled_from([1, -1]), st.floats(-20, -1), st.floats(0.5, 10),
+       st.floats(-1.2, 1.2))
+def test_measured_bearing_gives_wall_look_angle(az, side, x, y, alpha):
+    # A vehicle at (x, y) with heading alpha sees the beacon at the origin with the
+    # bearing whose look angle is alpha - theta, theta = atan2(-y, -x).
+    f = WallFrame((5.0, 5.0), az, side)
+    pos = f.wall2ned(x, y)
+    b = relative_bearing(pos, f.wall2ned_angle(alpha), f.origin_ned_m)
+    theta = math.atan2(-y, -x)
+    assert math.isclose(wrap_pi(f.bearing2look(b) - (alpha - theta)), 0.0, abs_tol=1e-9)
