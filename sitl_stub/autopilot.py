@@ -1,0 +1,320 @@
+# Charter: the PX4-like autopilot: flight modes and arming as an explicit transition table,
+# offboard proof-of-life supervision and failsafe, command handling, and the controller
+# that turns the mode and setpoint into a velocity command. Pure: time comes in as an
+# argument; outgoing text and acks are returned, never sent.
+"""A PX4-like commander for the stub (modes, arming, offboard rules, failsafe)."""
+
+from __future__ import annotations
+
+import collections
+import enum
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mav
+
+from sitl_stub.vehicle import VelocityCommand
+
+PX4_MAIN_POSCTL = 3
+PX4_MAIN_AUTO = 4
+PX4_MAIN_OFFBOARD = 6
+PX4_SUB_TAKEOFF = 2
+PX4_SUB_LOITER = 3
+PX4_SUB_RTL = 5
+PX4_SUB_LAND = 6
+
+FORCE_DISARM_MAGIC = 21196
+GROUND_DISARM_S = 10.0       # COM_DISARM_PRFLT
+TAKEOFF_SPEED_M_S = 1.0
+LAND_SPEED_M_S = 0.7
+RTL_SPEED_M_S = 2.0
+POS_GAIN_1_S = 1.0
+YAW_GAIN_1_S = 2.0
+
+
+class Mode(enum.Enum):
+    """PX4 modes the stub knows, valued by (main mode, sub mode)."""
+
+    POSCTL = (PX4_MAIN_POSCTL, 0)
+    OFFBOARD = (PX4_MAIN_OFFBOARD, 0)
+    TAKEOFF = (PX4_MAIN_AUTO, PX4_SUB_TAKEOFF)
+    LOITER = (PX4_MAIN_AUTO, PX4_SUB_LOITER)
+    RTL = (PX4_MAIN_AUTO, PX4_SUB_RTL)
+    LAND = (PX4_MAIN_AUTO, PX4_SUB_LAND)
+
+    @property
+    def custom_mode(self) -> int:
+        """HEARTBEAT.custom_mode: main mode in bits 16-23, sub mode in bits 24-31."""
+        main, sub = self.value
+        return (main << 16) | (sub << 24)
+
+    @classmethod
+    def from_px4(cls, main: int, sub: int) -> Mode | None:
+        if main == PX4_MAIN_AUTO:
+            return next((m for m in cls if m.value == (main, sub)), None)
+        return next((m for m in cls if m.value[0] == main and m.value[0] != PX4_MAIN_AUTO), None)
+
+
+class Ev(enum.Enum):
+    """Everything that can change the mode."""
+
+    REQUEST = "request"                  # a DO_SET_MODE / NAV command asked for a mode
+    OFFBOARD_LOSS = "offboard_loss"      # no setpoint for offboard_loss_timeout_s
+    STREAM_RESUMED = "stream_resumed"    # setpoints back during the loss hold
+    TAKEOFF_DONE = "takeoff_done"
+    RTL_HOME = "rtl_home"
+    PILOT = "pilot"                      # the RC mode switch (scripted takeover)
+
+
+_ALL = tuple(Mode)
+#: (mode, event) -> allowed target modes. The one place that decides every transition.
+TRANSITIONS: dict[tuple[Mode, Ev], frozenset[Mode]] = {
+    **{(m, Ev.REQUEST): frozenset(_ALL) for m in _ALL},
+    **{(m, Ev.PILOT): frozenset({Mode.POSCTL}) for m in _ALL},
+    (Mode.OFFBOARD, Ev.OFFBOARD_LOSS): frozenset({Mode.LOITER, Mode.RTL, Mode.LAND}),
+    (Mode.LOITER, Ev.STREAM_RESUMED): frozenset({Mode.OFFBOARD}),
+    (Mode.TAKEOFF, Ev.TAKEOFF_DONE): frozenset({Mode.LOITER}),
+    (Mode.RTL, Ev.RTL_HOME): frozenset({Mode.LAND}),
+}
+
+
+class IllegalModeTransition(RuntimeError):
+    """A transition the table does not allow (a bug in the stub)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """A validated SET_POSITION_TARGET_LOCAL_NED, with None for every ignored field."""
+
+    t_s: float
+    time_boot_ms: int
+    frame: int
+    type_mask: int
+    pos: tuple[float | None, float | None, float | None]
+    vel: tuple[float | None, float | None, float | None]
+    yaw: float | None
+    yaw_rate: float | None
+
+
+M = mav
+_IGN = ((M.POSITION_TARGET_TYPEMASK_X_IGNORE, M.POSITION_TARGET_TYPEMASK_Y_IGNORE,
+         M.POSITION_TARGET_TYPEMASK_Z_IGNORE),
+        (M.POSITION_TARGET_TYPEMASK_VX_IGNORE, M.POSITION_TARGET_TYPEMASK_VY_IGNORE,
+         M.POSITION_TARGET_TYPEMASK_VZ_IGNORE),
+        (M.POSITION_TARGET_TYPEMASK_AX_IGNORE, M.POSITION_TARGET_TYPEMASK_AY_IGNORE,
+         M.POSITION_TARGET_TYPEMASK_AZ_IGNORE))
+
+
+def parse_setpoint(msg, t_s: float) -> tuple[Setpoint | None, str | None]:
+    """Validate a SET_POSITION_TARGET_LOCAL_NED as PX4 does.
+
+    Returns
+    -------
+    (Setpoint, None) when usable, else (None, reason).
+    """
+    frame = msg.coordinate_frame
+    if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED):
+        return None, f"setpoint frame {frame} not supported (LOCAL_NED or BODY_NED only)"
+    tm = msg.type_mask
+
+    def used(group, values):
+        return tuple(None if tm & bit else v for bit, v in zip(_IGN[group], values, strict=True))
+
+    pos = used(0, (msg.x, msg.y, msg.z))
+    vel = used(1, (msg.vx, msg.vy, msg.vz))
+    acc = used(2, (msg.afx, msg.afy, msg.afz))
+    finite = [v for v in (*pos, *vel, *acc) if v is not None]
+    if not finite or not all(math.isfinite(v) for v in finite):
+        return None, "setpoint has no finite position, velocity or acceleration"
+    if frame == M.MAV_FRAME_BODY_NED and any(v is None for v in vel) and any(
+            v is not None for v in vel):
+        return None, "BODY_NED setpoint with an ignored velocity axis dropped"
+    yaw = None if tm & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE else msg.yaw
+    yaw_rate = None if tm & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else msg.yaw_rate
+    if yaw is not None and not math.isfinite(yaw):
+        yaw = None
+    if yaw_rate is not None and not math.isfinite(yaw_rate):
+        yaw_rate = None
+    return Setpoint(t_s, int(msg.time_boot_ms), frame, tm, pos, vel, yaw, yaw_rate), None
+
+
+class Autopilot:
+    """Modes, arming and offboard supervision.
+
+    Parameters
+    ----------
+    start_ned_m : tuple of float
+        Start position (also home), NED metres.
+    airborne : bool
+        Start hovering armed in LOITER, or landed and disarmed in POSCTL.
+    loss_timeout_s, loss_action, resume
+        PX4's COM_OF_LOSS_T, COM_OBL_RC_ACT (hold/rtl/land) and the return to OFFBOARD.
+    """
+
+    def __init__(self, start_ned_m, airborne: bool, loss_timeout_s: float = 1.0,
+                 loss_action: str = "hold", resume: bool = True):
+        self.home = tuple(start_ned_m)
+        self.takeoff_alt_m = -start_ned_m[2] if start_ned_m[2] < 0 else 2.0
+        self.mode = Mode.LOITER if airborne else Mode.POSCTL
+        self.armed = airborne
+        self.landed = not airborne
+        self.loss_timeout_s = loss_timeout_s
+        self.loss_action = {"hold": Mode.LOITER, "rtl": Mode.RTL, "land": Mode.LAND}[loss_action]
+        self.resume = resume
+        self.setpoint: Setpoint | None = None
+        self._sp_times: collections.deque = collections.deque(maxlen=64)
+        self._in_loss_hold = False
+        self._armed_ground_since: float | None = None
+        self.hold_pos = list(start_ned_m)
+        self._took_over = False
+        self.messages: list[tuple[int, str]] = []   # (severity, text) to send
+
+    # --- transitions -------------------------------------------------------------------
+    def _transition(self, ev: Ev, target: Mode, t_s: float, why: str,
+                    pos_ned_m=None) -> None:
+        allowed = TRANSITIONS.get((self.mode, ev), frozenset())
+        if target not in allowed:
+            raise IllegalModeTransition(f"{self.mode.name} --{ev.value}--> {target.name}")
+        if pos_ned_m is not None:
+            self.hold_pos = list(pos_ned_m)
+        self.mode = target
+        self._in_loss_hold = ev is Ev.OFFBOARD_LOSS and target is Mode.LOITER
+        self.say(M.MAV_SEVERITY_INFO if ev is Ev.REQUEST else M.MAV_SEVERITY_WARNING,
+                 f"mode {target.name} ({why}) t={t_s:.2f}")
+
+    def say(self, severity: int, text: str) -> None:
+        self.messages.append((severity, text[:50]))
+
+    # --- offboard stream ----------------------------------------------------------------
+    def stream_alive(self, t_s: float) -> bool:
+        """Setpoints at 2 Hz or more over the last second (PX4's proof of life)."""
+        recent = [t for t in self._sp_times if t_s - t <= 1.0]
+        return len(recent) >= 2 and t_s - recent[-1] <= 0.5
+
+    def on_setpoint(self, sp: Setpoint, pos_ned_m) -> None:
+        self.setpoint = sp
+        self._sp_times.append(sp.t_s)
+        if self._in_loss_hold and self.resume and self.mode is Mode.LOITER:
+            self._transition(Ev.STREAM_RESUMED, Mode.OFFBOARD, sp.t_s, "setpoints resumed")
+
+    # --- commands ----------------------------------------------------------------------
+    def request_mode(self, target: Mode, t_s: float, pos_ned_m) -> int:
+        """A mode request; returns the MAV_RESULT of the real answer."""
+        if target is Mode.OFFBOARD and not self.landed and not self.stream_alive(t_s):
+            self.say(M.MAV_SEVERITY_WARNING, "OFFBOARD denied: no setpoint stream")
+            return M.MAV_RESULT_TEMPORARILY_REJECTED
+        if target is Mode.TAKEOFF and (not self.armed or not self.landed):
+            self.say(M.MAV_SEVERITY_WARNING, "takeoff denied: not armed on the ground")
+            return M.MAV_RESULT_TEMPORARILY_REJECTED
+        if target is self.mode:
+            return M.MAV_RESULT_ACCEPTED
+        self._transition(Ev.REQUEST, target, t_s, "commanded", pos_ned_m)
+        return M.MAV_RESULT_ACCEPTED
+
+    def arm(self, arm: bool, force: bool, t_s: float) -> int:
+        """MAV_CMD_COMPONENT_ARM_DISARM; returns the MAV_RESULT."""
+        if arm:
+            if self.armed:
+                return M.MAV_RESULT_ACCEPTED
+            if self.mode is Mode.OFFBOARD and not self.stream_alive(t_s) and not force:
+                self.say(M.MAV_SEVERITY_WARNING, "arming denied: OFFBOARD without setpoints")
+                return M.MAV_RESULT_TEMPORARILY_REJECTED
+            self.armed = True
+            self._armed_ground_since = t_s if self.landed else None
+            self.say(M.MAV_SEVERITY_INFO, f"armed t={t_s:.2f}")
+            return M.MAV_RESULT_ACCEPTED
+        if not self.armed:
+            return M.MAV_RESULT_ACCEPTED
+        if not self.landed and not force:
+            self.say(M.MAV_SEVERITY_WARNING, "disarm denied: in flight")
+            return M.MAV_RESULT_DENIED
+        self._disarm(t_s, "commanded")
+        return M.MAV_RESULT_ACCEPTED
+
+    def _disarm(self, t_s: float, why: str) -> None:
+        self.armed = False
+        self._armed_ground_since = None
+        self.say(M.MAV_SEVERITY_INFO, f"disarmed ({why}) t={t_s:.2f}")
+
+    def takeoff(self, alt_m: float, t_s: float, pos_ned_m) -> int:
+        if math.isfinite(alt_m) and alt_m > 0.0:
+            self.takeoff_alt_m = alt_m
+        return self.request_mode(Mode.TAKEOFF, t_s, pos_ned_m)
+
+    # --- supervision, called every physics step ----------------------------------------
+    def supervise(self, t_s: float, pos_ned_m, pilot_takeover_s: float | None) -> None:
+        if self.mode is Mode.OFFBOARD and self.armed:   # disarmed, PX4 does not fail safe
+            last = self.setpoint.t_s if self.setpoint else -math.inf
+            if t_s - last > self.loss_timeout_s:
+                self.say(M.MAV_SEVERITY_CRITICAL, "failsafe: offboard setpoints lost")
+                self._transition(Ev.OFFBOARD_LOSS, self.loss_action, t_s, "offboard loss",
+                                 pos_ned_m)
+        if (pilot_takeover_s is not None and t_s >= pilot_takeover_s
+                and not self._took_over):
+            self._took_over = True
+            self._transition(Ev.PILOT, Mode.POSCTL, t_s, "pilot took over", pos_ned_m)
+        alt = -pos_ned_m[2]
+        if self.mode is Mode.TAKEOFF and alt >= self.takeoff_alt_m - 0.05:
+            self.landed = False
+            self._transition(Ev.TAKEOFF_DONE, Mode.LOITER, t_s, "takeoff done", pos_ned_m)
+        if self.mode is Mode.RTL and math.hypot(pos_ned_m[0] - self.home[0],
+                                                pos_ned_m[1] - self.home[1]) < 0.2:
+            self._transition(Ev.RTL_HOME, Mode.LAND, t_s, "home reached", pos_ned_m)
+        if self.armed and alt > 0.1:
+            self.landed = False
+            self._armed_ground_since = None
+        if self.armed and not self.landed and alt <= 0.01 and self.mode is Mode.LAND:
+            self.landed = True
+            self._disarm(t_s, "landed")
+        if self.armed and self.landed:
+            if self._armed_ground_since is None:
+                self._armed_ground_since = t_s
+            elif t_s - self._armed_ground_since > GROUND_DISARM_S:
+                self._disarm(t_s, "no takeoff within 10 s")
+
+    # --- control ------------------------------------------------------------------------
+    def command(self, pos_ned_m, yaw_rad: float) -> VelocityCommand:
+        """The velocity command for the vehicle in the current mode."""
+        if not self.armed:
+            return VelocityCommand((0.0, 0.0, 0.0), 0.0)
+        if self.mode is Mode.OFFBOARD and self.setpoint is not None:
+            return self._offboard(pos_ned_m, yaw_rad, self.setpoint)
+        hn, he, hd = self.hold_pos
+        if self.mode is Mode.TAKEOFF:
+            return VelocityCommand((0.0, 0.0, -TAKEOFF_SPEED_M_S), 0.0)
+        if self.mode is Mode.LAND:
+            return VelocityCommand(((hn - pos_ned_m[0]) * POS_GAIN_1_S,
+                                    (he - pos_ned_m[1]) * POS_GAIN_1_S, LAND_SPEED_M_S), 0.0)
+        if self.mode is Mode.RTL:
+            dn, de = self.home[0] - pos_ned_m[0], self.home[1] - pos_ned_m[1]
+            dist = math.hypot(dn, de)
+            speed = min(RTL_SPEED_M_S, dist * POS_GAIN_1_S)
+            k = speed / dist if dist > 1e-9 else 0.0
+            return VelocityCommand((dn * k, de * k, (hd - pos_ned_m[2]) * POS_GAIN_1_S), 0.0)
+        # POSCTL with sticks centred, LOITER, or OFFBOARD before any setpoint: hold.
+        if self.landed:
+            return VelocityCommand((0.0, 0.0, 0.0), 0.0)
+        return VelocityCommand(((hn - pos_ned_m[0]) * POS_GAIN_1_S,
+                                (he - pos_ned_m[1]) * POS_GAIN_1_S,
+                                (hd - pos_ned_m[2]) * POS_GAIN_1_S), 0.0)
+
+    @staticmethod
+    def _offboard(pos, yaw, sp: Setpoint) -> VelocityCommand:
+        body = sp.frame == M.MAV_FRAME_BODY_NED
+        v = []
+        for axis in range(3):
+            if sp.vel[axis] is not None:
+                v.append(sp.vel[axis])
+            elif sp.pos[axis] is not None and not body:
+                v.append((sp.pos[axis] - pos[axis]) * POS_GAIN_1_S)
+            else:
+                v.append(0.0)
+        if body and sp.pos[2] is not None and sp.vel[2] is None:
+            v[2] = (sp.pos[2] - pos[2]) * POS_GAIN_1_S
+        if sp.yaw_rate is not None:
+            r = sp.yaw_rate
+        elif sp.yaw is not None:
+            r = YAW_GAIN_1_S * ((sp.yaw - yaw + math.pi) % (2 * math.pi) - math.pi)
+        else:
+            r = 0.0
+        return VelocityCommand((v[0], v[1], v[2]), r, body)

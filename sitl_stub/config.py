@@ -1,0 +1,205 @@
+# Charter: read the scenario YAML the stub needs (beacons, vehicle start, the guidance
+# heading and field of view, and its own `sim:` section) into frozen objects. Independent
+# of companion's loader on purpose: neither may cheat on the other.
+"""Scenario loading for the stub.
+
+The stub reads ``beacons``, ``vehicle``, ``guidance.fov_deg`` and
+``guidance.initial_heading_deg`` (the start yaw, measured from the beacon line) and its
+own ``sim`` section; other sections belong to the companion and are ignored here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from sitl_stub.errors import StubConfigError
+
+LOSS_ACTIONS = ("hold", "rtl", "land")
+
+
+@dataclass(frozen=True, slots=True)
+class SimConfig:
+    """The ``sim:`` section (defaults as documented in the README)."""
+
+    telemetry_rate_hz: float = 50.0
+    physics_rate_hz: float = 200.0
+    velocity_tau_s: float = 0.0
+    max_yaw_rate_deg_s: float = 120.0
+    start_airborne: bool = True
+    offboard_loss_timeout_s: float = 1.0
+    offboard_loss_action: str = "hold"
+    offboard_resume: bool = True
+    sensor_fov_deg: float | None = None      # default: guidance.fov_deg + 10
+    sensor_rate_hz: float = 50.0
+    bearing_noise_deg: float = 0.0
+    dropout: float = 0.0
+    failed_beacons: tuple[int, ...] = ()
+    beacon_failures: tuple[tuple[int, float], ...] = ()   # (id, t_s)
+    sensor_latency_ms: float = 0.0
+    seed: int = 0
+    pilot_takeover_s: float | None = None    # scripted RC switch to POSCTL at this time
+    sensor_blackout: tuple[tuple[float, float], ...] = ()  # (start_s, end_s) windows
+
+
+@dataclass(frozen=True, slots=True)
+class StubScenario:
+    """What the stub simulates."""
+
+    beacons: tuple[tuple[int, float, float], ...]     # (id, north_m, east_m)
+    start_ned_m: tuple[float, float, float]           # north, east, down
+    start_yaw_rad: float
+    speed_m_s: float
+    fov_rad: float
+    sim: SimConfig
+    line_azimuth_rad: float = 0.0
+    side: int = 1                      # +1: wall on the vehicle's right
+
+    def wall(self, north_m: float, east_m: float, azimuth_rad: float) -> tuple[float, float]:
+        """Clearance from the beacon line (m) and wall-frame heading (rad) of a direction."""
+        n0, e0 = self.beacons[0][1:]
+        a = self.line_azimuth_rad
+        clearance = self.side * (math.sin(a) * (north_m - n0) - math.cos(a) * (east_m - e0))
+        heading = (self.side * (a - azimuth_rad) + math.pi) % (2 * math.pi) - math.pi
+        return clearance, heading
+
+
+def _num(node, key, path, default=None, lo=None, hi=None, lo_closed=False, integer=False):
+    where = f"{path}.{key}"
+    if key not in node or node[key] is None:
+        if default is None and key not in node:
+            raise StubConfigError(where, "is required")
+        return default
+    v = node[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise StubConfigError(where, "must be a finite number", v, True)
+    if integer and not isinstance(v, int):
+        raise StubConfigError(where, "must be an integer", v, True)
+    if (lo is not None and (v < lo if lo_closed else v <= lo)) or (hi is not None and v > hi):
+        lo_s = f"{'[' if lo_closed else '('}{lo:g}" if lo is not None else "(-inf"
+        hi_s = f"{hi:g}]" if hi is not None else "inf)"
+        raise StubConfigError(where, f"must be in {lo_s}, {hi_s}", v, True)
+    return v
+
+
+def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
+    path = "sim"
+    if not isinstance(node, dict):
+        raise StubConfigError(path, "must be a mapping")
+    allowed = set(SimConfig.__dataclass_fields__)
+    for k in node:
+        if k not in allowed:
+            raise StubConfigError(f"{path}.{k}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+    d = SimConfig()
+    tel = float(_num(node, "telemetry_rate_hz", path, d.telemetry_rate_hz, 0, 1000))
+    phys = float(_num(node, "physics_rate_hz", path, d.physics_rate_hz, 0, 10000))
+    sens = float(_num(node, "sensor_rate_hz", path, d.sensor_rate_hz, 0, 1000))
+    for key, rate in (("telemetry_rate_hz", tel), ("sensor_rate_hz", sens)):
+        ratio = phys / rate
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise StubConfigError(f"{path}.{key}", f"must divide physics_rate_hz ({phys:g})", rate,
+                                  True)
+    action = node.get("offboard_loss_action", d.offboard_loss_action)
+    if action not in LOSS_ACTIONS:
+        raise StubConfigError(f"{path}.offboard_loss_action",
+                              f"must be one of {', '.join(LOSS_ACTIONS)}", action, True)
+    for key in ("start_airborne", "offboard_resume"):
+        if key in node and not isinstance(node[key], bool):
+            raise StubConfigError(f"{path}.{key}", "must be true or false", node[key], True)
+    failed = node.get("failed_beacons", [])
+    if not isinstance(failed, list) or any(f not in beacon_ids for f in failed):
+        raise StubConfigError(f"{path}.failed_beacons", "must be a list of beacon ids", failed,
+                              True)
+    failures = []
+    for i, item in enumerate(node.get("beacon_failures", []) or []):
+        p = f"{path}.beacon_failures[{i}]"
+        if not isinstance(item, dict) or set(item) != {"id", "t_s"}:
+            raise StubConfigError(p, "must be {id, t_s}")
+        if item["id"] not in beacon_ids:
+            raise StubConfigError(f"{p}.id", "is not a beacon id", item["id"], True)
+        failures.append((int(item["id"]), float(_num(item, "t_s", p, lo=0, lo_closed=True))))
+    blackouts = []
+    for i, item in enumerate(node.get("sensor_blackout", []) or []):
+        p = f"{path}.sensor_blackout[{i}]"
+        if not isinstance(item, dict) or set(item) != {"start_s", "end_s"}:
+            raise StubConfigError(p, "must be {start_s, end_s}")
+        s0 = float(_num(item, "start_s", p, lo=0, lo_closed=True))
+        s1 = float(_num(item, "end_s", p, lo=s0))
+        blackouts.append((s0, s1))
+    sensor_fov = _num(node, "sensor_fov_deg", path, fov_deg + 10.0, 0, 180)
+    return SimConfig(
+        telemetry_rate_hz=tel, physics_rate_hz=phys,
+        velocity_tau_s=float(_num(node, "velocity_tau_s", path, d.velocity_tau_s, 0, 60,
+                                  lo_closed=True)),
+        max_yaw_rate_deg_s=float(_num(node, "max_yaw_rate_deg_s", path, d.max_yaw_rate_deg_s,
+                                      0, 3600)),
+        start_airborne=node.get("start_airborne", d.start_airborne),
+        offboard_loss_timeout_s=float(_num(node, "offboard_loss_timeout_s", path,
+                                           d.offboard_loss_timeout_s, 0, 60)),
+        offboard_loss_action=action,
+        offboard_resume=node.get("offboard_resume", d.offboard_resume),
+        sensor_fov_deg=float(sensor_fov),
+        sensor_rate_hz=sens,
+        bearing_noise_deg=float(_num(node, "bearing_noise_deg", path, 0.0, 0, 90, lo_closed=True)),
+        dropout=float(_num(node, "dropout", path, 0.0, 0, 1, lo_closed=True)),
+        failed_beacons=tuple(int(f) for f in failed),
+        beacon_failures=tuple(failures),
+        sensor_latency_ms=float(_num(node, "sensor_latency_ms", path, 0.0, 0, 5000,
+                                     lo_closed=True)),
+        seed=int(_num(node, "seed", path, 0, integer=True)),
+        pilot_takeover_s=(None if node.get("pilot_takeover_s") is None else
+                          float(_num(node, "pilot_takeover_s", path, lo=0))),
+        sensor_blackout=tuple(blackouts),
+    )
+
+
+def load(path: str | Path) -> StubScenario:
+    """Read a scenario file for the stub.
+
+    Raises
+    ------
+    StubConfigError
+        With the key path, on any problem.
+    """
+    try:
+        doc = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise StubConfigError(str(path), f"cannot read: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise StubConfigError(str(path), f"not valid YAML{where}") from None
+    if not isinstance(doc, dict):
+        raise StubConfigError("(top level)", "must be a mapping")
+    try:
+        beacons = tuple((int(b["id"]), float(b["north_m"]), float(b["east_m"]))
+                        for b in doc["beacons"])
+        start = doc["vehicle"]["start"]
+        start_ned = (float(start["north_m"]), float(start["east_m"]),
+                     -float(start["altitude_m"]))
+        speed = float(doc["vehicle"]["speed_m_s"])
+        guidance = doc["guidance"]
+        fov_deg = float(guidance["fov_deg"])
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise StubConfigError("scenario", f"missing or malformed beacons/vehicle/guidance ({exc})"
+                              ) from None
+    if len(beacons) < 2:
+        raise StubConfigError("beacons", "needs at least 2 beacons")
+    n0, e0 = beacons[0][1:]
+    n1, e1 = beacons[-1][1:]
+    azimuth = math.atan2(e1 - e0, n1 - n0)
+    # Side: wall on the right when the start is left of the line (cross product < 0).
+    right = -math.sin(azimuth) * (start_ned[0] - n0) + math.cos(azimuth) * (start_ned[1] - e0)
+    side = -1 if right > 0 else 1
+    heading_deg = guidance.get("initial_heading_deg")
+    if heading_deg is None:
+        start_yaw = azimuth
+    else:
+        start_yaw = azimuth - side * math.radians(float(heading_deg))
+    sim = _sim(doc.get("sim") or {}, fov_deg, {b[0] for b in beacons})
+    return StubScenario(beacons, start_ned, start_yaw, speed, math.radians(fov_deg), sim,
+                        azimuth, side)

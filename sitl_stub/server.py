@@ -1,0 +1,341 @@
+# Charter: the stub's I/O loop. Owns the MAVLink socket and the clock (lockstep or real
+# time), steps the vehicle, autopilot and sensor, sends telemetry, answers commands, writes
+# the ground-truth CSV. Everything it decides is delegated to the pure modules.
+"""The SITL stub's MAVLink endpoint and simulation loop."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import select
+import time
+from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as M  # noqa: E402
+
+from sitl_stub.autopilot import FORCE_DISARM_MAGIC, Autopilot, Mode, parse_setpoint  # noqa: E402
+from sitl_stub.config import StubScenario  # noqa: E402
+from sitl_stub.sensor import BeaconSensor  # noqa: E402
+from sitl_stub.vehicle import PointMass  # noqa: E402
+
+SYSTEM_ID = 1
+COMPONENT_ID = 1
+SENSOR_COMPONENT_ID = M.MAV_COMP_ID_CAMERA
+TRUTH_FIELDS = ("t_s", "north_m", "east_m", "down_m", "yaw_deg", "vn_m_s", "ve_m_s", "vd_m_s",
+                "mode", "armed", "sp_frame", "sp_type_mask", "sp_vx_m_s", "sp_vy_m_s",
+                "sp_vz_m_s", "sp_z_m", "sp_yaw_rate_rad_s", "clearance_m", "heading_deg")
+
+
+@dataclass
+class Stats:
+    """Counters reported at exit."""
+
+    ticks: int = 0
+    setpoints: int = 0
+    dropped_setpoints: int = 0
+    bad_packets: int = 0
+    unknown_messages: int = 0
+    lockstep_timeouts: int = 0
+
+
+class Stub:
+    """One simulated vehicle on one MAVLink link.
+
+    Parameters
+    ----------
+    scenario : StubScenario
+    url : str
+        pymavlink connection string (default udpout:127.0.0.1:14540).
+    lockstep : bool
+        Advance simulated time only once the companion has answered the latest tick.
+    speed : float
+        Real-time factor when not in lockstep (or before a stream exists).
+    grace_s : float
+        Lockstep: wall-clock wait for an answer before time advances anyway.
+    truth_path : str or None
+        CSV file for the ground truth.
+    duration_s : float or None
+        Stop after this much simulated time.
+    """
+
+    def __init__(self, scenario: StubScenario, url: str, lockstep: bool = False,
+                 speed: float = 1.0, grace_s: float = 0.05, truth_path: str | None = None,
+                 duration_s: float | None = None):
+        self.sc = scenario
+        sim = scenario.sim
+        self.lockstep = lockstep
+        self.speed = speed
+        self.grace_s = grace_s
+        self.duration_s = duration_s
+        self.dt = 1.0 / sim.physics_rate_hz
+        self.tel_every = round(sim.physics_rate_hz / sim.telemetry_rate_hz)
+        self.sens_every = round(sim.physics_rate_hz / sim.sensor_rate_hz)
+        self.echo_every = max(1, round(sim.telemetry_rate_hz / 10.0)) * self.tel_every
+        self.hb_every = round(sim.physics_rate_hz)
+        start = list(scenario.start_ned_m)
+        if not sim.start_airborne:
+            start[2] = 0.0
+        self.vehicle = PointMass(start, scenario.start_yaw_rad, sim.velocity_tau_s,
+                                 math.radians(sim.max_yaw_rate_deg_s))
+        self.ap = Autopilot(start if sim.start_airborne else scenario.start_ned_m,
+                            sim.start_airborne, sim.offboard_loss_timeout_s,
+                            sim.offboard_loss_action, sim.offboard_resume)
+        if not sim.start_airborne:
+            self.ap.home = tuple(start)
+            self.ap.hold_pos = list(start)
+        self.sensor = BeaconSensor(scenario.beacons, math.radians(sim.sensor_fov_deg),
+                                   math.radians(sim.bearing_noise_deg), sim.dropout,
+                                   sim.failed_beacons, sim.beacon_failures,
+                                   sim.sensor_latency_ms / 1000.0, sim.sensor_blackout, sim.seed)
+        self.conn = mavutil.mavlink_connection(url, source_system=SYSTEM_ID,
+                                               source_component=COMPONENT_ID, dialect="common")
+        self.conn.mav.robust_parsing = True
+        self.sock = self.conn.port
+        self.step_n = 0
+        self.stats = Stats()
+        self.last_answer_ms = -1
+        self._hb_state = (self.ap.mode, self.ap.armed)
+        self.running = True
+        self._truth_file = open(truth_path, "w", newline="") if truth_path else None  # noqa: SIM115
+        self._truth = csv.writer(self._truth_file) if self._truth_file else None
+        if self._truth:
+            self._truth.writerow(TRUTH_FIELDS)
+
+    @property
+    def t_s(self) -> float:
+        return self.step_n * self.dt
+
+    @property
+    def t_ms(self) -> int:
+        return int(round(self.t_s * 1000.0))
+
+    # --- receiving ----------------------------------------------------------------------
+    def poll(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for datagrams and handle all that arrived."""
+        try:
+            ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+        except (OSError, ValueError):
+            return
+        while ready:
+            try:
+                data = self.conn.recv()
+            except OSError:
+                data = b""
+            if not data:
+                return
+            try:
+                msgs = self.conn.mav.parse_buffer(data) or []
+            except Exception:
+                self.stats.bad_packets += 1
+                msgs = []
+            for msg in msgs:
+                try:
+                    self.handle(msg)
+                except Exception:
+                    self.stats.bad_packets += 1
+            if self.ap.messages:
+                self.flush_text()
+            ready, _, _ = select.select([self.sock], [], [], 0.0)
+
+    def handle(self, msg) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            self.stats.bad_packets += 1
+            return
+        if mtype == "SET_POSITION_TARGET_LOCAL_NED":
+            if msg.target_system not in (0, SYSTEM_ID):
+                return
+            sp, why = parse_setpoint(msg, self.t_s)
+            if sp is None:
+                self.stats.dropped_setpoints += 1
+                self.ap.say(M.MAV_SEVERITY_WARNING, why)
+                return
+            self.stats.setpoints += 1
+            self.last_answer_ms = max(self.last_answer_ms, sp.time_boot_ms)
+            self.ap.on_setpoint(sp, self.vehicle.pos)
+        elif mtype == "COMMAND_LONG":
+            self.command(msg)
+        elif mtype in ("HEARTBEAT", "REQUEST_DATA_STREAM", "PARAM_REQUEST_LIST", "SYSTEM_TIME",
+                       "PING", "MISSION_REQUEST_LIST", "TIMESYNC"):
+            return
+        else:
+            self.stats.unknown_messages += 1
+
+    def command(self, msg) -> None:
+        if msg.target_system not in (0, SYSTEM_ID) or msg.target_component not in (0, COMPONENT_ID):
+            return
+        if msg.get_srcSystem() == SYSTEM_ID and msg.get_srcComponent() == COMPONENT_ID:
+            return   # PX4 drops commands that claim to come from itself
+        cmd, t, pos = msg.command, self.t_s, self.vehicle.pos
+        params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
+                  msg.param7]
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            if not math.isfinite(params[0]):
+                result = M.MAV_RESULT_DENIED
+            else:
+                result = self.ap.arm(params[0] >= 0.5, params[1] == FORCE_DISARM_MAGIC, t)
+        elif cmd == M.MAV_CMD_DO_SET_MODE:
+            self.ack(cmd, M.MAV_RESULT_ACCEPTED, msg)   # the MAVLink layer's immediate ACK
+            target = None
+            if all(math.isfinite(p) for p in params[:3]) and (
+                    int(params[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+                target = Mode.from_px4(int(params[1]), int(params[2]))
+            if target is None:
+                self.ap.say(M.MAV_SEVERITY_WARNING,
+                            f"mode {params[1]:g}/{params[2]:g} not supported")
+                result = M.MAV_RESULT_UNSUPPORTED
+            else:
+                result = self.ap.request_mode(target, t, pos)
+        elif cmd == M.MAV_CMD_NAV_TAKEOFF:
+            result = self.ap.takeoff(params[6] - 0.0 if math.isfinite(params[6]) else math.nan, t, pos)
+        elif cmd == M.MAV_CMD_NAV_LAND:
+            result = self.ap.request_mode(Mode.LAND, t, pos)
+        else:
+            result = M.MAV_RESULT_UNSUPPORTED
+        if result not in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_UNSUPPORTED):
+            self.ap.say(M.MAV_SEVERITY_WARNING, f"command {cmd} rejected ({result})")
+        self.ack(cmd, result, msg)
+
+    def ack(self, cmd: int, result: int, msg) -> None:
+        self.conn.mav.command_ack_send(cmd, result, 0, 0, msg.get_srcSystem(),
+                                       msg.get_srcComponent())
+
+    # --- sending ------------------------------------------------------------------------
+    def heartbeat(self) -> None:
+        ap = self.ap
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
+        status = M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY
+        self.conn.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base,
+                                     ap.mode.custom_mode, status)
+        self.conn.mav.sys_status_send(0, 0, 0, 100, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
+
+    def telemetry(self) -> None:
+        mav = self.conn.mav
+        v = self.vehicle
+        t_ms = self.t_ms
+        readings = self.sensor.due(self.t_s)
+        if readings:
+            mav.srcComponent = SENSOR_COMPONENT_ID
+            for r in readings:
+                mav.landing_target_send(int(round(r.t_s * 1e6)), r.beacon_id, M.MAV_FRAME_BODY_FRD,
+                                        r.bearing_rad, r.elevation_rad, 0.0, 0.0, 0.0,
+                                        0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                                        M.LANDING_TARGET_TYPE_LIGHT_BEACON, 0)
+            mav.srcComponent = COMPONENT_ID
+        mav.local_position_ned_send(t_ms, v.pos[0], v.pos[1], v.pos[2], v.vel[0], v.vel[1],
+                                    v.vel[2])
+        mav.attitude_send(t_ms, 0.0, 0.0, v.yaw, 0.0, 0.0, v.yaw_rate)
+
+    def echo_setpoint(self) -> None:
+        sp = self.ap.setpoint
+        if sp is None or self.ap.mode is not Mode.OFFBOARD:
+            return
+        cmd = self.ap.command(self.vehicle.pos, self.vehicle.yaw)
+        vx, vy, vz = cmd.vel_m_s
+        if cmd.body:
+            c, s = math.cos(self.vehicle.yaw), math.sin(self.vehicle.yaw)
+            vx, vy = c * vx - s * vy, s * vx + c * vy
+        nan = math.nan
+        px, py, pz = (nan if p is None else p for p in sp.pos)
+        self.conn.mav.position_target_local_ned_send(
+            self.t_ms, M.MAV_FRAME_LOCAL_NED, sp.type_mask, px, py, pz, vx, vy, vz, 0.0, 0.0,
+            0.0, nan if sp.yaw is None else sp.yaw, cmd.yaw_rate_rad_s)
+
+    def flush_text(self) -> None:
+        for severity, text in self.ap.messages:
+            self.conn.mav.statustext_send(severity, text.encode())
+        self.ap.messages.clear()
+
+    def truth_row(self) -> None:
+        v, ap = self.vehicle, self.ap
+        course = math.atan2(v.vel[1], v.vel[0]) if math.hypot(v.vel[0], v.vel[1]) > 1e-6 else v.yaw
+        clearance, heading = self.sc.wall(v.pos[0], v.pos[1], course)
+        sp = ap.setpoint if ap.mode is Mode.OFFBOARD else None
+        spv = sp.vel if sp else (None, None, None)
+
+        def f(x):
+            return "" if x is None else f"{x:.9g}"
+
+        self._truth.writerow((
+            f"{self.t_s:.4f}", f(v.pos[0]), f(v.pos[1]), f(v.pos[2]), f(math.degrees(v.yaw)),
+            f(v.vel[0]), f(v.vel[1]), f(v.vel[2]), ap.mode.name, int(ap.armed),
+            "" if sp is None else sp.frame, "" if sp is None else sp.type_mask,
+            f(spv[0]), f(spv[1]), f(spv[2]), f(sp.pos[2] if sp else None),
+            f(sp.yaw_rate if sp else None), f(clearance), f(math.degrees(heading))))
+
+    # --- the loop ------------------------------------------------------------------------
+    def run(self) -> None:
+        """Simulate until stopped (``running = False``) or ``duration_s`` is reached."""
+        sim = self.sc.sim
+        wall0 = time.monotonic()
+        sim0 = 0.0
+        self.heartbeat()
+        while self.running:
+            if self.duration_s is not None and self.t_s >= self.duration_s:
+                break
+            ap, v = self.ap, self.vehicle
+            ap.supervise(self.t_s, v.pos, sim.pilot_takeover_s)
+            v.step(ap.command(v.pos, v.yaw), self.dt)
+            self.step_n += 1
+            n = self.step_n
+            if n % self.sens_every == 0:
+                self.sensor.measure(self.t_s, v.pos, v.yaw)
+            if n % self.tel_every:
+                continue
+            self.stats.ticks += 1
+            state = (ap.mode, ap.armed)
+            if n % self.hb_every == 0 or state != self._hb_state:
+                self._hb_state = state      # a mode or arming change is announced at once
+                self.heartbeat()
+            self.telemetry()
+            if n % self.echo_every == 0:
+                self.echo_setpoint()
+            if ap.messages:
+                self.flush_text()
+            if self._truth:
+                self.truth_row()
+            if self.lockstep and self._stream_engaged():
+                deadline = time.monotonic() + self.grace_s
+                target = self.t_ms
+                while self.last_answer_ms < target and self.running:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        self.stats.lockstep_timeouts += 1
+                        break
+                    self.poll(left)
+                wall0, sim0 = time.monotonic(), self.t_s   # re-anchor real-time pacing
+            else:
+                # real time times speed: sleep until this tick's wall time, serving the socket
+                due = wall0 + (self.t_s - sim0) / self.speed
+                while True:
+                    left = due - time.monotonic()
+                    self.poll(max(0.0, left))
+                    if left <= 0:
+                        break
+            if ap.messages:
+                self.flush_text()
+
+    def _stream_engaged(self) -> bool:
+        sp = self.ap.setpoint
+        return sp is not None and self.t_s - sp.t_s <= self.sc.sim.offboard_loss_timeout_s
+
+    def close(self) -> str:
+        """Close files and the socket; return the one-line summary."""
+        v = self.vehicle
+        course = math.atan2(v.vel[1], v.vel[0]) if math.hypot(v.vel[0], v.vel[1]) > 1e-6 else v.yaw
+        clearance, heading = self.sc.wall(v.pos[0], v.pos[1], course)
+        if self._truth_file:
+            self._truth_file.close()
+        try:
+            self.conn.close()
+        except OSError:
+            pass
+        s = self.stats
+        return (f"sitl-stub: sim {self.t_s:.2f} s, {s.ticks} ticks, mode {self.ap.mode.name}, "
+                f"{'armed' if self.ap.armed else 'disarmed'}, clearance {clearance:.3f} m, "
+                f"heading {math.degrees(heading):.2f} deg, setpoints {s.setpoints} "
+                f"(dropped {s.dropped_setpoints}), bad packets {s.bad_packets}, "
+                f"unknown {s.unknown_messages}, lockstep waits timed out {s.lockstep_timeouts}")

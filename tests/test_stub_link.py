@@ -1,0 +1,224 @@
+"""The stub over real UDP on loopback, driven by a scripted pymavlink client."""
+
+import math
+import os
+
+import pytest
+from pymavlink.dialects.v20 import common as M
+
+from tests.helpers import case1, write_yaml
+from tests.mavclient import VEL_YAWRATE, hold_answer
+
+ARM = M.MAV_CMD_COMPONENT_ARM_DISARM
+
+
+def _start(tmp_path, stub_factory, client, sim=None, extra=("--lockstep", "--speed", "20")):
+    path = write_yaml(tmp_path, case1(sim=sim or {}))
+    proc = stub_factory(path, *extra)
+    assert client.pump(10.0, lambda: client.obs.last_hb is not None), proc.stop()
+    return proc
+
+
+def _acks(client, cmd):
+    return [r for c, r in client.obs.acks if c == cmd]
+
+
+def test_heartbeat_identity_and_telemetry(tmp_path, stub_factory, mav_client):
+    _start(tmp_path, stub_factory, mav_client)
+    hb = mav_client.obs.last_hb
+    assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
+    assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert mav_client.armed and mav_client.mode == "LOITER"
+    assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+    mav_client.pump(0.5)
+    pos = mav_client.obs.last_pos
+    assert (pos.x, pos.y, pos.z) == pytest.approx((0.0, -1.0, -2.0), abs=1e-6)
+    assert mav_client.obs.last_att.yaw == pytest.approx(-math.radians(20), abs=1e-6)
+    comps = {c for c, _ in mav_client.obs.landing}
+    lt = mav_client.obs.landing[-1][1]
+    assert comps == {M.MAV_COMP_ID_CAMERA}
+    assert lt.frame == M.MAV_FRAME_BODY_FRD and lt.type == M.LANDING_TARGET_TYPE_LIGHT_BEACON
+    assert lt.position_valid == 0
+
+
+def test_offboard_denied_without_stream_then_accepted_with_double_ack(tmp_path, stub_factory,
+                                                                       mav_client):
+    c = mav_client
+    _start(tmp_path, stub_factory, c)
+    c.set_mode("OFFBOARD")
+    assert c.pump(3.0, lambda: len(_acks(c, M.MAV_CMD_DO_SET_MODE)) >= 2)
+    assert _acks(c, M.MAV_CMD_DO_SET_MODE)[:2] == [M.MAV_RESULT_ACCEPTED,
+                                                    M.MAV_RESULT_TEMPORARILY_REJECTED]
+    assert c.pump(2.0, lambda: any("OFFBOARD denied" in t for t in c.obs.texts))
+    c.pump(0.5)
+    assert c.mode == "LOITER"
+    c.answer = hold_answer
+    c.pump(1.5)
+    c.obs.acks.clear()
+    c.set_mode("OFFBOARD")
+    assert c.pump(3.0, lambda: c.mode == "OFFBOARD")
+    assert _acks(c, M.MAV_CMD_DO_SET_MODE)[:2] == [M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_ACCEPTED]
+
+
+def _into_offboard(c):
+    c.answer = hold_answer
+    c.pump(1.5)
+    c.set_mode("OFFBOARD")
+    assert c.pump(3.0, lambda: c.mode == "OFFBOARD")
+
+
+@pytest.mark.parametrize(("action", "mode"), [("hold", "LOITER"), ("rtl", "RTL"), ("land", "LAND")])
+def test_offboard_loss_failsafe_each_action(tmp_path, stub_factory, mav_client, action, mode):
+    c = mav_client
+    _start(tmp_path, stub_factory, c, {"offboard_loss_action": action})
+    _into_offboard(c)
+    c.answer = lambda att: dict(vx=2.0)     # leave home, so that RTL has somewhere to go
+    c.pump(1.0)
+    c.answer = None
+    t_stop = c.t_s
+    assert c.pump(10.0, lambda: c.mode == mode)
+    assert c.t_s - t_stop == pytest.approx(1.0, abs=0.15)
+    assert c.pump(2.0, lambda: any("failsafe" in t for t in c.obs.texts))
+
+
+@pytest.mark.parametrize("resume", [True, False])
+def test_return_to_offboard_when_stream_resumes(tmp_path, stub_factory, mav_client, resume):
+    c = mav_client
+    _start(tmp_path, stub_factory, c, {"offboard_resume": resume})
+    _into_offboard(c)
+    c.answer = None
+    assert c.pump(10.0, lambda: c.mode == "LOITER")
+    c.answer = hold_answer
+    back = c.pump(3.0, lambda: c.mode == "OFFBOARD")
+    assert back is resume
+
+
+def test_arming_rules_on_the_ground(tmp_path, stub_factory, mav_client):
+    c = mav_client
+    _start(tmp_path, stub_factory, c, {"start_airborne": False})
+    assert c.pump(2.0, lambda: c.obs.last_pos is not None)
+    assert not c.armed and c.obs.last_pos.z == pytest.approx(0.0)
+    c.set_mode("OFFBOARD")      # accepted on the ground even without a stream (PX4 does)
+    assert c.pump(3.0, lambda: c.mode == "OFFBOARD")
+    c.command(ARM, 1.0)
+    assert c.pump(3.0, lambda: _acks(c, ARM) == [M.MAV_RESULT_TEMPORARILY_REJECTED])
+    c.set_mode("POSCTL")
+    assert c.pump(3.0, lambda: c.mode == "POSCTL")
+    c.command(ARM, 1.0)
+    assert c.pump(3.0, lambda: c.armed)
+    t_arm = c.t_s
+    assert c.pump(20.0, lambda: not c.armed)      # no takeoff: disarms after 10 s
+    assert c.t_s - t_arm == pytest.approx(10.0, abs=1.2)
+
+
+def test_takeoff_and_land_commands(tmp_path, stub_factory, mav_client):
+    c = mav_client
+    _start(tmp_path, stub_factory, c, {"start_airborne": False})
+    c.command(ARM, 1.0)
+    assert c.pump(3.0, lambda: c.armed and c.obs.last_pos is not None)
+    c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 2.0)
+    assert c.pump(10.0, lambda: c.mode == "LOITER" and c.obs.last_pos.z < -1.9)
+    c.command(M.MAV_CMD_NAV_LAND)
+    assert c.pump(15.0, lambda: not c.armed)
+    assert c.obs.last_pos.z == pytest.approx(0.0, abs=0.02)
+    c.command(31999)
+    assert c.pump(2.0, lambda: (31999, M.MAV_RESULT_UNSUPPORTED) in c.obs.acks)
+
+
+@pytest.mark.parametrize("frame", [M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED])
+def test_velocity_and_yaw_rate_in_both_frames(tmp_path, stub_factory, mav_client, frame):
+    c = mav_client
+    _start(tmp_path, stub_factory, c)
+    _into_offboard(c)
+    # BODY_NED: 1 m/s forward along the nose (yaw -20 deg); LOCAL_NED: 1 m/s east.
+    vx, vy = (1.0, 0.0) if frame == M.MAV_FRAME_BODY_NED else (0.0, 1.0)
+    c.answer = lambda att: dict(vx=vx, vy=vy, vz=0.0, yaw_rate=0.0, frame=frame)
+    c.pump(0.3)
+    p0, t0 = c.obs.last_pos, c.t_s
+    c.pump(2.0, lambda: c.t_s > t0 + 2.0)
+    p1, t1 = c.obs.last_pos, c.t_s
+    dn, de = p1.x - p0.x, p1.y - p0.y
+    if frame == M.MAV_FRAME_BODY_NED:
+        yaw = -math.radians(20)
+        assert (dn, de) == pytest.approx(((t1 - t0) * math.cos(yaw), (t1 - t0) * math.sin(yaw)),
+                                         abs=0.03)
+    else:
+        assert (dn, de) == pytest.approx((0.0, t1 - t0), abs=0.03)
+    assert p1.z == pytest.approx(-2.0, abs=1e-6)
+    # yaw rate honoured
+    c.answer = lambda att: dict(vx=vx, vy=vy, yaw_rate=0.2, frame=frame)
+    c.pump(0.3)
+    y0, t0 = c.obs.last_att.yaw, c.t_s
+    c.pump(2.0, lambda: c.t_s > t0 + 1.0)
+    dyaw = (c.obs.last_att.yaw - y0 + math.pi) % (2 * math.pi) - math.pi
+    assert dyaw / (c.t_s - t0) == pytest.approx(0.2, abs=0.01)
+    assert c.pump(2.0, lambda: c.obs.last_echo is not None)
+    assert c.obs.last_echo.coordinate_frame == M.MAV_FRAME_LOCAL_NED
+
+
+def test_yaw_masked_is_ignored_and_yaw_rate_alone_is_dropped(tmp_path, stub_factory, mav_client):
+    c = mav_client
+    _start(tmp_path, stub_factory, c)
+    _into_offboard(c)
+    # yaw given but masked (and yaw rate masked too): the nose must not move
+    mask = VEL_YAWRATE | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+    c.answer = lambda att: dict(yaw=1.5, yaw_rate=1.0, type_mask=mask)
+    y0 = c.obs.last_att.yaw
+    c.pump(1.0)
+    assert c.obs.last_att.yaw == pytest.approx(y0, abs=1e-9)
+    # yaw rate only: invalid, dropped, and does not count as proof of life
+    only_rate = 0xFFF & ~M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+    c.answer = lambda att: dict(yaw_rate=0.5, type_mask=only_rate)
+    assert c.pump(10.0, lambda: c.mode == "LOITER")
+    assert c.pump(2.0, lambda: any("no finite" in t for t in c.obs.texts))
+
+
+def test_other_system_setpoints_ignored(tmp_path, stub_factory, mav_client):
+    c = mav_client
+    _start(tmp_path, stub_factory, c)
+    _into_offboard(c)
+    c.answer = lambda att: dict(vx=1.0, target_system=7)
+    p0 = c.obs.last_pos
+    assert c.pump(10.0, lambda: c.mode == "LOITER")   # not proof of life: loss failsafe
+    assert abs(c.obs.last_pos.x - p0.x) < 0.05
+
+
+def test_garbage_on_the_socket_is_counted_not_fatal(tmp_path, stub_factory, mav_client):
+    c = mav_client
+    proc = _start(tmp_path, stub_factory, c)
+    good = c.conn.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(
+        c.conn.mav)
+    rnd = os.urandom(300)
+    for data in (rnd, good[:7], b"\xfd" * 40, good):
+        c.send_raw(data)
+    c.setpoint(0, vx=math.nan, vy=math.nan, vz=math.nan)   # NaN fields
+    c.pump(1.0)
+    assert proc.proc.poll() is None
+    c.pump(0.5)
+    summary = proc.stop()
+    assert "bad packets" in summary and proc.proc.returncode == 0
+
+
+def test_same_seed_same_truth(tmp_path, stub_factory, mav_client):
+    sim = {"bearing_noise_deg": 1.0, "dropout": 0.1, "seed": 3}
+    files = []
+    for k in range(2):
+        truth = tmp_path / f"truth{k}.csv"
+        path = write_yaml(tmp_path, case1(sim=sim), f"s{k}.yaml")
+        proc = stub_factory(path, "--lockstep", "--duration-s", "3", "--truth", str(truth))
+        proc.proc.wait(timeout=60)
+        proc.stop()
+        files.append(truth.read_text())
+    assert files[0] == files[1] and files[0].count("\n") > 100
+
+
+def test_bad_sim_values_exit_2(tmp_path):
+    from tests.helpers import run_cli
+
+    for sim, key in (({"dropout": 2}, "sim.dropout"), ({"bogus": 1}, "sim.bogus"),
+                     ({"offboard_loss_action": "explode"}, "sim.offboard_loss_action"),
+                     ({"telemetry_rate_hz": 33}, "sim.telemetry_rate_hz")):
+        r = run_cli(str(write_yaml(tmp_path, case1(sim=sim))), module="sitl_stub")
+        assert r.returncode == 2 and key in r.stderr and "Traceback" not in r.stderr
+    r = run_cli(str(write_yaml(tmp_path, "a: [", "bad.yaml")), module="sitl_stub")
+    assert r.returncode == 2 and "not valid YAML" in r.stderr

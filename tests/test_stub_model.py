@@ -1,0 +1,100 @@
+"""The stub's pure parts: vehicle kinematics, sensor model, autopilot table and setpoints."""
+
+import math
+import statistics
+
+import pytest
+
+from sitl_stub.autopilot import TRANSITIONS, Autopilot, Ev, IllegalModeTransition, Mode
+from sitl_stub.sensor import BeaconSensor
+from sitl_stub.vehicle import PointMass, VelocityCommand
+
+
+def test_constant_speed_and_yaw_rate_trace_a_circle():
+    v, w, dt = 2.0, 0.4, 1.0 / 200
+    pm = PointMass((0.0, 0.0, -2.0), 0.3)
+    r = v / w
+    # centre: to the right of the nose for a clockwise (positive) yaw rate
+    cn, ce = 0.0 + r * math.cos(0.3 + math.pi / 2), 0.0 + r * math.sin(0.3 + math.pi / 2)
+    worst = 0.0
+    for _ in range(4000):   # 20 s, more than one lap
+        pm.step(VelocityCommand((v, 0.0, 0.0), w, body=True), dt)
+        worst = max(worst, abs(math.hypot(pm.pos[0] - cn, pm.pos[1] - ce) - r))
+    assert worst < 1e-6
+
+
+def test_first_order_lag_reaches_63_percent_at_tau():
+    tau, dt = 0.5, 1.0 / 200
+    pm = PointMass((0.0, 0.0, -2.0), 0.0, tau_s=tau)
+    for _ in range(round(tau / dt)):
+        pm.step(VelocityCommand((1.0, 0.0, 0.0), 0.0), dt)
+    assert pm.vel[0] == pytest.approx(1.0 - math.exp(-1.0), abs=1e-9)
+
+
+def test_yaw_rate_limited():
+    pm = PointMass((0, 0, -1), 0.0, max_yaw_rate_rad_s=0.5)
+    pm.step(VelocityCommand((0, 0, 0), 3.0), 0.1)
+    assert pm.yaw == pytest.approx(0.05)
+
+
+def test_ground_stops_descent():
+    pm = PointMass((0, 0, -0.1), 0.0)
+    pm.step(VelocityCommand((0, 0, 1.0), 0.0), 1.0)
+    assert pm.pos[2] == 0.0 and pm.vel[2] == 0.0
+
+
+BEACONS = ((1, 10.0, 0.0), (2, 10.0, 10.0), (3, -10.0, 0.0))
+
+
+def test_sensor_fov_cutoff_and_failed_beacons():
+    s = BeaconSensor(BEACONS, math.radians(60), failed=[2])
+    s.measure(0.0, (0.0, 0.0, -2.0), 0.0)
+    got = {r.beacon_id: r for r in s.due(0.0)}
+    assert set(got) == {1}                      # 2 failed (at 45 deg), 3 behind
+    assert got[1].bearing_rad == pytest.approx(0.0)
+    assert got[1].elevation_rad == pytest.approx(math.atan2(2.0, 10.0))
+    s2 = BeaconSensor(BEACONS, math.radians(44))
+    s2.measure(0.0, (0.0, 0.0, -2.0), 0.0)
+    assert {r.beacon_id for r in s2.due(0.0)} == {1}  # 2 at 45 deg is outside 44
+    s3 = BeaconSensor(BEACONS, math.radians(46))
+    s3.measure(0.0, (0.0, 0.0, -2.0), 0.0)
+    assert {r.beacon_id for r in s3.due(0.0)} == {1, 2}
+
+
+def test_sensor_failure_time_latency_and_blackout():
+    s = BeaconSensor(BEACONS, math.radians(60), failures=[(1, 1.0)], latency_s=0.1,
+                     blackout=[(2.0, 3.0)])
+    s.measure(0.5, (0.0, 0.0, -2.0), 0.0)
+    assert s.due(0.55) == []
+    assert [r.beacon_id for r in s.due(0.6)] == [1, 2]
+    s.measure(1.0, (0.0, 0.0, -2.0), 0.0)
+    assert [r.beacon_id for r in s.due(1.2)] == [2]
+    s2 = BeaconSensor(BEACONS, math.radians(60), blackout=[(2.0, 3.0)])
+    s2.measure(2.5, (0.0, 0.0, -2.0), 0.0)
+    assert s2.due(2.5) == []
+
+
+def test_sensor_noise_and_dropout_statistics():
+    s = BeaconSensor(BEACONS[:1], math.radians(60), noise_rad=math.radians(1.0), dropout=0.2,
+                     seed=7)
+    vals = []
+    for k in range(20000):
+        s.measure(k * 0.02, (0.0, 0.0, -2.0), 0.0)
+        vals += [r.bearing_rad for r in s.due(k * 0.02)]
+    assert len(vals) / 20000 == pytest.approx(0.8, abs=0.015)
+    assert statistics.fmean(vals) == pytest.approx(0.0, abs=math.radians(0.05))
+    assert statistics.pstdev(vals) == pytest.approx(math.radians(1.0), rel=0.03)
+
+
+def test_px4_custom_mode_encoding():
+    assert Mode.OFFBOARD.custom_mode == 0x00060000
+    assert Mode.LOITER.custom_mode == 0x03040000
+    assert Mode.from_px4(4, 3) is Mode.LOITER and Mode.from_px4(6, 0) is Mode.OFFBOARD
+    assert Mode.from_px4(9, 0) is None
+
+
+def test_mode_table_rejects_what_it_does_not_list():
+    ap = Autopilot((0, 0, -2), airborne=True)
+    assert (Mode.LOITER, Ev.OFFBOARD_LOSS) not in TRANSITIONS
+    with pytest.raises(IllegalModeTransition):
+        ap._transition(Ev.OFFBOARD_LOSS, Mode.LOITER, 0.0, "test")
