@@ -73,6 +73,91 @@ def cmd_design(args) -> int:
     return 0
 
 
+def _make_source(scenario):
+    from companion.bearings import MavlinkBearings, UdpJsonBearings, VirtualBearings
+
+    src = scenario.sensor.source
+    if src == "udp_json":
+        try:
+            return UdpJsonBearings(scenario.sensor.url)
+        except (OSError, ValueError) as exc:
+            raise ConfigError("sensor.url", f"cannot open: {exc}", scenario.sensor.url) from None
+    if src == "virtual":
+        return VirtualBearings({b.id: (b.north_m, b.east_m) for b in scenario.beacons},
+                               scenario.guidance.fov_rad + math.radians(10.0))
+    return MavlinkBearings()
+
+
+def _log(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def _companion_factory(scenario, log):
+    from companion.link import MavLink
+    from companion.runner import Companion
+
+    def make(url):
+        try:
+            link = MavLink(url, scenario.mavlink.system_id, scenario.mavlink.component_id)
+        except (OSError, ValueError) as exc:
+            raise ConfigError("--connect", f"cannot open: {exc}", url) from None
+        companion = Companion(scenario, link, _make_source(scenario), log)
+        _install_signals(companion)
+        return companion, link
+
+    return make
+
+
+def _install_signals(companion) -> None:
+    import signal
+
+    def handler(signum, frame):
+        companion.stop_signal = signum
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def cmd_run(args) -> int:
+    scenario = load_scenario(args.config)
+    url = args.connect or scenario.mavlink.url
+    companion, link = _companion_factory(scenario, _log)(url)
+    try:
+        result = companion.run()
+    finally:
+        link.close()
+    print(f"outcome {result.outcome}{' (' + result.reason + ')' if result.reason else ''}: "
+          f"{len(result.switches)} segment ends, {result.setpoints_sent} setpoints")
+    return result.exit_code
+
+
+def cmd_simulate(args) -> int:
+    from companion.simulate import simulate
+
+    scenario = load_scenario(args.config)
+    log = (lambda line: None) if args.json else _log
+    report = simulate(scenario, _companion_factory(scenario, log), args.realtime, args.truth,
+                      log)
+    if args.json:
+        print(json.dumps(report.to_json()))
+    else:
+        rows = [[f"{s['t_s']:.3f}", str(s["from_beacon"]), str(s["to_beacon"]),
+                 f"{s['clearance_m']:.4f}", f"{s['heading_deg']:.3f}"] for s in report.switches]
+        print(_table(["t s", "from", "to", "clearance m", "heading deg"], rows or [[""] * 5]))
+        speed = report.sim_time_s / report.wall_time_s if report.wall_time_s > 0 else math.inf
+        print(f"outcome {report.outcome}{' (' + report.reason + ')' if report.reason else ''}; "
+              f"final clearance {report.final_clearance_m:.4f} m, heading "
+              f"{report.final_heading_deg:.3f} deg; sim {report.sim_time_s:.2f} s in "
+              f"{report.wall_time_s:.2f} s wall ({speed:.0f}x); {report.setpoints_sent} setpoints")
+    if args.plot:
+        from companion.plot import plot_flight
+
+        plot_flight(scenario, report, args.plot)
+    if report.outcome != "completed" and report.exit_code == 0:
+        return 5
+    return report.exit_code
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="beacon-companion", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -85,6 +170,17 @@ def build_parser() -> argparse.ArgumentParser:
     sd.add_argument("--clearance", type=float, required=True, metavar="METRES")
     sd.add_argument("--json", action="store_true")
     sd.set_defaults(func=cmd_design)
+    sr = sub.add_parser("run", help="fly a real autopilot over MAVLink")
+    sr.add_argument("config")
+    sr.add_argument("--connect", metavar="URL", help="pymavlink URL (default mavlink.url)")
+    sr.set_defaults(func=cmd_run)
+    ss = sub.add_parser("simulate", help="fly against the bundled SITL stub")
+    ss.add_argument("config")
+    ss.add_argument("--json", action="store_true")
+    ss.add_argument("--truth", metavar="FILE")
+    ss.add_argument("--plot", metavar="FILE.png")
+    ss.add_argument("--realtime", action="store_true")
+    ss.set_defaults(func=cmd_simulate)
     return p
 
 

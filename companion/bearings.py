@@ -1,0 +1,110 @@
+# Charter: bearing sources behind one interface: LANDING_TARGET over MAVLink, JSON
+# datagrams from a vision process, or virtual bearings computed from the autopilot's own
+# position for flying a SITL with no beacon camera. Each yields {beacon id: bearing rad}.
+"""Bearing sources.
+
+Every source offers ``feed(record)`` for link records, ``poll()`` for its own socket, and
+``sample(now_s, max_age_s)`` returning ``(t_s, {id: bearing_rad})`` of the newest sample, or
+``None`` when it is older than ``max_age_s``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+
+from companion.link import Attitude, Bearing, Position
+
+
+class MavlinkBearings:
+    """LANDING_TARGET (LIGHT_BEACON) messages: angle_x is the bearing, time_usec the time."""
+
+    def __init__(self):
+        self._t = -math.inf
+        self._bearings: dict[int, float] = {}
+
+    def feed(self, rec) -> None:
+        if isinstance(rec, Bearing):
+            if rec.t_s > self._t + 1e-9:
+                self._t = rec.t_s
+                self._bearings = {}
+            if abs(rec.t_s - self._t) <= 1e-9:
+                self._bearings[rec.beacon_id] = rec.bearing_rad
+
+    def poll(self) -> None:
+        return None
+
+    def sample(self, now_s: float, max_age_s: float):
+        if now_s - self._t > max_age_s:
+            return None
+        return self._t, self._bearings
+
+
+class UdpJsonBearings(MavlinkBearings):
+    """JSON datagrams ``{"t_s": ..., "bearings_deg": {"1": 12.5}}`` from a vision process.
+
+    The sample is stamped with the autopilot time at which it was received (the vision
+    process's own ``t_s`` is on its clock, not the autopilot's).
+    """
+
+    def __init__(self, url: str):
+        super().__init__()
+        _scheme, host, port = url.rsplit(":", 2)      # udp:HOST:PORT
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host or "127.0.0.1", int(port)))
+        self.sock.setblocking(False)
+        self._now = 0.0
+        self.bad_datagrams = 0
+
+    def feed(self, rec) -> None:
+        if isinstance(rec, Attitude):
+            self._now = rec.t_s
+
+    def poll(self) -> None:
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            try:
+                doc = json.loads(data)
+                bearings = {int(k): math.radians(float(v))
+                            for k, v in doc["bearings_deg"].items()}
+                if not all(math.isfinite(b) for b in bearings.values()):
+                    raise ValueError("non-finite bearing")
+            except (ValueError, KeyError, TypeError, AttributeError):
+                self.bad_datagrams += 1
+                continue
+            self._t = self._now
+            self._bearings = bearings
+
+
+class VirtualBearings(MavlinkBearings):
+    """Bearings computed from LOCAL_POSITION_NED, ATTITUDE and the beacon map.
+
+    Parameters
+    ----------
+    beacons_ned_m : dict
+        id -> (north, east) metres.
+    half_fov_rad : float
+        The virtual camera's half-angle (guidance fov + 10 deg, like the stub's camera).
+    """
+
+    def __init__(self, beacons_ned_m: dict[int, tuple[float, float]], half_fov_rad: float):
+        super().__init__()
+        self.beacons = dict(beacons_ned_m)
+        self.half_fov = half_fov_rad
+        self._pos: tuple[float, float] | None = None
+
+    def feed(self, rec) -> None:
+        if isinstance(rec, Position):
+            self._pos = rec.pos_ned_m[:2]
+        elif isinstance(rec, Attitude) and self._pos is not None:
+            n, e = self._pos
+            out = {}
+            for bid, (bn, be) in self.beacons.items():
+                b = (math.atan2(be - e, bn - n) - rec.yaw_rad + math.pi) % (2 * math.pi) - math.pi
+                if abs(b) < self.half_fov:
+                    out[bid] = b
+            self._t, self._bearings = rec.t_s, out

@@ -1,0 +1,59 @@
+# Charter: the companion's flight lifecycle as one explicit transition table. Every phase
+# change goes through `Lifecycle.go`; a transition not in the table raises.
+"""Flight lifecycle of the companion (issue: wait, stream, OFFBOARD, arm, climb, align,
+guide, hold on stale bearings, end)."""
+
+from __future__ import annotations
+
+import enum
+
+
+class Stage(enum.Enum):
+    WAIT_HEARTBEAT = "wait_heartbeat"
+    PRESTREAM = "prestream"
+    REQUEST_OFFBOARD = "request_offboard"
+    ARMING = "arming"
+    CLIMB = "climb"
+    ALIGN = "align"
+    GUIDE = "guide"
+    HOLD = "hold"            # bearings stale: zero velocity, waiting for them
+    END = "end"              # handing the vehicle back (hold or land)
+    DONE = "done"
+    STOPPED = "stopped"      # the autopilot took over or the link failed: no more commands
+
+
+S = Stage
+TRANSITIONS: dict[Stage, frozenset[Stage]] = {
+    S.WAIT_HEARTBEAT: frozenset({S.PRESTREAM, S.STOPPED}),
+    S.PRESTREAM: frozenset({S.REQUEST_OFFBOARD, S.END, S.STOPPED}),
+    S.REQUEST_OFFBOARD: frozenset({S.ARMING, S.CLIMB, S.ALIGN, S.END, S.STOPPED}),
+    S.ARMING: frozenset({S.CLIMB, S.ALIGN, S.END, S.STOPPED}),
+    S.CLIMB: frozenset({S.ALIGN, S.END, S.STOPPED}),
+    S.ALIGN: frozenset({S.GUIDE, S.END, S.STOPPED}),
+    S.GUIDE: frozenset({S.HOLD, S.END, S.STOPPED}),
+    S.HOLD: frozenset({S.GUIDE, S.END, S.STOPPED}),
+    S.END: frozenset({S.DONE, S.STOPPED}),
+    S.DONE: frozenset(),
+    S.STOPPED: frozenset(),
+}
+
+#: stages in which the companion owns the vehicle through OFFBOARD
+OFFBOARD_STAGES = frozenset({S.ARMING, S.CLIMB, S.ALIGN, S.GUIDE, S.HOLD})
+
+
+class IllegalStage(RuntimeError):
+    """A lifecycle transition not in :data:`TRANSITIONS` (a bug)."""
+
+
+class Lifecycle:
+    """Current stage and when it was entered (autopilot time, seconds)."""
+
+    def __init__(self):
+        self.stage = S.WAIT_HEARTBEAT
+        self.since_s = 0.0
+
+    def go(self, new: Stage, t_s: float) -> None:
+        if new not in TRANSITIONS[self.stage]:
+            raise IllegalStage(f"{self.stage.value} -> {new.value}")
+        self.stage = new
+        self.since_s = t_s

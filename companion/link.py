@@ -1,0 +1,154 @@
+# Charter: the MAVLink adapter. Opens the pymavlink connection (MAVLink 2), decodes what
+# the autopilot sends into small frozen records, and encodes what the companion sends
+# (heartbeat, setpoints, commands). No decisions are taken here.
+"""MAVLink link to a PX4 (or ArduPilot) autopilot."""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as M  # noqa: E402
+
+#: velocity + yaw rate, z position held (DESIGN section 5: 1507)
+MASK_VEL_XY_Z_YAWRATE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                         | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+                         | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                         | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                         | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                         | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
+#: velocity + yaw rate (1479)
+MASK_VEL_YAWRATE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                    | M.POSITION_TARGET_TYPEMASK_Z_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                    | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                    | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    mode: str          # pymavlink's PX4 mode name (OFFBOARD, LOITER, ...)
+    armed: bool
+    custom_mode: int
+
+
+@dataclass(frozen=True, slots=True)
+class Attitude:
+    t_s: float         # autopilot time (time_boot_ms), seconds
+    yaw_rad: float
+    yaw_rate_rad_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class Position:
+    t_s: float
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Ack:
+    command: int
+    result: int
+
+
+@dataclass(frozen=True, slots=True)
+class Bearing:
+    t_s: float         # sample time (LANDING_TARGET.time_usec), seconds
+    beacon_id: int
+    bearing_rad: float
+
+
+class MavLink:
+    """One MAVLink connection.
+
+    Parameters
+    ----------
+    url : str
+        pymavlink URL, e.g. ``udpin:0.0.0.0:14540`` (PX4 SITL's offboard port).
+    system_id, component_id : int
+        Our identity (component 191, MAV_COMP_ID_ONBOARD_COMPUTER).
+    """
+
+    def __init__(self, url: str, system_id: int = 1, component_id: int = 191):
+        self.url = url
+        self.conn = mavutil.mavlink_connection(url, source_system=system_id,
+                                               source_component=component_id, dialect="common")
+        self.conn.mav.robust_parsing = True
+        self.target_system = 1
+        self.target_component = 1
+        self.sent_setpoints = 0
+
+    @property
+    def local_port(self) -> int:
+        return self.conn.port.getsockname()[1]
+
+    def fileno(self) -> int:
+        return self.conn.port.fileno()
+
+    def close(self) -> None:
+        self.conn.close()
+
+    # --- receive ------------------------------------------------------------------------
+    def read(self, timeout_s: float) -> list:
+        """Wait up to ``timeout_s`` and return the decoded records that arrived."""
+        out: list = []
+        conn = self.conn
+        if hasattr(conn, "port") and hasattr(conn.port, "fileno"):
+            r, _, _ = select.select([conn.port], [], [], max(0.0, timeout_s))
+            if not r:
+                return out
+        while True:
+            msg = conn.recv_match(blocking=False)
+            if msg is None:
+                return out
+            rec = self._decode(msg)
+            if rec is not None:
+                out.append(rec)
+
+    def _decode(self, msg):
+        t = msg.get_type()
+        if t == "ATTITUDE":
+            return Attitude(msg.time_boot_ms / 1e3, msg.yaw, msg.yawspeed)
+        if t == "LANDING_TARGET":
+            if msg.type != M.LANDING_TARGET_TYPE_LIGHT_BEACON or not math.isfinite(msg.angle_x):
+                return None
+            return Bearing(msg.time_usec / 1e6, int(msg.target_num), float(msg.angle_x))
+        if t == "LOCAL_POSITION_NED":
+            return Position(msg.time_boot_ms / 1e3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+        if t == "HEARTBEAT":
+            if msg.autopilot == M.MAV_AUTOPILOT_INVALID:
+                return None     # another companion or a GCS, not the autopilot
+            self.target_system = msg.get_srcSystem()
+            self.target_component = msg.get_srcComponent()
+            return Heartbeat(mavutil.interpret_px4_mode(msg.base_mode, msg.custom_mode),
+                             bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode)
+        if t == "COMMAND_ACK":
+            return Ack(msg.command, msg.result)
+        return None
+
+    # --- send ---------------------------------------------------------------------------
+    def heartbeat(self) -> None:
+        self.conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                     M.MAV_STATE_ACTIVE)
+
+    def setpoint(self, time_boot_ms: int, frame: int, type_mask: int, vel_m_s, z_m: float,
+                 yaw_rate_rad_s: float) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (time_boot_ms echoes the sample it answers)."""
+        self.conn.mav.set_position_target_local_ned_send(
+            time_boot_ms, self.target_system, self.target_component, frame, type_mask,
+            0.0, 0.0, z_m, vel_m_s[0], vel_m_s[1], vel_m_s[2], 0.0, 0.0, 0.0, 0.0,
+            yaw_rate_rad_s)
+        self.sent_setpoints += 1
+
+    def command(self, command: int, *params: float) -> None:
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        self.conn.mav.command_long_send(self.target_system, self.target_component, command, 0, *p)
+
+    def set_px4_mode(self, name: str) -> None:
+        """MAV_CMD_DO_SET_MODE with PX4's (base, main, sub) for a mode name."""
+        base, main, sub = mavutil.px4_map[name]
+        self.command(M.MAV_CMD_DO_SET_MODE, base | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)

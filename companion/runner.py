@@ -1,0 +1,334 @@
+# Charter: the companion's flight loop. Reads the link, feeds the bearing source and the
+# guidance core, answers every autopilot tick with a setpoint, and walks the lifecycle
+# table. Decisions live in lifecycle/guidance; this module owns time and sockets via the
+# link object it is given.
+"""Offboard flight: stream, OFFBOARD, arm, climb, align, guide, end."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as M
+
+from companion.config import Scenario
+from companion.errors import AutopilotRejected, FlightAborted, LinkTimeout, OffboardLost
+from companion.geometry import wrap_pi
+from companion.guidance import BearingSample, EventKind, SequentialPN
+from companion.lifecycle import OFFBOARD_STAGES, Lifecycle, Stage
+from companion.link import (
+    MASK_VEL_XY_Z_YAWRATE,
+    MASK_VEL_YAWRATE,
+    Ack,
+    Attitude,
+    Heartbeat,
+    MavLink,
+    Position,
+)
+
+CONFIRM_TIMEOUT_S = 5.0        # autopilot time allowed for a mode or arming to show
+PRESTREAM_S = 1.0              # hold setpoints before asking for OFFBOARD
+ALIGN_TOLERANCE_RAD = math.radians(0.5)
+ALIGN_GAIN_1_S = 2.0
+ALIGN_MAX_RATE_RAD_S = 1.0
+ALT_TOLERANCE_M = 0.1
+Z_GAIN_1_S = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class SwitchRecord:
+    """A segment switch (or the completion), autopilot time."""
+
+    t_s: float
+    from_beacon: int | None
+    to_beacon: int | None
+
+
+@dataclass
+class FlightResult:
+    """How a flight ended."""
+
+    outcome: str = "running"
+    reason: str = ""
+    switches: list[SwitchRecord] = field(default_factory=list)
+    guide_start_t_s: float | None = None
+    end_t_s: float = 0.0
+    setpoints_sent: int = 0
+    final_alpha_rad: float = math.nan
+    exit_code: int = 0
+
+
+def _result_name(result: int) -> str:
+    entry = M.enums["MAV_RESULT"].get(result)
+    return entry.name if entry else str(result)
+
+
+class Companion:
+    """Fly one scenario over one link.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    link : MavLink
+    source : bearing source (see :mod:`companion.bearings`)
+    log : callable
+        Receives one line per phase change and segment switch.
+    clock : callable
+        Wall clock (seconds) for link timeouts only; flight timing uses autopilot time.
+    """
+
+    def __init__(self, scenario: Scenario, link: MavLink, source, log: Callable[[str], None],
+                 clock: Callable[[], float] = time.monotonic):
+        self.sc = scenario
+        self.link = link
+        self.source = source
+        self.log = log
+        self.clock = clock
+        self.life = Lifecycle()
+        self.result = FlightResult()
+        self.hb: Heartbeat | None = None
+        self.att: Attitude | None = None
+        self.pos: Position | None = None
+        self.acks: list[Ack] = []
+        self.stop_signal: int | None = None
+        self.frame = scenario.frame
+        self.core: SequentialPN | None = None
+        self.alt_target_m = scenario.vehicle.start_altitude_m
+        self.yaw_target_rad = self.frame.wall2ned_angle(scenario.guidance.initial_heading_rad)
+        self._z_hold_m: float | None = None
+        self._end_reason = ("completed", "")
+        self._last_tick_t = -math.inf
+
+    # --- helpers --------------------------------------------------------------------
+    def _go(self, stage: Stage, t_s: float, detail: str = "") -> None:
+        self.life.go(stage, t_s)
+        self.log(f"[t={t_s:9.3f} s] {stage.value}{': ' + detail if detail else ''}")
+
+    def _send(self, t_s: float, vel, z_m: float, yaw_rate: float, body: bool = False) -> None:
+        ms = int(round(t_s * 1000.0))
+        if body:
+            z = self.pos.pos_ned_m[2] if self.pos else z_m
+            vz = Z_GAIN_1_S * (z_m - z)
+            self.link.setpoint(ms, M.MAV_FRAME_BODY_NED, MASK_VEL_YAWRATE, (vel[0], vel[1], vz),
+                               0.0, yaw_rate)
+        else:
+            self.link.setpoint(ms, M.MAV_FRAME_LOCAL_NED, MASK_VEL_XY_Z_YAWRATE,
+                               (vel[0], vel[1], 0.0), z_m, yaw_rate)
+
+    def _hold(self, t_s: float, z_m: float | None = None) -> None:
+        self._send(t_s, (0.0, 0.0), self._z_hold_m if z_m is None else z_m, 0.0)
+
+    def _rejected(self, command: int) -> Ack | None:
+        for a in self.acks:
+            if a.command == command and a.result not in (M.MAV_RESULT_ACCEPTED,
+                                                         M.MAV_RESULT_IN_PROGRESS):
+                return a
+        return None
+
+    @property
+    def _altitude_m(self) -> float:
+        return -self.pos.pos_ned_m[2] if self.pos else 0.0
+
+    def _begin_end(self, t_s: float, outcome: str, reason: str, action: str) -> None:
+        self._end_reason = (outcome, reason)
+        self._end_action = action
+        if action == "land":
+            self.link.command(M.MAV_CMD_NAV_LAND)
+        else:
+            self.link.set_px4_mode("LOITER")
+        self._go(Stage.END, t_s, f"{outcome}{' (' + reason + ')' if reason else ''}; "
+                 f"handing over to {'AUTO.LAND' if action == 'land' else 'AUTO.LOITER'}")
+
+    # --- the loop -------------------------------------------------------------------
+    def run(self) -> FlightResult:
+        """Fly until done; raises a :class:`CompanionError` on link loss or takeover."""
+        mcfg = self.sc.mavlink
+        wall0 = self.clock()
+        last_hb_wall = None
+        last_own_hb = -math.inf
+        try:
+            while self.life.stage not in (Stage.DONE, Stage.STOPPED):
+                records = self.link.read(0.02)
+                self.source.poll()
+                ticked = False
+                for rec in records:
+                    self.source.feed(rec)
+                    if isinstance(rec, Attitude):
+                        self.att = rec
+                        ticked = True
+                    elif isinstance(rec, Position):
+                        self.pos = rec
+                    elif isinstance(rec, Heartbeat):
+                        self.hb = rec
+                        last_hb_wall = self.clock()
+                        self._supervise_mode()
+                    elif isinstance(rec, Ack):
+                        self.acks.append(rec)
+                now = self.clock()
+                if now - last_own_hb >= 1.0:
+                    self.link.heartbeat()
+                    last_own_hb = now
+                if self.life.stage is Stage.WAIT_HEARTBEAT:
+                    if self.hb is None and now - wall0 > mcfg.connect_timeout_s:
+                        raise LinkTimeout("heartbeat", mcfg.connect_timeout_s, self.link.url)
+                elif last_hb_wall is not None and now - last_hb_wall > mcfg.heartbeat_timeout_s:
+                    self.life.go(Stage.STOPPED, self.att.t_s if self.att else 0.0)
+                    raise LinkTimeout("heartbeat", mcfg.heartbeat_timeout_s, self.link.url)
+                if self.stop_signal is not None:
+                    self._on_signal()
+                if ticked and self.att is not None and self.att.t_s > self._last_tick_t:
+                    self._last_tick_t = self.att.t_s
+                    self._tick(self.att.t_s)
+        finally:
+            self.result.setpoints_sent = self.link.sent_setpoints
+        return self.result
+
+    def _on_signal(self) -> None:
+        stage = self.life.stage
+        t = self.att.t_s if self.att else 0.0
+        if stage in (Stage.END, Stage.DONE, Stage.STOPPED):
+            return
+        if stage is Stage.WAIT_HEARTBEAT or self.att is None:
+            self.life.go(Stage.STOPPED, t)
+            self.result.outcome, self.result.reason = "interrupted", "signal before flight"
+            self.result.exit_code = 128 + self.stop_signal
+            return
+        self._begin_end(t, "interrupted", f"signal {self.stop_signal}", "hold")
+
+    def _supervise_mode(self) -> None:
+        """Leaving OFFBOARD while we fly it: stop commanding at once, never re-request."""
+        if self.life.stage in OFFBOARD_STAGES and self.hb.mode != "OFFBOARD":
+            t = self.att.t_s if self.att else 0.0
+            self.life.go(Stage.STOPPED, t)
+            self.log(f"[t={t:9.3f} s] stopped: autopilot switched to {self.hb.mode}")
+            self.result.outcome, self.result.reason = "offboard_lost", self.hb.mode
+            raise OffboardLost(self.hb.mode, t)
+
+    # --- one autopilot tick -------------------------------------------------------------
+    def _tick(self, t: float) -> None:
+        life, stage = self.life, self.life.stage
+        if stage is Stage.WAIT_HEARTBEAT:
+            if self.hb is None or self.pos is None:
+                return
+            self._z_hold_m = self.pos.pos_ned_m[2]
+            self._go(Stage.PRESTREAM, t, f"autopilot found ({self.hb.mode}, "
+                     f"{'armed' if self.hb.armed else 'disarmed'}); streaming hold setpoints")
+            stage = life.stage
+        if stage is Stage.PRESTREAM:
+            self._hold(t)
+            if t - life.since_s >= PRESTREAM_S:
+                self.acks.clear()
+                self.link.set_px4_mode("OFFBOARD")
+                self._go(Stage.REQUEST_OFFBOARD, t, "MAV_CMD_DO_SET_MODE OFFBOARD sent")
+        elif stage is Stage.REQUEST_OFFBOARD:
+            self._hold(t)
+            bad = self._rejected(M.MAV_CMD_DO_SET_MODE)
+            if bad is not None:
+                raise AutopilotRejected("OFFBOARD", _result_name(bad.result))
+            if self.hb.mode == "OFFBOARD":
+                if self.hb.armed:
+                    self._climb_or_align(t)
+                else:
+                    if self.sc.mavlink.arm:
+                        self.acks.clear()
+                        self.link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+                    self._go(Stage.ARMING, t, "OFFBOARD confirmed by HEARTBEAT; " + (
+                        "arming" if self.sc.mavlink.arm else "waiting for the pilot to arm"))
+            elif t - life.since_s > CONFIRM_TIMEOUT_S:
+                raise AutopilotRejected("OFFBOARD", f"HEARTBEAT still shows {self.hb.mode} "
+                                        f"after {CONFIRM_TIMEOUT_S:g} s")
+        elif stage is Stage.ARMING:
+            self._hold(t)
+            bad = self._rejected(M.MAV_CMD_COMPONENT_ARM_DISARM)
+            if bad is not None:
+                raise AutopilotRejected("arming", _result_name(bad.result))
+            if self.hb.armed:
+                self._climb_or_align(t)
+            elif t - life.since_s > (CONFIRM_TIMEOUT_S if self.sc.mavlink.arm
+                                     else self.sc.mavlink.connect_timeout_s):
+                raise FlightAborted("vehicle not armed" + ("" if self.sc.mavlink.arm else
+                                    " (mavlink.arm is false and nobody armed it)"))
+        elif stage is Stage.CLIMB:
+            self._hold(t, -self.alt_target_m)
+            if abs(self._altitude_m - self.alt_target_m) < ALT_TOLERANCE_M:
+                self._z_hold_m = -self.alt_target_m
+                self._go(Stage.ALIGN, t, f"at {self._altitude_m:.2f} m; aligning yaw to "
+                         f"{math.degrees(self.yaw_target_rad):.2f} deg")
+        elif stage is Stage.ALIGN:
+            err = wrap_pi(self.yaw_target_rad - self.att.yaw_rad)
+            if abs(err) < ALIGN_TOLERANCE_RAD:
+                self._start_guide(t)
+                self._guide(t)
+            else:
+                rate = max(-ALIGN_MAX_RATE_RAD_S, min(ALIGN_MAX_RATE_RAD_S, ALIGN_GAIN_1_S * err))
+                self._send(t, (0.0, 0.0), self._z_hold_m, rate)
+        elif stage is Stage.GUIDE:
+            self._guide(t)
+        elif stage is Stage.HOLD:
+            if self.source.sample(t, self.sc.sensor.timeout_s) is not None:
+                self._go(Stage.GUIDE, t, "bearings back; resuming guidance")
+                self._guide(t)
+            elif t - life.since_s > self.sc.sensor.hold_max_s:
+                self._hold(t)
+                self._begin_end(t, "sensor_lost", f"no bearings for {self.sc.sensor.hold_max_s:g} s",
+                                self.sc.mavlink.end_action)
+            else:
+                self._hold(t)
+        elif stage is Stage.END:
+            self._hold(t)
+            want = "LAND" if self._end_action == "land" else "LOITER"
+            if self.hb.mode == want or t - life.since_s > CONFIRM_TIMEOUT_S:
+                outcome, reason = self._end_reason
+                self.result.outcome, self.result.reason = outcome, reason
+                self.result.end_t_s = t
+                if outcome == "interrupted":
+                    self.result.exit_code = 128 + (self.stop_signal or 0)
+                elif outcome != "completed":
+                    self.result.exit_code = FlightAborted.exit_code
+                self._go(Stage.DONE, t, f"autopilot in {self.hb.mode}")
+
+    def _climb_or_align(self, t: float) -> None:
+        if self._altitude_m < self.alt_target_m - ALT_TOLERANCE_M:
+            self._go(Stage.CLIMB, t, f"armed in OFFBOARD; climbing to {self.alt_target_m:g} m")
+            self._hold(t, -self.alt_target_m)
+        else:
+            self._go(Stage.ALIGN, t, f"in OFFBOARD, armed; aligning yaw to "
+                     f"{math.degrees(self.yaw_target_rad):.2f} deg")
+            self._hold(t)
+
+    def _start_guide(self, t: float) -> None:
+        g = self.sc.guidance
+        self.core = SequentialPN(self.frame, [b.id for b in self.sc.beacons], g.fov_rad,
+                                 yaw_gain_1_s=g.yaw_gain_1_s, beacon_timeout_s=g.beacon_timeout_s)
+        self.result.guide_start_t_s = t
+        self._go(Stage.GUIDE, t, f"alpha_1i {math.degrees(g.initial_heading_rad):.3f} deg, "
+                 f"speed {self.sc.vehicle.speed_m_s:g} m/s")
+
+    def _guide(self, t: float) -> None:
+        sample = self.source.sample(t, self.sc.sensor.timeout_s)
+        if sample is None:
+            self._hold(t)
+            self._go(Stage.HOLD, t, f"bearings older than {self.sc.sensor.timeout_s:g} s; holding")
+            return
+        cmd = self.core.step(BearingSample(t, self.att.yaw_rad, sample[1]))
+        for ev in cmd.events:
+            if ev.kind in (EventKind.SEGMENT_SWITCH, EventKind.COMPLETE):
+                self.result.switches.append(SwitchRecord(t, ev.from_beacon, ev.to_beacon))
+            self.log(f"[t={t:9.3f} s] {ev.kind.value}: beacon {ev.from_beacon} -> "
+                     f"{ev.to_beacon}, segment {ev.segment}, N={cmd.gain:.4f}, "
+                     f"alpha {math.degrees(cmd.alpha_rad):.3f} deg")
+        self.result.final_alpha_rad = cmd.alpha_rad
+        if cmd.done:
+            self._hold(t)
+            self._begin_end(t, "completed", "", self.sc.mavlink.end_action)
+            return
+        v = self.sc.vehicle.speed_m_s
+        if self.sc.mavlink.frame == "body_ned":
+            rel = cmd.course_rad - self.att.yaw_rad
+            self._send(t, (v * math.cos(rel), v * math.sin(rel)), self._z_hold_m,
+                       cmd.yaw_rate_rad_s, body=True)
+        else:
+            self._send(t, (v * math.cos(cmd.course_rad), v * math.sin(cmd.course_rad)),
+                       self._z_hold_m, cmd.yaw_rate_rad_s)

@@ -1,0 +1,116 @@
+# Charter: `simulate`: start the SITL stub as a subprocess in lockstep on a free loopback
+# port, fly the companion against it over real UDP, stop the stub, and join the flight
+# record with the stub's ground truth. The only module that starts a process.
+"""Simulated flight against the bundled SITL stub."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from companion.config import Scenario
+from companion.errors import CompanionError
+
+
+@dataclass(frozen=True, slots=True)
+class SimReport:
+    """What `simulate --json` prints (plus the truth rows for plotting)."""
+
+    outcome: str
+    switches: list[dict]
+    final_clearance_m: float
+    final_heading_deg: float
+    sim_time_s: float
+    wall_time_s: float
+    setpoints_sent: int
+    exit_code: int
+    reason: str
+    truth: list[dict]
+
+    def to_json(self) -> dict:
+        return {"outcome": self.outcome, "switches": self.switches,
+                "final_clearance_m": self.final_clearance_m,
+                "final_heading_deg": self.final_heading_deg, "sim_time_s": self.sim_time_s,
+                "wall_time_s": self.wall_time_s, "setpoints_sent": self.setpoints_sent}
+
+
+def _read_truth(path: Path) -> list[dict]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def simulate(scenario: Scenario, make_companion, realtime: bool = False,
+             truth_path: str | None = None, log=lambda line: None) -> SimReport:
+    """Fly ``scenario`` against ``sitl-stub`` and report.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Must have been loaded from a file (the stub reads the same file).
+    make_companion : callable(url) -> (Companion, MavLink)
+        Builds the companion on a fresh loopback link.
+    realtime : bool
+        Run the stub in real time instead of lockstep.
+    truth_path : str, optional
+        Keep the stub's ground truth CSV there.
+    """
+    tmpdir = tempfile.TemporaryDirectory()
+    truth = Path(truth_path) if truth_path else Path(tmpdir.name) / "truth.csv"
+    companion, link = make_companion("udpin:127.0.0.1:0")
+    cmd = [sys.executable, "-m", "sitl_stub", str(scenario.source_path), "--connect",
+           f"udpout:127.0.0.1:{link.local_port}", "--truth", str(truth)]
+    if not realtime:
+        cmd.append("--lockstep")
+    stub = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, MAVLINK20="1"))
+    error: CompanionError | None = None
+    wall0 = time.monotonic()
+    try:
+        result = companion.run()
+    except CompanionError as exc:
+        error = exc
+        result = companion.result
+    finally:
+        wall = time.monotonic() - wall0
+        link.close()
+        if stub.poll() is None:
+            stub.send_signal(signal.SIGTERM)
+        try:
+            _, stub_err = stub.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            stub.kill()
+            _, stub_err = stub.communicate()
+    if stub.returncode not in (0, -signal.SIGTERM):
+        tmpdir.cleanup()
+        raise CompanionError(f"sitl-stub failed: {stub_err.strip().splitlines()[-1:] or '?'}")
+    rows = _read_truth(truth) if truth.exists() else []
+    by_t = {round(float(r["t_s"]), 3): r for r in rows}
+    t0 = result.guide_start_t_s or 0.0
+    switches = []
+    for s in result.switches:
+        r = by_t.get(round(s.t_s, 3))
+        switches.append({"t_s": s.t_s - t0, "from_beacon": s.from_beacon,
+                         "to_beacon": s.to_beacon,
+                         "clearance_m": float(r["clearance_m"]) if r else math.nan,
+                         "heading_deg": float(r["heading_deg"]) if r else math.nan})
+    end = by_t.get(round(result.end_t_s, 3)) or (rows[-1] if rows else None)
+    tmpdir.cleanup()
+    if error is not None:
+        outcome, code, reason = (result.outcome if result.outcome != "running" else "error",
+                                 error.exit_code, error.one_line())
+    else:
+        outcome, code, reason = result.outcome, result.exit_code, result.reason
+    sim_time = (result.end_t_s - t0) if result.guide_start_t_s is not None else 0.0
+    return SimReport(outcome, switches,
+                     float(end["clearance_m"]) if end else math.nan,
+                     float(end["heading_deg"]) if end else math.nan,
+                     float(rows[-1]["t_s"]) if rows else sim_time, wall,
+                     result.setpoints_sent, code, reason, rows)
