@@ -135,7 +135,7 @@ def cmd_simulate(args) -> int:
     from companion.simulate import simulate
 
     scenario = load_scenario(args.config)
-    log = (lambda line: None) if args.json else _log
+    log = _log
     report = simulate(scenario, _companion_factory(scenario, log), args.realtime, args.truth,
                       log)
     if args.json:

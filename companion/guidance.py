@@ -119,6 +119,7 @@ class BearingSample:
         Any subset of the beacons.
     course_rad : float or None
         Course over ground, NED, radians; used for alpha_1i when given, else the yaw.
+        Later segments start from the commanded heading (eq. 19).
     """
 
     t_s: float

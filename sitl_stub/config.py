@@ -196,10 +196,8 @@ def load(path: str | Path) -> StubScenario:
     right = -math.sin(azimuth) * (start_ned[0] - n0) + math.cos(azimuth) * (start_ned[1] - e0)
     side = -1 if right > 0 else 1
     heading_deg = guidance.get("initial_heading_deg")
-    if heading_deg is None:
-        start_yaw = azimuth
-    else:
-        start_yaw = azimuth - side * math.radians(float(heading_deg))
+    # with desired_clearance_m the start yaw is along the beacon line
+    start_yaw = azimuth - side * math.radians(float(heading_deg or 0.0))
     sim = _sim(doc.get("sim") or {}, fov_deg, {b[0] for b in beacons})
     return StubScenario(beacons, start_ned, start_yaw, speed, math.radians(fov_deg), sim,
                         azimuth, side)

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import os
@@ -190,7 +191,7 @@ class Stub:
             else:
                 result = self.ap.request_mode(target, t, pos)
         elif cmd == M.MAV_CMD_NAV_TAKEOFF:
-            result = self.ap.takeoff(params[6] - 0.0 if math.isfinite(params[6]) else math.nan, t, pos)
+            result = self.ap.takeoff(params[6] if math.isfinite(params[6]) else math.nan, t, pos)
         elif cmd == M.MAV_CMD_NAV_LAND:
             result = self.ap.request_mode(Mode.LAND, t, pos)
         else:
@@ -329,10 +330,8 @@ class Stub:
         clearance, heading = self.sc.wall(v.pos[0], v.pos[1], course)
         if self._truth_file:
             self._truth_file.close()
-        try:
+        with contextlib.suppress(OSError):
             self.conn.close()
-        except OSError:
-            pass
         s = self.stats
         return (f"sitl-stub: sim {self.t_s:.2f} s, {s.ticks} ticks, mode {self.ap.mode.name}, "
                 f"{'armed' if self.ap.armed else 'disarmed'}, clearance {clearance:.3f} m, "

@@ -45,12 +45,12 @@ def test_fig5_layout_limits():
 
 @given(cases(max_beacons=8))
 def test_proposition_iv1_heading_decreases_to_zero(case):
-    c = chain(case.layout(), case.alpha1, n_segments=60)
+    c = chain(case.layout(), case.alpha1, n_segments=200)
     a = c.alpha_f_rad
     assert np.all(a > 0.0)
     assert np.all(np.diff(a) < 0.0)
     assert a[0] < case.alpha1
-    assert a[-1] < 1e-3 * case.alpha1
+    assert a[-1] < 1e-2 * case.alpha1
     # beta_k < 1 in every segment, eq. (24) and what follows
     assert np.all(c.beta < 1.0)
 

@@ -1,0 +1,172 @@
+"""End to end: the companion against the stub as a subprocess, over real UDP on loopback."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from companion.config import load_scenario
+from companion.plan import plan_scenario
+from tests.helpers import ROOT, case1, run_cli, write_yaml
+
+PAPER_CASES = sorted(p.name for p in (ROOT / "config").glob("paper_case*.yaml"))
+
+
+def simulate(path, *extra):
+    r = run_cli("simulate", str(path), "--json", *extra)
+    assert r.stdout, r.stderr
+    return r, json.loads(r.stdout)
+
+
+@pytest.mark.parametrize("name", PAPER_CASES)
+def test_every_shipped_case_completes_and_matches_closed_form(name):
+    path = ROOT / "config" / name
+    sc = load_scenario(path)
+    plan = plan_scenario(sc, frozenset(sc.sim.get("failed_beacons", [])))
+    r, d = simulate(path)
+    assert r.returncode == 0 and d["outcome"] == "completed", r.stderr
+    assert set(d) == {"outcome", "switches", "final_clearance_m", "final_heading_deg",
+                      "sim_time_s", "wall_time_s", "setpoints_sent"}
+    assert len(d["switches"]) == len(plan.segments)
+    for sw, seg in zip(d["switches"], plan.segments, strict=True):
+        assert sw["from_beacon"] == seg.beacon_id
+        assert sw["clearance_m"] == pytest.approx(seg.clearance_m, rel=0.02)
+        assert sw["heading_deg"] == pytest.approx(seg.alpha_f_deg, abs=0.5)
+    assert d["switches"][-1]["to_beacon"] is None
+    if name == "paper_case3.yaml":
+        assert [(s["from_beacon"], s["to_beacon"]) for s in d["switches"]][1] == (2, 4)
+
+
+def test_virtual_source_flies_case1(tmp_path):
+    path = write_yaml(tmp_path, case1(sensor={"source": "virtual"}))
+    r, d = simulate(path)
+    assert d["outcome"] == "completed", r.stderr
+    ref = plan_scenario(load_scenario(path))
+    assert d["final_clearance_m"] == pytest.approx(ref.final_clearance_m, rel=0.02)
+
+
+def test_ground_start_arms_climbs_and_completes(tmp_path):
+    path = write_yaml(tmp_path, case1(sim={"start_airborne": False}, mavlink={"arm": True}))
+    r, d = simulate(path)
+    assert d["outcome"] == "completed", r.stderr
+    for stage in ("request_offboard", "arming", "climb", "align", "guide", "done"):
+        assert stage in r.stderr
+    assert r.stderr.index("arming") < r.stderr.index("climb") < r.stderr.index("guide")
+
+
+@pytest.mark.xfail(strict=True, reason="known gap: with tau = 0.5 s the course lags the "
+                   "command and the final clearance is 3.48 m, 10.0 % above the ideal 3.16 m")
+def test_lagging_vehicle_still_completes_within_10_percent(tmp_path):
+    ideal = plan_scenario(load_scenario(ROOT / "config" / "paper_case1.yaml")).final_clearance_m
+    path = write_yaml(tmp_path, case1(sim={"velocity_tau_s": 0.5}))
+    r, d = simulate(path)
+    assert d["outcome"] == "completed", r.stderr
+    assert d["final_clearance_m"] == pytest.approx(ideal, rel=0.10)
+
+
+def test_pilot_takeover_stops_and_exits_4(tmp_path):
+    path = write_yaml(tmp_path, case1(sim={"pilot_takeover_s": 6.0}))
+    truth = tmp_path / "truth.csv"
+    r, d = simulate(path, "--truth", str(truth))
+    assert r.returncode == 4, r.stderr
+    assert d["outcome"] == "offboard_lost"
+    assert "POSCTL" in r.stderr
+    # after the takeover no setpoint from us is in use: the stub's truth shows POSCTL
+    # from 6.0 s and the companion sent nothing afterwards (setpoint count stops).
+    rows = truth.read_text().splitlines()
+    assert any(",POSCTL," in row for row in rows)
+
+
+def test_stale_sensor_holds_then_resumes(tmp_path):
+    path = write_yaml(tmp_path, case1(sim={"sensor_blackout": [{"start_s": 5.0, "end_s": 6.0}]},
+                                      sensor={"timeout_s": 0.5, "hold_max_s": 3.0}))
+    truth = tmp_path / "truth.csv"
+    r, d = simulate(path, "--truth", str(truth))
+    assert d["outcome"] == "completed", r.stderr
+    assert "hold: bearings older than 0.5 s" in r.stderr and "resuming guidance" in r.stderr
+    hold_line = next(ln for ln in r.stderr.splitlines() if "hold: bearings" in ln)
+    t_hold = float(hold_line.split("t=")[1].split("s]")[0])
+    assert 5.0 < t_hold <= 5.0 + 0.5 + 0.05
+
+
+def test_stale_sensor_ends_after_hold_max(tmp_path):
+    path = write_yaml(tmp_path, case1(sim={"sensor_blackout": [{"start_s": 5.0, "end_s": 60.0}]},
+                                      sensor={"timeout_s": 0.5, "hold_max_s": 1.0}))
+    r, d = simulate(path)
+    assert d["outcome"] == "sensor_lost" and r.returncode == 5, r.stderr
+
+
+def test_no_autopilot_exits_3_with_clear_message(tmp_path):
+    path = write_yaml(tmp_path, case1(mavlink={"connect_timeout_s": 0.5}))
+    r = run_cli("run", str(path), "--connect", "udpin:127.0.0.1:0")
+    assert r.returncode == 3
+    assert "no heartbeat from the autopilot" in r.stderr and "Traceback" not in r.stderr
+
+
+def _companion_and_stub(tmp_path, doc):
+    """Start the companion (`run`) on a free port and the stub pointed at it."""
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    path = write_yaml(tmp_path, doc)
+    env = {"PYTHONPATH": str(ROOT)}
+    import os
+
+    env = dict(os.environ, **env)
+    comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
+                             f"udpin:127.0.0.1:{port}"], cwd=ROOT, env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    stub = subprocess.Popen([sys.executable, "-m", "sitl_stub", str(path), "--connect",
+                             f"udpout:127.0.0.1:{port}"], cwd=ROOT, env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    return comp, stub
+
+
+def _wait_for_line(proc, text, timeout=20.0):
+    end = time.monotonic() + timeout
+    seen = []
+    while time.monotonic() < end:
+        line = proc.stderr.readline()
+        seen.append(line)
+        if text in line:
+            return "".join(seen)
+    raise AssertionError("".join(seen))
+
+
+def _stop(*procs):
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.communicate(timeout=10)
+
+
+def test_heartbeat_loss_stops_and_exits_3(tmp_path):
+    comp, stub = _companion_and_stub(tmp_path, case1())
+    try:
+        _wait_for_line(comp, "guide:")
+        stub.kill()
+        stub.wait(timeout=5)
+        _, err = comp.communicate(timeout=15)
+        assert comp.returncode == 3 and "no heartbeat" in err and "Traceback" not in err
+    finally:
+        _stop(comp, stub)
+
+
+def test_sigint_holds_then_exits_cleanly(tmp_path):
+    comp, stub = _companion_and_stub(tmp_path, case1())
+    try:
+        _wait_for_line(comp, "guide:")
+        time.sleep(0.5)
+        comp.send_signal(signal.SIGINT)
+        out, err = comp.communicate(timeout=15)
+        assert comp.returncode == 128 + signal.SIGINT, err
+        assert "interrupted" in err and "AUTO.LOITER" in err and "Traceback" not in err
+        assert "done: autopilot in LOITER" in err
+    finally:
+        _stop(comp, stub)
