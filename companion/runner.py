@@ -58,6 +58,7 @@ class FlightResult:
     setpoints_sent: int = 0
     final_alpha_rad: float = math.nan
     exit_code: int = 0
+    first_heartbeat_wall_s: float | None = None   # wall clock when the autopilot was found
 
 
 def _result_name(result: int) -> str:
@@ -163,6 +164,8 @@ class Companion:
                     elif isinstance(rec, Heartbeat):
                         self.hb = rec
                         last_hb_wall = self.clock()
+                        if self.result.first_heartbeat_wall_s is None:
+                            self.result.first_heartbeat_wall_s = last_hb_wall
                         self._supervise_mode()
                     elif isinstance(rec, Ack):
                         self.acks.append(rec)

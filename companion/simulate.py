@@ -79,7 +79,9 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
         error = exc
         result = companion.result
     finally:
-        wall = time.monotonic() - wall0
+        # wall time of the flight itself: from the autopilot's first heartbeat (the stub
+        # process start-up excluded) to the end
+        wall = time.monotonic() - (companion.result.first_heartbeat_wall_s or wall0)
         link.close()
         if stub.poll() is None:
             stub.send_signal(signal.SIGTERM)
