@@ -34,6 +34,7 @@ class SimReport:
     exit_code: int
     reason: str
     truth: list[dict]
+    guide_start_t_s: float = 0.0
 
     def to_json(self) -> dict:
         return {"outcome": self.outcome, "switches": self.switches,
@@ -115,4 +116,4 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
                      float(end["clearance_m"]) if end else math.nan,
                      float(end["heading_deg"]) if end else math.nan,
                      float(rows[-1]["t_s"]) if rows else sim_time, wall,
-                     result.setpoints_sent, code, reason, rows)
+                     result.setpoints_sent, code, reason, rows, t0)
