@@ -5,7 +5,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 import signal
 import subprocess
@@ -150,6 +149,3 @@ def hold_answer(att):
     """Answer every tick with a zero-velocity hold setpoint."""
     return {}
 
-
-def finite(*xs) -> bool:
-    return all(math.isfinite(x) for x in xs)
