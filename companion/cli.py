@@ -96,9 +96,10 @@ def _companion_factory(scenario, log):
     from companion.link import MavLink
     from companion.runner import Companion
 
-    def make(url):
+    def make(url, spin_s: float = 0.0):
         try:
-            link = MavLink(url, scenario.mavlink.system_id, scenario.mavlink.component_id)
+            link = MavLink(url, scenario.mavlink.system_id, scenario.mavlink.component_id,
+                           spin_s)
         except (OSError, ValueError) as exc:
             raise ConfigError("--connect", f"cannot open: {exc}", url) from None
         companion = Companion(scenario, link, _make_source(scenario), log)

@@ -8,11 +8,14 @@ from __future__ import annotations
 import math
 import os
 import select
+import time
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
+
+from companion import wire  # noqa: E402
 
 #: velocity + yaw rate, z position held (DESIGN section 5: 1507)
 MASK_VEL_XY_Z_YAWRATE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
@@ -62,6 +65,39 @@ class Bearing:
     bearing_rad: float
 
 
+_FAST = {cls.id: wire.MessageSpec.of(cls) for cls in (
+    M.MAVLink_attitude_message, M.MAVLink_local_position_ned_message,
+    M.MAVLink_landing_target_message)}
+_I_ATT = _FAST[M.MAVLINK_MSG_ID_ATTITUDE].index
+_I_POS = _FAST[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED].index
+_I_LT = _FAST[M.MAVLINK_MSG_ID_LANDING_TARGET].index
+
+
+def _bearing(kind: int, angle_x: float, time_usec: int, target_num: int) -> Bearing | None:
+    if kind != M.LANDING_TARGET_TYPE_LIGHT_BEACON or not math.isfinite(angle_x):
+        return None
+    return Bearing(time_usec / 1e6, int(target_num), float(angle_x))
+
+
+def _fast_attitude(v, i=_I_ATT):
+    return Attitude(v[i["time_boot_ms"]] / 1e3, v[i["yaw"]], v[i["yawspeed"]])
+
+
+def _fast_position(v, i=_I_POS):
+    return Position(v[i["time_boot_ms"]] / 1e3, (v[i["x"]], v[i["y"]], v[i["z"]]),
+                    (v[i["vx"]], v[i["vy"]], v[i["vz"]]))
+
+
+def _fast_bearing(v, i=_I_LT):
+    return _bearing(v[i["type"]], v[i["angle_x"]], v[i["time_usec"]], v[i["target_num"]])
+
+
+#: message id -> record builder for the frames :mod:`companion.wire` decodes
+_FAST_DECODE = {M.MAVLINK_MSG_ID_ATTITUDE: _fast_attitude,
+                M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _fast_position,
+                M.MAVLINK_MSG_ID_LANDING_TARGET: _fast_bearing}
+
+
 class MavLink:
     """One MAVLink connection.
 
@@ -71,9 +107,14 @@ class MavLink:
         pymavlink URL, e.g. ``udpin:0.0.0.0:14540`` (PX4 SITL's offboard port).
     system_id, component_id : int
         Our identity (component 191, MAV_COMP_ID_ONBOARD_COMPUTER).
+    spin_s : float
+        Busy-wait (with ``sched_yield``) this long before blocking in ``read``. Only
+        ``simulate`` sets it: in lockstep the answer comes within tens of microseconds, and
+        waking a sleeping process costs about as much again. 0 for real flights.
     """
 
-    def __init__(self, url: str, system_id: int = 1, component_id: int = 191):
+    def __init__(self, url: str, system_id: int = 1, component_id: int = 191,
+                 spin_s: float = 0.0):
         self.url = url
         self.conn = mavutil.mavlink_connection(url, source_system=system_id,
                                                source_component=component_id, dialect="common")
@@ -81,6 +122,9 @@ class MavLink:
         self.target_system = 1
         self.target_component = 1
         self.sent_setpoints = 0
+        self.spin_s = spin_s
+        self.bad_crc = 0
+        self._datagrams = isinstance(self.conn, mavutil.mavudp)
 
     @property
     def local_port(self) -> int:
@@ -94,29 +138,59 @@ class MavLink:
 
     # --- receive ------------------------------------------------------------------------
     def read(self, timeout_s: float) -> list:
-        """Wait up to ``timeout_s`` and return the decoded records that arrived."""
+        """Wait up to ``timeout_s`` and return the decoded records that arrived.
+
+        Reads raw datagrams (or stream chunks). On UDP the telemetry that drives the tick
+        is decoded by :mod:`companion.wire`; everything else goes through pymavlink's
+        ``parse_buffer``. A datagram may carry several packets (PX4 batches its UDP output).
+        """
         out: list = []
         conn = self.conn
-        if hasattr(conn, "port") and hasattr(conn.port, "fileno"):
-            r, _, _ = select.select([conn.port], [], [], max(0.0, timeout_s))
-            if not r:
-                return out
+        if not self._wait(timeout_s):
+            return out
+        mav = conn.mav
         while True:
-            msg = conn.recv_match(blocking=False)
-            if msg is None:
+            try:
+                data = conn.recv()
+            except OSError:       # e.g. ICMP port unreachable, reported on a later recv
                 return out
-            rec = self._decode(msg)
-            if rec is not None:
-                out.append(rec)
+            if not data:
+                return out
+            if self._datagrams:
+                frames, rest, bad = wire.split(data, _FAST)
+                self.bad_crc += bad
+                for f in frames:
+                    rec = _FAST_DECODE[f.msg_id](f.values)
+                    if rec is not None:
+                        out.append(rec)
+            else:
+                rest = (data,)
+            for chunk in rest:
+                for msg in mav.parse_buffer(chunk) or ():
+                    rec = self._decode(msg)
+                    if rec is not None:
+                        out.append(rec)
+
+    def _wait(self, timeout_s: float) -> bool:
+        """Block until readable; spin (yielding the CPU) for the first ``spin_s``."""
+        port = self.conn.port
+        if self.spin_s > 0.0:
+            until = time.perf_counter() + min(self.spin_s, timeout_s)
+            while True:
+                if select.select([port], [], [], 0.0)[0]:
+                    return True
+                if time.perf_counter() >= until:
+                    break
+                os.sched_yield()
+            timeout_s -= self.spin_s
+        return bool(select.select([port], [], [], max(0.0, timeout_s))[0])
 
     def _decode(self, msg):
         t = msg.get_type()
         if t == "ATTITUDE":
             return Attitude(msg.time_boot_ms / 1e3, msg.yaw, msg.yawspeed)
         if t == "LANDING_TARGET":
-            if msg.type != M.LANDING_TARGET_TYPE_LIGHT_BEACON or not math.isfinite(msg.angle_x):
-                return None
-            return Bearing(msg.time_usec / 1e6, int(msg.target_num), float(msg.angle_x))
+            return _bearing(msg.type, msg.angle_x, msg.time_usec, msg.target_num)
         if t == "LOCAL_POSITION_NED":
             return Position(msg.time_boot_ms / 1e3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         if t == "HEARTBEAT":

@@ -19,6 +19,10 @@ from pathlib import Path
 from companion.config import Scenario
 from companion.errors import CompanionError
 
+#: in lockstep both ends busy-wait (yielding the CPU) this long for the other's answer before
+#: blocking: waking a sleeping process costs about 60 us here, as much as a tick's work
+LOCKSTEP_SPIN_S = 0.002
+
 
 @dataclass(frozen=True, slots=True)
 class SimReport:
@@ -56,8 +60,8 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
     ----------
     scenario : Scenario
         Must have been loaded from a file (the stub reads the same file).
-    make_companion : callable(url) -> (Companion, MavLink)
-        Builds the companion on a fresh loopback link.
+    make_companion : callable(url, spin_s) -> (Companion, MavLink)
+        Builds the companion on a fresh loopback link (see ``MavLink`` for ``spin_s``).
     realtime : bool
         Run the stub in real time instead of lockstep.
     truth_path : str, optional
@@ -65,11 +69,11 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
     """
     tmpdir = tempfile.TemporaryDirectory()
     truth = Path(truth_path) if truth_path else Path(tmpdir.name) / "truth.csv"
-    companion, link = make_companion("udpin:127.0.0.1:0")
+    companion, link = make_companion("udpin:127.0.0.1:0", 0.0 if realtime else LOCKSTEP_SPIN_S)
     cmd = [sys.executable, "-m", "sitl_stub", str(scenario.source_path), "--connect",
            f"udpout:127.0.0.1:{link.local_port}", "--truth", str(truth)]
     if not realtime:
-        cmd.append("--lockstep")
+        cmd += ["--lockstep", "--lockstep-spin-s", str(LOCKSTEP_SPIN_S)]
     stub = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, MAVLINK20="1"))
     error: CompanionError | None = None

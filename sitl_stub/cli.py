@@ -24,6 +24,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lockstep", action="store_true",
                    help="advance time only when the companion answered the latest tick")
     p.add_argument("--lockstep-grace-s", type=float, default=0.05)
+    p.add_argument("--lockstep-spin-s", type=float, default=0.002,
+                   help="busy-wait this long for the answer before blocking (lockstep)")
     p.add_argument("--speed", type=float, default=1.0, help="real-time factor without lockstep")
     p.add_argument("--truth", metavar="FILE", help="write ground truth CSV")
     p.add_argument("--duration-s", type=float, help="stop after this much simulated time")
@@ -37,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load(args.config)
         try:
             stub = Stub(scenario, args.connect, args.lockstep, args.speed, args.lockstep_grace_s,
-                        args.truth, args.duration_s)
+                        args.truth, args.duration_s, args.lockstep_spin_s)
         except OSError as exc:
             raise StubConfigError("--connect", f"cannot open: {exc}", args.connect, True) from None
     except StubConfigError as exc:

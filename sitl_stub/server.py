@@ -21,6 +21,7 @@ from sitl_stub.autopilot import FORCE_DISARM_MAGIC, Autopilot, Mode, parse_setpo
 from sitl_stub.config import StubScenario  # noqa: E402
 from sitl_stub.sensor import BeaconSensor  # noqa: E402
 from sitl_stub.vehicle import PointMass  # noqa: E402
+from sitl_stub.wire import FrameEncoder  # noqa: E402
 
 SYSTEM_ID = 1
 COMPONENT_ID = 1
@@ -28,6 +29,32 @@ SENSOR_COMPONENT_ID = M.MAV_COMP_ID_CAMERA
 TRUTH_FIELDS = ("t_s", "north_m", "east_m", "down_m", "yaw_deg", "vn_m_s", "ve_m_s", "vd_m_s",
                 "mode", "armed", "sp_frame", "sp_type_mask", "sp_vx_m_s", "sp_vy_m_s",
                 "sp_vz_m_s", "sp_z_m", "sp_yaw_rate_rad_s", "clearance_m", "heading_deg")
+
+
+class _Datagram:
+    """pymavlink's output file: collects packets and sends them as one UDP datagram.
+
+    PX4 batches its UDP output the same way; a receiver must parse every packet of a
+    datagram. ``flush`` sends what is pending (also when ``limit_bytes`` would be exceeded).
+    """
+
+    def __init__(self, conn, limit_bytes: int = 1200):
+        self.conn = conn
+        self.limit_bytes = limit_bytes
+        self.parts: list[bytes] = []
+        self.size = 0
+
+    def write(self, buf: bytes) -> None:
+        if self.size + len(buf) > self.limit_bytes:
+            self.flush()
+        self.parts.append(buf)
+        self.size += len(buf)
+
+    def flush(self) -> None:
+        if self.parts:
+            self.conn.write(b"".join(self.parts))
+            self.parts.clear()
+            self.size = 0
 
 
 @dataclass
@@ -60,12 +87,15 @@ class Stub:
         CSV file for the ground truth.
     duration_s : float or None
         Stop after this much simulated time.
+    spin_s : float
+        Lockstep: busy-wait (yielding the CPU) this long for the answer before blocking.
     """
 
     def __init__(self, scenario: StubScenario, url: str, lockstep: bool = False,
                  speed: float = 1.0, grace_s: float = 0.05, truth_path: str | None = None,
-                 duration_s: float | None = None):
+                 duration_s: float | None = None, spin_s: float = 0.0):
         self.sc = scenario
+        self.spin_s = min(spin_s, grace_s)
         sim = scenario.sim
         self.lockstep = lockstep
         self.speed = speed
@@ -94,6 +124,9 @@ class Stub:
         self.conn = mavutil.mavlink_connection(url, source_system=SYSTEM_ID,
                                                source_component=COMPONENT_ID, dialect="common")
         self.conn.mav.robust_parsing = True
+        self.out = _Datagram(self.conn)
+        self.conn.mav.file = self.out
+        self.enc = FrameEncoder(self.conn.mav)
         self.sock = self.conn.port
         self.step_n = 0
         self.stats = Stats()
@@ -139,6 +172,7 @@ class Stub:
                     self.stats.bad_packets += 1
             if self.ap.messages:
                 self.flush_text()
+            self.out.flush()
             ready, _, _ = select.select([self.sock], [], [], 0.0)
 
     def handle(self, msg) -> None:
@@ -214,21 +248,21 @@ class Stub:
         self.conn.mav.sys_status_send(0, 0, 0, 100, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
 
     def telemetry(self) -> None:
-        mav = self.conn.mav
+        """This tick's bearings, position and attitude (fast framing, see ``wire``)."""
+        enc, out = self.enc, self.out
         v = self.vehicle
         t_ms = self.t_ms
         readings = self.sensor.due(self.t_s)
         if readings:
+            mav = self.conn.mav
             mav.srcComponent = SENSOR_COMPONENT_ID
             for r in readings:
-                mav.landing_target_send(int(round(r.t_s * 1e6)), r.beacon_id, M.MAV_FRAME_BODY_FRD,
-                                        r.bearing_rad, r.elevation_rad, 0.0, 0.0, 0.0,
-                                        0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                                        M.LANDING_TARGET_TYPE_LIGHT_BEACON, 0)
+                out.write(enc.landing_target_beacon(int(round(r.t_s * 1e6)), r.beacon_id,
+                                                    r.bearing_rad, r.elevation_rad))
             mav.srcComponent = COMPONENT_ID
-        mav.local_position_ned_send(t_ms, v.pos[0], v.pos[1], v.pos[2], v.vel[0], v.vel[1],
-                                    v.vel[2])
-        mav.attitude_send(t_ms, 0.0, 0.0, v.yaw, 0.0, 0.0, v.yaw_rate)
+        out.write(enc.local_position_ned(t_ms, v.pos[0], v.pos[1], v.pos[2], v.vel[0], v.vel[1],
+                                         v.vel[2]))
+        out.write(enc.attitude(t_ms, 0.0, 0.0, v.yaw, 0.0, 0.0, v.yaw_rate))
 
     def echo_setpoint(self) -> None:
         sp = self.ap.setpoint
@@ -274,6 +308,7 @@ class Stub:
         wall0 = time.monotonic()
         sim0 = 0.0
         self.heartbeat()
+        self.out.flush()
         while self.running:
             if self.duration_s is not None and self.t_s >= self.duration_s:
                 break
@@ -296,6 +331,7 @@ class Stub:
                 self.echo_setpoint()
             if ap.messages:
                 self.flush_text()
+            self.out.flush()      # the tick goes out as one datagram
             if self._truth:
                 self.truth_row()
             if self.lockstep and self._stream_engaged():
@@ -306,7 +342,11 @@ class Stub:
                     if left <= 0:
                         self.stats.lockstep_timeouts += 1
                         break
-                    self.poll(left)
+                    if left > self.grace_s - self.spin_s:
+                        self.poll(0.0)          # spin first: the answer is usually close
+                        os.sched_yield()
+                    else:
+                        self.poll(left)
                 wall0, sim0 = time.monotonic(), self.t_s   # re-anchor real-time pacing
             else:
                 # real time times speed: sleep until this tick's wall time, serving the socket
@@ -314,10 +354,12 @@ class Stub:
                 while True:
                     left = due - time.monotonic()
                     self.poll(max(0.0, left))
-                    if left <= 0:
-                        break
+                    if left <= 0 or (self.lockstep and self.last_answer_ms >= self.t_ms
+                                     and self._stream_engaged()):
+                        break       # lockstep starts with the first answered tick
             if ap.messages:
                 self.flush_text()
+                self.out.flush()
 
     def _stream_engaged(self) -> bool:
         sp = self.ap.setpoint

@@ -1,0 +1,117 @@
+# Charter: hot-path MAVLink 2 decoding. The few telemetry messages that drive every guidance
+# tick are unpacked straight from complete UDP frames, with pymavlink's own wire formats and
+# CRC extras; every other frame, and anything unusual (MAVLink 1, signed frames, a frame cut
+# off by the datagram's end), is handed to pymavlink unchanged. Pure functions on bytes.
+"""Fast MAVLink 2 frame splitting and decoding for selected messages.
+
+pymavlink decodes a message in about 8-14 us (it builds a message object and walks a
+byte-wise parser); ``simulate`` in lockstep decodes five or six messages per tick, which
+alone was a quarter of the tick budget. Here a datagram is split into frames with two
+slices and a struct unpack per frame. The result is checked against pymavlink's decoder
+in ``tests/test_wire.py``.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as M
+
+MAGIC_V2 = M.PROTOCOL_MARKER_V2
+HEADER_LEN = 10                 # magic .. msgid (3 bytes)
+CRC_LEN = 2
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+
+def crc16(buf: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX of ``buf`` (fastcrc when pymavlink found it)."""
+    if M.mcrf4xx is not None:
+        return M.mcrf4xx(buf, 0xFFFF)
+    return M.x25crc(buf).crc
+
+
+@dataclass(frozen=True, slots=True)
+class MessageSpec:
+    """How to unpack one message type (taken from pymavlink's generated class)."""
+
+    msg_id: int
+    crc_extra_byte: bytes
+    unpacker: struct.Struct
+    index: dict[str, int]       # field name -> position in the unpacked tuple (arrays: first)
+
+    @classmethod
+    def of(cls, mavlink_class) -> MessageSpec:
+        alen = dict(zip(mavlink_class.fieldnames, mavlink_class.array_lengths, strict=True))
+        index, pos = {}, 0
+        for name in mavlink_class.ordered_fieldnames:
+            index[name] = pos
+            pos += max(1, alen[name])
+        return cls(mavlink_class.id, bytes((mavlink_class.crc_extra,)), mavlink_class.unpacker,
+                   index)
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One decoded hot message: the unpacked payload and who sent it."""
+
+    msg_id: int
+    src_system: int
+    src_component: int
+    values: tuple
+
+
+def split(data: bytes, specs: dict[int, MessageSpec]) -> tuple[list[Frame], list[bytes], int]:
+    """Split one datagram into hot frames and bytes for pymavlink.
+
+    Parameters
+    ----------
+    data : bytes
+        One UDP datagram (any number of whole MAVLink packets).
+    specs : dict
+        Message id -> :class:`MessageSpec` for the messages to decode here.
+
+    Returns
+    -------
+    frames : list of Frame
+        The hot messages, in arrival order, CRC checked.
+    rest : list of bytes
+        Everything else, to be given to pymavlink's ``parse_buffer`` (whole frames, or the
+        datagram's remainder from the first byte this function does not understand).
+    bad_crc : int
+        Hot frames dropped for a CRC mismatch.
+    """
+    frames: list[Frame] = []
+    rest: list[bytes] = []
+    bad = 0
+    i, n = 0, len(data)
+    while i < n:
+        if data[i] != MAGIC_V2 or i + HEADER_LEN > n:
+            rest.append(data[i:])
+            break
+        plen, incompat = data[i + 1], data[i + 2]
+        end = i + HEADER_LEN + plen + CRC_LEN
+        if incompat != 0 or end > n:      # signed (or unknown flags), or cut off
+            rest.append(data[i:])
+            break
+        msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        spec = specs.get(msg_id)
+        if spec is None:
+            rest.append(data[i:end])
+            i = end
+            continue
+        if crc16(data[i + 1:end - CRC_LEN] + spec.crc_extra_byte) != _CRC.unpack_from(
+                data, end - CRC_LEN)[0]:
+            bad += 1
+            i = end
+            continue
+        payload = data[i + HEADER_LEN:end - CRC_LEN]
+        size = spec.unpacker.size
+        if plen < size:                   # MAVLink 2 truncates trailing zero bytes
+            payload = payload + bytes(size - plen)
+        elif plen > size:                 # a newer message version with extensions
+            payload = payload[:size]
+        frames.append(Frame(msg_id, data[i + 5], data[i + 6], spec.unpacker.unpack(payload)))
+        i = end
+    return frames, rest, bad

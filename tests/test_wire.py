@@ -1,0 +1,145 @@
+"""The hot-path MAVLink codecs against pymavlink: the stub's encoder must produce pymavlink's
+bytes, and the companion's decoder must read what pymavlink reads (or hand it over)."""
+
+import math
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from hypothesis import given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from pymavlink.dialects.v20 import common as M  # noqa: E402
+
+from companion import link, wire  # noqa: E402
+from sitl_stub.wire import FrameEncoder  # noqa: E402
+
+f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
+u32 = st.integers(0, 2**32 - 1)
+u64 = st.integers(0, 2**64 - 1)
+u8 = st.integers(0, 255)
+
+
+class _Sink:
+    def __init__(self):
+        self.data = b""
+
+    def write(self, buf):
+        self.data = bytes(buf)
+
+
+def _pair(sysid=1, compid=1):
+    """A pymavlink sender writing into a sink, and our encoder sharing its identity."""
+    sink = _Sink()
+    mav = M.MAVLink(sink, sysid, compid)
+    return mav, sink, FrameEncoder(mav)
+
+
+def _pymavlink_decode(data: bytes):
+    rx = M.MAVLink(None, 255, 0)
+    return rx.parse_buffer(data) or []
+
+
+# --- the stub's encoder --------------------------------------------------------------------
+@given(u32, f32, f32, f32, f32, f32, f32, u8)
+def test_attitude_frames_are_byte_identical_to_pymavlink(t, r, p, y, rr, pr, yr, seq):
+    mav, sink, enc = _pair()
+    mav.seq = seq
+    mav.attitude_send(t, r, p, y, rr, pr, yr)
+    mav.seq = seq
+    assert enc.attitude(t, r, p, y, rr, pr, yr) == sink.data
+    assert mav.seq == (seq + 1) % 256
+
+
+@given(u32, f32, f32, f32, f32, f32, f32)
+def test_local_position_frames_are_byte_identical_to_pymavlink(t, x, y, z, vx, vy, vz):
+    mav, sink, enc = _pair(7, 9)
+    mav.local_position_ned_send(t, x, y, z, vx, vy, vz)
+    mav.seq = 0
+    assert enc.local_position_ned(t, x, y, z, vx, vy, vz) == sink.data
+
+
+@given(u64, u8, f32, f32)
+def test_landing_target_frames_are_byte_identical_to_pymavlink(t, num, ax, ay):
+    mav, sink, enc = _pair(1, M.MAV_COMP_ID_CAMERA)
+    mav.landing_target_send(t, num, M.MAV_FRAME_BODY_FRD, ax, ay, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                            [1.0, 0.0, 0.0, 0.0], M.LANDING_TARGET_TYPE_LIGHT_BEACON, 0)
+    mav.seq = 0
+    assert enc.landing_target_beacon(t, num, ax, ay) == sink.data
+
+
+def test_an_all_zero_payload_keeps_one_byte():
+    mav, sink, enc = _pair()
+    mav.attitude_send(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    mav.seq = 0
+    frame = enc.attitude(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert frame == sink.data and frame[1] == 1
+    assert _pymavlink_decode(frame)[0].get_type() == "ATTITUDE"
+
+
+# --- the companion's decoder ---------------------------------------------------------------
+def _records_via_pymavlink(data: bytes) -> list:
+    lk = link.MavLink.__new__(link.MavLink)      # only _decode, no socket
+    lk.target_system = lk.target_component = 1
+    return [r for r in (lk._decode(m) for m in _pymavlink_decode(data)) if r is not None]
+
+
+def _records_via_wire(data: bytes) -> tuple[list, list, int]:
+    frames, rest, bad = wire.split(data, link._FAST)
+    recs = [r for r in (link._FAST_DECODE[f.msg_id](f.values) for f in frames) if r is not None]
+    return recs, rest, bad
+
+
+tick = st.tuples(u32, f32, f32, f32, f32, f32, f32,
+                 st.lists(st.tuples(u64, u8, f32), max_size=6))
+
+
+@given(tick)
+def test_a_tick_datagram_decodes_like_pymavlink(t):
+    ms, x, y, z, vx, yaw, rate, targets = t
+    mav, sink, enc = _pair()
+    data = b"".join([enc.landing_target_beacon(tu, n, ax, 0.1) for tu, n, ax in targets]
+                    + [enc.local_position_ned(ms, x, y, z, vx, 0.0, 0.0),
+                       enc.attitude(ms, 0.0, 0.0, yaw, 0.0, 0.0, rate)])
+    recs, rest, bad = _records_via_wire(data)
+    assert rest == [] and bad == 0
+    assert recs == _records_via_pymavlink(data)
+    assert len(recs) == len(targets) + 2
+
+
+def test_other_messages_are_handed_to_pymavlink_whole():
+    mav, sink, enc = _pair()
+    mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 0)
+    hb = sink.data
+    mav.command_ack_send(M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_ACCEPTED, 0, 0, 1, 191)
+    ack = sink.data
+    att = enc.attitude(1234, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0)
+    recs, rest, bad = _records_via_wire(hb + att + ack)
+    assert rest == [hb, ack]
+    assert [type(r).__name__ for r in recs] == ["Attitude"]
+    assert math.isclose(recs[0].yaw_rad, 0.5, rel_tol=1e-7)
+
+
+def test_a_corrupt_frame_is_dropped_and_the_rest_still_decoded():
+    mav, sink, enc = _pair()
+    good = enc.attitude(20, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
+    bad = bytearray(enc.local_position_ned(20, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0))
+    bad[12] ^= 0x55
+    recs, rest, nbad = _records_via_wire(bytes(bad) + good)
+    assert nbad == 1 and rest == [] and [type(r).__name__ for r in recs] == ["Attitude"]
+
+
+def test_signed_mavlink1_and_cut_off_frames_go_to_pymavlink():
+    mav, sink, enc = _pair()
+    att = enc.attitude(20, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
+    signed = bytes([att[0], att[1], M.MAVLINK_IFLAG_SIGNED]) + att[3:] + bytes(13)
+    for data in (signed, b"\xfe" + att[1:], att[:-1]):
+        recs, rest, nbad = _records_via_wire(att + data)
+        assert len(recs) == 1 and rest == [data] and nbad == 0
+
+
+def test_non_beacon_landing_targets_are_ignored_like_pymavlink():
+    mav, sink, enc = _pair()
+    mav.landing_target_send(5, 1, M.MAV_FRAME_BODY_FRD, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                            [1.0, 0.0, 0.0, 0.0], M.LANDING_TARGET_TYPE_VISION_FIDUCIAL, 0)
+    recs, rest, nbad = _records_via_wire(sink.data)
+    assert recs == [] == _records_via_pymavlink(sink.data)
