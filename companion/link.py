@@ -68,6 +68,7 @@ class Bearing:
 _FAST = {cls.id: wire.MessageSpec.of(cls) for cls in (
     M.MAVLink_attitude_message, M.MAVLink_local_position_ned_message,
     M.MAVLink_landing_target_message)}
+_SP = wire.MessageSpec.of(M.MAVLink_set_position_target_local_ned_message)
 _I_ATT = _FAST[M.MAVLINK_MSG_ID_ATTITUDE].index
 _I_POS = _FAST[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED].index
 _I_LT = _FAST[M.MAVLINK_MSG_ID_LANDING_TARGET].index
@@ -143,6 +144,7 @@ class MavLink:
         Reads raw datagrams (or stream chunks). On UDP the telemetry that drives the tick
         is decoded by :mod:`companion.wire`; everything else goes through pymavlink's
         ``parse_buffer``. A datagram may carry several packets (PX4 batches its UDP output).
+        Returns early after a datagram that ends with an ATTITUDE (the tick to answer).
         """
         out: list = []
         conn = self.conn
@@ -170,6 +172,8 @@ class MavLink:
                     rec = self._decode(msg)
                     if rec is not None:
                         out.append(rec)
+            if out and isinstance(out[-1], Attitude):
+                return out        # a tick: answer it before reading on
 
     def _wait(self, timeout_s: float) -> bool:
         """Block until readable; spin (yielding the CPU) for the first ``spin_s``."""
@@ -211,11 +215,16 @@ class MavLink:
 
     def setpoint(self, time_boot_ms: int, frame: int, type_mask: int, vel_m_s, z_m: float,
                  yaw_rate_rad_s: float) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED (time_boot_ms echoes the sample it answers)."""
-        self.conn.mav.set_position_target_local_ned_send(
-            time_boot_ms, self.target_system, self.target_component, frame, type_mask,
-            0.0, 0.0, z_m, vel_m_s[0], vel_m_s[1], vel_m_s[2], 0.0, 0.0, 0.0, 0.0,
-            yaw_rate_rad_s)
+        """SET_POSITION_TARGET_LOCAL_NED (time_boot_ms echoes the sample it answers).
+
+        Packed by :func:`companion.wire.frame` (unsigned; this link never signs).
+        """
+        mav = self.conn.mav
+        payload = _SP.unpacker.pack(
+            time_boot_ms, 0.0, 0.0, z_m, vel_m_s[0], vel_m_s[1], vel_m_s[2], 0.0, 0.0, 0.0, 0.0,
+            yaw_rate_rad_s, type_mask, self.target_system, self.target_component, frame)
+        self.conn.write(wire.frame(_SP, payload, mav.seq, mav.srcSystem, mav.srcComponent))
+        mav.seq = (mav.seq + 1) % 256
         self.sent_setpoints += 1
 
     def command(self, command: int, *params: float) -> None:

@@ -152,7 +152,6 @@ class Companion:
         try:
             while self.life.stage not in (Stage.DONE, Stage.STOPPED):
                 records = self.link.read(0.02)
-                self.source.poll()
                 ticked = False
                 for rec in records:
                     self.source.feed(rec)
@@ -169,6 +168,12 @@ class Companion:
                         self._supervise_mode()
                     elif isinstance(rec, Ack):
                         self.acks.append(rec)
+                self.source.poll()      # after the records: a sample gets this tick's time
+                if self.stop_signal is not None:
+                    self._on_signal()
+                if ticked and self.att is not None and self.att.t_s > self._last_tick_t:
+                    self._last_tick_t = self.att.t_s
+                    self._tick(self.att.t_s)      # answer first, housekeeping after
                 now = self.clock()
                 if now - last_own_hb >= 1.0:
                     self.link.heartbeat()
@@ -179,11 +184,6 @@ class Companion:
                 elif last_hb_wall is not None and now - last_hb_wall > mcfg.heartbeat_timeout_s:
                     self.life.go(Stage.STOPPED, self.att.t_s if self.att else 0.0)
                     raise LinkTimeout("heartbeat", mcfg.heartbeat_timeout_s, self.link.url)
-                if self.stop_signal is not None:
-                    self._on_signal()
-                if ticked and self.att is not None and self.att.t_s > self._last_tick_t:
-                    self._last_tick_t = self.att.t_s
-                    self._tick(self.att.t_s)
         finally:
             self.result.setpoints_sent = self.link.sent_setpoints
         return self.result

@@ -1,14 +1,17 @@
-# Charter: hot-path MAVLink 2 decoding. The few telemetry messages that drive every guidance
-# tick are unpacked straight from complete UDP frames, with pymavlink's own wire formats and
-# CRC extras; every other frame, and anything unusual (MAVLink 1, signed frames, a frame cut
-# off by the datagram's end), is handed to pymavlink unchanged. Pure functions on bytes.
-"""Fast MAVLink 2 frame splitting and decoding for selected messages.
+# Charter: hot-path MAVLink 2 framing. The few telemetry messages that drive every guidance
+# tick are unpacked straight from complete UDP frames, and the setpoint is packed straight
+# into one, with pymavlink's own wire formats and CRC extras; every other frame, and anything
+# unusual (MAVLink 1, signed frames, a frame cut off by the datagram's end), is handed to
+# pymavlink unchanged. Pure functions on bytes.
+"""Fast MAVLink 2 framing for selected messages.
 
 pymavlink decodes a message in about 8-14 us (it builds a message object and walks a
 byte-wise parser); ``simulate`` in lockstep decodes five or six messages per tick, which
 alone was a quarter of the tick budget. Here a datagram is split into frames with two
-slices and a struct unpack per frame. The result is checked against pymavlink's decoder
-in ``tests/test_wire.py``.
+slices and a struct unpack per frame, and a setpoint is one struct pack and one CRC. Both
+are checked against pymavlink in ``tests/test_wire.py``. (The stub has its own encoder:
+it imports nothing from the companion, and two independent codecs checked against
+pymavlink keep it a fair oracle.)
 """
 
 from __future__ import annotations
@@ -115,3 +118,13 @@ def split(data: bytes, specs: dict[int, MessageSpec]) -> tuple[list[Frame], list
         frames.append(Frame(msg_id, data[i + 5], data[i + 6], spec.unpacker.unpack(payload)))
         i = end
     return frames, rest, bad
+
+
+def frame(spec: MessageSpec, payload: bytes, seq: int, src_system: int,
+          src_component: int) -> bytes:
+    """One unsigned MAVLink 2 frame for ``payload`` (packed in wire order with
+    ``spec.unpacker``), trailing zero bytes truncated as MAVLink 2 requires."""
+    body = payload.rstrip(b"\0") or payload[:1]
+    header = _HEADER.pack(MAGIC_V2, len(body), 0, 0, seq, src_system, src_component,
+                          spec.msg_id & 0xFFFF, spec.msg_id >> 16)
+    return header + body + _CRC.pack(crc16(header[1:] + body + spec.crc_extra_byte))

@@ -170,3 +170,44 @@ def test_sigint_holds_then_exits_cleanly(tmp_path):
         assert "done: autopilot in LOITER" in err
     finally:
         _stop(comp, stub)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_udp_json_source_flies_case1(tmp_path):
+    """A relay turns the stub's LANDING_TARGETs into JSON datagrams (and strips them from
+    the MAVLink stream), as a vision process beside the companion would send them."""
+    import os
+
+    from tests.mavclient import StubProcess
+    from tests.relay import Relay
+
+    json_port = _free_port()
+    path = write_yaml(tmp_path, case1(sensor={"source": "udp_json",
+                                              "url": f"udp:127.0.0.1:{json_port}"}))
+    truth = tmp_path / "truth.csv"
+    with Relay(json_to=json_port) as relay:
+        comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
+                                 f"udpout:127.0.0.1:{relay.companion_port}"], cwd=ROOT,
+                                env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        stub = StubProcess(path, relay.stub_port, "--lockstep", "--truth", str(truth))
+        try:
+            _, err = comp.communicate(timeout=60)
+        finally:
+            _stop(comp)
+            stub.stop()
+    assert comp.returncode == 0, err
+    switches = [ln.split("beacon ")[1].split(",")[0] for ln in err.splitlines()
+                if "segment_switch" in ln or "complete:" in ln]
+    assert switches == ["1 -> 2", "2 -> 3", "3 -> 4", "4 -> 5", "5 -> None"]
+    assert relay.rec.json_sent > 100 and relay.rec.stripped == relay.rec.json_sent
+    last = truth.read_text().splitlines()[-1].split(",")
+    ideal = plan_scenario(load_scenario(path)).final_clearance_m
+    assert float(last[-2]) == pytest.approx(ideal, rel=0.02)

@@ -143,3 +143,15 @@ def test_non_beacon_landing_targets_are_ignored_like_pymavlink():
                             [1.0, 0.0, 0.0, 0.0], M.LANDING_TARGET_TYPE_VISION_FIDUCIAL, 0)
     recs, rest, nbad = _records_via_wire(sink.data)
     assert recs == [] == _records_via_pymavlink(sink.data)
+
+
+@given(u32, f32, f32, f32, f32, st.integers(0, 65535), u8, u8, u8, u8)
+def test_setpoint_frames_are_byte_identical_to_pymavlink(t, z, vx, vy, r, mask, ts, tc, fr, seq):
+    mav, sink, _ = _pair(1, 191)
+    mav.seq = seq
+    mav.set_position_target_local_ned_send(t, ts, tc, fr, mask, 0.0, 0.0, z, vx, vy, 0.0, 0.0,
+                                           0.0, 0.0, 0.0, r)
+    spec = link._SP
+    payload = spec.unpacker.pack(t, 0.0, 0.0, z, vx, vy, 0.0, 0.0, 0.0, 0.0, 0.0, r, mask, ts,
+                                 tc, fr)
+    assert wire.frame(spec, payload, seq, 1, 191) == sink.data

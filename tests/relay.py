@@ -1,0 +1,170 @@
+# Charter: a loopback UDP relay between the stub and a companion process, run in a thread.
+# It forwards every datagram both ways, can rewrite what goes to the companion (to turn
+# LANDING_TARGETs into a vision process's JSON), and timestamps tick-in / setpoint-out
+# pairs for the latency benchmark. Real sockets and real processes on both sides.
+"""UDP relay for end-to-end tests and the latency benchmark."""
+
+from __future__ import annotations
+
+import json
+import math
+import select
+import socket
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as M
+
+SO_TIMESTAMPNS = 35          # Linux (asm-generic); not exported by Python's socket module
+_TIMESPEC = struct.Struct("@qq")
+
+
+def frames(data: bytes) -> list[tuple[int, bytes]]:
+    """Split a datagram of unsigned MAVLink 2 packets into (msg id, packet bytes)."""
+    out, i = [], 0
+    while i + 12 <= len(data) and data[i] == M.PROTOCOL_MARKER_V2:
+        end = i + 12 + data[i + 1] + (13 if data[i + 2] & M.MAVLINK_IFLAG_SIGNED else 0)
+        out.append((data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16, data[i:end]))
+        i = end
+    return out
+
+
+def payload(packet: bytes, cls) -> tuple:
+    """Unpack a MAVLink 2 packet's payload (zero-padding a truncated one)."""
+    body = packet[10:10 + packet[1]]
+    return cls.unpacker.unpack(body + bytes(cls.unpacker.size - len(body)))
+
+
+def landing_targets_to_json(data: bytes) -> tuple[bytes, list[bytes]]:
+    """Strip LANDING_TARGETs from a datagram; return the rest and one JSON document.
+
+    The JSON is the ``udp_json`` source's format: ``{"t_s", "bearings_deg": {id: deg}}``.
+    """
+    keep, bearings, t_s = [], {}, None
+    lt = M.MAVLink_landing_target_message
+    for msg_id, packet in frames(data):
+        if msg_id == lt.id:
+            v = payload(packet, lt)
+            t_s = v[0] / 1e6
+            bearings[str(v[6])] = math.degrees(v[1])
+        else:
+            keep.append(packet)
+    docs = [json.dumps({"t_s": t_s, "bearings_deg": bearings}).encode()] if bearings else []
+    return b"".join(keep), docs
+
+
+@dataclass
+class Record:
+    """Forwarded ticks (sent time, tick ms, had bearings) and setpoints (arrival, ms)."""
+
+    ticks: dict[int, tuple[int, bool]] = field(default_factory=dict)
+    setpoints: list[tuple[int, int]] = field(default_factory=list)
+    stripped: int = 0
+    json_sent: int = 0
+
+    def latencies_s(self, with_bearings_only: bool = True) -> list[float]:
+        """Tick sent -> answering setpoint arrived, for every answered tick."""
+        out = []
+        seen = set()
+        for arrival_ns, ms in self.setpoints:
+            tick = self.ticks.get(ms)
+            if tick is None or ms in seen or (with_bearings_only and not tick[1]):
+                continue
+            seen.add(ms)
+            out.append((arrival_ns - tick[0]) / 1e9)
+        return out
+
+
+class Relay:
+    """Stub <-> relay <-> companion, on 127.0.0.1.
+
+    The stub sends to ``stub_port``; the companion connects with
+    ``udpout:127.0.0.1:{companion_port}`` (the relay learns its address from its first
+    datagram). ``json_to`` (a port) turns on the LANDING_TARGET -> JSON rewrite.
+    """
+
+    def __init__(self, json_to: int | None = None):
+        self.stub_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.stub_sock.bind(("127.0.0.1", 0))
+        self.comp_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.comp_sock.bind(("127.0.0.1", 0))
+        try:
+            self.comp_sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            self.kernel_timestamps = True
+        except OSError:
+            self.kernel_timestamps = False
+        self.json_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if json_to else None
+        self.json_to = json_to
+        self.stub_port = self.stub_sock.getsockname()[1]
+        self.companion_port = self.comp_sock.getsockname()[1]
+        self.rec = Record()
+        self._stub_addr = None
+        self._comp_addr = None
+        self._pending: list[bytes] = []
+        self._run = True
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._run = False
+        self._thread.join(timeout=5)
+        for s in (self.stub_sock, self.comp_sock, self.json_sock):
+            if s is not None:
+                s.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # --- the thread ---------------------------------------------------------------------
+    def _loop(self) -> None:
+        att, sp = M.MAVLink_attitude_message, M.MAVLink_set_position_target_local_ned_message
+        while self._run:
+            ready, _, _ = select.select([self.stub_sock, self.comp_sock], [], [], 0.05)
+            if self.comp_sock in ready:
+                data, anc, _flags, addr = self.comp_sock.recvmsg(65536, 64)
+                arrival = self._arrival_ns(anc)
+                self._comp_addr = addr
+                for msg_id, packet in frames(data):
+                    if msg_id == sp.id:
+                        self.rec.setpoints.append((arrival, payload(packet, sp)[0]))
+                if self._stub_addr is not None:
+                    self.stub_sock.sendto(data, self._stub_addr)
+                for held in self._pending:     # the stub spoke before the companion did
+                    self.comp_sock.sendto(held, addr)
+                self._pending.clear()
+            if self.stub_sock in ready:
+                data, self._stub_addr = self.stub_sock.recvfrom(65536)
+                self._from_stub(data, att)
+
+    def _from_stub(self, data: bytes, att) -> None:
+        tick_ms, bearings = None, False
+        for msg_id, packet in frames(data):
+            if msg_id == att.id:
+                tick_ms = payload(packet, att)[0]
+            elif msg_id == M.MAVLINK_MSG_ID_LANDING_TARGET:
+                bearings = True
+        if self.json_to is not None:
+            data, docs = landing_targets_to_json(data)
+            self.rec.stripped += bool(docs)
+            for doc in docs:
+                self.json_sock.sendto(doc, ("127.0.0.1", self.json_to))
+                self.rec.json_sent += 1
+        if self._comp_addr is None:
+            self._pending.append(data)
+            del self._pending[:-50]
+            return
+        if tick_ms is not None:
+            self.rec.ticks.setdefault(tick_ms, (time.time_ns(), bearings))
+        self.comp_sock.sendto(data, self._comp_addr)
+
+    def _arrival_ns(self, ancdata) -> int:
+        for level, kind, raw in ancdata:
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                sec, nsec = _TIMESPEC.unpack(raw[:_TIMESPEC.size])
+                return sec * 1_000_000_000 + nsec
+        return time.time_ns()       # no kernel stamp: a later (looser) bound
