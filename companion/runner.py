@@ -101,6 +101,8 @@ class Companion:
         self._z_hold_m: float | None = None
         self._end_reason = ("completed", "")
         self._last_tick_t = -math.inf
+        self._sp_period_s = 1.0 / scenario.mavlink.setpoint_rate_hz
+        self._next_sp_t = -math.inf
 
     # --- helpers --------------------------------------------------------------------
     def _go(self, stage: Stage, t_s: float, detail: str = "") -> None:
@@ -171,8 +173,7 @@ class Companion:
                 self.source.poll()      # after the records: a sample gets this tick's time
                 if self.stop_signal is not None:
                     self._on_signal()
-                if ticked and self.att is not None and self.att.t_s > self._last_tick_t:
-                    self._last_tick_t = self.att.t_s
+                if ticked and self.att is not None and self._due(self.att.t_s):
                     self._tick(self.att.t_s)      # answer first, housekeeping after
                 now = self.clock()
                 if now - last_own_hb >= 1.0:
@@ -187,6 +188,23 @@ class Companion:
         finally:
             self.result.setpoints_sent = self.link.sent_setpoints
         return self.result
+
+    def _due(self, t_s: float) -> bool:
+        """Is a setpoint due at this ATTITUDE (``mavlink.setpoint_rate_hz``, autopilot time)?
+
+        Ticks are phase-locked to the rate: with ATTITUDE at 100 Hz and 50 Hz setpoints every
+        other sample answers; a tick early by up to a quarter period still counts, so that
+        timestamp jitter does not halve the rate. After a gap the phase restarts.
+        """
+        if t_s <= self._last_tick_t:
+            return False
+        period = self._sp_period_s
+        if t_s < self._next_sp_t - 0.25 * period:
+            return False
+        self._last_tick_t = t_s
+        self._next_sp_t = (self._next_sp_t + period if t_s - self._next_sp_t < period
+                           else t_s + period)
+        return True
 
     def _on_signal(self) -> None:
         stage = self.life.stage
@@ -293,13 +311,12 @@ class Companion:
                 self._go(Stage.DONE, t, f"autopilot in {self.hb.mode}")
 
     def _climb_or_align(self, t: float) -> None:
+        """Next stage once armed in OFFBOARD (this tick's hold setpoint is already sent)."""
         if self._altitude_m < self.alt_target_m - ALT_TOLERANCE_M:
             self._go(Stage.CLIMB, t, f"armed in OFFBOARD; climbing to {self.alt_target_m:g} m")
-            self._hold(t, -self.alt_target_m)
         else:
             self._go(Stage.ALIGN, t, f"in OFFBOARD, armed; aligning yaw to "
                      f"{math.degrees(self.yaw_target_rad):.2f} deg")
-            self._hold(t)
 
     def _start_guide(self, t: float) -> None:
         g = self.sc.guidance

@@ -131,6 +131,7 @@ class Stub:
         self.step_n = 0
         self.stats = Stats()
         self.last_answer_ms = -1
+        self.answer_period_ms = 0       # interval between the companion's last two answers
         self._hb_state = (self.ap.mode, self.ap.armed)
         self.running = True
         self._truth_file = open(truth_path, "w", newline="") if truth_path else None  # noqa: SIM115
@@ -189,7 +190,10 @@ class Stub:
                 self.ap.say(M.MAV_SEVERITY_WARNING, why)
                 return
             self.stats.setpoints += 1
-            self.last_answer_ms = max(self.last_answer_ms, sp.time_boot_ms)
+            if sp.time_boot_ms > self.last_answer_ms:
+                if self.last_answer_ms >= 0:
+                    self.answer_period_ms = sp.time_boot_ms - self.last_answer_ms
+                self.last_answer_ms = sp.time_boot_ms
             self.ap.on_setpoint(sp, self.vehicle.pos)
         elif mtype == "COMMAND_LONG":
             self.command(msg)
@@ -335,18 +339,10 @@ class Stub:
             if self._truth:
                 self.truth_row()
             if self.lockstep and self._stream_engaged():
-                deadline = time.monotonic() + self.grace_s
-                target = self.t_ms
-                while self.last_answer_ms < target and self.running:
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        self.stats.lockstep_timeouts += 1
-                        break
-                    if left > self.grace_s - self.spin_s:
-                        self.poll(0.0)          # spin first: the answer is usually close
-                        os.sched_yield()
-                    else:
-                        self.poll(left)
+                if self._answer_due():
+                    self._await_answer(self.t_ms)
+                else:
+                    self.poll(0.0)
                 wall0, sim0 = time.monotonic(), self.t_s   # re-anchor real-time pacing
             else:
                 # real time times speed: sleep until this tick's wall time, serving the socket
@@ -360,6 +356,27 @@ class Stub:
             if ap.messages:
                 self.flush_text()
                 self.out.flush()
+
+    def _await_answer(self, target_ms: int) -> None:
+        """Lockstep: serve the socket until the tick is answered or the grace runs out."""
+        deadline = time.monotonic() + self.grace_s
+        while self.last_answer_ms < target_ms and self.running:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self.stats.lockstep_timeouts += 1
+                return
+            if left > self.grace_s - self.spin_s:
+                self.poll(0.0)          # spin first: the answer is usually close
+                os.sched_yield()
+            else:
+                self.poll(left)
+
+    def _answer_due(self) -> bool:
+        """Lockstep: does the companion answer this tick? It may answer only every k-th
+        (its setpoint rate below the telemetry rate): expect one when its last answer
+        interval has passed, less half a tick."""
+        tick_ms = 1000.0 / self.sc.sim.telemetry_rate_hz
+        return self.t_ms - self.last_answer_ms >= self.answer_period_ms - 0.5 * tick_ms
 
     def _stream_engaged(self) -> bool:
         sp = self.ap.setpoint

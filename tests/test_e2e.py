@@ -7,6 +7,7 @@ import sys
 import time
 
 import pytest
+from pymavlink.dialects.v20 import common as M
 
 from companion.config import load_scenario
 from companion.plan import plan_scenario
@@ -68,16 +69,50 @@ def test_lagging_vehicle_still_completes_within_10_percent(tmp_path):
 
 
 def test_pilot_takeover_stops_and_exits_4(tmp_path):
-    path = write_yaml(tmp_path, case1(sim={"pilot_takeover_s": 6.0}))
+    takeover_s, tick_s = 6.0, 0.02     # sim.pilot_takeover_s; 50 Hz ticks and setpoints
+    path = write_yaml(tmp_path, case1(sim={"pilot_takeover_s": takeover_s}))
     truth = tmp_path / "truth.csv"
     r, d = simulate(path, "--truth", str(truth))
     assert r.returncode == 4, r.stderr
     assert d["outcome"] == "offboard_lost"
-    assert "POSCTL" in r.stderr
-    # after the takeover no setpoint from us is in use: the stub's truth shows POSCTL
-    # from 6.0 s and the companion sent nothing afterwards (setpoint count stops).
+    assert "stopped: autopilot switched to POSCTL" in r.stderr
     rows = truth.read_text().splitlines()
     assert any(",POSCTL," in row for row in rows)
+    # One setpoint per tick from the first tick (t = 0.02 s) up to the last tick that
+    # still showed OFFBOARD (t = takeover_s); the HEARTBEAT announcing POSCTL comes with
+    # the next tick, which is not answered: the companion stopped within one period.
+    assert d["setpoints_sent"] == round(takeover_s / tick_s)
+    stop_t = float(r.stderr.split("stopped: autopilot")[0].rsplit("[t=", 1)[1].split(" s]")[0])
+    assert takeover_s < stop_t <= takeover_s + tick_s + 1e-9
+
+
+@pytest.mark.parametrize(("telemetry_hz", "setpoint_hz"), [(100, 50), (50, 25)])
+def test_setpoint_rate_below_the_attitude_rate(tmp_path, telemetry_hz, setpoint_hz):
+    """PX4 streams ATTITUDE at 100 Hz on its onboard link: the companion answers at
+    mavlink.setpoint_rate_hz, and the flight still matches the closed form."""
+    path = write_yaml(tmp_path, case1(sim={"telemetry_rate_hz": telemetry_hz},
+                                      mavlink={"setpoint_rate_hz": setpoint_hz}))
+    r, d = simulate(path)
+    assert d["outcome"] == "completed", r.stderr
+    assert d["setpoints_sent"] / d["sim_time_s"] == pytest.approx(setpoint_hz, rel=0.02)
+    ideal = plan_scenario(load_scenario(path)).final_clearance_m
+    assert d["final_clearance_m"] == pytest.approx(ideal, rel=0.02)
+
+
+def test_body_ned_frame_flies_case1(tmp_path):
+    path = write_yaml(tmp_path, case1(mavlink={"frame": "body_ned"}))
+    truth = tmp_path / "truth.csv"
+    r, d = simulate(path, "--truth", str(truth))
+    assert d["outcome"] == "completed", r.stderr
+    plan = plan_scenario(load_scenario(path))
+    for sw, seg in zip(d["switches"], plan.segments, strict=True):
+        assert sw["clearance_m"] == pytest.approx(seg.clearance_m, rel=0.02)
+        assert sw["heading_deg"] == pytest.approx(seg.alpha_f_deg, abs=0.5)
+    import csv
+
+    with truth.open() as f:
+        frames = {row["sp_frame"] for row in csv.DictReader(f) if row["mode"] == "OFFBOARD"}
+    assert str(M.MAV_FRAME_BODY_NED) in frames     # the guide phase streamed BODY_NED
 
 
 def test_stale_sensor_holds_then_resumes(tmp_path):
