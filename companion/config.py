@@ -41,12 +41,17 @@ class Beacon:
 
 @dataclass(frozen=True, slots=True)
 class VehicleConfig:
-    """Start position (NED metres, altitude positive up) and constant speed (m/s)."""
+    """Start position (NED metres, altitude positive up) and constant speed (m/s).
+
+    ``velocity_tau_s`` is the time constant of the autopilot's velocity response (first
+    order); when set, the velocity setpoint leads the course by it (0: no lead).
+    """
 
     start_north_m: float
     start_east_m: float
     start_altitude_m: float
     speed_m_s: float
+    velocity_tau_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,6 +68,7 @@ class GuidanceConfig:
     final_heading_fraction: float = 0.01
     yaw_gain_1_s: float = 4.0
     beacon_timeout_s: float = 0.2
+    course_ki_1_s: float = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -209,7 +215,7 @@ def _beacons(node: Any) -> tuple[Beacon, ...]:
 
 def _vehicle(node: Any) -> VehicleConfig:
     node = _mapping(node, "vehicle")
-    _check_keys(node, "vehicle", {"start", "speed_m_s"})
+    _check_keys(node, "vehicle", {"start", "speed_m_s", "velocity_tau_s"})
     if "start" not in node:
         raise ConfigError("vehicle.start", "is required")
     start = _mapping(node["start"], "vehicle.start")
@@ -219,6 +225,7 @@ def _vehicle(node: Any) -> VehicleConfig:
         _number(start, "east_m", "vehicle.start"),
         _number(start, "altitude_m", "vehicle.start", lo=0.0, hi=500.0),
         _number(node, "speed_m_s", "vehicle", lo=0.0, hi=30.0),
+        _number(node, "velocity_tau_s", "vehicle", 0.0, lo=0.0, hi=5.0, lo_open=False),
     )
 
 
@@ -266,12 +273,14 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
     path = "guidance"
     node = _mapping(node, path)
     _check_keys(node, path, {"fov_deg", "initial_heading_deg", "desired_clearance_m",
-                             "final_heading_fraction", "yaw_gain_1_s", "beacon_timeout_s"})
+                             "final_heading_fraction", "yaw_gain_1_s", "beacon_timeout_s",
+                             "course_ki_1_s"})
     fov_rad = math.radians(_number(node, "fov_deg", path, lo=0.0, hi=90.0))
     fraction = _number(node, "final_heading_fraction", path, 0.01, lo=0.0, hi=1.0)
     yaw_gain = _number(node, "yaw_gain_1_s", path, 4.0, lo=0.0, hi=100.0)
     beacon_timeout = _number(node, "beacon_timeout_s", path, 0.2, lo=0.0, hi=10.0,
                              lo_open=False)
+    course_ki = _number(node, "course_ki_1_s", path, 2.0, lo=0.0, hi=20.0, lo_open=False)
     has_heading = "initial_heading_deg" in node
     has_clearance = "desired_clearance_m" in node
     if has_heading == has_clearance:
@@ -297,14 +306,15 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
                 f" (0, fov {math.degrees(fov_rad):g}) (eq. 1); the heading must be in"
                 f" ({math.degrees(layout.theta1_rad):.2f}, {math.degrees(layout.alpha1_max_rad):.2f})",
                 heading_deg)
-        return GuidanceConfig(fov_rad, alpha1, None, fraction, yaw_gain, beacon_timeout)
+        return GuidanceConfig(fov_rad, alpha1, None, fraction, yaw_gain, beacon_timeout,
+                              course_ki)
     clearance = _number(node, "desired_clearance_m", path, lo=0.0)
     try:
         design = design_initial_heading(layout, clearance, fraction)
     except ClearanceOutOfRange as exc:
         raise ConfigError(f"{path}.desired_clearance_m", str(exc), clearance) from None
     return GuidanceConfig(fov_rad, design.alpha1_rad, clearance, fraction, yaw_gain,
-                          beacon_timeout)
+                          beacon_timeout, course_ki)
 
 
 def _check_line(beacons, frame: WallFrame) -> None:

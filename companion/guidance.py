@@ -30,6 +30,8 @@ from companion.geometry import WallFrame, wrap_pi
 
 HALF_PI = 0.5 * math.pi
 NAN = float("nan")
+#: the course loop may steer the velocity at most this far from the law's course, rad
+MAX_COURSE_CORRECTION_RAD = math.radians(30.0)
 
 
 class Phase(enum.Enum):
@@ -118,8 +120,10 @@ class BearingSample:
         Relative bearing of each beacon seen, by id, clockwise from the nose, radians.
         Any subset of the beacons.
     course_rad : float or None
-        Course over ground, NED, radians; used for alpha_1i when given, else the yaw.
-        Later segments start from the commanded heading (eq. 19).
+        Measured course over ground, NED, radians, or None when the vehicle is too slow
+        for it to mean anything. Used for alpha_1i when given (else the yaw); later
+        segments start from the commanded heading (eq. 19). While tracking it closes the
+        course loop (``course_ki_1_s``).
     """
 
     t_s: float
@@ -137,7 +141,8 @@ class GuidanceCommand:
     t_s : float
         Time of the sample this answers, seconds.
     course_rad : float
-        Commanded course (heading of the velocity), NED, radians.
+        Course to command (direction of the velocity setpoint), NED, radians: the law's
+        course plus the course-loop correction.
     yaw_rate_rad_s : float
         Commanded heading rate keeping the nose on the course, rad/s (clockwise +).
     alpha_rad : float
@@ -165,6 +170,7 @@ class GuidanceCommand:
     gain: float
     phase: Phase
     events: tuple[GuidanceEvent, ...]
+    course_rate_rad_s: float = 0.0      # rate of the law's course (filtered), rad/s
 
     @property
     def done(self) -> bool:
@@ -189,16 +195,24 @@ class SequentialPN:
         How long the active beacon may be missing before it is declared lost, s.
     rate_filter_tau_s : float
         Time constant of the low-pass filter on the course-rate feed-forward, s.
+    course_ki_1_s : float
+        Course-over-ground loop, integral gain (1/s): the commanded course is the law's
+        course plus the integral of ``course_ki_1_s`` times the law's course minus the
+        measured course (``BearingSample.course_rad``), limited to
+        ``MAX_COURSE_CORRECTION_RAD``. It makes the course the law assumes the course flown
+        when the velocity lags its command. Integral, not proportional: with a vehicle
+        that follows at once the measured course is the last command, and a proportional
+        gain above 1 would oscillate. 0 turns the loop off.
     """
 
     __slots__ = ("_frame", "_ids", "_sigma_max", "_yaw_gain", "_timeout", "_tau",
                  "_phase", "_index", "_segment", "_gain", "_alpha_ki", "_theta_ki",
                  "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
-                 "_azimuth")
+                 "_azimuth", "_course_ki", "_course_fix")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
-                 rate_filter_tau_s: float = 0.05):
+                 rate_filter_tau_s: float = 0.05, course_ki_1_s: float = 2.0):
         if not 0.0 < sigma_max_rad < HALF_PI:
             raise ValueError("sigma_max_rad must be in (0, pi/2)")
         self._frame = frame
@@ -209,6 +223,8 @@ class SequentialPN:
         self._yaw_gain = yaw_gain_1_s
         self._timeout = beacon_timeout_s
         self._tau = rate_filter_tau_s
+        self._course_ki = course_ki_1_s
+        self._course_fix = 0.0    # course-loop correction, rad
         self._phase = Phase.READY
         self._index = -1          # index of the active beacon in self._ids
         self._segment = 0
@@ -321,10 +337,21 @@ class SequentialPN:
             if events and self._phase is Phase.TRACKING:
                 look = self._side * sample.bearings_rad[self._ids[self._index]]
         course = wrap_pi(self._azimuth - self._side * self._alpha)
-        yaw_rate = self._yaw_rate(sample, course)
-        return GuidanceCommand(sample.t_s, course, yaw_rate, self._alpha, look,
+        flown = course
+        if self._phase is Phase.TRACKING or self._phase is Phase.COASTING:
+            dt = sample.t_s - self._prev_t
+            if self._course_ki and sample.course_rad is not None and dt > 0.0:
+                # the course measured now is the answer to the previous command: compare it
+                # with the law's course then (with the vehicle following at once, no error)
+                err = wrap_pi(self._prev_course - sample.course_rad)
+                fix = self._course_fix + self._course_ki * dt * err
+                self._course_fix = max(-MAX_COURSE_CORRECTION_RAD,
+                                       min(MAX_COURSE_CORRECTION_RAD, fix))
+            flown = wrap_pi(course + self._course_fix)
+        yaw_rate = self._yaw_rate(sample, course)     # the nose follows the law's course
+        return GuidanceCommand(sample.t_s, flown, yaw_rate, self._alpha, look,
                                self.active_beacon, self._segment, self._gain, self._phase,
-                               tuple(events))
+                               tuple(events), self._rate_ff)
 
     def _yaw_rate(self, sample: BearingSample, course: float) -> float:
         """Feed-forward of the commanded course's rate plus P on the yaw error."""
@@ -337,3 +364,26 @@ class SequentialPN:
             self._rate_ff = 0.0
         self._prev_t, self._prev_course = t, course
         return self._rate_ff + self._yaw_gain * wrap_pi(course - sample.yaw_rad)
+
+
+def velocity_setpoint_ned(course_rad: float, course_rate_rad_s: float, speed_m_s: float,
+                          velocity_tau_s: float) -> tuple[float, float]:
+    """Horizontal velocity setpoint (north, east), m/s, for a course and its rate.
+
+    A vehicle whose velocity follows its setpoint with a first-order lag ``tau`` flies the
+    desired velocity ``v_d(t)`` exactly when it is commanded ``v_d + tau dv_d/dt``. For
+    ``v_d = speed (cos c, sin c)`` the lead term is ``speed tau c_dot (-sin c, cos c)``.
+
+    Parameters
+    ----------
+    course_rad : float
+        Course to fly, NED, radians.
+    course_rate_rad_s : float
+        Its rate, rad/s.
+    speed_m_s : float
+    velocity_tau_s : float
+        The vehicle's velocity time constant, s (0: no lead).
+    """
+    c, s = math.cos(course_rad), math.sin(course_rad)
+    lead = velocity_tau_s * course_rate_rad_s
+    return speed_m_s * (c - lead * s), speed_m_s * (s + lead * c)

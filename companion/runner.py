@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as M
 from companion.config import Scenario
 from companion.errors import AutopilotRejected, FlightAborted, LinkTimeout, OffboardLost
 from companion.geometry import wrap_pi
-from companion.guidance import BearingSample, EventKind, SequentialPN
+from companion.guidance import BearingSample, EventKind, SequentialPN, velocity_setpoint_ned
 from companion.lifecycle import OFFBOARD_STAGES, Lifecycle, Stage
 from companion.link import (
     MASK_VEL_XY_Z_YAWRATE,
@@ -35,6 +35,8 @@ ALIGN_GAIN_1_S = 2.0
 ALIGN_MAX_RATE_RAD_S = 1.0
 ALT_TOLERANCE_M = 0.1
 Z_GAIN_1_S = 1.0
+COURSE_MIN_SPEED_FRACTION = 0.5  # slower than this, the measured course is not used
+COURSE_MAX_AGE_S = 0.2           # nor when LOCAL_POSITION_NED is older than this
 
 
 @dataclass(frozen=True, slots=True)
@@ -321,7 +323,8 @@ class Companion:
     def _start_guide(self, t: float) -> None:
         g = self.sc.guidance
         self.core = SequentialPN(self.frame, [b.id for b in self.sc.beacons], g.fov_rad,
-                                 yaw_gain_1_s=g.yaw_gain_1_s, beacon_timeout_s=g.beacon_timeout_s)
+                                 yaw_gain_1_s=g.yaw_gain_1_s, beacon_timeout_s=g.beacon_timeout_s,
+                                 course_ki_1_s=g.course_ki_1_s)
         self.result.guide_start_t_s = t
         self._go(Stage.GUIDE, t, f"alpha_1i {math.degrees(g.initial_heading_rad):.3f} deg, "
                  f"speed {self.sc.vehicle.speed_m_s:g} m/s")
@@ -332,7 +335,7 @@ class Companion:
             self._hold(t)
             self._go(Stage.HOLD, t, f"bearings older than {self.sc.sensor.timeout_s:g} s; holding")
             return
-        cmd = self.core.step(BearingSample(t, self.att.yaw_rad, sample[1]))
+        cmd = self.core.step(BearingSample(t, self.att.yaw_rad, sample[1], self._course(t)))
         for ev in cmd.events:
             if ev.kind in (EventKind.SEGMENT_SWITCH, EventKind.COMPLETE):
                 self.result.switches.append(SwitchRecord(t, ev.from_beacon, ev.to_beacon))
@@ -344,11 +347,23 @@ class Companion:
             self._hold(t)
             self._begin_end(t, "completed", "", self.sc.mavlink.end_action)
             return
-        v = self.sc.vehicle.speed_m_s
+        veh = self.sc.vehicle
+        vn, ve = velocity_setpoint_ned(cmd.course_rad, cmd.course_rate_rad_s, veh.speed_m_s,
+                                       veh.velocity_tau_s)
         if self.sc.mavlink.frame == "body_ned":
-            rel = cmd.course_rad - self.att.yaw_rad
-            self._send(t, (v * math.cos(rel), v * math.sin(rel)), self._z_hold_m,
+            c, s = math.cos(self.att.yaw_rad), math.sin(self.att.yaw_rad)
+            self._send(t, (c * vn + s * ve, -s * vn + c * ve), self._z_hold_m,
                        cmd.yaw_rate_rad_s, body=True)
         else:
-            self._send(t, (v * math.cos(cmd.course_rad), v * math.sin(cmd.course_rad)),
-                       self._z_hold_m, cmd.yaw_rate_rad_s)
+            self._send(t, (vn, ve), self._z_hold_m, cmd.yaw_rate_rad_s)
+
+    def _course(self, t: float) -> float | None:
+        """Measured course over ground (LOCAL_POSITION_NED), or None when the position is
+        stale or the vehicle slower than ``COURSE_MIN_SPEED_FRACTION`` of its speed."""
+        pos = self.pos
+        if pos is None or t - pos.t_s > COURSE_MAX_AGE_S:
+            return None
+        vn, ve = pos.vel_ned_m_s[0], pos.vel_ned_m_s[1]
+        if math.hypot(vn, ve) < COURSE_MIN_SPEED_FRACTION * self.sc.vehicle.speed_m_s:
+            return None
+        return math.atan2(ve, vn)

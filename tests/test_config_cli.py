@@ -51,6 +51,10 @@ CASES = [
     ("beacon id not an integer", _bad([("beacons.0.id", 1.5)]), "beacons[0].id: must be an integer"),
     ("non-collinear", _bad([("beacons.2.east_m", 2.0)]), "beacons[2]: beacons must lie on one"),
     ("boolean as number", _bad([("guidance.fov_deg", True)]), "guidance.fov_deg: must be a number"),
+    ("negative velocity lag", _bad([("vehicle.velocity_tau_s", -0.1)]),
+     "vehicle.velocity_tau_s: must be in [0, 5)"),
+    ("course loop gain out of range", _bad([("guidance.course_ki_1_s", 50)]),
+     "guidance.course_ki_1_s: must be in [0, 20)"),
     ("bad mavlink frame", _bad([("mavlink", {"frame": "global"})]),
      "mavlink.frame: must be one of local_ned, body_ned, got 'global'"),
 ]

@@ -58,14 +58,19 @@ def test_ground_start_arms_climbs_and_completes(tmp_path):
     assert r.stderr.index("arming") < r.stderr.index("climb") < r.stderr.index("guide")
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: with tau = 0.5 s the course lags the "
-                   "command and the final clearance is 3.48 m, 10.0 % above the ideal 3.16 m")
-def test_lagging_vehicle_still_completes_within_10_percent(tmp_path):
+@pytest.mark.parametrize("companion_side", [
+    {},                                                   # default: the course loop
+    {"vehicle": {"velocity_tau_s": 0.5}, "guidance": {"course_ki_1_s": 0.0}},   # lead only
+])
+def test_lagging_vehicle_still_completes_within_10_percent(tmp_path, companion_side):
+    """sim.velocity_tau_s 0.5: uncompensated, the final clearance was +10.0 % (3.48 m)."""
     ideal = plan_scenario(load_scenario(ROOT / "config" / "paper_case1.yaml")).final_clearance_m
-    path = write_yaml(tmp_path, case1(sim={"velocity_tau_s": 0.5}))
-    r, d = simulate(path)
+    doc = case1(sim={"velocity_tau_s": 0.5})
+    for section, keys in companion_side.items():
+        doc[section] = {**doc[section], **keys}
+    r, d = simulate(write_yaml(tmp_path, doc))
     assert d["outcome"] == "completed", r.stderr
-    assert d["final_clearance_m"] == pytest.approx(ideal, rel=0.10)
+    assert d["final_clearance_m"] == pytest.approx(ideal, rel=0.02)    # issue: 10 %
 
 
 def test_pilot_takeover_stops_and_exits_4(tmp_path):
