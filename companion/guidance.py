@@ -32,6 +32,8 @@ HALF_PI = 0.5 * math.pi
 NAN = float("nan")
 #: the course loop may steer the velocity at most this far from the law's course, rad
 MAX_COURSE_CORRECTION_RAD = math.radians(30.0)
+#: longest interval one course measurement is integrated over, s
+MAX_COURSE_DT_S = 0.1
 
 
 class Phase(enum.Enum):
@@ -197,18 +199,19 @@ class SequentialPN:
         Time constant of the low-pass filter on the course-rate feed-forward, s.
     course_ki_1_s : float
         Course-over-ground loop, integral gain (1/s): the commanded course is the law's
-        course plus the integral of ``course_ki_1_s`` times the law's course minus the
-        measured course (``BearingSample.course_rad``), limited to
-        ``MAX_COURSE_CORRECTION_RAD``. It makes the course the law assumes the course flown
-        when the velocity lags its command. Integral, not proportional: with a vehicle
-        that follows at once the measured course is the last command, and a proportional
-        gain above 1 would oscillate. 0 turns the loop off.
+        course plus the integral of ``course_ki_1_s`` times (the law's course at the
+        previous sample minus the measured course), limited to
+        ``MAX_COURSE_CORRECTION_RAD``. Give ``BearingSample.course_rad`` only when it is a
+        new measurement. The loop makes the course the law assumes the course flown when
+        the velocity lags its command. Integral, not proportional: with a vehicle that
+        follows at once the measured course is the last command, and a proportional gain
+        above 1 would oscillate. 0 turns the loop off.
     """
 
     __slots__ = ("_frame", "_ids", "_sigma_max", "_yaw_gain", "_timeout", "_tau",
                  "_phase", "_index", "_segment", "_gain", "_alpha_ki", "_theta_ki",
                  "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
-                 "_azimuth", "_course_ki", "_course_fix")
+                 "_azimuth", "_course_ki", "_course_fix", "_course_t")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
@@ -225,6 +228,7 @@ class SequentialPN:
         self._tau = rate_filter_tau_s
         self._course_ki = course_ki_1_s
         self._course_fix = 0.0    # course-loop correction, rad
+        self._course_t = NAN      # time of the last course measurement used
         self._phase = Phase.READY
         self._index = -1          # index of the active beacon in self._ids
         self._segment = 0
@@ -339,8 +343,10 @@ class SequentialPN:
         course = wrap_pi(self._azimuth - self._side * self._alpha)
         flown = course
         if self._phase is Phase.TRACKING or self._phase is Phase.COASTING:
-            dt = sample.t_s - self._prev_t
+            last = self._course_t if self._course_t == self._course_t else self._prev_t
+            dt = min(sample.t_s - last, MAX_COURSE_DT_S)      # nan before any sample: skip
             if self._course_ki and sample.course_rad is not None and dt > 0.0:
+                self._course_t = sample.t_s
                 # the course measured now is the answer to the previous command: compare it
                 # with the law's course then (with the vehicle following at once, no error)
                 err = wrap_pi(self._prev_course - sample.course_rad)

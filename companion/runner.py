@@ -105,6 +105,7 @@ class Companion:
         self._last_tick_t = -math.inf
         self._sp_period_s = 1.0 / scenario.mavlink.setpoint_rate_hz
         self._next_sp_t = -math.inf
+        self._course_pos: Position | None = None
 
     # --- helpers --------------------------------------------------------------------
     def _go(self, stage: Stage, t_s: float, detail: str = "") -> None:
@@ -359,10 +360,12 @@ class Companion:
 
     def _course(self, t: float) -> float | None:
         """Measured course over ground (LOCAL_POSITION_NED), or None when the position is
-        stale or the vehicle slower than ``COURSE_MIN_SPEED_FRACTION`` of its speed."""
+        stale or already used, or the vehicle slower than ``COURSE_MIN_SPEED_FRACTION`` of
+        its speed."""
         pos = self.pos
-        if pos is None or t - pos.t_s > COURSE_MAX_AGE_S:
-            return None
+        if pos is None or t - pos.t_s > COURSE_MAX_AGE_S or pos is self._course_pos:
+            return None           # none, stale, or already used (PX4 sends it at 30 Hz)
+        self._course_pos = pos
         vn, ve = pos.vel_ned_m_s[0], pos.vel_ned_m_s[1]
         if math.hypot(vn, ve) < COURSE_MIN_SPEED_FRACTION * self.sc.vehicle.speed_m_s:
             return None

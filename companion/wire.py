@@ -26,13 +26,8 @@ HEADER_LEN = 10                 # magic .. msgid (3 bytes)
 CRC_LEN = 2
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
-
-
-def crc16(buf: bytes) -> int:
-    """MAVLink's CRC-16/MCRF4XX of ``buf`` (fastcrc when pymavlink found it)."""
-    if M.mcrf4xx is not None:
-        return M.mcrf4xx(buf, 0xFFFF)
-    return M.x25crc(buf).crc
+#: MAVLink's CRC-16/MCRF4XX (fastcrc's, a pymavlink dependency, else pymavlink's own)
+_mcrf4xx = M.mcrf4xx or (lambda buf, _seed: M.x25crc(buf).crc)
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,7 +99,7 @@ def split(data: bytes, specs: dict[int, MessageSpec]) -> tuple[list[Frame], list
             rest.append(data[i:end])
             i = end
             continue
-        if crc16(data[i + 1:end - CRC_LEN] + spec.crc_extra_byte) != _CRC.unpack_from(
+        if _mcrf4xx(data[i + 1:end - CRC_LEN] + spec.crc_extra_byte, 0xFFFF) != _CRC.unpack_from(
                 data, end - CRC_LEN)[0]:
             bad += 1
             i = end
@@ -127,4 +122,4 @@ def frame(spec: MessageSpec, payload: bytes, seq: int, src_system: int,
     body = payload.rstrip(b"\0") or payload[:1]
     header = _HEADER.pack(MAGIC_V2, len(body), 0, 0, seq, src_system, src_component,
                           spec.msg_id & 0xFFFF, spec.msg_id >> 16)
-    return header + body + _CRC.pack(crc16(header[1:] + body + spec.crc_extra_byte))
+    return header + body + _CRC.pack(_mcrf4xx(header[1:] + body + spec.crc_extra_byte, 0xFFFF))

@@ -26,7 +26,8 @@ LOSS_ACTIONS = ("hold", "rtl", "land")
 class SimConfig:
     """The ``sim:`` section (defaults as documented in the README)."""
 
-    telemetry_rate_hz: float = 50.0
+    telemetry_rate_hz: float = 50.0          # ATTITUDE (the tick)
+    position_rate_hz: float | None = None    # LOCAL_POSITION_NED; default: every tick
     physics_rate_hz: float = 200.0
     velocity_tau_s: float = 0.0
     max_yaw_rate_deg_s: float = 120.0
@@ -131,8 +132,9 @@ def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
         s1 = float(_num(item, "end_s", p, lo=s0))
         blackouts.append((s0, s1))
     sensor_fov = _num(node, "sensor_fov_deg", path, fov_deg + 10.0, 0, 180)
+    pos_rate = float(_num(node, "position_rate_hz", path, tel, 0, tel))
     return SimConfig(
-        telemetry_rate_hz=tel, physics_rate_hz=phys,
+        telemetry_rate_hz=tel, position_rate_hz=pos_rate, physics_rate_hz=phys,
         velocity_tau_s=float(_num(node, "velocity_tau_s", path, d.velocity_tau_s, 0, 60,
                                   lo_closed=True)),
         max_yaw_rate_deg_s=float(_num(node, "max_yaw_rate_deg_s", path, d.max_yaw_rate_deg_s,

@@ -103,6 +103,9 @@ class Stub:
         self.duration_s = duration_s
         self.dt = 1.0 / sim.physics_rate_hz
         self.tel_every = round(sim.physics_rate_hz / sim.telemetry_rate_hz)
+        self.tel_dt = 1.0 / sim.telemetry_rate_hz
+        self.pos_dt = 1.0 / (sim.position_rate_hz or sim.telemetry_rate_hz)
+        self._next_pos_t = self.tel_dt       # the first tick
         self.sens_every = round(sim.physics_rate_hz / sim.sensor_rate_hz)
         self.echo_every = max(1, round(sim.telemetry_rate_hz / 10.0)) * self.tel_every
         self.hb_every = round(sim.physics_rate_hz)
@@ -264,8 +267,10 @@ class Stub:
                 out.write(enc.landing_target_beacon(int(round(r.t_s * 1e6)), r.beacon_id,
                                                     r.bearing_rad, r.elevation_rad))
             mav.srcComponent = COMPONENT_ID
-        out.write(enc.local_position_ned(t_ms, v.pos[0], v.pos[1], v.pos[2], v.vel[0], v.vel[1],
-                                         v.vel[2]))
+        if self.t_s >= self._next_pos_t - 0.5 * self.tel_dt:
+            self._next_pos_t += self.pos_dt     # at position_rate_hz, on the nearest tick
+            out.write(enc.local_position_ned(t_ms, v.pos[0], v.pos[1], v.pos[2], v.vel[0],
+                                             v.vel[1], v.vel[2]))
         out.write(enc.attitude(t_ms, 0.0, 0.0, v.yaw, 0.0, 0.0, v.yaw_rate))
 
     def echo_setpoint(self) -> None:

@@ -12,13 +12,8 @@ from pymavlink.dialects.v20 import common as M
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
-
-
-def crc16(buf: bytes) -> int:
-    """MAVLink's CRC-16/MCRF4XX of ``buf`` (fastcrc when pymavlink found it)."""
-    if M.mcrf4xx is not None:
-        return M.mcrf4xx(buf, 0xFFFF)
-    return M.x25crc(buf).crc
+#: MAVLink's CRC-16/MCRF4XX (fastcrc's, a pymavlink dependency, else pymavlink's own)
+_mcrf4xx = M.mcrf4xx or (lambda buf, _seed: M.x25crc(buf).crc)
 
 
 class FrameEncoder:
@@ -45,7 +40,7 @@ class FrameEncoder:
         header = _HEADER.pack(M.PROTOCOL_MARKER_V2, len(body), 0, 0, mav.seq, mav.srcSystem,
                               mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16)
         mav.seq = (mav.seq + 1) % 256
-        return header + body + _CRC.pack(crc16(header[1:] + body + bytes((cls.crc_extra,))))
+        return header + body + _CRC.pack(_mcrf4xx(header[1:] + body + bytes((cls.crc_extra,)), 0xFFFF))
 
     def attitude(self, time_boot_ms: int, roll, pitch, yaw, rollspeed, pitchspeed,
                  yawspeed) -> bytes:

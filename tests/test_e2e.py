@@ -73,6 +73,19 @@ def test_lagging_vehicle_still_completes_within_10_percent(tmp_path, companion_s
     assert d["final_clearance_m"] == pytest.approx(ideal, rel=0.02)    # issue: 10 %
 
 
+@pytest.mark.parametrize("source", ["mavlink", "virtual"])
+def test_px4_like_telemetry_rates_with_lag(tmp_path, source):
+    """ATTITUDE 100 Hz, LOCAL_POSITION_NED 30 Hz (PX4's onboard link), 50 Hz setpoints and
+    a 0.5 s velocity lag: each course measurement is used once, and the flight still
+    matches the closed form."""
+    path = write_yaml(tmp_path, case1(sim={"telemetry_rate_hz": 100, "position_rate_hz": 30,
+                                           "velocity_tau_s": 0.5}, sensor={"source": source}))
+    r, d = simulate(path)
+    assert d["outcome"] == "completed", r.stderr
+    ideal = plan_scenario(load_scenario(path)).final_clearance_m
+    assert d["final_clearance_m"] == pytest.approx(ideal, rel=0.02)
+
+
 def test_pilot_takeover_stops_and_exits_4(tmp_path):
     takeover_s, tick_s = 6.0, 0.02     # sim.pilot_takeover_s; 50 Hz ticks and setpoints
     path = write_yaml(tmp_path, case1(sim={"pilot_takeover_s": takeover_s}))

@@ -41,6 +41,29 @@ def test_heartbeat_identity_and_telemetry(tmp_path, stub_factory, mav_client):
     assert lt.position_valid == 0
 
 
+def test_position_rate_below_the_attitude_rate(tmp_path, stub_factory, mav_client):
+    """PX4's onboard link: ATTITUDE at 100 Hz, LOCAL_POSITION_NED at 30 Hz."""
+    c = mav_client
+    seen = {"ATTITUDE": [], "LOCAL_POSITION_NED": []}
+    handle = c._on
+
+    def record(msg):
+        if msg.get_type() in seen:
+            seen[msg.get_type()].append(msg.time_boot_ms)
+        handle(msg)
+
+    c._on = record
+    _start(tmp_path, stub_factory, c, sim={"telemetry_rate_hz": 100, "position_rate_hz": 30},
+           extra=("--speed", "10"))
+    c.pump(1.0)
+    att, pos = seen["ATTITUDE"], seen["LOCAL_POSITION_NED"]
+    span_s = (att[-1] - att[0]) / 1e3
+    assert len(att) / span_s == pytest.approx(100, rel=0.02)
+    assert len(pos) / span_s == pytest.approx(30, rel=0.05)
+    gaps = {b - a for a, b in zip(pos, pos[1:], strict=False)}
+    assert gaps <= {30, 40}                 # on the nearest 10 ms tick
+
+
 def test_offboard_denied_without_stream_then_accepted_with_double_ack(tmp_path, stub_factory,
                                                                        mav_client):
     c = mav_client
