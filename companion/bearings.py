@@ -18,27 +18,53 @@ from companion.link import Attitude, Bearing, Position
 
 
 class MavlinkBearings:
-    """LANDING_TARGET (LIGHT_BEACON) messages: angle_x is the bearing, time_usec the time."""
+    """LANDING_TARGET (LIGHT_BEACON) messages: angle_x is the bearing.
 
-    def __init__(self):
-        self._t = -math.inf
+    Parameters
+    ----------
+    link : MavLink or None
+        None: the bearings come on the autopilot link (the stub, or a camera PX4 forwards),
+        and ``time_usec`` is taken as autopilot time. A link (``sensor.url``): a camera
+        process on its own socket, on its own clock, so each sample is stamped with the
+        autopilot time at which it was received; ``time_usec`` then only groups the targets
+        of one frame. Bearings on the autopilot link are ignored in that case.
+    """
+
+    def __init__(self, link=None):
+        self._link = link
+        self._t = -math.inf          # the current sample's own time (groups one frame)
+        self._stamp = -math.inf      # its autopilot time
+        self._now = -math.inf        # latest autopilot time (ATTITUDE)
         self._bearings: dict[int, float] = {}
 
+    def _add(self, rec: Bearing, stamp_s: float) -> None:
+        if rec.t_s > self._t + 1e-9:
+            self._t, self._stamp = rec.t_s, stamp_s
+            self._bearings = {}
+        if abs(rec.t_s - self._t) <= 1e-9:
+            self._bearings[rec.beacon_id] = rec.bearing_rad
+
     def feed(self, rec) -> None:
-        if isinstance(rec, Bearing):
-            if rec.t_s > self._t + 1e-9:
-                self._t = rec.t_s
-                self._bearings = {}
-            if abs(rec.t_s - self._t) <= 1e-9:
-                self._bearings[rec.beacon_id] = rec.bearing_rad
+        if isinstance(rec, Attitude):
+            self._now = rec.t_s
+        elif isinstance(rec, Bearing) and self._link is None:
+            self._add(rec, rec.t_s)
 
     def poll(self) -> None:
-        return None
+        if self._link is None:
+            return
+        for rec in self._link.read(0.0):
+            if isinstance(rec, Bearing):
+                self._add(rec, self._now)
+
+    def close(self) -> None:
+        if self._link is not None:
+            self._link.close()
 
     def sample(self, now_s: float, max_age_s: float):
-        if now_s - self._t > max_age_s:
+        if now_s - self._stamp > max_age_s:
             return None
-        return self._t, self._bearings
+        return self._stamp, self._bearings
 
 
 class UdpJsonBearings(MavlinkBearings):
@@ -49,17 +75,19 @@ class UdpJsonBearings(MavlinkBearings):
     """
 
     def __init__(self, url: str):
-        super().__init__()
+        super().__init__(None)
         _scheme, host, port = url.rsplit(":", 2)      # udp:HOST:PORT
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host or "127.0.0.1", int(port)))
         self.sock.setblocking(False)
-        self._now = 0.0
         self.bad_datagrams = 0
 
     def feed(self, rec) -> None:
         if isinstance(rec, Attitude):
             self._now = rec.t_s
+
+    def close(self) -> None:
+        self.sock.close()
 
     def poll(self) -> None:
         while True:
@@ -76,7 +104,7 @@ class UdpJsonBearings(MavlinkBearings):
             except (ValueError, KeyError, TypeError, AttributeError):
                 self.bad_datagrams += 1
                 continue
-            self._t = self._now
+            self._t = self._stamp = self._now
             self._bearings = bearings
 
 
@@ -107,4 +135,5 @@ class VirtualBearings(MavlinkBearings):
                 b = (math.atan2(be - e, bn - n) - rec.yaw_rad + math.pi) % (2 * math.pi) - math.pi
                 if abs(b) < self.half_fov:
                     out[bid] = b
-            self._t, self._bearings = rec.t_s, out
+            self._t = self._stamp = rec.t_s
+            self._bearings = out

@@ -85,6 +85,14 @@ def _make_source(scenario):
     if src == "virtual":
         return VirtualBearings({b.id: (b.north_m, b.east_m) for b in scenario.beacons},
                                scenario.guidance.fov_rad + math.radians(10.0))
+    if scenario.sensor.url:
+        from companion.link import MavLink
+
+        try:
+            return MavlinkBearings(MavLink(scenario.sensor.url, scenario.mavlink.system_id,
+                                           scenario.mavlink.component_id))
+        except (OSError, ValueError) as exc:
+            raise ConfigError("sensor.url", f"cannot open: {exc}", scenario.sensor.url) from None
     return MavlinkBearings()
 
 
@@ -127,6 +135,7 @@ def cmd_run(args) -> int:
         result = companion.run()
     finally:
         link.close()
+        companion.source.close()
     print(f"outcome {result.outcome}{' (' + result.reason + ')' if result.reason else ''}: "
           f"{len(result.switches)} segment ends, {result.setpoints_sent} setpoints")
     return result.exit_code

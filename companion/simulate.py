@@ -88,6 +88,7 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
         # process start-up excluded) to the end
         wall = time.monotonic() - (companion.result.first_heartbeat_wall_s or wall0)
         link.close()
+        companion.source.close()
         if stub.poll() is None:
             stub.send_signal(signal.SIGTERM)
         try:

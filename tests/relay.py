@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as M
 
+CAMERA_CLOCK_OFFSET_S = 1234.5     # the camera process's clock is not the autopilot's
 SO_TIMESTAMPNS = 35          # Linux (asm-generic); not exported by Python's socket module
 _TIMESPEC = struct.Struct("@qq")
 
@@ -55,6 +56,34 @@ def landing_targets_to_json(data: bytes) -> tuple[bytes, list[bytes]]:
     return b"".join(keep), docs
 
 
+class _Sink:
+    def __init__(self):
+        self.data = b""
+
+    def write(self, buf):
+        self.data = bytes(buf)
+
+
+_CAMERA = M.MAVLink(_Sink(), 1, M.MAV_COMP_ID_CAMERA)
+
+
+def landing_targets_to_camera(data: bytes, clock_offset_s: float) -> tuple[bytes, list[bytes]]:
+    """Strip LANDING_TARGETs from a datagram and re-send them as a camera process on its own
+    link would: same bearings, ``time_usec`` on the camera's clock (shifted)."""
+    keep, out = [], []
+    lt = M.MAVLink_landing_target_message
+    for msg_id, packet in frames(data):
+        if msg_id == lt.id:
+            v = payload(packet, lt)
+            _CAMERA.landing_target_send(v[0] + int(clock_offset_s * 1e6), v[6], v[7], v[1], v[2],
+                                        v[3], v[4], v[5], v[8], v[9], v[10], list(v[11:15]),
+                                        v[15], v[16])
+            out.append(_CAMERA.file.data)
+        else:
+            keep.append(packet)
+    return b"".join(keep), [b"".join(out)] if out else []
+
+
 @dataclass
 class Record:
     """Forwarded ticks (sent time, tick ms, had bearings) and setpoints (arrival, ms)."""
@@ -62,7 +91,7 @@ class Record:
     ticks: dict[int, tuple[int, bool]] = field(default_factory=dict)
     setpoints: list[tuple[int, int]] = field(default_factory=list)
     stripped: int = 0
-    json_sent: int = 0
+    side_sent: int = 0
 
     def latencies_s(self, with_bearings_only: bool = True) -> list[float]:
         """Tick sent -> answering setpoint arrived, for every answered tick."""
@@ -82,10 +111,12 @@ class Relay:
 
     The stub sends to ``stub_port``; the companion connects with
     ``udpout:127.0.0.1:{companion_port}`` (the relay learns its address from its first
-    datagram). ``json_to`` (a port) turns on the LANDING_TARGET -> JSON rewrite.
+    datagram). ``bearings_to`` (a port) moves the LANDING_TARGETs to another socket, as a
+    vision process would send them: ``bearings_as`` "json" (the ``udp_json`` format) or
+    "mavlink" (LANDING_TARGET on the camera's own clock).
     """
 
-    def __init__(self, json_to: int | None = None):
+    def __init__(self, bearings_to: int | None = None, bearings_as: str = "json"):
         self.stub_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.stub_sock.bind(("127.0.0.1", 0))
         self.comp_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -95,8 +126,9 @@ class Relay:
             self.kernel_timestamps = True
         except OSError:
             self.kernel_timestamps = False
-        self.json_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if json_to else None
-        self.json_to = json_to
+        self.side_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if bearings_to else None
+        self.bearings_to = bearings_to
+        self.bearings_as = bearings_as
         self.stub_port = self.stub_sock.getsockname()[1]
         self.companion_port = self.comp_sock.getsockname()[1]
         self.rec = Record()
@@ -110,7 +142,7 @@ class Relay:
     def close(self) -> None:
         self._run = False
         self._thread.join(timeout=5)
-        for s in (self.stub_sock, self.comp_sock, self.json_sock):
+        for s in (self.stub_sock, self.comp_sock, self.side_sock):
             if s is not None:
                 s.close()
 
@@ -148,12 +180,15 @@ class Relay:
                 tick_ms = payload(packet, att)[0]
             elif msg_id == M.MAVLINK_MSG_ID_LANDING_TARGET:
                 bearings = True
-        if self.json_to is not None:
-            data, docs = landing_targets_to_json(data)
+        if self.bearings_to is not None:
+            if self.bearings_as == "json":
+                data, docs = landing_targets_to_json(data)
+            else:
+                data, docs = landing_targets_to_camera(data, CAMERA_CLOCK_OFFSET_S)
             self.rec.stripped += bool(docs)
             for doc in docs:
-                self.json_sock.sendto(doc, ("127.0.0.1", self.json_to))
-                self.rec.json_sent += 1
+                self.side_sock.sendto(doc, ("127.0.0.1", self.bearings_to))
+                self.rec.side_sent += 1
         if self._comp_addr is None:
             self._pending.append(data)
             del self._pending[:-50]

@@ -233,19 +233,24 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_udp_json_source_flies_case1(tmp_path):
-    """A relay turns the stub's LANDING_TARGETs into JSON datagrams (and strips them from
-    the MAVLink stream), as a vision process beside the companion would send them."""
+@pytest.mark.parametrize(("source", "url"), [("udp_json", "udp:127.0.0.1:{port}"),
+                                             ("mavlink", "udpin:127.0.0.1:{port}")])
+def test_bearings_from_a_separate_vision_process_fly_case1(tmp_path, source, url):
+    """A relay moves the stub's LANDING_TARGETs off the autopilot link and sends them to
+    ``sensor.url`` as a vision process beside the companion would: as JSON datagrams
+    (``udp_json``), or as LANDING_TARGETs on the camera's own clock (``mavlink``)."""
     import os
 
     from tests.mavclient import StubProcess
     from tests.relay import Relay
 
-    json_port = _free_port()
-    path = write_yaml(tmp_path, case1(sensor={"source": "udp_json",
-                                              "url": f"udp:127.0.0.1:{json_port}"}))
+    port = _free_port()
+    # a blackout checks the time base: samples must age in autopilot time (the camera
+    # clock is 1234.5 s ahead, which would make them look fresh forever)
+    path = write_yaml(tmp_path, case1(sensor={"source": source, "url": url.format(port=port)},
+                                      sim={"sensor_blackout": [{"start_s": 5.0, "end_s": 6.0}]}))
     truth = tmp_path / "truth.csv"
-    with Relay(json_to=json_port) as relay:
+    with Relay(bearings_to=port, bearings_as="json" if source == "udp_json" else "mavlink") as relay:
         comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
                                  f"udpout:127.0.0.1:{relay.companion_port}"], cwd=ROOT,
                                 env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True,
@@ -260,7 +265,8 @@ def test_udp_json_source_flies_case1(tmp_path):
     switches = [ln.split("beacon ")[1].split(",")[0] for ln in err.splitlines()
                 if "segment_switch" in ln or "complete:" in ln]
     assert switches == ["1 -> 2", "2 -> 3", "3 -> 4", "4 -> 5", "5 -> None"]
-    assert relay.rec.json_sent > 100 and relay.rec.stripped == relay.rec.json_sent
+    assert "hold: bearings older than 0.5 s" in err and "resuming guidance" in err
+    assert relay.rec.side_sent > 100 and relay.rec.stripped == relay.rec.side_sent
     last = truth.read_text().splitlines()[-1].split(",")
     ideal = plan_scenario(load_scenario(path)).final_clearance_m
     assert float(last[-2]) == pytest.approx(ideal, rel=0.02)
