@@ -39,6 +39,37 @@ COURSE_MIN_SPEED_FRACTION = 0.5  # slower than this, the measured course is not 
 COURSE_MAX_AGE_S = 0.2           # nor when LOCAL_POSITION_NED is older than this
 
 
+class SetpointClock:
+    """When a setpoint is due, in autopilot time (``mavlink.setpoint_rate_hz``).
+
+    Setpoints answer ATTITUDE samples, phase-locked to the rate: with ATTITUDE at 100 Hz and
+    50 Hz setpoints every other sample is answered. A sample a little early still counts
+    (by up to half the ATTITUDE interval, at most a quarter period), so that timestamp jitter
+    does not halve the rate; after a gap the phase restarts. ATTITUDE slower than the rate
+    is answered every time.
+    """
+
+    def __init__(self, rate_hz: float):
+        self.period_s = 1.0 / rate_hz
+        self._last_t = -math.inf        # last sample seen
+        self._next_t = -math.inf        # when the next answer is due
+        self._sample_dt = self.period_s  # ATTITUDE interval, smoothed
+
+    def due(self, t_s: float) -> bool:
+        """Is a setpoint due for the ATTITUDE stamped ``t_s`` (s)? Counts it if so."""
+        if t_s <= self._last_t:
+            return False
+        dt = t_s - self._last_t
+        if dt < 2.0 * self.period_s:
+            self._sample_dt += 0.1 * (dt - self._sample_dt)
+        self._last_t = t_s
+        period = self.period_s
+        if t_s < self._next_t - min(0.25 * period, 0.5 * self._sample_dt):
+            return False
+        self._next_t = self._next_t + period if t_s - self._next_t < period else t_s + period
+        return True
+
+
 @dataclass(frozen=True, slots=True)
 class SwitchRecord:
     """A segment switch (or the completion), autopilot time."""
@@ -102,9 +133,7 @@ class Companion:
         self.yaw_target_rad = self.frame.wall2ned_angle(scenario.guidance.initial_heading_rad)
         self._z_hold_m: float | None = None
         self._end_reason = ("completed", "")
-        self._last_tick_t = -math.inf
-        self._sp_period_s = 1.0 / scenario.mavlink.setpoint_rate_hz
-        self._next_sp_t = -math.inf
+        self._clock = SetpointClock(scenario.mavlink.setpoint_rate_hz)
         self._course_pos: Position | None = None
 
     # --- helpers --------------------------------------------------------------------
@@ -176,7 +205,7 @@ class Companion:
                 self.source.poll()      # after the records: a sample gets this tick's time
                 if self.stop_signal is not None:
                     self._on_signal()
-                if ticked and self.att is not None and self._due(self.att.t_s):
+                if ticked and self.att is not None and self._clock.due(self.att.t_s):
                     self._tick(self.att.t_s)      # answer first, housekeeping after
                 now = self.clock()
                 if now - last_own_hb >= 1.0:
@@ -191,23 +220,6 @@ class Companion:
         finally:
             self.result.setpoints_sent = self.link.sent_setpoints
         return self.result
-
-    def _due(self, t_s: float) -> bool:
-        """Is a setpoint due at this ATTITUDE (``mavlink.setpoint_rate_hz``, autopilot time)?
-
-        Ticks are phase-locked to the rate: with ATTITUDE at 100 Hz and 50 Hz setpoints every
-        other sample answers; a tick early by up to a quarter period still counts, so that
-        timestamp jitter does not halve the rate. After a gap the phase restarts.
-        """
-        if t_s <= self._last_tick_t:
-            return False
-        period = self._sp_period_s
-        if t_s < self._next_sp_t - 0.25 * period:
-            return False
-        self._last_tick_t = t_s
-        self._next_sp_t = (self._next_sp_t + period if t_s - self._next_sp_t < period
-                           else t_s + period)
-        return True
 
     def _on_signal(self) -> None:
         stage = self.life.stage
