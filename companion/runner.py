@@ -53,7 +53,7 @@ class SetpointClock:
         self.period_s = 1.0 / rate_hz
         self._last_t = -math.inf        # last sample seen
         self._next_t = -math.inf        # when the next answer is due
-        self._sample_dt = self.period_s  # ATTITUDE interval, smoothed
+        self._sample_dt = 0.0           # ATTITUDE interval, smoothed (0: not known yet)
 
     def due(self, t_s: float) -> bool:
         """Is a setpoint due for the ATTITUDE stamped ``t_s`` (s)? Counts it if so."""
@@ -61,7 +61,8 @@ class SetpointClock:
             return False
         dt = t_s - self._last_t
         if dt < 2.0 * self.period_s:
-            self._sample_dt += 0.1 * (dt - self._sample_dt)
+            self._sample_dt = dt if not self._sample_dt else self._sample_dt + 0.1 * (
+                dt - self._sample_dt)
         self._last_t = t_s
         period = self.period_s
         if t_s < self._next_t - min(0.25 * period, 0.5 * self._sample_dt):
