@@ -89,6 +89,23 @@ class AutopilotRejected(CompanionError):
         super().__init__(f"autopilot rejected {command}: {result}")
 
 
+class UnsupportedAutopilot(CompanionError):
+    """The autopilot found is not one this version can fly (the autopilot's side).
+
+    Parameters
+    ----------
+    autopilot : str
+        MAV_AUTOPILOT name from its HEARTBEAT.
+    """
+
+    exit_code = 4
+
+    def __init__(self, autopilot: str):
+        self.autopilot = autopilot
+        super().__init__(f"the autopilot is {autopilot}; this version flies PX4 only (OFFBOARD "
+                         "mode); ArduPilot's GUIDED mode is not implemented yet")
+
+
 class OffboardLost(CompanionError):
     """The autopilot left OFFBOARD mid-flight (pilot takeover or failsafe).
 

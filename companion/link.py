@@ -36,6 +36,7 @@ class Heartbeat:
     mode: str          # pymavlink's PX4 mode name (OFFBOARD, LOITER, ...)
     armed: bool
     custom_mode: int
+    autopilot: int = M.MAV_AUTOPILOT_PX4     # MAV_AUTOPILOT_*
 
 
 @dataclass(frozen=True, slots=True)
@@ -203,7 +204,8 @@ class MavLink:
             self.target_system = msg.get_srcSystem()
             self.target_component = msg.get_srcComponent()
             return Heartbeat(mavutil.interpret_px4_mode(msg.base_mode, msg.custom_mode),
-                             bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode)
+                             bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode,
+                             msg.autopilot)
         if t == "COMMAND_ACK":
             return Ack(msg.command, msg.result)
         return None

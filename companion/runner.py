@@ -14,7 +14,13 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as M
 
 from companion.config import Scenario
-from companion.errors import AutopilotRejected, FlightAborted, LinkTimeout, OffboardLost
+from companion.errors import (
+    AutopilotRejected,
+    FlightAborted,
+    LinkTimeout,
+    OffboardLost,
+    UnsupportedAutopilot,
+)
 from companion.geometry import wrap_pi
 from companion.guidance import BearingSample, EventKind, SequentialPN, velocity_setpoint_ned
 from companion.lifecycle import OFFBOARD_STAGES, Lifecycle, Stage
@@ -200,6 +206,7 @@ class Companion:
                         last_hb_wall = self.clock()
                         if self.result.first_heartbeat_wall_s is None:
                             self.result.first_heartbeat_wall_s = last_hb_wall
+                            self._check_autopilot(rec)
                         self._supervise_mode()
                     elif isinstance(rec, Ack):
                         self.acks.append(rec)
@@ -221,6 +228,14 @@ class Companion:
         finally:
             self.result.setpoints_sent = self.link.sent_setpoints
         return self.result
+
+    def _check_autopilot(self, hb: Heartbeat) -> None:
+        """Only PX4 is flown: say so at once instead of failing on OFFBOARD later."""
+        if hb.autopilot != M.MAV_AUTOPILOT_PX4:
+            entry = M.enums["MAV_AUTOPILOT"].get(hb.autopilot)
+            self.life.go(Stage.STOPPED, 0.0)
+            self.result.outcome, self.result.reason = "error", "unsupported autopilot"
+            raise UnsupportedAutopilot(entry.name if entry else str(hb.autopilot))
 
     def _on_signal(self) -> None:
         stage = self.life.stage

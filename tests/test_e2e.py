@@ -270,3 +270,35 @@ def test_bearings_from_a_separate_vision_process_fly_case1(tmp_path, source, url
     last = truth.read_text().splitlines()[-1].split(",")
     ideal = plan_scenario(load_scenario(path)).final_clearance_m
     assert float(last[-2]) == pytest.approx(ideal, rel=0.02)
+
+
+def test_an_ardupilot_is_refused_with_a_clear_message(tmp_path):
+    """A scripted ArduPilot Copter heartbeat (GUIDED): exit 4 at once, one line, no stream."""
+    import os
+
+    from pymavlink import mavutil
+
+    port = _free_port()
+    path = write_yaml(tmp_path, case1())
+    comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
+                             f"udpin:127.0.0.1:{port}"], cwd=ROOT, text=True,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    ap = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                    source_component=1, dialect="common")
+    setpoints = 0
+    try:
+        end = time.monotonic() + 10.0
+        while comp.poll() is None and time.monotonic() < end:
+            ap.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                  M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, M.MAV_STATE_STANDBY)
+            ap.mav.attitude_send(int(time.monotonic() * 1000) % 2**32, 0, 0, 0, 0, 0, 0)
+            while (msg := ap.recv_match(blocking=True, timeout=0.05)) is not None:
+                setpoints += msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+        _, err = comp.communicate(timeout=10)
+    finally:
+        _stop(comp)
+        ap.close()
+    assert comp.returncode == 4, err
+    assert "ARDUPILOTMEGA" in err and "PX4 only" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and setpoints == 0
