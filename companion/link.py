@@ -207,6 +207,10 @@ class MavLink:
                              bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode,
                              msg.autopilot)
         if t == "COMMAND_ACK":
+            mav = self.conn.mav       # an ACK addressed to someone else (a GCS) is not ours
+            if msg.target_system not in (0, mav.srcSystem) or msg.target_component not in (
+                    0, mav.srcComponent):
+                return None
             return Ack(msg.command, msg.result)
         return None
 

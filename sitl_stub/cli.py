@@ -27,6 +27,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lockstep-spin-s", type=float, default=0.002,
                    help="busy-wait this long for the answer before blocking (lockstep)")
     p.add_argument("--speed", type=float, default=1.0, help="real-time factor without lockstep")
+    p.add_argument("--gcs", metavar="URL",
+                   help="second link for a ground station, e.g. udpout:127.0.0.1:14550")
     p.add_argument("--truth", metavar="FILE", help="write ground truth CSV")
     p.add_argument("--duration-s", type=float, help="stop after this much simulated time")
     try:
@@ -39,9 +41,10 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load(args.config)
         try:
             stub = Stub(scenario, args.connect, args.lockstep, args.speed, args.lockstep_grace_s,
-                        args.truth, args.duration_s, args.lockstep_spin_s)
+                        args.truth, args.duration_s, args.lockstep_spin_s, args.gcs)
         except OSError as exc:
-            raise StubConfigError("--connect", f"cannot open: {exc}", args.connect, True) from None
+            raise StubConfigError("--connect/--gcs", f"cannot open: {exc}",
+                                  args.gcs or args.connect, True) from None
     except StubConfigError as exc:
         print(f"sitl-stub: error: {exc}", file=sys.stderr)
         return exc.exit_code

@@ -38,8 +38,8 @@ class _Datagram:
     datagram. ``flush`` sends what is pending (also when ``limit_bytes`` would be exceeded).
     """
 
-    def __init__(self, conn, limit_bytes: int = 1200):
-        self.conn = conn
+    def __init__(self, conns, limit_bytes: int = 1200):
+        self.conns = conns          # every peer link gets every datagram
         self.limit_bytes = limit_bytes
         self.parts: list[bytes] = []
         self.size = 0
@@ -52,7 +52,9 @@ class _Datagram:
 
     def flush(self) -> None:
         if self.parts:
-            self.conn.write(b"".join(self.parts))
+            data = b"".join(self.parts)
+            for conn in self.conns:
+                conn.write(data)
             self.parts.clear()
             self.size = 0
 
@@ -89,11 +91,15 @@ class Stub:
         Stop after this much simulated time.
     spin_s : float
         Lockstep: busy-wait (yielding the CPU) this long for the answer before blocking.
+    gcs_url : str or None
+        A second link, for a ground station (PX4 SITL talks to 14540 and 14550): it gets
+        everything the stub sends, and its commands are handled like the companion's.
     """
 
     def __init__(self, scenario: StubScenario, url: str, lockstep: bool = False,
                  speed: float = 1.0, grace_s: float = 0.05, truth_path: str | None = None,
-                 duration_s: float | None = None, spin_s: float = 0.0):
+                 duration_s: float | None = None, spin_s: float = 0.0,
+                 gcs_url: str | None = None):
         self.sc = scenario
         self.spin_s = min(spin_s, grace_s)
         sim = scenario.sim
@@ -127,7 +133,14 @@ class Stub:
         self.conn = mavutil.mavlink_connection(url, source_system=SYSTEM_ID,
                                                source_component=COMPONENT_ID, dialect="common")
         self.conn.mav.robust_parsing = True
-        self.out = _Datagram(self.conn)
+        self.links = [self.conn]
+        if gcs_url:
+            gcs = mavutil.mavlink_connection(gcs_url, source_system=SYSTEM_ID,
+                                             source_component=COMPONENT_ID, dialect="common")
+            gcs.mav.robust_parsing = True
+            self.links.append(gcs)
+        self._link_of = {link.port: link for link in self.links}
+        self.out = _Datagram(self.links)
         self.conn.mav.file = self.out
         self.enc = FrameEncoder(self.conn.mav)
         self.sock = self.conn.port
@@ -152,32 +165,35 @@ class Stub:
 
     # --- receiving ----------------------------------------------------------------------
     def poll(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` for datagrams and handle all that arrived."""
+        """Wait up to ``timeout_s`` for datagrams on any link and handle all that arrived."""
+        socks = list(self._link_of)
         try:
-            ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+            ready, _, _ = select.select(socks, [], [], max(0.0, timeout_s))
         except (OSError, ValueError):
             return
         while ready:
-            try:
-                data = self.conn.recv()
-            except OSError:
-                data = b""
-            if not data:
-                return
-            try:
-                msgs = self.conn.mav.parse_buffer(data) or []
-            except Exception:
-                self.stats.bad_packets += 1
-                msgs = []
-            for msg in msgs:
+            for sock in ready:
+                link = self._link_of[sock]
                 try:
-                    self.handle(msg)
+                    data = link.recv()
+                except OSError:
+                    data = b""
+                if not data:
+                    continue
+                try:
+                    msgs = link.mav.parse_buffer(data) or []
                 except Exception:
                     self.stats.bad_packets += 1
+                    msgs = []
+                for msg in msgs:
+                    try:
+                        self.handle(msg)
+                    except Exception:
+                        self.stats.bad_packets += 1
             if self.ap.messages:
                 self.flush_text()
             self.out.flush()
-            ready, _, _ = select.select([self.sock], [], [], 0.0)
+            ready, _, _ = select.select(socks, [], [], 0.0)
 
     def handle(self, msg) -> None:
         mtype = msg.get_type()
@@ -394,8 +410,9 @@ class Stub:
         clearance, heading = self.sc.wall(v.pos[0], v.pos[1], course)
         if self._truth_file:
             self._truth_file.close()
-        with contextlib.suppress(OSError):
-            self.conn.close()
+        for link in self.links:
+            with contextlib.suppress(OSError):
+                link.close()
         s = self.stats
         return (f"sitl-stub: sim {self.t_s:.2f} s, {s.ticks} ticks, mode {self.ap.mode.name}, "
                 f"{'armed' if self.ap.armed else 'disarmed'}, clearance {clearance:.3f} m, "

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import copy
 import os
+import random
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -39,3 +41,18 @@ def run_cli(*args: str, module: str = "companion", timeout: float = 120.0,
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT, env=env, **kw)
+
+
+def free_udp_port() -> int:
+    """A loopback UDP port for a process to bind later. Taken below Linux's ephemeral range
+    (32768-60999), so that no socket bound to port 0 meanwhile (every stub, client and
+    relay here) can take it before the process binds it."""
+    rng = random.SystemRandom()
+    while True:
+        port = rng.randrange(20000, 32000)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        return port

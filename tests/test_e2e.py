@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import common as M
 
 from companion.config import load_scenario
 from companion.plan import plan_scenario
-from tests.helpers import ROOT, case1, run_cli, write_yaml
+from tests.helpers import ROOT, case1, free_udp_port, run_cli, write_yaml
 
 PAPER_CASES = sorted(p.name for p in (ROOT / "config").glob("paper_case*.yaml"))
 
@@ -161,12 +161,7 @@ def test_no_autopilot_exits_3_with_clear_message(tmp_path):
 
 def _companion_and_stub(tmp_path, doc):
     """Start the companion (`run`) on a free port and the stub pointed at it."""
-    import socket
-
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
+    port = free_udp_port()
     path = write_yaml(tmp_path, doc)
     env = {"PYTHONPATH": str(ROOT)}
     import os
@@ -225,14 +220,6 @@ def test_sigint_holds_then_exits_cleanly(tmp_path):
         _stop(comp, stub)
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.parametrize(("source", "url"), [("udp_json", "udp:127.0.0.1:{port}"),
                                              ("mavlink", "udpin:127.0.0.1:{port}")])
 def test_bearings_from_a_separate_vision_process_fly_case1(tmp_path, source, url):
@@ -244,7 +231,7 @@ def test_bearings_from_a_separate_vision_process_fly_case1(tmp_path, source, url
     from tests.mavclient import StubProcess
     from tests.relay import Relay
 
-    port = _free_port()
+    port = free_udp_port()
     # a blackout checks the time base: samples must age in autopilot time (the camera
     # clock is 1234.5 s ahead, which would make them look fresh forever)
     path = write_yaml(tmp_path, case1(sensor={"source": source, "url": url.format(port=port)},
@@ -278,7 +265,7 @@ def test_an_ardupilot_is_refused_with_a_clear_message(tmp_path):
 
     from pymavlink import mavutil
 
-    port = _free_port()
+    port = free_udp_port()
     path = write_yaml(tmp_path, case1())
     comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
                              f"udpin:127.0.0.1:{port}"], cwd=ROOT, text=True,

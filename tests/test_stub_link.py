@@ -64,6 +64,32 @@ def test_position_rate_below_the_attitude_rate(tmp_path, stub_factory, mav_clien
     assert gaps <= {30, 40}                 # on the nearest 10 ms tick
 
 
+def test_a_ground_station_link_sees_the_vehicle_and_commands_it(tmp_path, stub_factory,
+                                                                mav_client):
+    from tests.mavclient import Client
+
+    gcs = Client(sysid=255, compid=M.MAV_COMP_ID_MISSIONPLANNER)
+    try:
+        mav_client.answer = hold_answer          # the companion streams
+        _start(tmp_path, stub_factory, mav_client,
+               extra=("--speed", "2", "--gcs", f"udpout:127.0.0.1:{gcs.port}"))
+        assert gcs.pump(5.0, lambda: gcs.obs.last_hb is not None and gcs.obs.last_att is not None)
+        assert gcs.mode == "LOITER"
+        def both(n):                             # both peers keep reading
+            for _ in range(n):
+                mav_client.pump(0.01)
+                gcs.pump(0.01)
+
+        both(60)
+        gcs.set_mode("OFFBOARD")                 # a GCS may switch too, with the stream there
+        both(60)
+        assert len(_acks(gcs, M.MAV_CMD_DO_SET_MODE)) >= 2
+        assert _acks(gcs, M.MAV_CMD_DO_SET_MODE)[:2] == [M.MAV_RESULT_ACCEPTED] * 2
+        assert mav_client.pump(3.0, lambda: mav_client.mode == "OFFBOARD")
+    finally:
+        gcs.close()
+
+
 def test_offboard_denied_without_stream_then_accepted_with_double_ack(tmp_path, stub_factory,
                                                                        mav_client):
     c = mav_client
