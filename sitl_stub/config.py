@@ -59,6 +59,10 @@ class StubScenario:
     sim: SimConfig
     line_azimuth_rad: float = 0.0
     side: int = 1                      # +1: wall on the vehicle's right
+    #: where the camera's readings go: ("link", None) LANDING_TARGET on the MAVLink link;
+    #: ("mavlink", (host, port)) LANDING_TARGET datagrams to the companion's sensor.url;
+    #: ("json", (host, port)) the udp_json source's JSON datagrams
+    bearings_to: tuple[str, tuple[str, int] | None] = ("link", None)
 
     def wall(self, north_m: float, east_m: float, azimuth_rad: float) -> tuple[float, float]:
         """Clearance from the beacon line (m) and wall-frame heading (rad) of a direction."""
@@ -202,4 +206,19 @@ def load(path: str | Path) -> StubScenario:
     start_yaw = azimuth - side * math.radians(float(heading_deg or 0.0))
     sim = _sim(doc.get("sim") or {}, fov_deg, {b[0] for b in beacons})
     return StubScenario(beacons, start_ned, start_yaw, speed, math.radians(fov_deg), sim,
-                        azimuth, side)
+                        azimuth, side, _bearings_to(doc.get("sensor") or {}))
+
+
+def _bearings_to(sensor: Any) -> tuple[str, tuple[str, int] | None]:
+    """The companion's ``sensor`` section says where it listens for bearings."""
+    if not isinstance(sensor, dict):
+        return ("link", None)
+    source, url = sensor.get("source", "mavlink"), sensor.get("url")
+    if source not in ("mavlink", "udp_json") or not url:
+        return ("link", None)
+    parts = str(url).split(":")
+    if len(parts) != 3 or parts[0] not in ("udp", "udpin") or not parts[2].isdigit():
+        raise StubConfigError("sensor.url", "the stub can only send bearings to a UDP "
+                              "listener (udp:HOST:PORT or udpin:HOST:PORT)", url, True)
+    host = parts[1] if parts[1] not in ("", "0.0.0.0") else "127.0.0.1"
+    return ("json" if source == "udp_json" else "mavlink", (host, int(parts[2])))

@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import json
 import math
 import os
 import select
+import socket
 import time
 from dataclasses import dataclass
 
@@ -143,6 +145,10 @@ class Stub:
         self.out = _Datagram(self.links)
         self.conn.mav.file = self.out
         self.enc = FrameEncoder(self.conn.mav)
+        self._side_kind, side_addr = scenario.bearings_to
+        self._side = None
+        if side_addr is not None:
+            self._side = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM), side_addr)
         self.sock = self.conn.port
         self.step_n = 0
         self.stats = Stats()
@@ -279,15 +285,35 @@ class Stub:
         if readings:
             mav = self.conn.mav
             mav.srcComponent = SENSOR_COMPONENT_ID
-            for r in readings:
-                out.write(enc.landing_target_beacon(int(round(r.t_s * 1e6)), r.beacon_id,
-                                                    r.bearing_rad, r.elevation_rad))
+            frames = [enc.landing_target_beacon(int(round(r.t_s * 1e6)), r.beacon_id,
+                                                r.bearing_rad, r.elevation_rad)
+                      for r in readings] if self._side_kind != "json" else []
             mav.srcComponent = COMPONENT_ID
+            if self._side is None:
+                for f in frames:
+                    out.write(f)
+            else:          # sent before the tick, so they are there when it arrives
+                self._send_side(readings, frames)
         if self.t_s >= self._next_pos_t - 0.5 * self.tel_dt:
             self._next_pos_t += self.pos_dt     # at position_rate_hz, on the nearest tick
             out.write(enc.local_position_ned(t_ms, v.pos[0], v.pos[1], v.pos[2], v.vel[0],
                                              v.vel[1], v.vel[2]))
         out.write(enc.attitude(t_ms, 0.0, 0.0, v.yaw, 0.0, 0.0, v.yaw_rate))
+
+    def _send_side(self, readings, frames) -> None:
+        """The camera on its own socket (the companion's ``sensor.url``)."""
+        sock, addr = self._side
+        try:
+            if self._side_kind == "mavlink":
+                sock.sendto(b"".join(frames), addr)
+            else:
+                by_t: dict[float, dict[str, float]] = {}
+                for r in readings:
+                    by_t.setdefault(r.t_s, {})[str(r.beacon_id)] = math.degrees(r.bearing_rad)
+                for t, bearings in by_t.items():
+                    sock.sendto(json.dumps({"t_s": t, "bearings_deg": bearings}).encode(), addr)
+        except OSError:
+            pass           # nobody listening yet: a camera does not care either
 
     def echo_setpoint(self) -> None:
         sp = self.ap.setpoint
@@ -413,6 +439,8 @@ class Stub:
         for link in self.links:
             with contextlib.suppress(OSError):
                 link.close()
+        if self._side is not None:
+            self._side[0].close()
         s = self.stats
         return (f"sitl-stub: sim {self.t_s:.2f} s, {s.ticks} ticks, mode {self.ap.mode.name}, "
                 f"{'armed' if self.ap.armed else 'disarmed'}, clearance {clearance:.3f} m, "

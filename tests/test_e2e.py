@@ -49,6 +49,20 @@ def test_virtual_source_flies_case1(tmp_path):
     assert d["final_clearance_m"] == pytest.approx(ref.final_clearance_m, rel=0.02)
 
 
+@pytest.mark.parametrize(("source", "url"), [("udp_json", "udp:127.0.0.1:{port}"),
+                                             ("mavlink", "udpin:0.0.0.0:{port}")])
+def test_simulate_feeds_a_separate_sensor_url(tmp_path, source, url):
+    """With sensor.url set, the stub's camera sends to it (JSON or LANDING_TARGET), not on
+    the autopilot link, so `simulate` flies any scenario a user writes for a real flight."""
+    path = write_yaml(tmp_path, case1(sensor={"source": source,
+                                              "url": url.format(port=free_udp_port())}))
+    r, d = simulate(path)
+    assert d["outcome"] == "completed", r.stderr
+    plan = plan_scenario(load_scenario(path))
+    for sw, seg in zip(d["switches"], plan.segments, strict=True):
+        assert sw["clearance_m"] == pytest.approx(seg.clearance_m, rel=0.02)
+
+
 def test_ground_start_arms_climbs_and_completes(tmp_path):
     path = write_yaml(tmp_path, case1(sim={"start_airborne": False}, mavlink={"arm": True}))
     r, d = simulate(path)
@@ -234,15 +248,17 @@ def test_bearings_from_a_separate_vision_process_fly_case1(tmp_path, source, url
     port = free_udp_port()
     # a blackout checks the time base: samples must age in autopilot time (the camera
     # clock is 1234.5 s ahead, which would make them look fresh forever)
+    sim = {"sensor_blackout": [{"start_s": 5.0, "end_s": 6.0}]}
     path = write_yaml(tmp_path, case1(sensor={"source": source, "url": url.format(port=port)},
-                                      sim={"sensor_blackout": [{"start_s": 5.0, "end_s": 6.0}]}))
+                                      sim=sim))
+    stub_path = write_yaml(tmp_path, case1(sim=sim), "stub.yaml")   # camera on the link
     truth = tmp_path / "truth.csv"
     with Relay(bearings_to=port, bearings_as="json" if source == "udp_json" else "mavlink") as relay:
         comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
                                  f"udpout:127.0.0.1:{relay.companion_port}"], cwd=ROOT,
                                 env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        stub = StubProcess(path, relay.stub_port, "--lockstep", "--truth", str(truth))
+        stub = StubProcess(stub_path, relay.stub_port, "--lockstep", "--truth", str(truth))
         try:
             _, err = comp.communicate(timeout=60)
         finally:

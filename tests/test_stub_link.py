@@ -271,3 +271,6 @@ def test_bad_sim_values_exit_2(tmp_path):
         assert r.returncode == 2 and key in r.stderr and "Traceback" not in r.stderr
     r = run_cli(str(write_yaml(tmp_path, "a: [", "bad.yaml")), module="sitl_stub")
     assert r.returncode == 2 and "not valid YAML" in r.stderr
+    doc = case1(sensor={"source": "udp_json", "url": "tcp:127.0.0.1:5760"})
+    r = run_cli(str(write_yaml(tmp_path, doc, "tcp.yaml")), module="sitl_stub")
+    assert r.returncode == 2 and "sensor.url" in r.stderr and "Traceback" not in r.stderr
