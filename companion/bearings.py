@@ -3,9 +3,12 @@
 # position for flying a SITL with no beacon camera. Each yields {beacon id: bearing rad}.
 """Bearing sources.
 
-Every source offers ``feed(record)`` for link records, ``poll()`` for its own socket, and
-``sample(now_s, max_age_s)`` returning ``(t_s, {id: bearing_rad})`` of the newest sample, or
-``None`` when it is older than ``max_age_s``.
+Every source offers ``feed(record)`` for link records, ``poll(now_s)`` for its own socket
+(``now_s``: the autopilot time now, to stamp what arrives), ``sample(now_s, max_age_s)``
+returning ``(t_s, {id: bearing_rad})`` of the newest sample, or ``None`` when it is older
+than ``max_age_s``, and ``samples``, a count of the samples so far. ``separate`` is True
+when bearings arrive on their own socket, not with the autopilot's ticks: the companion
+then answers a new sample at once instead of waiting for the next ATTITUDE.
 """
 
 from __future__ import annotations
@@ -32,34 +35,38 @@ class MavlinkBearings:
 
     def __init__(self, link=None):
         self._link = link
+        self.separate = link is not None
+        self.samples = 0
         self._t = -math.inf          # the current sample's own time (groups one frame)
         self._stamp = -math.inf      # its autopilot time
-        self._now = -math.inf        # latest autopilot time (ATTITUDE)
         self._bearings: dict[int, float] = {}
 
     def _add(self, rec: Bearing, stamp_s: float) -> None:
         if rec.t_s > self._t + 1e-9:
             self._t, self._stamp = rec.t_s, stamp_s
             self._bearings = {}
+            self.samples += 1
         if abs(rec.t_s - self._t) <= 1e-9:
             self._bearings[rec.beacon_id] = rec.bearing_rad
 
     def feed(self, rec) -> None:
-        if isinstance(rec, Attitude):
-            self._now = rec.t_s
-        elif isinstance(rec, Bearing) and self._link is None:
+        if isinstance(rec, Bearing) and self._link is None:
             self._add(rec, rec.t_s)
 
-    def poll(self) -> None:
+    def poll(self, now_s: float) -> None:
         if self._link is None:
             return
         for rec in self._link.read(0.0):
             if isinstance(rec, Bearing):
-                self._add(rec, self._now)
+                self._add(rec, now_s)
 
     def close(self) -> None:
         if self._link is not None:
             self._link.close()
+
+    def fileno(self) -> int | None:
+        """The socket to wake on (separate sources), else None."""
+        return self._link.fileno() if self._link is not None else None
 
     def sample(self, now_s: float, max_age_s: float):
         if now_s - self._stamp > max_age_s:
@@ -76,6 +83,7 @@ class UdpJsonBearings(MavlinkBearings):
 
     def __init__(self, url: str):
         super().__init__(None)
+        self.separate = True
         _scheme, host, port = url.rsplit(":", 2)      # udp:HOST:PORT
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host or "127.0.0.1", int(port)))
@@ -83,13 +91,15 @@ class UdpJsonBearings(MavlinkBearings):
         self.bad_datagrams = 0
 
     def feed(self, rec) -> None:
-        if isinstance(rec, Attitude):
-            self._now = rec.t_s
+        return None
 
     def close(self) -> None:
         self.sock.close()
 
-    def poll(self) -> None:
+    def fileno(self) -> int | None:
+        return self.sock.fileno()
+
+    def poll(self, now_s: float) -> None:
         while True:
             try:
                 data = self.sock.recv(65536)
@@ -104,8 +114,9 @@ class UdpJsonBearings(MavlinkBearings):
             except (ValueError, KeyError, TypeError, AttributeError):
                 self.bad_datagrams += 1
                 continue
-            self._t = self._stamp = self._now
+            self._t = self._stamp = now_s
             self._bearings = bearings
+            self.samples += 1
 
 
 class VirtualBearings(MavlinkBearings):
@@ -137,3 +148,4 @@ class VirtualBearings(MavlinkBearings):
                     out[bid] = b
             self._t = self._stamp = rec.t_s
             self._bearings = out
+            self.samples += 1

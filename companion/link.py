@@ -139,17 +139,18 @@ class MavLink:
         self.conn.close()
 
     # --- receive ------------------------------------------------------------------------
-    def read(self, timeout_s: float) -> list:
+    def read(self, timeout_s: float, wake_fd: int | None = None) -> list:
         """Wait up to ``timeout_s`` and return the decoded records that arrived.
 
         Reads raw datagrams (or stream chunks). On UDP the telemetry that drives the tick
         is decoded by :mod:`companion.wire`; everything else goes through pymavlink's
         ``parse_buffer``. A datagram may carry several packets (PX4 batches its UDP output).
-        Returns early after a datagram that ends with an ATTITUDE (the tick to answer).
+        Returns early after a datagram that ends with an ATTITUDE (the tick to answer), and
+        with nothing when ``wake_fd`` (another socket, e.g. a camera's) becomes readable.
         """
         out: list = []
         conn = self.conn
-        if not self._wait(timeout_s):
+        if not self._wait(timeout_s, wake_fd):
             return out
         mav = conn.mav
         while True:
@@ -176,19 +177,26 @@ class MavLink:
             if out and isinstance(out[-1], Attitude):
                 return out        # a tick: answer it before reading on
 
-    def _wait(self, timeout_s: float) -> bool:
-        """Block until readable; spin (yielding the CPU) for the first ``spin_s``."""
+    def pending(self) -> bool:
+        """Is a datagram waiting on the link (without reading it)?"""
+        return bool(select.select([self.conn.port], [], [], 0.0)[0])
+
+    def _wait(self, timeout_s: float, wake_fd: int | None = None) -> bool:
+        """Block until readable (True) or ``wake_fd`` is (False); spin (yielding the CPU)
+        for the first ``spin_s``."""
         port = self.conn.port
+        fds = [port] if wake_fd is None else [port, wake_fd]
         if self.spin_s > 0.0:
             until = time.perf_counter() + min(self.spin_s, timeout_s)
             while True:
-                if select.select([port], [], [], 0.0)[0]:
-                    return True
+                ready = select.select(fds, [], [], 0.0)[0]
+                if ready:
+                    return port in ready
                 if time.perf_counter() >= until:
                     break
                 os.sched_yield()
             timeout_s -= self.spin_s
-        return bool(select.select([port], [], [], max(0.0, timeout_s))[0])
+        return port in select.select(fds, [], [], max(0.0, timeout_s))[0]
 
     def _decode(self, msg):
         t = msg.get_type()

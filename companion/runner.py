@@ -43,6 +43,8 @@ ALT_TOLERANCE_M = 0.1
 Z_GAIN_1_S = 1.0
 COURSE_MIN_SPEED_FRACTION = 0.5  # slower than this, the measured course is not used
 COURSE_MAX_AGE_S = 0.2           # nor when LOCAL_POSITION_NED is older than this
+MAX_EXTRAPOLATION_S = 0.1        # autopilot time is extrapolated at most this far
+KEEPALIVE_PERIODS = 1.5          # separate camera silent this long: answer ATTITUDE
 
 
 class SetpointClock:
@@ -141,6 +143,9 @@ class Companion:
         self._z_hold_m: float | None = None
         self._end_reason = ("completed", "")
         self._clock = SetpointClock(scenario.mavlink.setpoint_rate_hz)
+        self._att_wall_s = 0.0          # wall time the last ATTITUDE came
+        self._samples_used = 0          # bearing samples answered so far (separate sources)
+        self._last_sp_t = -math.inf     # autopilot time of the last setpoint
         self._course_pos: Position | None = None
 
     # --- helpers --------------------------------------------------------------------
@@ -149,7 +154,10 @@ class Companion:
         self.log(f"[t={t_s:9.3f} s] {stage.value}{': ' + detail if detail else ''}")
 
     def _send(self, t_s: float, vel, z_m: float, yaw_rate: float, body: bool = False) -> None:
-        ms = int(round(t_s * 1000.0))
+        self._last_sp_t = t_s
+        # time_boot_ms echoes the latest ATTITUDE (PX4 ignores it; the stub's lockstep
+        # matches answers to ticks with it), also for a bearing tick between ATTITUDEs
+        ms = int(round((self.att.t_s if self.att is not None else t_s) * 1000.0))
         if body:
             z = self.pos.pos_ned_m[2] if self.pos else z_m
             vz = Z_GAIN_1_S * (z_m - z)
@@ -192,12 +200,13 @@ class Companion:
         last_own_hb = -math.inf
         try:
             while self.life.stage not in (Stage.DONE, Stage.STOPPED):
-                records = self.link.read(0.02)
+                records = self.link.read(0.02, self.source.fileno())
                 ticked = False
                 for rec in records:
                     self.source.feed(rec)
                     if isinstance(rec, Attitude):
                         self.att = rec
+                        self._att_wall_s = self.clock()
                         ticked = True
                     elif isinstance(rec, Position):
                         self.pos = rec
@@ -210,11 +219,12 @@ class Companion:
                         self._supervise_mode()
                     elif isinstance(rec, Ack):
                         self.acks.append(rec)
-                self.source.poll()      # after the records: a sample gets this tick's time
+                self.source.poll(self._autopilot_now())    # stamps what arrived
                 if self.stop_signal is not None:
                     self._on_signal()
-                if ticked and self.att is not None and self._clock.due(self.att.t_s):
-                    self._tick(self.att.t_s)      # answer first, housekeeping after
+                t = self._tick_time(ticked)
+                if t is not None:
+                    self._tick(t)                 # answer first, housekeeping after
                 now = self.clock()
                 if now - last_own_hb >= 1.0:
                     self.link.heartbeat()
@@ -228,6 +238,44 @@ class Companion:
         finally:
             self.result.setpoints_sent = self.link.sent_setpoints
         return self.result
+
+    def _autopilot_now(self) -> float:
+        """Autopilot time now: the last ATTITUDE's time plus the wall time since it came."""
+        if self.att is None:
+            return -math.inf
+        return self.att.t_s + min(self.clock() - self._att_wall_s, MAX_EXTRAPOLATION_S)
+
+    def _tick_time(self, ticked: bool) -> float | None:
+        """The autopilot time of the tick to answer now, or None.
+
+        Normally every due ATTITUDE (see :class:`SetpointClock`). With bearings on their own
+        socket (the camera is then the guidance clock, in every stage), a new sample is
+        answered at once,
+        stamped with the extrapolated autopilot time, unless a setpoint went out less than
+        half a period before (so at most twice ``setpoint_rate_hz``; in practice the camera's
+        rate); an ATTITUDE is answered only when no setpoint went out for
+        ``KEEPALIVE_PERIODS`` periods (the camera is slow or silent).
+        """
+        if self.att is None:
+            return None
+        if self.source.separate:
+            period = self._clock.period_s
+            if self.source.samples != self._samples_used:
+                if self.link.pending():
+                    return None     # read the autopilot first: its ATTITUDE may be newer
+                # the extrapolated time jitters with delivery: cap at twice the rate only
+                t = self._autopilot_now()
+                if t - self._last_sp_t >= 0.5 * period:
+                    self._samples_used = self.source.samples
+                    return t
+                return None
+            if ticked and self.att.t_s - self._last_sp_t >= KEEPALIVE_PERIODS * period and (
+                    self._clock.due(self.att.t_s)):
+                return self.att.t_s
+            return None
+        if ticked and self._clock.due(self.att.t_s):
+            return self.att.t_s
+        return None
 
     def _check_autopilot(self, hb: Heartbeat) -> None:
         """Only PX4 is flown: say so at once instead of failing on OFFBOARD later."""
@@ -364,7 +412,9 @@ class Companion:
             self._hold(t)
             self._go(Stage.HOLD, t, f"bearings older than {self.sc.sensor.timeout_s:g} s; holding")
             return
-        cmd = self.core.step(BearingSample(t, self.att.yaw_rad, sample[1], self._course(t)))
+        # the yaw at t (a bearing tick comes between ATTITUDEs): extrapolated with its rate
+        yaw = wrap_pi(self.att.yaw_rad + self.att.yaw_rate_rad_s * (t - self.att.t_s))
+        cmd = self.core.step(BearingSample(t, yaw, sample[1], self._course(t)))
         for ev in cmd.events:
             if ev.kind in (EventKind.SEGMENT_SWITCH, EventKind.COMPLETE):
                 self.result.switches.append(SwitchRecord(t, ev.from_beacon, ev.to_beacon))
@@ -380,7 +430,7 @@ class Companion:
         vn, ve = velocity_setpoint_ned(cmd.course_rad, cmd.course_rate_rad_s, veh.speed_m_s,
                                        veh.velocity_tau_s)
         if self.sc.mavlink.frame == "body_ned":
-            c, s = math.cos(self.att.yaw_rad), math.sin(self.att.yaw_rad)
+            c, s = math.cos(yaw), math.sin(yaw)
             self._send(t, (c * vn + s * ve, -s * vn + c * ve), self._z_hold_m,
                        cmd.yaw_rate_rad_s, body=True)
         else:

@@ -147,6 +147,7 @@ class Stub:
         self.enc = FrameEncoder(self.conn.mav)
         self._side_kind, side_addr = scenario.bearings_to
         self._side = None
+        self._side_pending = None
         if side_addr is not None:
             self._side = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM), side_addr)
         self.sock = self.conn.port
@@ -292,8 +293,8 @@ class Stub:
             if self._side is None:
                 for f in frames:
                     out.write(f)
-            else:          # sent before the tick, so they are there when it arrives
-                self._send_side(readings, frames)
+            else:          # sent right after the tick's datagram (see run)
+                self._side_pending = (readings, frames)
         if self.t_s >= self._next_pos_t - 0.5 * self.tel_dt:
             self._next_pos_t += self.pos_dt     # at position_rate_hz, on the nearest tick
             out.write(enc.local_position_ned(t_ms, v.pos[0], v.pos[1], v.pos[2], v.vel[0],
@@ -383,10 +384,16 @@ class Stub:
             if ap.messages:
                 self.flush_text()
             self.out.flush()      # the tick goes out as one datagram
+            side_readings = self._side_pending is not None
+            if side_readings:
+                # then the camera's readings: a companion answers them at once, stamped with
+                # the autopilot time it has, which is this tick's
+                self._send_side(*self._side_pending)
+                self._side_pending = None
             if self._truth:
                 self.truth_row()
             if self.lockstep and self._stream_engaged():
-                if self._answer_due():
+                if side_readings or self._answer_due():
                     self._await_answer(self.t_ms)
                 else:
                     self.poll(0.0)
@@ -421,7 +428,8 @@ class Stub:
     def _answer_due(self) -> bool:
         """Lockstep: does the companion answer this tick? It may answer only every k-th
         (its setpoint rate below the telemetry rate): expect one when its last answer
-        interval has passed, less half a tick."""
+        interval has passed, less half a tick. (A tick whose camera readings went to a
+        separate socket is always waited for: the companion answers those at once.)"""
         tick_ms = 1000.0 / self.sc.sim.telemetry_rate_hz
         return self.t_ms - self.last_answer_ms >= self.answer_period_ms - 0.5 * tick_ms
 

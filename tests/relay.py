@@ -92,19 +92,24 @@ class Record:
     setpoints: list[tuple[int, int]] = field(default_factory=list)
     stripped: int = 0
     side_sent: int = 0
+    #: (bearings sent to the side socket, the tick they came with forwarded), ns
+    side_then_tick: list[tuple[int, int]] = field(default_factory=list)
 
-    def latencies_s(self, with_bearings_only: bool = True) -> list[float]:
-        """Tick sent -> answering setpoint arrived, for every answered tick."""
-        out = []
-        seen = set()
-        for arrival_ns, ms in self.setpoints:
-            tick = self.ticks.get(ms)
-            if tick is None or ms in seen or (with_bearings_only and not tick[1]):
-                continue
-            seen.add(ms)
-            out.append((arrival_ns - tick[0]) / 1e9)
-        return out
-
+    def bearing_answers_s(self) -> tuple[list[float], int]:
+        """With ticks held back: for each bearing sample, the latency to the first setpoint
+        that arrived after it (whatever prompted it), and how many samples had that
+        setpoint only after their tick was forwarded (not answered from the bearing)."""
+        arrivals = sorted(a for a, _ms in self.setpoints)
+        out, late = [], 0
+        j = 0
+        for side_ns, tick_ns in self.side_then_tick:
+            while j < len(arrivals) and arrivals[j] <= side_ns:
+                j += 1
+            if j == len(arrivals):
+                break
+            out.append((arrivals[j] - side_ns) / 1e9)
+            late += arrivals[j] >= tick_ns
+        return out, late
 
 class Relay:
     """Stub <-> relay <-> companion, on 127.0.0.1.
@@ -113,10 +118,12 @@ class Relay:
     ``udpout:127.0.0.1:{companion_port}`` (the relay learns its address from its first
     datagram). ``bearings_to`` (a port) moves the LANDING_TARGETs to another socket, as a
     vision process would send them: ``bearings_as`` "json" (the ``udp_json`` format) or
-    "mavlink" (LANDING_TARGET on the camera's own clock).
+    "mavlink" (LANDING_TARGET on the camera's own clock). ``hold_tick_s`` holds each tick
+    back that long after its bearings went out, as a camera ahead of the autopilot would.
     """
 
-    def __init__(self, bearings_to: int | None = None, bearings_as: str = "json"):
+    def __init__(self, bearings_to: int | None = None, bearings_as: str = "json",
+                 hold_tick_s: float = 0.0):
         self.stub_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.stub_sock.bind(("127.0.0.1", 0))
         self.comp_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -129,6 +136,8 @@ class Relay:
         self.side_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if bearings_to else None
         self.bearings_to = bearings_to
         self.bearings_as = bearings_as
+        self.hold_tick_s = hold_tick_s
+        self._held: list[tuple[float, bytes, int | None, bool, int | None]] = []
         self.stub_port = self.stub_sock.getsockname()[1]
         self.companion_port = self.comp_sock.getsockname()[1]
         self.rec = Record()
@@ -156,7 +165,13 @@ class Relay:
     def _loop(self) -> None:
         att, sp = M.MAVLink_attitude_message, M.MAVLink_set_position_target_local_ned_message
         while self._run:
-            ready, _, _ = select.select([self.stub_sock, self.comp_sock], [], [], 0.05)
+            wait = 0.05
+            if self._held:
+                wait = max(0.0, min(wait, self._held[0][0] - time.monotonic()))
+            ready, _, _ = select.select([self.stub_sock, self.comp_sock], [], [], wait)
+            while self._held and self._held[0][0] <= time.monotonic():
+                _due, data, tick_ms, bearings, side_ns = self._held.pop(0)
+                self._forward(data, tick_ms, bearings, side_ns)
             if self.comp_sock in ready:
                 data, anc, _flags, addr = self.comp_sock.recvmsg(65536, 64)
                 arrival = self._arrival_ns(anc)
@@ -186,15 +201,29 @@ class Relay:
             else:
                 data, docs = landing_targets_to_camera(data, CAMERA_CLOCK_OFFSET_S)
             self.rec.stripped += bool(docs)
+            side_ns = None
             for doc in docs:
+                side_ns = time.time_ns()
                 self.side_sock.sendto(doc, ("127.0.0.1", self.bearings_to))
                 self.rec.side_sent += 1
+            if self.hold_tick_s > 0.0 and self._comp_addr is not None:
+                self._held.append((time.monotonic() + self.hold_tick_s, data, tick_ms, bearings,
+                                   side_ns))
+                return
+            self._forward(data, tick_ms, bearings, None)
+            return
+        self._forward(data, tick_ms, bearings, None)
+
+    def _forward(self, data: bytes, tick_ms, bearings: bool, side_ns) -> None:
         if self._comp_addr is None:
             self._pending.append(data)
             del self._pending[:-50]
             return
+        now = time.time_ns()
         if tick_ms is not None:
-            self.rec.ticks.setdefault(tick_ms, (time.time_ns(), bearings))
+            self.rec.ticks.setdefault(tick_ms, (now, bearings))
+        if side_ns is not None:
+            self.rec.side_then_tick.append((side_ns, now))
         self.comp_sock.sendto(data, self._comp_addr)
 
     def _arrival_ns(self, ancdata) -> int:

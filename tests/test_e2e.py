@@ -305,3 +305,36 @@ def test_an_ardupilot_is_refused_with_a_clear_message(tmp_path):
     assert comp.returncode == 4, err
     assert "ARDUPILOTMEGA" in err and "PX4 only" in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1 and setpoints == 0
+
+
+def test_bearings_on_their_own_socket_are_answered_before_the_next_attitude(tmp_path):
+    """Real time, a camera ahead of the autopilot: the relay sends each tick's bearings as
+    LANDING_TARGETs to sensor.url and holds the tick itself back 5 ms. The companion answers
+    a new sample at once (with the extrapolated autopilot time) instead of waiting for the
+    next ATTITUDE: most samples get their setpoint before their tick is even forwarded."""
+    import os
+
+    from tests.mavclient import StubProcess
+    from tests.relay import Relay
+
+    port = free_udp_port()
+    doc = case1(sensor={"source": "mavlink", "url": f"udpin:127.0.0.1:{port}"})
+    doc["beacons"] = doc["beacons"][:3]                 # a shorter flight: it is real time
+    path = write_yaml(tmp_path, doc)
+    stub_doc = {k: v for k, v in doc.items() if k != "sensor"}
+    stub_path = write_yaml(tmp_path, stub_doc, "stub.yaml")     # camera on the link
+    with Relay(bearings_to=port, bearings_as="mavlink", hold_tick_s=0.005) as relay:
+        comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
+                                 f"udpout:127.0.0.1:{relay.companion_port}"], cwd=ROOT,
+                                env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        stub = StubProcess(stub_path, relay.stub_port)
+        try:
+            _, err = comp.communicate(timeout=60)
+        finally:
+            _stop(comp)
+            stub.stop()
+    assert comp.returncode == 0, err
+    latencies, late = relay.rec.bearing_answers_s()
+    assert len(latencies) > 300
+    assert late < 0.5 * len(latencies)      # without the feature nearly all are late

@@ -5,11 +5,14 @@ Target: median <= 0.5 ms, 99th percentile <= 2 ms. The companion is the real
 forwards every datagram between it and the stub. For every tick with bearings the figure
 is the time from just before the relay's ``sendto`` of the tick to the kernel's arrival
 stamp (SO_TIMESTAMPNS) of the answering setpoint back at the relay: the companion's own
-latency plus two loopback hops, so an upper bound. Three conditions:
+latency plus two loopback hops, so an upper bound. Four conditions:
 
 - real time: the stub flies case 1 at 50 Hz ticks, as a PX4 would; the companion sleeps
   between ticks, so each tick pays the machine's wake-up cost;
 - lockstep: ticks follow each other at once; the code path's cost on a warm CPU;
+- separate camera: the bearings come as LANDING_TARGETs on ``sensor.url`` 5 ms ahead of
+  their tick (as a camera process beside the companion would send them), and the figure
+  is bearing datagram sent -> the next setpoint arrived, for every sample;
 - baseline: a trivial echo process at 50 Hz on the same machine, to show what waking a
   sleeping process costs here regardless of the companion.
 
@@ -28,20 +31,25 @@ import tempfile
 import time
 from pathlib import Path
 
-from tests.helpers import ROOT, case1, write_yaml
+from tests.helpers import ROOT, case1, free_udp_port, write_yaml
 from tests.mavclient import StubProcess
 from tests.relay import Relay
 
 
-def measure(*stub_args: str) -> tuple[list[float], bool]:
+def measure(*stub_args: str, camera: bool = False) -> tuple[list[float], bool]:
     """Latencies (s) of one case-1 flight through the relay."""
-    with tempfile.TemporaryDirectory() as d, Relay() as relay:
-        path = write_yaml(Path(d), case1())
+    port = free_udp_port()
+    side = {"bearings_to": port, "bearings_as": "mavlink", "hold_tick_s": 0.005} if camera else {}
+    with tempfile.TemporaryDirectory() as d, Relay(**side) as relay:
+        doc = (case1(sensor={"source": "mavlink", "url": f"udpin:127.0.0.1:{port}"}) if camera
+               else case1())
+        path = write_yaml(Path(d), doc)
+        stub_path = write_yaml(Path(d), case1(), "stub.yaml")    # camera on the link
         comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path),
                                  "--connect", f"udpout:127.0.0.1:{relay.companion_port}"],
                                 cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        stub = StubProcess(path, relay.stub_port, *stub_args)
+        stub = StubProcess(stub_path, relay.stub_port, *stub_args)
         try:
             _, err = comp.communicate(timeout=120)
         finally:
@@ -51,6 +59,8 @@ def measure(*stub_args: str) -> tuple[list[float], bool]:
             stub.stop()
         if comp.returncode != 0:
             raise RuntimeError(f"flight failed: {err.strip().splitlines()[-1:]}")
+        if camera:
+            return relay.rec.bearing_answers_s()[0], relay.kernel_timestamps
         return relay.rec.latencies_s(), relay.kernel_timestamps
 
 
@@ -103,6 +113,8 @@ def main() -> None:
     print(f"real time, 50 Hz ({stamps} arrival stamps): {_summary(rt)}")
     ls, _ = measure("--lockstep")
     print(f"lockstep, warm CPU ({stamps} arrival stamps): {_summary(ls)}")
+    cam, _ = measure(camera=True)
+    print(f"separate camera, real time ({stamps} arrival stamps): {_summary(cam)}")
     print(f"baseline, echo process at 50 Hz (round trip): {_summary(echo_baseline())}")
     print("target: median <= 0.5 ms, p99 <= 2 ms")
 
