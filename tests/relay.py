@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import select
 import socket
 import struct
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -232,3 +235,25 @@ class Relay:
                 sec, nsec = _TIMESPEC.unpack(raw[:_TIMESPEC.size])
                 return sec * 1_000_000_000 + nsec
         return time.time_ns()       # no kernel stamp: a later (looser) bound
+
+
+def fly_through(relay: Relay, path, stub_path, *stub_args: str,
+                timeout_s: float = 60.0) -> tuple[int, str]:
+    """Run ``beacon-companion run path`` and the stub (on ``stub_path``) through ``relay``;
+    return the companion's exit code and stderr. Both processes are always stopped."""
+    from tests.helpers import ROOT
+    from tests.mavclient import StubProcess
+
+    comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
+                             f"udpout:127.0.0.1:{relay.companion_port}"], cwd=ROOT,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    stub = StubProcess(stub_path, relay.stub_port, *stub_args)
+    try:
+        _, err = comp.communicate(timeout=timeout_s)
+    finally:
+        if comp.poll() is None:
+            comp.kill()
+            comp.communicate()
+        stub.stop()
+    return comp.returncode, err

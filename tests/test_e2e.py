@@ -240,10 +240,7 @@ def test_bearings_from_a_separate_vision_process_fly_case1(tmp_path, source, url
     """A relay moves the stub's LANDING_TARGETs off the autopilot link and sends them to
     ``sensor.url`` as a vision process beside the companion would: as JSON datagrams
     (``udp_json``), or as LANDING_TARGETs on the camera's own clock (``mavlink``)."""
-    import os
-
-    from tests.mavclient import StubProcess
-    from tests.relay import Relay
+    from tests.relay import Relay, fly_through
 
     port = free_udp_port()
     # a blackout checks the time base: samples must age in autopilot time (the camera
@@ -254,17 +251,8 @@ def test_bearings_from_a_separate_vision_process_fly_case1(tmp_path, source, url
     stub_path = write_yaml(tmp_path, case1(sim=sim), "stub.yaml")   # camera on the link
     truth = tmp_path / "truth.csv"
     with Relay(bearings_to=port, bearings_as="json" if source == "udp_json" else "mavlink") as relay:
-        comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
-                                 f"udpout:127.0.0.1:{relay.companion_port}"], cwd=ROOT,
-                                env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        stub = StubProcess(stub_path, relay.stub_port, "--lockstep", "--truth", str(truth))
-        try:
-            _, err = comp.communicate(timeout=60)
-        finally:
-            _stop(comp)
-            stub.stop()
-    assert comp.returncode == 0, err
+        rc, err = fly_through(relay, path, stub_path, "--lockstep", "--truth", str(truth))
+    assert rc == 0, err
     switches = [ln.split("beacon ")[1].split(",")[0] for ln in err.splitlines()
                 if "segment_switch" in ln or "complete:" in ln]
     assert switches == ["1 -> 2", "2 -> 3", "3 -> 4", "4 -> 5", "5 -> None"]
@@ -312,10 +300,7 @@ def test_bearings_on_their_own_socket_are_answered_before_the_next_attitude(tmp_
     LANDING_TARGETs to sensor.url and holds the tick itself back 5 ms. The companion answers
     a new sample at once (with the extrapolated autopilot time) instead of waiting for the
     next ATTITUDE: most samples get their setpoint before their tick is even forwarded."""
-    import os
-
-    from tests.mavclient import StubProcess
-    from tests.relay import Relay
+    from tests.relay import Relay, fly_through
 
     port = free_udp_port()
     doc = case1(sensor={"source": "mavlink", "url": f"udpin:127.0.0.1:{port}"})
@@ -324,17 +309,8 @@ def test_bearings_on_their_own_socket_are_answered_before_the_next_attitude(tmp_
     stub_doc = {k: v for k, v in doc.items() if k != "sensor"}
     stub_path = write_yaml(tmp_path, stub_doc, "stub.yaml")     # camera on the link
     with Relay(bearings_to=port, bearings_as="mavlink", hold_tick_s=0.005) as relay:
-        comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
-                                 f"udpout:127.0.0.1:{relay.companion_port}"], cwd=ROOT,
-                                env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        stub = StubProcess(stub_path, relay.stub_port)
-        try:
-            _, err = comp.communicate(timeout=60)
-        finally:
-            _stop(comp)
-            stub.stop()
-    assert comp.returncode == 0, err
+        rc, err = fly_through(relay, path, stub_path)
+    assert rc == 0, err
     latencies, late = relay.rec.bearing_answers_s()
     assert len(latencies) > 300
     assert late < 0.5 * len(latencies)      # without the feature nearly all are late

@@ -21,7 +21,6 @@ Run: ``.venv/bin/python -m tests.benchmarks.bench_latency``
 
 from __future__ import annotations
 
-import os
 import select
 import socket
 import statistics
@@ -31,9 +30,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from tests.helpers import ROOT, case1, free_udp_port, write_yaml
-from tests.mavclient import StubProcess
-from tests.relay import Relay
+from tests.helpers import case1, free_udp_port, write_yaml
+from tests.relay import Relay, fly_through
 
 
 def measure(*stub_args: str, camera: bool = False) -> tuple[list[float], bool]:
@@ -45,19 +43,8 @@ def measure(*stub_args: str, camera: bool = False) -> tuple[list[float], bool]:
                else case1())
         path = write_yaml(Path(d), doc)
         stub_path = write_yaml(Path(d), case1(), "stub.yaml")    # camera on the link
-        comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path),
-                                 "--connect", f"udpout:127.0.0.1:{relay.companion_port}"],
-                                cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        stub = StubProcess(stub_path, relay.stub_port, *stub_args)
-        try:
-            _, err = comp.communicate(timeout=120)
-        finally:
-            if comp.poll() is None:
-                comp.kill()
-                comp.communicate()
-            stub.stop()
-        if comp.returncode != 0:
+        rc, err = fly_through(relay, path, stub_path, *stub_args, timeout_s=120.0)
+        if rc != 0:
             raise RuntimeError(f"flight failed: {err.strip().splitlines()[-1:]}")
         if camera:
             return relay.rec.bearing_answers_s()[0], relay.kernel_timestamps
