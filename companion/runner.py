@@ -249,12 +249,12 @@ class Companion:
         """The autopilot time of the tick to answer now, or None.
 
         Normally every due ATTITUDE (see :class:`SetpointClock`). With bearings on their own
-        socket (the camera is then the guidance clock, in every stage), a new sample is
-        answered at once,
-        stamped with the extrapolated autopilot time, unless a setpoint went out less than
-        half a period before (so at most twice ``setpoint_rate_hz``; in practice the camera's
-        rate); an ATTITUDE is answered only when no setpoint went out for
-        ``KEEPALIVE_PERIODS`` periods (the camera is slow or silent).
+        socket the camera is the guidance clock, in every stage: a new sample is answered at
+        once, stamped with the extrapolated autopilot time, unless a setpoint went out less
+        than half a period before (so at most twice ``setpoint_rate_hz``; in practice the
+        camera's rate); an ATTITUDE is answered only when no setpoint went out for
+        ``KEEPALIVE_PERIODS`` periods (the camera is slow or silent). Times may step back a
+        little when an ATTITUDE follows an extrapolated tick; the core ignores a dt <= 0.
         """
         if self.att is None:
             return None
