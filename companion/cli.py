@@ -137,7 +137,8 @@ def cmd_run(args) -> int:
         link.close()
         companion.source.close()
     print(f"outcome {result.outcome}{' (' + result.reason + ')' if result.reason else ''}: "
-          f"{len(result.switches)} segment ends, {result.setpoints_sent} setpoints")
+          f"{len(result.switches)} segment ends, {result.setpoints_sent} setpoints, "
+          f"{link.bad_crc} corrupt frames dropped")
     return result.exit_code
 
 

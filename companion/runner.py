@@ -198,9 +198,10 @@ class Companion:
         wall0 = self.clock()
         last_hb_wall = None
         last_own_hb = -math.inf
+        wake_fd = self.source.fileno()      # a camera's own socket also wakes the loop
         try:
             while self.life.stage not in (Stage.DONE, Stage.STOPPED):
-                records = self.link.read(0.02, self.source.fileno())
+                records = self.link.read(0.02, wake_fd)
                 ticked = False
                 for rec in records:
                     self.source.feed(rec)

@@ -56,3 +56,13 @@ def free_udp_port() -> int:
             except OSError:
                 continue
         return port
+
+
+class ByteSink:
+    """A file for a pymavlink ``MAVLink`` object: keeps the last frame it was given."""
+
+    def __init__(self):
+        self.data = b""
+
+    def write(self, buf) -> None:
+        self.data = bytes(buf)

@@ -20,6 +20,9 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as M
 
+from tests.helpers import ROOT, ByteSink
+from tests.mavclient import StubProcess
+
 CAMERA_CLOCK_OFFSET_S = 1234.5     # the camera process's clock is not the autopilot's
 SO_TIMESTAMPNS = 35          # Linux (asm-generic); not exported by Python's socket module
 _TIMESPEC = struct.Struct("@qq")
@@ -59,15 +62,7 @@ def landing_targets_to_json(data: bytes) -> tuple[bytes, list[bytes]]:
     return b"".join(keep), docs
 
 
-class _Sink:
-    def __init__(self):
-        self.data = b""
-
-    def write(self, buf):
-        self.data = bytes(buf)
-
-
-_CAMERA = M.MAVLink(_Sink(), 1, M.MAV_COMP_ID_CAMERA)
+_CAMERA = M.MAVLink(ByteSink(), 1, M.MAV_COMP_ID_CAMERA)
 
 
 def landing_targets_to_camera(data: bytes, clock_offset_s: float) -> tuple[bytes, list[bytes]]:
@@ -241,9 +236,6 @@ def fly_through(relay: Relay, path, stub_path, *stub_args: str,
                 timeout_s: float = 60.0) -> tuple[int, str]:
     """Run ``beacon-companion run path`` and the stub (on ``stub_path``) through ``relay``;
     return the companion's exit code and stderr. Both processes are always stopped."""
-    from tests.helpers import ROOT
-    from tests.mavclient import StubProcess
-
     comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
                              f"udpout:127.0.0.1:{relay.companion_port}"], cwd=ROOT,
                             env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True,

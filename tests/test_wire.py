@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from companion import link, wire  # noqa: E402
 from sitl_stub.wire import FrameEncoder  # noqa: E402
+from tests.helpers import ByteSink  # noqa: E402
 
 f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 u32 = st.integers(0, 2**32 - 1)
@@ -19,17 +20,9 @@ u64 = st.integers(0, 2**64 - 1)
 u8 = st.integers(0, 255)
 
 
-class _Sink:
-    def __init__(self):
-        self.data = b""
-
-    def write(self, buf):
-        self.data = bytes(buf)
-
-
 def _pair(sysid=1, compid=1):
     """A pymavlink sender writing into a sink, and our encoder sharing its identity."""
-    sink = _Sink()
+    sink = ByteSink()
     mav = M.MAVLink(sink, sysid, compid)
     return mav, sink, FrameEncoder(mav)
 
