@@ -93,6 +93,17 @@ class Record:
     #: (bearings sent to the side socket, the tick they came with forwarded), ns
     side_then_tick: list[tuple[int, int]] = field(default_factory=list)
 
+    def latencies_s(self) -> list[float]:
+        """Tick with bearings forwarded -> its answering setpoint arrived, once per tick."""
+        out, seen = [], set()
+        for arrival_ns, ms in self.setpoints:
+            tick = self.ticks.get(ms)
+            if tick is None or ms in seen or not tick[1]:
+                continue
+            seen.add(ms)
+            out.append((arrival_ns - tick[0]) / 1e9)
+        return out
+
     def bearing_answers_s(self) -> tuple[list[float], int]:
         """With ticks held back: for each bearing sample, the latency to the first setpoint
         that arrived after it (whatever prompted it), and how many samples had that

@@ -1,0 +1,29 @@
+# Charter: the benchmark scripts still run and still measure what they say (small sizes).
+# The figures themselves are not asserted here: speed targets live in the benchmarks.
+"""Smoke tests of tests/benchmarks (the README's figures come from them)."""
+
+from __future__ import annotations
+
+import re
+
+from tests.benchmarks import bench_core, bench_latency, bench_stub
+
+
+def test_core_benchmarks_measure_something():
+    g = bench_core.bench_guidance_step(n=2000)
+    assert g["n"] == 2000 and 0.0 < g["median_us"] <= g["p99_us"]
+    s = bench_core.bench_sweep(n=100, repeats=2)
+    assert s["n"] == 100 and s["best_ms"] > 0.0
+
+
+def test_stub_benchmark_reports_a_rate(capsys):
+    bench_stub.main(sim_s=2.0)
+    out = capsys.readouterr().out
+    assert float(re.search(r"= (\d+) ticks/s", out).group(1)) > 0
+
+
+def test_latency_benchmark_pairs_every_bearing_tick_with_its_setpoint():
+    lat_s, _kernel = bench_latency.measure("--lockstep")
+    # case 1 flies about 14 s at 50 Hz with beacons in view on every tick
+    assert len(lat_s) > 500
+    assert all(0.0 < x < 1.0 for x in lat_s)
