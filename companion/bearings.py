@@ -6,7 +6,8 @@
 Every source offers ``feed(record)`` for link records, ``poll(now_s)`` for its own socket
 (``now_s``: the autopilot time now, to stamp what arrives), ``sample(now_s, max_age_s)``
 returning ``(t_s, {id: bearing_rad})`` of the newest sample, or ``None`` when it is older
-than ``max_age_s``, and ``samples``, a count of the samples so far. ``separate`` is True
+than ``max_age_s``, ``samples``, a count of the samples so far, and ``rx_ns``, the
+kernel's arrival stamp of the newest sample's datagram (None where unknown). ``separate`` is True
 when bearings arrive on their own socket, not with the autopilot's ticks: the companion
 then answers a new sample at once instead of waiting for the next ATTITUDE.
 """
@@ -17,7 +18,7 @@ import json
 import math
 import socket
 
-from companion.link import Attitude, Bearing, Position
+from companion.link import Attitude, Bearing, Position, enable_rx_stamps, rx_stamp_ns
 
 
 class MavlinkBearings:
@@ -37,6 +38,7 @@ class MavlinkBearings:
         self._link = link
         self.separate = link is not None
         self.samples = 0
+        self.rx_ns: int | None = None
         self._t = -math.inf          # the current sample's own time (groups one frame)
         self._stamp = -math.inf      # its autopilot time
         self._bearings: dict[int, float] = {}
@@ -56,9 +58,12 @@ class MavlinkBearings:
     def poll(self, now_s: float) -> None:
         if self._link is None:
             return
+        before = self.samples
         for rec in self._link.read(0.0):
             if isinstance(rec, Bearing):
                 self._add(rec, now_s)
+        if self.samples != before:
+            self.rx_ns = self._link.rx_ns
 
     def close(self) -> None:
         if self._link is not None:
@@ -89,6 +94,7 @@ class UdpJsonBearings(MavlinkBearings):
         self.sock.bind((host or "127.0.0.1", int(port)))
         self.sock.setblocking(False)
         self.bad_datagrams = 0
+        self._stamps = enable_rx_stamps(self.sock.fileno())
 
     def feed(self, rec) -> None:
         return None
@@ -117,6 +123,7 @@ class UdpJsonBearings(MavlinkBearings):
             self._t = self._stamp = now_s
             self._bearings = bearings
             self.samples += 1
+            self.rx_ns = rx_stamp_ns(self.sock.fileno()) if self._stamps else None
 
 
 class VirtualBearings(MavlinkBearings):

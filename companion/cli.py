@@ -139,6 +139,9 @@ def cmd_run(args) -> int:
     print(f"outcome {result.outcome}{' (' + result.reason + ')' if result.reason else ''}: "
           f"{len(result.switches)} segment ends, {result.setpoints_sent} setpoints, "
           f"{link.bad_crc} corrupt frames dropped")
+    latency = result.answer_latency.summary()
+    if latency is not None:
+        print(latency.describe())
     return result.exit_code
 
 

@@ -5,11 +5,19 @@
 
 from __future__ import annotations
 
+import errno
 import math
 import os
 import select
+import struct
+import sys
 import time
 from dataclasses import dataclass
+
+try:
+    import fcntl
+except ImportError:         # not a POSIX system: no arrival stamps
+    fcntl = None
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
@@ -64,6 +72,32 @@ class Bearing:
     t_s: float         # sample time (LANDING_TARGET.time_usec), seconds
     beacon_id: int
     bearing_rad: float
+
+
+#: ioctl: the kernel's arrival stamp of the last datagram read (Linux, CLOCK_REALTIME)
+SIOCGSTAMPNS = 0x8907
+_TIMESPEC = struct.Struct("@qq")
+
+
+def enable_rx_stamps(fd: int) -> bool:
+    """Ask the kernel to stamp arriving datagrams on ``fd``; False where it cannot (not
+    Linux, not a datagram socket). The first SIOCGSTAMPNS switches stamping on."""
+    if fcntl is None or not sys.platform.startswith("linux"):
+        return False
+    try:
+        fcntl.ioctl(fd, SIOCGSTAMPNS, bytes(_TIMESPEC.size))
+    except OSError as exc:
+        return exc.errno == errno.ENOENT      # on, and nothing received yet
+    return True
+
+
+def rx_stamp_ns(fd: int) -> int | None:
+    """Arrival time (CLOCK_REALTIME ns) of the last datagram read from ``fd``, or None."""
+    try:
+        sec, nsec = _TIMESPEC.unpack(fcntl.ioctl(fd, SIOCGSTAMPNS, bytes(_TIMESPEC.size)))
+    except OSError:
+        return None
+    return sec * 1_000_000_000 + nsec
 
 
 _FAST = {cls.id: wire.MessageSpec.of(cls) for cls in (
@@ -127,6 +161,11 @@ class MavLink:
         self.spin_s = spin_s
         self.bad_crc = 0
         self._datagrams = isinstance(self.conn, mavutil.mavudp)
+        #: kernel arrival stamp (CLOCK_REALTIME ns) of the last datagram read, if known
+        self.rx_ns: int | None = None
+        #: CLOCK_REALTIME ns just after the last setpoint was handed to the kernel
+        self.tx_ns = 0
+        self._stamps = self._datagrams and enable_rx_stamps(self.fileno())
 
     @property
     def local_port(self) -> int:
@@ -160,6 +199,8 @@ class MavLink:
                 return out
             if not data:
                 return out
+            if self._stamps:
+                self.rx_ns = rx_stamp_ns(conn.port.fileno())
             if self._datagrams:
                 frames, rest, bad = wire.split(data, _FAST)
                 self.bad_crc += bad
@@ -238,6 +279,7 @@ class MavLink:
             time_boot_ms, 0.0, 0.0, z_m, vel_m_s[0], vel_m_s[1], vel_m_s[2], 0.0, 0.0, 0.0, 0.0,
             yaw_rate_rad_s, type_mask, self.target_system, self.target_component, frame)
         self.conn.write(wire.frame(_SP, payload, mav.seq, mav.srcSystem, mav.srcComponent))
+        self.tx_ns = time.time_ns()
         mav.seq = (mav.seq + 1) % 256
         self.sent_setpoints += 1
 

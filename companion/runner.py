@@ -23,6 +23,7 @@ from companion.errors import (
 )
 from companion.geometry import wrap_pi
 from companion.guidance import BearingSample, EventKind, SequentialPN, velocity_setpoint_ned
+from companion.latency import LatencyLog
 from companion.lifecycle import OFFBOARD_STAGES, Lifecycle, Stage
 from companion.link import (
     MASK_VEL_XY_Z_YAWRATE,
@@ -101,6 +102,7 @@ class FlightResult:
     final_alpha_rad: float = math.nan
     exit_code: int = 0
     first_heartbeat_wall_s: float | None = None   # wall clock when the autopilot was found
+    answer_latency: LatencyLog = field(default_factory=LatencyLog)
 
 
 def _result_name(result: int) -> str:
@@ -147,6 +149,7 @@ class Companion:
         self._samples_used = 0          # bearing samples answered so far (separate sources)
         self._last_sp_t = -math.inf     # autopilot time of the last setpoint
         self._course_pos: Position | None = None
+        self._trigger_ns: int | None = None  # arrival stamp of the datagram being answered
 
     # --- helpers --------------------------------------------------------------------
     def _go(self, stage: Stage, t_s: float, detail: str = "") -> None:
@@ -225,7 +228,10 @@ class Companion:
                     self._on_signal()
                 t = self._tick_time(ticked)
                 if t is not None:
+                    sent = self.link.sent_setpoints
                     self._tick(t)                 # answer first, housekeeping after
+                    if self.link.sent_setpoints != sent and self._trigger_ns is not None:
+                        self.result.answer_latency.add_ns(self._trigger_ns, self.link.tx_ns)
                 now = self.clock()
                 if now - last_own_hb >= 1.0:
                     self.link.heartbeat()
@@ -268,13 +274,16 @@ class Companion:
                 t = self._autopilot_now()
                 if t - self._last_sp_t >= 0.5 * period:
                     self._samples_used = self.source.samples
+                    self._trigger_ns = self.source.rx_ns
                     return t
                 return None
             if ticked and self.att.t_s - self._last_sp_t >= KEEPALIVE_PERIODS * period and (
                     self._clock.due(self.att.t_s)):
+                self._trigger_ns = self.link.rx_ns
                 return self.att.t_s
             return None
         if ticked and self._clock.due(self.att.t_s):
+            self._trigger_ns = self.link.rx_ns
             return self.att.t_s
         return None
 

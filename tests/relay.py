@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import select
 import socket
 import struct
@@ -139,9 +140,8 @@ class Relay:
         self.comp_sock.bind(("127.0.0.1", 0))
         try:
             self.comp_sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-            self.kernel_timestamps = True
         except OSError:
-            self.kernel_timestamps = False
+            pass            # no kernel stamps: _arrival_ns falls back to a looser bound
         self.side_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if bearings_to else None
         self.bearings_to = bearings_to
         self.bearings_as = bearings_as
@@ -244,19 +244,32 @@ class Relay:
 
 
 def fly_through(relay: Relay, path, stub_path, *stub_args: str,
-                timeout_s: float = 60.0) -> tuple[int, str]:
+                timeout_s: float = 60.0) -> subprocess.CompletedProcess:
     """Run ``beacon-companion run path`` and the stub (on ``stub_path``) through ``relay``;
-    return the companion's exit code and stderr. Both processes are always stopped."""
-    comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
-                             f"udpout:127.0.0.1:{relay.companion_port}"], cwd=ROOT,
-                            env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    return the companion's exit code and output. Both processes are always stopped."""
+    args = [sys.executable, "-m", "companion", "run", str(path), "--connect",
+            f"udpout:127.0.0.1:{relay.companion_port}"]
+    comp = subprocess.Popen(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                            text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     stub = StubProcess(stub_path, relay.stub_port, *stub_args)
     try:
-        _, err = comp.communicate(timeout=timeout_s)
+        out, err = comp.communicate(timeout=timeout_s)
     finally:
         if comp.poll() is None:
             comp.kill()
             comp.communicate()
         stub.stop()
-    return comp.returncode, err
+    return subprocess.CompletedProcess(args, comp.returncode, out, err)
+
+
+_ANSWER_LATENCY = re.compile(r"answer latency median ([\d.]+) ms, p99 ([\d.]+) ms, max "
+                             r"([\d.]+) ms over (\d+) setpoints")
+
+
+def answer_latency(stdout: str) -> dict | None:
+    """The companion's own answer-latency line from its run summary (ms, and the count)."""
+    m = _ANSWER_LATENCY.search(stdout)
+    if m is None:
+        return None
+    return {"median_ms": float(m[1]), "p99_ms": float(m[2]), "max_ms": float(m[3]),
+            "n": int(m[4])}

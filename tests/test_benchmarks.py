@@ -23,7 +23,8 @@ def test_stub_benchmark_reports_a_rate(capsys):
 
 
 def test_latency_benchmark_pairs_every_bearing_tick_with_its_setpoint():
-    lat_s, _kernel = bench_latency.measure("--lockstep")
+    m = bench_latency.measure("--lockstep")
     # case 1 flies about 14 s at 50 Hz with beacons in view on every tick
-    assert len(lat_s) > 500
-    assert all(0.0 < x < 1.0 for x in lat_s)
+    assert len(m.relay_s) > 500
+    assert all(0.0 < x < 1.0 for x in m.relay_s)
+    assert m.own is not None and m.own["n"] >= len(m.relay_s)

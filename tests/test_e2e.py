@@ -2,6 +2,7 @@
 
 import json
 import signal
+import statistics
 import subprocess
 import sys
 import time
@@ -13,6 +14,9 @@ from companion.config import load_scenario
 from companion.plan import plan_scenario
 from tests.helpers import ROOT, case1, free_udp_port, run_cli, write_yaml
 
+#: the companion stamps a setpoint after its sendto returns; the relay's kernel stamp of it
+#: comes inside that call, so the companion's figure may exceed the relay's by the return
+SENDTO_ALLOWANCE_MS = 0.2
 PAPER_CASES = sorted(p.name for p in (ROOT / "config").glob("paper_case*.yaml"))
 
 
@@ -251,8 +255,9 @@ def test_bearings_from_a_separate_vision_process_fly_case1(tmp_path, source, url
     stub_path = write_yaml(tmp_path, case1(sim=sim), "stub.yaml")   # camera on the link
     truth = tmp_path / "truth.csv"
     with Relay(bearings_to=port, bearings_as="json" if source == "udp_json" else "mavlink") as relay:
-        rc, err = fly_through(relay, path, stub_path, "--lockstep", "--truth", str(truth))
-    assert rc == 0, err
+        flown = fly_through(relay, path, stub_path, "--lockstep", "--truth", str(truth))
+    err = flown.stderr
+    assert flown.returncode == 0, err
     switches = [ln.split("beacon ")[1].split(",")[0] for ln in err.splitlines()
                 if "segment_switch" in ln or "complete:" in ln]
     assert switches == ["1 -> 2", "2 -> 3", "3 -> 4", "4 -> 5", "5 -> None"]
@@ -261,6 +266,25 @@ def test_bearings_from_a_separate_vision_process_fly_case1(tmp_path, source, url
     last = truth.read_text().splitlines()[-1].split(",")
     ideal = plan_scenario(load_scenario(path)).final_clearance_m
     assert float(last[-2]) == pytest.approx(ideal, rel=0.02)
+
+
+def test_the_companion_reports_its_own_answer_latency(tmp_path):
+    """The run summary's latency (kernel arrival stamp of the tick -> setpoint sent) agrees
+    with the relay's outside bound, tick for tick in count, and lies within it."""
+    from tests.relay import Relay, answer_latency, fly_through
+
+    path = write_yaml(tmp_path, case1())
+    with Relay() as relay:
+        flown = fly_through(relay, path, path, "--lockstep")
+    assert flown.returncode == 0, flown.stderr
+    outside = relay.rec.latencies_s()            # ticks that carried bearings
+    own = answer_latency(flown.stdout)
+    assert own is not None, flown.stdout
+    setpoints = int(flown.stdout.split(" setpoints")[0].rsplit(" ", 1)[1])
+    assert own["n"] == setpoints                 # every setpoint answered a stamped tick
+    assert len(outside) <= own["n"] <= len(outside) + 10
+    assert 0.0 < own["median_ms"] <= statistics.median(outside) * 1e3 + SENDTO_ALLOWANCE_MS
+    assert own["median_ms"] <= own["p99_ms"] <= own["max_ms"]
 
 
 def test_an_ardupilot_is_refused_with_a_clear_message(tmp_path):
@@ -300,7 +324,7 @@ def test_bearings_on_their_own_socket_are_answered_before_the_next_attitude(tmp_
     LANDING_TARGETs to sensor.url and holds the tick itself back 5 ms. The companion answers
     a new sample at once (with the extrapolated autopilot time) instead of waiting for the
     next ATTITUDE: most samples get their setpoint before their tick is even forwarded."""
-    from tests.relay import Relay, fly_through
+    from tests.relay import Relay, answer_latency, fly_through
 
     port = free_udp_port()
     doc = case1(sensor={"source": "mavlink", "url": f"udpin:127.0.0.1:{port}"})
@@ -309,8 +333,13 @@ def test_bearings_on_their_own_socket_are_answered_before_the_next_attitude(tmp_
     stub_doc = {k: v for k, v in doc.items() if k != "sensor"}
     stub_path = write_yaml(tmp_path, stub_doc, "stub.yaml")     # camera on the link
     with Relay(bearings_to=port, bearings_as="mavlink", hold_tick_s=0.005) as relay:
-        rc, err = fly_through(relay, path, stub_path)
-    assert rc == 0, err
+        flown = fly_through(relay, path, stub_path)
+    assert flown.returncode == 0, flown.stderr
     latencies, late = relay.rec.bearing_answers_s()
     assert len(latencies) > 300
     assert late < 0.5 * len(latencies)      # without the feature nearly all are late
+    # the companion's own figure starts at the camera datagram (not at the last ATTITUDE,
+    # 15 ms earlier): inside the relay's bound but for the return from its own sendto
+    own = answer_latency(flown.stdout)
+    assert own is not None and own["n"] >= 0.9 * len(latencies)
+    assert 0.0 < own["median_ms"] <= statistics.median(latencies) * 1e3 + SENDTO_ALLOWANCE_MS

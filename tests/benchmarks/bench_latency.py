@@ -1,26 +1,36 @@
 """Latency: a tick carrying LANDING_TARGETs reaches the companion -> its setpoint leaves.
 
 Target: median <= 0.5 ms, 99th percentile <= 2 ms. The companion is the real
-``beacon-companion run`` process (no spinning, as in flight); a relay in this process
-forwards every datagram between it and the stub. For every tick with bearings the figure
-is the time from just before the relay's ``sendto`` of the tick to the kernel's arrival
-stamp (SO_TIMESTAMPNS) of the answering setpoint back at the relay: the companion's own
-latency plus two loopback hops, so an upper bound. Four conditions:
+``beacon-companion run`` process (no spinning, as in flight). Two figures per condition:
 
-- real time: the stub flies case 1 at 50 Hz ticks, as a PX4 would; the companion sleeps
-  between ticks, so each tick pays the machine's wake-up cost;
+- *own*: the companion's run summary, from the kernel's arrival stamp (SIOCGSTAMPNS) of the
+  datagram that prompted each setpoint to just after that setpoint's ``sendto``; this is
+  the target's definition, and what a flight on real hardware prints too;
+- *relay* (where a relay in this process forwards every datagram): from just before the
+  relay's ``sendto`` of the tick to the kernel's arrival stamp (SO_TIMESTAMPNS) of the
+  answering setpoint back at the relay, an outside bound that includes two loopback hops.
+
+Conditions:
+
+- direct, real time: the stub flies case 1 at 50 Hz straight to the companion (two
+  processes, as beside a real autopilot); each tick wakes a sleeping process;
+- relay, real time: the same through the relay (three busy threads on this machine);
 - lockstep: ticks follow each other at once; the code path's cost on a warm CPU;
 - separate camera: the bearings come as LANDING_TARGETs on ``sensor.url`` 5 ms ahead of
-  their tick (as a camera process beside the companion would send them), and the figure
+  their tick (as a camera process beside the companion would send them); the relay figure
   is bearing datagram sent -> the next setpoint arrived, for every sample;
-- baseline: a trivial echo process at 50 Hz on the same machine, to show what waking a
-  sleeping process costs here regardless of the companion.
+- baseline: a trivial echo process at 50 Hz, to show what waking a sleeping process costs
+  here regardless of the companion.
+
+Each line also gives the CPU time the hypervisor took from this machine during the run
+(``steal``, from /proc/stat): a virtual machine's tail latency is mostly that.
 
 Run: ``.venv/bin/python -m tests.benchmarks.bench_latency``
 """
 
 from __future__ import annotations
 
+import os
 import select
 import socket
 import statistics
@@ -28,27 +38,77 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-from tests.helpers import case1, free_udp_port, write_yaml
-from tests.relay import Relay, fly_through
+from tests.helpers import ROOT, case1, free_udp_port, write_yaml
+from tests.mavclient import StubProcess
+from tests.relay import Relay, answer_latency, fly_through
 
 
-def measure(*stub_args: str, camera: bool = False) -> tuple[list[float], bool]:
-    """Latencies (s) of one case-1 flight through the relay."""
+def steal_ms() -> float | None:
+    """CPU time stolen by the hypervisor so far, all CPUs (ms); None where unknown."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    return int(fields[8]) * 1e3 / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else None
+
+
+@dataclass
+class Measured:
+    own: dict | None                 # the companion's own summary (ms), see tests.relay
+    relay_s: list[float]             # the relay's bound per tick (s); empty when direct
+    steal_ms: float | None
+
+
+def measure(*stub_args: str, camera: bool = False) -> Measured:
+    """One case-1 flight through the relay."""
     port = free_udp_port()
     side = {"bearings_to": port, "bearings_as": "mavlink", "hold_tick_s": 0.005} if camera else {}
+    steal0 = steal_ms()
     with tempfile.TemporaryDirectory() as d, Relay(**side) as relay:
         doc = (case1(sensor={"source": "mavlink", "url": f"udpin:127.0.0.1:{port}"}) if camera
                else case1())
         path = write_yaml(Path(d), doc)
         stub_path = write_yaml(Path(d), case1(), "stub.yaml")    # camera on the link
-        rc, err = fly_through(relay, path, stub_path, *stub_args, timeout_s=120.0)
-        if rc != 0:
-            raise RuntimeError(f"flight failed: {err.strip().splitlines()[-1:]}")
-        if camera:
-            return relay.rec.bearing_answers_s()[0], relay.kernel_timestamps
-        return relay.rec.latencies_s(), relay.kernel_timestamps
+        flown = fly_through(relay, path, stub_path, *stub_args, timeout_s=120.0)
+        _check(flown)
+        lat = relay.rec.bearing_answers_s()[0] if camera else relay.rec.latencies_s()
+    return Measured(answer_latency(flown.stdout), lat, _since(steal0))
+
+
+def measure_direct() -> Measured:
+    """One real-time case-1 flight, the stub sending straight to the companion."""
+    port = free_udp_port()
+    steal0 = steal_ms()
+    with tempfile.TemporaryDirectory() as d:
+        path = write_yaml(Path(d), case1())
+        args = [sys.executable, "-m", "companion", "run", str(path), "--connect",
+                f"udpin:127.0.0.1:{port}"]
+        comp = subprocess.Popen(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                                text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        stub = StubProcess(path, port)
+        try:
+            out, err = comp.communicate(timeout=120.0)
+        finally:
+            if comp.poll() is None:
+                comp.kill()
+                comp.communicate()
+            stub.stop()
+        _check(subprocess.CompletedProcess(args, comp.returncode, out, err))
+    return Measured(answer_latency(out), [], _since(steal0))
+
+
+def _check(flown: subprocess.CompletedProcess) -> None:
+    if flown.returncode != 0:
+        raise RuntimeError(f"flight failed: {flown.stderr.strip().splitlines()[-1:]}")
+
+
+def _since(steal0: float | None) -> float | None:
+    steal1 = steal_ms()
+    return None if steal0 is None or steal1 is None else steal1 - steal0
 
 
 _ECHO = """
@@ -89,19 +149,28 @@ def echo_baseline(n: int = 500, period_s: float = 0.02) -> list[float]:
 
 def _summary(lat_s: list[float]) -> str:
     ms = sorted(x * 1e3 for x in lat_s)
-    p99 = ms[min(len(ms) - 1, int(0.99 * len(ms)))]
+    p99 = ms[min(len(ms) - 1, -(-99 * len(ms) // 100) - 1)]
     return (f"median {statistics.median(ms):.3f} ms, p99 {p99:.3f} ms, max {ms[-1]:.3f} ms "
             f"({len(ms)} samples)")
 
 
+def _report(name: str, m: Measured) -> None:
+    own = m.own
+    print(f"{name}:")
+    if own is not None:
+        print(f"  own:   median {own['median_ms']:.3f} ms, p99 {own['p99_ms']:.3f} ms, "
+              f"max {own['max_ms']:.3f} ms ({own['n']} setpoints)")
+    if m.relay_s:
+        print(f"  relay: {_summary(m.relay_s)}")
+    if m.steal_ms is not None:
+        print(f"  steal: {m.steal_ms:.0f} ms of CPU time during the run")
+
+
 def main() -> None:
-    rt, kernel = measure()
-    stamps = "kernel" if kernel else "user-space"
-    print(f"real time, 50 Hz ({stamps} arrival stamps): {_summary(rt)}")
-    ls, _ = measure("--lockstep")
-    print(f"lockstep, warm CPU ({stamps} arrival stamps): {_summary(ls)}")
-    cam, _ = measure(camera=True)
-    print(f"separate camera, real time ({stamps} arrival stamps): {_summary(cam)}")
+    _report("direct, real time, 50 Hz", measure_direct())
+    _report("relay, real time, 50 Hz", measure())
+    _report("lockstep, warm CPU", measure("--lockstep"))
+    _report("separate camera, real time", measure(camera=True))
     print(f"baseline, echo process at 50 Hz (round trip): {_summary(echo_baseline())}")
     print("target: median <= 0.5 ms, p99 <= 2 ms")
 

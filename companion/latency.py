@@ -1,0 +1,50 @@
+# Charter: the companion's own answer latency: from the kernel's arrival stamp of the
+# datagram that prompted a setpoint to the moment that setpoint was sent. Pure bookkeeping;
+# the stamps are taken by the adapters (companion.link, companion.bearings).
+"""Answer-latency statistics."""
+
+from __future__ import annotations
+
+from array import array
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class LatencySummary:
+    """Order statistics of the answer latency, seconds."""
+
+    n: int
+    median_s: float
+    p99_s: float
+    max_s: float
+
+    def describe(self) -> str:
+        """One line for the run summary (milliseconds)."""
+        return (f"answer latency median {self.median_s * 1e3:.3f} ms, p99 "
+                f"{self.p99_s * 1e3:.3f} ms, max {self.max_s * 1e3:.3f} ms over {self.n} "
+                f"setpoints (kernel arrival stamp to setpoint sent)")
+
+
+class LatencyLog:
+    """Every answer latency of a flight (8 bytes each: about 1.4 MB an hour at 50 Hz)."""
+
+    def __init__(self):
+        self._s = array("d")
+
+    def __len__(self) -> int:
+        return len(self._s)
+
+    def add_ns(self, rx_ns: int, tx_ns: int) -> None:
+        """One answer: the trigger's arrival and the setpoint's departure, both
+        CLOCK_REALTIME nanoseconds."""
+        self._s.append((tx_ns - rx_ns) / 1e9)
+
+    def summary(self) -> LatencySummary | None:
+        """Median, 99th percentile (nearest rank) and maximum; None with no samples."""
+        if not self._s:
+            return None
+        s = sorted(self._s)
+        n = len(s)
+        median = s[n // 2] if n % 2 else 0.5 * (s[n // 2 - 1] + s[n // 2])
+        p99 = s[min(n - 1, max(0, -(-99 * n // 100) - 1))]
+        return LatencySummary(n, median, p99, s[-1])
