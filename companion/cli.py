@@ -104,13 +104,13 @@ def _companion_factory(scenario, log):
     from companion.link import MavLink
     from companion.runner import Companion
 
-    def make(url, spin_s: float = 0.0):
+    def make(url, spin_ahead_s: float | None = None):
         try:
-            link = MavLink(url, scenario.mavlink.system_id, scenario.mavlink.component_id,
-                           spin_s)
+            link = MavLink(url, scenario.mavlink.system_id, scenario.mavlink.component_id)
         except (OSError, ValueError) as exc:
             raise ConfigError("--connect", f"cannot open: {exc}", url) from None
-        companion = Companion(scenario, link, _make_source(scenario), log)
+        companion = Companion(scenario, link, _make_source(scenario), log,
+                              spin_ahead_s=spin_ahead_s)
         _install_signals(companion)
         return companion, link
 

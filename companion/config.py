@@ -84,6 +84,7 @@ class MavlinkConfig:
     system_id: int = 1
     component_id: int = 191
     heartbeat_timeout_s: float = 3.0
+    spin_ahead_s: float = 0.002
 
 
 @dataclass(frozen=True, slots=True)
@@ -249,6 +250,8 @@ def _mavlink(node: Any) -> MavlinkConfig:
                              lo_open=False, hi_open=False, integer=True),
         heartbeat_timeout_s=_number(node, "heartbeat_timeout_s", path, d.heartbeat_timeout_s,
                                     lo=0.0, hi=60.0),
+        spin_ahead_s=_number(node, "spin_ahead_s", path, d.spin_ahead_s, lo=0.0, hi=0.05,
+                             lo_open=False, hi_open=False),
     )
 
 

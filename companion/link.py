@@ -143,14 +143,9 @@ class MavLink:
         pymavlink URL, e.g. ``udpin:0.0.0.0:14540`` (PX4 SITL's offboard port).
     system_id, component_id : int
         Our identity (component 191, MAV_COMP_ID_ONBOARD_COMPUTER).
-    spin_s : float
-        Busy-wait (with ``sched_yield``) this long before blocking in ``read``. Only
-        ``simulate`` sets it: in lockstep the answer comes within tens of microseconds, and
-        waking a sleeping process costs about as much again. 0 for real flights.
     """
 
-    def __init__(self, url: str, system_id: int = 1, component_id: int = 191,
-                 spin_s: float = 0.0):
+    def __init__(self, url: str, system_id: int = 1, component_id: int = 191):
         self.url = url
         self.conn = mavutil.mavlink_connection(url, source_system=system_id,
                                                source_component=component_id, dialect="common")
@@ -158,7 +153,6 @@ class MavLink:
         self.target_system = 1
         self.target_component = 1
         self.sent_setpoints = 0
-        self.spin_s = spin_s
         self.bad_crc = 0
         self._datagrams = isinstance(self.conn, mavutil.mavudp)
         #: kernel arrival stamp (CLOCK_REALTIME ns) of the last datagram read, if known
@@ -178,7 +172,8 @@ class MavLink:
         self.conn.close()
 
     # --- receive ------------------------------------------------------------------------
-    def read(self, timeout_s: float, wake_fd: int | None = None) -> list:
+    def read(self, timeout_s: float, wake_fd: int | None = None, spin_in_s: float = 0.0,
+             spin_for_s: float = 0.0) -> list:
         """Wait up to ``timeout_s`` and return the decoded records that arrived.
 
         Reads raw datagrams (or stream chunks). On UDP the telemetry that drives the tick
@@ -186,10 +181,13 @@ class MavLink:
         ``parse_buffer``. A datagram may carry several packets (PX4 batches its UDP output).
         Returns early after a datagram that ends with an ATTITUDE (the tick to answer), and
         with nothing when ``wake_fd`` (another socket, e.g. a camera's) becomes readable.
+        From ``spin_in_s`` after the call, for ``spin_for_s``, it busy-waits (yielding the
+        CPU) instead of sleeping: a sleeping process pays for its wake-up and its cold
+        caches when the tick comes (see :class:`companion.latency.TickForecast`).
         """
         out: list = []
         conn = self.conn
-        if not self._wait(timeout_s, wake_fd):
+        if not self._wait(timeout_s, wake_fd, spin_in_s, spin_for_s):
             return out
         mav = conn.mav
         while True:
@@ -222,13 +220,20 @@ class MavLink:
         """Is a datagram waiting on the link (without reading it)?"""
         return bool(select.select([self.conn.port], [], [], 0.0)[0])
 
-    def _wait(self, timeout_s: float, wake_fd: int | None = None) -> bool:
-        """Block until readable (True) or ``wake_fd`` is (False); spin (yielding the CPU)
-        for the first ``spin_s``."""
+    def _wait(self, timeout_s: float, wake_fd: int | None, spin_in_s: float,
+              spin_for_s: float) -> bool:
+        """Block until readable (True) or ``wake_fd`` is (False), or ``timeout_s`` passed;
+        busy-wait (``sched_yield`` between polls) in the window ``spin_in_s`` +
+        ``spin_for_s``."""
         port = self.conn.port
         fds = [port] if wake_fd is None else [port, wake_fd]
-        if self.spin_s > 0.0:
-            until = time.perf_counter() + min(self.spin_s, timeout_s)
+        if spin_for_s > 0.0 and spin_in_s < timeout_s:
+            t0 = time.perf_counter()
+            if spin_in_s > 0.0:
+                ready = select.select(fds, [], [], spin_in_s)[0]
+                if ready:
+                    return port in ready
+            until = t0 + min(spin_in_s + spin_for_s, timeout_s)
             while True:
                 ready = select.select(fds, [], [], 0.0)[0]
                 if ready:
@@ -236,7 +241,7 @@ class MavLink:
                 if time.perf_counter() >= until:
                     break
                 os.sched_yield()
-            timeout_s -= self.spin_s
+            timeout_s -= time.perf_counter() - t0
         return port in select.select(fds, [], [], max(0.0, timeout_s))[0]
 
     def _decode(self, msg):

@@ -23,7 +23,7 @@ from companion.errors import (
 )
 from companion.geometry import wrap_pi
 from companion.guidance import BearingSample, EventKind, SequentialPN, velocity_setpoint_ned
-from companion.latency import LatencyLog
+from companion.latency import LatencyLog, TickForecast
 from companion.lifecycle import OFFBOARD_STAGES, Lifecycle, Stage
 from companion.link import (
     MASK_VEL_XY_Z_YAWRATE,
@@ -121,11 +121,16 @@ class Companion:
     log : callable
         Receives one line per phase change and segment switch.
     clock : callable
-        Wall clock (seconds) for link timeouts only; flight timing uses autopilot time.
+        Wall clock (seconds) for link timeouts and the tick forecast; flight timing uses
+        autopilot time.
+    spin_ahead_s : float or None
+        Busy-wait from this long before the expected tick to this long after it (None:
+        ``mavlink.spin_ahead_s``; ``simulate`` sets its own in lockstep).
     """
 
     def __init__(self, scenario: Scenario, link: MavLink, source, log: Callable[[str], None],
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic,
+                 spin_ahead_s: float | None = None):
         self.sc = scenario
         self.link = link
         self.source = source
@@ -150,6 +155,10 @@ class Companion:
         self._last_sp_t = -math.inf     # autopilot time of the last setpoint
         self._course_pos: Position | None = None
         self._trigger_ns: int | None = None  # arrival stamp of the datagram being answered
+        self._forecast = TickForecast()
+        self._spin_ahead_s = (scenario.mavlink.spin_ahead_s if spin_ahead_s is None
+                              else spin_ahead_s)
+        self._samples_seen = 0          # bearing samples forecast so far (separate sources)
 
     # --- helpers --------------------------------------------------------------------
     def _go(self, stage: Stage, t_s: float, detail: str = "") -> None:
@@ -204,7 +213,8 @@ class Companion:
         wake_fd = self.source.fileno()      # a camera's own socket also wakes the loop
         try:
             while self.life.stage not in (Stage.DONE, Stage.STOPPED):
-                records = self.link.read(0.02, wake_fd)
+                spin_in, spin_for = self._forecast.spin_window(self.clock(), self._spin_ahead_s)
+                records = self.link.read(0.02, wake_fd, spin_in, spin_for)
                 ticked = False
                 for rec in records:
                     self.source.feed(rec)
@@ -224,6 +234,7 @@ class Companion:
                     elif isinstance(rec, Ack):
                         self.acks.append(rec)
                 self.source.poll(self._autopilot_now())    # stamps what arrived
+                self._observe_tick(ticked)
                 if self.stop_signal is not None:
                     self._on_signal()
                 t = self._tick_time(ticked)
@@ -245,6 +256,16 @@ class Companion:
         finally:
             self.result.setpoints_sent = self.link.sent_setpoints
         return self.result
+
+    def _observe_tick(self, ticked: bool) -> None:
+        """Feed the forecast with what drives the tick: ATTITUDE, or a camera's samples."""
+        if self.source.separate:
+            if self.source.samples == self._samples_seen:
+                return
+            self._samples_seen = self.source.samples
+        elif not ticked:
+            return
+        self._forecast.observe(self.clock())
 
     def _autopilot_now(self) -> float:
         """Autopilot time now: the last ATTITUDE's time plus the wall time since it came."""

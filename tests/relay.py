@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -138,10 +139,8 @@ class Relay:
         self.stub_sock.bind(("127.0.0.1", 0))
         self.comp_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.comp_sock.bind(("127.0.0.1", 0))
-        try:
+        with contextlib.suppress(OSError):     # else _arrival_ns falls back to a looser bound
             self.comp_sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-        except OSError:
-            pass            # no kernel stamps: _arrival_ns falls back to a looser bound
         self.side_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if bearings_to else None
         self.bearings_to = bearings_to
         self.bearings_as = bearings_as

@@ -30,3 +30,41 @@ def test_acks_addressed_to_someone_else_are_not_ours():
     finally:
         ap.close()
         link.close()
+
+
+def _attitude_after(ap, delay_s: float):
+    import threading
+
+    def send():
+        time.sleep(delay_s)
+        ap.mav.attitude_send(1000, 0.0, 0.0, 0.25, 0.0, 0.0, 0.0)
+
+    t = threading.Thread(target=send)
+    t.start()
+    return t
+
+
+def test_a_tick_is_read_whether_it_comes_before_in_or_after_the_spin_window():
+    """read(..., spin_in_s, spin_for_s): sleep, then busy-wait, then sleep again; a tick in
+    any of the three phases is returned when it comes, and not before."""
+    from companion.link import Attitude
+
+    link = MavLink("udpin:127.0.0.1:0", 1, M.MAV_COMP_ID_ONBOARD_COMPUTER)
+    ap = mavutil.mavlink_connection(f"udpout:127.0.0.1:{link.local_port}", source_system=1,
+                                    source_component=1, dialect="common")
+    try:
+        for delay_s in (0.01, 0.035, 0.07):     # sleeping, spinning, after the window
+            t0 = time.monotonic()
+            sender = _attitude_after(ap, delay_s)
+            records = link.read(0.5, None, 0.03, 0.02)
+            elapsed = time.monotonic() - t0
+            sender.join()
+            assert [type(r) for r in records] == [Attitude], delay_s
+            assert records[0].yaw_rad == 0.25
+            assert delay_s <= elapsed < delay_s + 0.2, delay_s
+        t0 = time.monotonic()
+        assert link.read(0.05, None, 0.01, 0.01) == []          # nothing came: the timeout
+        assert 0.05 <= time.monotonic() - t0 < 0.3
+    finally:
+        ap.close()
+        link.close()

@@ -1,7 +1,7 @@
 """Latency: a tick carrying LANDING_TARGETs reaches the companion -> its setpoint leaves.
 
 Target: median <= 0.5 ms, 99th percentile <= 2 ms. The companion is the real
-``beacon-companion run`` process (no spinning, as in flight). Two figures per condition:
+``beacon-companion run`` process. Two figures per condition:
 
 - *own*: the companion's run summary, from the kernel's arrival stamp (SIOCGSTAMPNS) of the
   datagram that prompted each setpoint to just after that setpoint's ``sendto``; this is
@@ -13,19 +13,20 @@ Target: median <= 0.5 ms, 99th percentile <= 2 ms. The companion is the real
 Conditions:
 
 - direct, real time: the stub flies case 1 at 50 Hz straight to the companion (two
-  processes, as beside a real autopilot); each tick wakes a sleeping process;
+  processes, as beside a real autopilot), with the default ``mavlink.spin_ahead_s``
+  (2 ms: awake from 2 ms before each expected tick) and with 0 (asleep until it comes);
+  ``RUNS`` flights each, alternating;
 - relay, real time: the same through the relay (three busy threads on this machine);
 - lockstep: ticks follow each other at once; the code path's cost on a warm CPU;
 - separate camera: the bearings come as LANDING_TARGETs on ``sensor.url`` 5 ms ahead of
   their tick (as a camera process beside the companion would send them); the relay figure
   is bearing datagram sent -> the next setpoint arrived, for every sample;
-- baseline: a trivial echo process at 50 Hz, to show what waking a sleeping process costs
-  here regardless of the companion.
+- baseline: a trivial echo process at 50 Hz, what waking a sleeping process costs here;
+- platform pauses: a loop that only reads the clock, for 10 s; every gap over 0.5 ms in
+  its readings is time the machine (here: the hypervisor) took away from a running
+  process. /proc/stat's steal counter does not show these on this machine.
 
-Each line also gives the CPU time the hypervisor took from this machine during the run
-(``steal``, from /proc/stat): a virtual machine's tail latency is mostly that.
-
-Run: ``.venv/bin/python -m tests.benchmarks.bench_latency``
+Run: ``.venv/bin/python -m tests.benchmarks.bench_latency [RUNS]`` (default 3)
 """
 
 from __future__ import annotations
@@ -46,28 +47,16 @@ from tests.mavclient import StubProcess
 from tests.relay import Relay, answer_latency, fly_through
 
 
-def steal_ms() -> float | None:
-    """CPU time stolen by the hypervisor so far, all CPUs (ms); None where unknown."""
-    try:
-        with open("/proc/stat") as f:
-            fields = f.readline().split()
-    except OSError:
-        return None
-    return int(fields[8]) * 1e3 / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else None
-
-
 @dataclass
 class Measured:
     own: dict | None                 # the companion's own summary (ms), see tests.relay
     relay_s: list[float]             # the relay's bound per tick (s); empty when direct
-    steal_ms: float | None
 
 
 def measure(*stub_args: str, camera: bool = False) -> Measured:
     """One case-1 flight through the relay."""
     port = free_udp_port()
     side = {"bearings_to": port, "bearings_as": "mavlink", "hold_tick_s": 0.005} if camera else {}
-    steal0 = steal_ms()
     with tempfile.TemporaryDirectory() as d, Relay(**side) as relay:
         doc = (case1(sensor={"source": "mavlink", "url": f"udpin:127.0.0.1:{port}"}) if camera
                else case1())
@@ -76,15 +65,14 @@ def measure(*stub_args: str, camera: bool = False) -> Measured:
         flown = fly_through(relay, path, stub_path, *stub_args, timeout_s=120.0)
         _check(flown)
         lat = relay.rec.bearing_answers_s()[0] if camera else relay.rec.latencies_s()
-    return Measured(answer_latency(flown.stdout), lat, _since(steal0))
+    return Measured(answer_latency(flown.stdout), lat)
 
 
-def measure_direct() -> Measured:
+def measure_direct(spin_ahead_s: float) -> Measured:
     """One real-time case-1 flight, the stub sending straight to the companion."""
     port = free_udp_port()
-    steal0 = steal_ms()
     with tempfile.TemporaryDirectory() as d:
-        path = write_yaml(Path(d), case1())
+        path = write_yaml(Path(d), case1(mavlink={"spin_ahead_s": spin_ahead_s}))
         args = [sys.executable, "-m", "companion", "run", str(path), "--connect",
                 f"udpin:127.0.0.1:{port}"]
         comp = subprocess.Popen(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
@@ -98,17 +86,12 @@ def measure_direct() -> Measured:
                 comp.communicate()
             stub.stop()
         _check(subprocess.CompletedProcess(args, comp.returncode, out, err))
-    return Measured(answer_latency(out), [], _since(steal0))
+    return Measured(answer_latency(out), [])
 
 
 def _check(flown: subprocess.CompletedProcess) -> None:
     if flown.returncode != 0:
         raise RuntimeError(f"flight failed: {flown.stderr.strip().splitlines()[-1:]}")
-
-
-def _since(steal0: float | None) -> float | None:
-    steal1 = steal_ms()
-    return None if steal0 is None or steal1 is None else steal1 - steal0
 
 
 _ECHO = """
@@ -154,6 +137,21 @@ def _summary(lat_s: list[float]) -> str:
             f"({len(ms)} samples)")
 
 
+def platform_pauses(seconds: float = 10.0) -> str:
+    """Gaps over 0.5 ms seen by a loop that does nothing but read the clock."""
+    gaps, end = [], time.perf_counter() + seconds
+    last = time.perf_counter()
+    while last < end:
+        now = time.perf_counter()
+        if now - last > 0.0005:
+            gaps.append(now - last)
+        last = now
+    over_2ms = sum(g > 0.002 for g in gaps)
+    return (f"{len(gaps) / seconds:.1f} gaps/s over 0.5 ms, {over_2ms / seconds:.1f}/s over "
+            f"2 ms, {100 * sum(gaps) / seconds:.1f} % of the time lost, longest "
+            f"{max(gaps, default=0.0) * 1e3:.1f} ms")
+
+
 def _report(name: str, m: Measured) -> None:
     own = m.own
     print(f"{name}:")
@@ -162,18 +160,20 @@ def _report(name: str, m: Measured) -> None:
               f"max {own['max_ms']:.3f} ms ({own['n']} setpoints)")
     if m.relay_s:
         print(f"  relay: {_summary(m.relay_s)}")
-    if m.steal_ms is not None:
-        print(f"  steal: {m.steal_ms:.0f} ms of CPU time during the run")
 
 
-def main() -> None:
-    _report("direct, real time, 50 Hz", measure_direct())
+def main(runs: int = 3) -> None:
+    for k in range(runs):
+        _report(f"direct, real time, 50 Hz, spin_ahead_s 0.002 (run {k + 1})",
+                measure_direct(0.002))
+        _report(f"direct, real time, 50 Hz, spin_ahead_s 0 (run {k + 1})", measure_direct(0.0))
     _report("relay, real time, 50 Hz", measure())
     _report("lockstep, warm CPU", measure("--lockstep"))
     _report("separate camera, real time", measure(camera=True))
     print(f"baseline, echo process at 50 Hz (round trip): {_summary(echo_baseline())}")
+    print(f"platform pauses (10 s): {platform_pauses()}")
     print("target: median <= 0.5 ms, p99 <= 2 ms")
 
 
 if __name__ == "__main__":
-    main()
+    main(*(int(a) for a in sys.argv[1:2]))
