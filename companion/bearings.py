@@ -7,9 +7,9 @@ Every source offers ``feed(record)`` for link records, ``poll(now_s)`` for its o
 (``now_s``: the autopilot time now, to stamp what arrives), ``sample(now_s, max_age_s)``
 returning ``(t_s, {id: bearing_rad})`` of the newest sample, or ``None`` when it is older
 than ``max_age_s``, ``samples``, a count of the samples so far, and ``rx_ns``, the
-kernel's arrival stamp of the newest sample's datagram (None where unknown). ``separate`` is True
-when bearings arrive on their own socket, not with the autopilot's ticks: the companion
-then answers a new sample at once instead of waiting for the next ATTITUDE.
+kernel's arrival stamp of the newest sample's datagram (None where unknown). ``separate``
+is True when bearings arrive on their own socket, not with the autopilot's ticks: the
+companion then answers a new sample at once instead of waiting for the next ATTITUDE.
 """
 
 from __future__ import annotations

@@ -153,6 +153,7 @@ class Companion:
         self._att_wall_s = 0.0          # wall time the last ATTITUDE came
         self._samples_used = 0          # bearing samples answered so far (separate sources)
         self._last_sp_t = -math.inf     # autopilot time of the last setpoint
+        self._last_sp_wall_s = -math.inf  # and wall time
         self._course_pos: Position | None = None
         self._trigger_ns: int | None = None  # arrival stamp of the datagram being answered
         self._forecast = TickForecast()
@@ -167,6 +168,7 @@ class Companion:
 
     def _send(self, t_s: float, vel, z_m: float, yaw_rate: float, body: bool = False) -> None:
         self._last_sp_t = t_s
+        self._last_sp_wall_s = self.clock()
         # time_boot_ms echoes the latest ATTITUDE (PX4 ignores it; the stub's lockstep
         # matches answers to ticks with it), also for a bearing tick between ATTITUDEs
         ms = int(round((self.att.t_s if self.att is not None else t_s) * 1000.0))
@@ -279,10 +281,11 @@ class Companion:
         Normally every due ATTITUDE (see :class:`SetpointClock`). With bearings on their own
         socket the camera is the guidance clock, in every stage: a new sample is answered at
         once, stamped with the extrapolated autopilot time, unless a setpoint went out less
-        than half a period before (so at most twice ``setpoint_rate_hz``; in practice the
-        camera's rate); an ATTITUDE is answered only when no setpoint went out for
-        ``KEEPALIVE_PERIODS`` periods (the camera is slow or silent). Times may step back a
-        little when an ATTITUDE follows an extrapolated tick; the core ignores a dt <= 0.
+        than half a period before, by both that time and the wall clock (so at most twice
+        ``setpoint_rate_hz``; in practice the camera's rate); an ATTITUDE is answered only
+        when no setpoint went out for ``KEEPALIVE_PERIODS`` periods (the camera is slow or
+        silent). Times may step back a little when an ATTITUDE follows an extrapolated tick;
+        the core ignores a dt <= 0.
         """
         if self.att is None:
             return None
@@ -291,9 +294,12 @@ class Companion:
             if self.source.samples != self._samples_used:
                 if self.link.pending():
                     return None     # read the autopilot first: its ATTITUDE may be newer
-                # the extrapolated time jitters with delivery: cap at twice the rate only
+                # at most twice the rate, by the longer of two clocks: the extrapolated
+                # autopilot time shrinks when an ATTITUDE comes late, the wall clock
+                # hardly moves in lockstep
                 t = self._autopilot_now()
-                if t - self._last_sp_t >= 0.5 * period:
+                since = max(t - self._last_sp_t, self.clock() - self._last_sp_wall_s)
+                if since >= 0.5 * period:
                     self._samples_used = self.source.samples
                     self._trigger_ns = self.source.rx_ns
                     return t

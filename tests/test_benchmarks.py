@@ -28,3 +28,10 @@ def test_latency_benchmark_pairs_every_bearing_tick_with_its_setpoint():
     assert len(m.relay_s) > 500
     assert all(0.0 < x < 1.0 for x in m.relay_s)
     assert m.own is not None and m.own["n"] >= len(m.relay_s)
+
+
+def test_direct_latency_benchmark_reads_the_companions_own_figure_and_cpu_time():
+    m = bench_latency.measure_direct(0.002, beacons=2)     # real time: a short flight
+    assert m.own is not None and m.own["n"] > 100
+    assert 0.0 < m.own["median_ms"] <= m.own["p99_ms"] <= m.own["max_ms"]
+    assert 0.0 < m.cpu_s < m.wall_s

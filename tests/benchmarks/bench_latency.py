@@ -32,6 +32,7 @@ Run: ``.venv/bin/python -m tests.benchmarks.bench_latency [RUNS]`` (default 3)
 from __future__ import annotations
 
 import os
+import resource
 import select
 import socket
 import statistics
@@ -51,6 +52,8 @@ from tests.relay import Relay, answer_latency, fly_through
 class Measured:
     own: dict | None                 # the companion's own summary (ms), see tests.relay
     relay_s: list[float]             # the relay's bound per tick (s); empty when direct
+    cpu_s: float | None = None       # the companion's CPU time (user + system), direct only
+    wall_s: float | None = None      # its wall time, start-up included
 
 
 def measure(*stub_args: str, camera: bool = False) -> Measured:
@@ -68,25 +71,33 @@ def measure(*stub_args: str, camera: bool = False) -> Measured:
     return Measured(answer_latency(flown.stdout), lat)
 
 
-def measure_direct(spin_ahead_s: float) -> Measured:
-    """One real-time case-1 flight, the stub sending straight to the companion."""
+def measure_direct(spin_ahead_s: float, beacons: int = 5) -> Measured:
+    """One real-time case-1 flight (its first ``beacons``), the stub sending straight to
+    the companion."""
     port = free_udp_port()
     with tempfile.TemporaryDirectory() as d:
-        path = write_yaml(Path(d), case1(mavlink={"spin_ahead_s": spin_ahead_s}))
+        doc = case1(mavlink={"spin_ahead_s": spin_ahead_s})
+        doc["beacons"] = doc["beacons"][:beacons]
+        path = write_yaml(Path(d), doc)
         args = [sys.executable, "-m", "companion", "run", str(path), "--connect",
                 f"udpin:127.0.0.1:{port}"]
+        usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        wall0 = time.monotonic()
         comp = subprocess.Popen(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
                                 text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         stub = StubProcess(path, port)
         try:
             out, err = comp.communicate(timeout=120.0)
+            usage = resource.getrusage(resource.RUSAGE_CHILDREN)     # the stub still runs
+            wall_s = time.monotonic() - wall0
         finally:
             if comp.poll() is None:
                 comp.kill()
                 comp.communicate()
             stub.stop()
         _check(subprocess.CompletedProcess(args, comp.returncode, out, err))
-    return Measured(answer_latency(out), [])
+    cpu_s = (usage.ru_utime - usage0.ru_utime) + (usage.ru_stime - usage0.ru_stime)
+    return Measured(answer_latency(out), [], cpu_s, wall_s)
 
 
 def _check(flown: subprocess.CompletedProcess) -> None:
@@ -160,6 +171,8 @@ def _report(name: str, m: Measured) -> None:
               f"max {own['max_ms']:.3f} ms ({own['n']} setpoints)")
     if m.relay_s:
         print(f"  relay: {_summary(m.relay_s)}")
+    if m.cpu_s is not None:
+        print(f"  companion CPU time {m.cpu_s:.2f} s in {m.wall_s:.1f} s wall")
 
 
 def main(runs: int = 3) -> None:
