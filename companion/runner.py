@@ -48,6 +48,31 @@ MAX_EXTRAPOLATION_S = 0.1        # autopilot time is extrapolated at most this f
 KEEPALIVE_PERIODS = 1.5          # separate camera silent this long: answer ATTITUDE
 
 
+class AnswerBudget:
+    """A token bucket for camera-driven setpoints: ``rate_hz`` on average, ``burst`` at
+    once, so an answer that came late (the computer paused) does not hold back the next
+    sample, while a camera faster than the rate is thinned. Time passes by the longer of
+    two clocks since the last call: extrapolated autopilot time (which shrinks when an
+    ATTITUDE comes late) and the wall clock (which hardly moves in lockstep)."""
+
+    def __init__(self, rate_hz: float, burst: float = 2.0):
+        self.rate_hz = rate_hz
+        self.burst = burst
+        self._tokens = burst
+        self._last: tuple[float, float] | None = None      # (autopilot s, wall s)
+
+    def take(self, t_s: float, wall_s: float) -> bool:
+        """May a setpoint go out now? Spends a token if so."""
+        if self._last is not None:
+            dt = max(t_s - self._last[0], wall_s - self._last[1], 0.0)
+            self._tokens = min(self.burst, self._tokens + dt * self.rate_hz)
+        self._last = (t_s, wall_s)
+        if self._tokens < 1.0:
+            return False
+        self._tokens -= 1.0
+        return True
+
+
 class SetpointClock:
     """When a setpoint is due, in autopilot time (``mavlink.setpoint_rate_hz``).
 
@@ -153,7 +178,7 @@ class Companion:
         self._att_wall_s = 0.0          # wall time the last ATTITUDE came
         self._samples_used = 0          # bearing samples answered so far (separate sources)
         self._last_sp_t = -math.inf     # autopilot time of the last setpoint
-        self._last_sp_wall_s = -math.inf  # and wall time
+        self._budget = AnswerBudget(2.0 * scenario.mavlink.setpoint_rate_hz)
         self._course_pos: Position | None = None
         self._trigger_ns: int | None = None  # arrival stamp of the datagram being answered
         self._forecast = TickForecast()
@@ -168,7 +193,6 @@ class Companion:
 
     def _send(self, t_s: float, vel, z_m: float, yaw_rate: float, body: bool = False) -> None:
         self._last_sp_t = t_s
-        self._last_sp_wall_s = self.clock()
         # time_boot_ms echoes the latest ATTITUDE (PX4 ignores it; the stub's lockstep
         # matches answers to ticks with it), also for a bearing tick between ATTITUDEs
         ms = int(round((self.att.t_s if self.att is not None else t_s) * 1000.0))
@@ -236,10 +260,10 @@ class Companion:
                     elif isinstance(rec, Ack):
                         self.acks.append(rec)
                 self.source.poll(self._autopilot_now())    # stamps what arrived
-                self._observe_tick(ticked)
                 if self.stop_signal is not None:
                     self._on_signal()
                 t = self._tick_time(ticked)
+                self._observe_tick(t is not None)
                 if t is not None:
                     sent = self.link.sent_setpoints
                     self._tick(t)                 # answer first, housekeeping after
@@ -259,13 +283,15 @@ class Companion:
             self.result.setpoints_sent = self.link.sent_setpoints
         return self.result
 
-    def _observe_tick(self, ticked: bool) -> None:
-        """Feed the forecast with what drives the tick: ATTITUDE, or a camera's samples."""
+    def _observe_tick(self, answered: bool) -> None:
+        """Feed the forecast with what drives the tick: the ATTITUDEs that are answered
+        (every other one with PX4's 100 Hz onboard stream: no spinning before the others),
+        or a camera's samples."""
         if self.source.separate:
             if self.source.samples == self._samples_seen:
                 return
             self._samples_seen = self.source.samples
-        elif not ticked:
+        elif not answered:
             return
         self._forecast.observe(self.clock())
 
@@ -280,9 +306,9 @@ class Companion:
 
         Normally every due ATTITUDE (see :class:`SetpointClock`). With bearings on their own
         socket the camera is the guidance clock, in every stage: a new sample is answered at
-        once, stamped with the extrapolated autopilot time, unless a setpoint went out less
-        than half a period before, by both that time and the wall clock (so at most twice
-        ``setpoint_rate_hz``; in practice the camera's rate); an ATTITUDE is answered only
+        once, stamped with the extrapolated autopilot time, within a budget of twice
+        ``setpoint_rate_hz`` (see :class:`AnswerBudget`; in practice the camera's rate);
+        a sample over the budget waits for the next event. An ATTITUDE is answered only
         when no setpoint went out for ``KEEPALIVE_PERIODS`` periods (the camera is slow or
         silent). Times may step back a little when an ATTITUDE follows an extrapolated tick;
         the core ignores a dt <= 0.
@@ -294,12 +320,8 @@ class Companion:
             if self.source.samples != self._samples_used:
                 if self.link.pending():
                     return None     # read the autopilot first: its ATTITUDE may be newer
-                # at most twice the rate, by the longer of two clocks: the extrapolated
-                # autopilot time shrinks when an ATTITUDE comes late, the wall clock
-                # hardly moves in lockstep
                 t = self._autopilot_now()
-                since = max(t - self._last_sp_t, self.clock() - self._last_sp_wall_s)
-                if since >= 0.5 * period:
+                if self._budget.take(t, self.clock()):
                     self._samples_used = self.source.samples
                     self._trigger_ns = self.source.rx_ns
                     return t

@@ -1,13 +1,15 @@
 """With bearings on their own socket the camera drives the tick (runner._tick_time):
-answered at once, at most twice the setpoint rate, in real time as in lockstep."""
+answered at once, within a budget of twice the setpoint rate, in real time as in lockstep."""
 
 from types import SimpleNamespace
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from companion.config import load_scenario
 from companion.link import Attitude
-from companion.runner import Companion
+from companion.runner import AnswerBudget, Companion
 from tests.helpers import case1, write_yaml
 
 
@@ -48,13 +50,43 @@ def test_a_sample_after_a_late_attitude_is_answered_at_once(tmp_path):
     assert f.sample(10.035) == pytest.approx(1.021)
 
 
-def test_samples_closer_than_half_a_period_wait(tmp_path):
+def test_a_late_answer_does_not_hold_back_the_next_sample(tmp_path):
+    """The computer paused 15 ms before answering a sample; the next one, due 5 ms after
+    that answer, still goes out at once."""
     f = _Flight(tmp_path)
     f.attitude(1.000, 10.000)
-    assert f.sample(10.002) is not None
-    assert f.sample(10.007) is None            # 5 ms later, at 50 Hz: too soon
-    f.attitude(1.020, 10.020)
-    assert f.sample(10.021) == pytest.approx(1.021)
+    assert f.sample(10.001) is not None
+    assert f.sample(10.036) is not None         # came at 10.021, read at 10.036
+    f.attitude(1.040, 10.040)
+    assert f.sample(10.041) is not None
+
+
+def test_a_camera_faster_than_twice_the_rate_is_thinned(tmp_path):
+    """A 200 Hz camera with 50 Hz setpoints: every other sample is answered (100 Hz)."""
+    f = _Flight(tmp_path)
+    answered = 0
+    for k in range(200):                        # one second
+        if k % 4 == 0:
+            f.attitude(1.0 + 0.005 * k, 10.0 + 0.005 * k)
+        answered += f.sample(10.0 + 0.005 * k + 0.001) is not None
+    assert 100 <= answered <= 102               # the rate, plus the burst of two
+
+
+@given(st.lists(st.tuples(st.floats(0.0, 0.05), st.floats(0.0, 0.05)), min_size=1,
+                max_size=200))
+def test_the_budget_never_exceeds_rate_times_time_plus_burst(steps):
+    """Any arrivals, any two clocks (each stepping forward or not): over any run of calls,
+    the answers are at most rate x (the longer clock's elapsed time) + burst."""
+    b = AnswerBudget(100.0)
+    t = w = 0.0
+    taken = []
+    for dt, dw in steps:
+        t, w = t + dt, w + dw
+        taken.append(b.take(t, w))
+    for i in range(len(steps)):
+        for j in range(i, len(steps)):
+            elapsed = sum(max(a, c) for a, c in steps[i + 1:j + 1])
+            assert sum(taken[i:j + 1]) <= 100.0 * elapsed + 2.0 + 1e-9
 
 
 def test_in_lockstep_autopilot_time_paces_the_samples(tmp_path):
