@@ -35,3 +35,8 @@ def test_direct_latency_benchmark_reads_the_companions_own_figure_and_cpu_time()
     assert m.own is not None and m.own["n"] > 100
     assert 0.0 < m.own["median_ms"] <= m.own["p99_ms"] <= m.own["max_ms"]
     assert 0.0 < m.cpu_s < m.wall_s
+
+
+def test_platform_pause_meter_reports():
+    line = bench_latency.platform_pauses(0.2)
+    assert "gaps/s over 0.5 ms" in line and "% of the time lost" in line

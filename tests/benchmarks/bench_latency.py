@@ -24,7 +24,7 @@ Conditions:
 - baseline: a trivial echo process at 50 Hz, what waking a sleeping process costs here;
 - platform pauses: a loop that only reads the clock, for 10 s; every gap over 0.5 ms in
   its readings is time the machine (here: the hypervisor) took away from a running
-  process. /proc/stat's steal counter does not show these on this machine.
+  process; /proc/stat's steal counter, printed beside it, hardly shows these here.
 
 Run: ``.venv/bin/python -m tests.benchmarks.bench_latency [RUNS]`` (default 3)
 """
@@ -148,8 +148,20 @@ def _summary(lat_s: list[float]) -> str:
             f"({len(ms)} samples)")
 
 
+def steal_ms() -> float | None:
+    """CPU time the hypervisor says it took, all CPUs, so far (ms); None where unknown."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    return int(fields[8]) * 1e3 / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else None
+
+
 def platform_pauses(seconds: float = 10.0) -> str:
-    """Gaps over 0.5 ms seen by a loop that does nothing but read the clock."""
+    """Gaps over 0.5 ms seen by a loop that does nothing but read the clock, and what
+    /proc/stat's steal counter said meanwhile."""
+    steal0 = steal_ms()
     gaps, end = [], time.perf_counter() + seconds
     last = time.perf_counter()
     while last < end:
@@ -158,9 +170,12 @@ def platform_pauses(seconds: float = 10.0) -> str:
             gaps.append(now - last)
         last = now
     over_2ms = sum(g > 0.002 for g in gaps)
+    steal1 = steal_ms()
+    steal = "unknown" if steal0 is None or steal1 is None else f"{steal1 - steal0:.0f} ms"
     return (f"{len(gaps) / seconds:.1f} gaps/s over 0.5 ms, {over_2ms / seconds:.1f}/s over "
-            f"2 ms, {100 * sum(gaps) / seconds:.1f} % of the time lost, longest "
-            f"{max(gaps, default=0.0) * 1e3:.1f} ms")
+            f"2 ms, {100 * sum(gaps) / seconds:.1f} % of the time lost ("
+            f"{sum(gaps) * 1e3:.0f} ms), longest {max(gaps, default=0.0) * 1e3:.1f} ms; "
+            f"/proc/stat steal meanwhile: {steal}")
 
 
 def _report(name: str, m: Measured) -> None:
