@@ -183,7 +183,7 @@ class MavLink:
         with nothing when ``wake_fd`` (another socket, e.g. a camera's) becomes readable.
         From ``spin_in_s`` after the call, for ``spin_for_s``, it busy-waits (yielding the
         CPU) instead of sleeping: a sleeping process pays for its wake-up and its cold
-        caches when the tick comes (see :class:`companion.latency.TickForecast`).
+        caches when the tick comes (see :class:`companion.pacing.TickForecast`).
         """
         out: list = []
         conn = self.conn

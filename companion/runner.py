@@ -23,7 +23,7 @@ from companion.errors import (
 )
 from companion.geometry import wrap_pi
 from companion.guidance import BearingSample, EventKind, SequentialPN, velocity_setpoint_ned
-from companion.latency import LatencyLog, TickForecast
+from companion.latency import LatencyLog
 from companion.lifecycle import OFFBOARD_STAGES, Lifecycle, Stage
 from companion.link import (
     MASK_VEL_XY_Z_YAWRATE,
@@ -34,6 +34,7 @@ from companion.link import (
     MavLink,
     Position,
 )
+from companion.pacing import AnswerBudget, SetpointClock, TickForecast
 
 CONFIRM_TIMEOUT_S = 5.0        # autopilot time allowed for a mode or arming to show
 PRESTREAM_S = 1.0              # hold setpoints before asking for OFFBOARD
@@ -46,63 +47,6 @@ COURSE_MIN_SPEED_FRACTION = 0.5  # slower than this, the measured course is not 
 COURSE_MAX_AGE_S = 0.2           # nor when LOCAL_POSITION_NED is older than this
 MAX_EXTRAPOLATION_S = 0.1        # autopilot time is extrapolated at most this far
 KEEPALIVE_PERIODS = 1.5          # separate camera silent this long: answer ATTITUDE
-
-
-class AnswerBudget:
-    """A token bucket for camera-driven setpoints: ``rate_hz`` on average, ``burst`` at
-    once, so an answer that came late (the computer paused) does not hold back the next
-    sample, while a camera faster than the rate is thinned. Time passes by the longer of
-    two clocks since the last call: extrapolated autopilot time (which shrinks when an
-    ATTITUDE comes late) and the wall clock (which hardly moves in lockstep)."""
-
-    def __init__(self, rate_hz: float, burst: float = 2.0):
-        self.rate_hz = rate_hz
-        self.burst = burst
-        self._tokens = burst
-        self._last: tuple[float, float] | None = None      # (autopilot s, wall s)
-
-    def take(self, t_s: float, wall_s: float) -> bool:
-        """May a setpoint go out now? Spends a token if so."""
-        if self._last is not None:
-            dt = max(t_s - self._last[0], wall_s - self._last[1], 0.0)
-            self._tokens = min(self.burst, self._tokens + dt * self.rate_hz)
-        self._last = (t_s, wall_s)
-        if self._tokens < 1.0:
-            return False
-        self._tokens -= 1.0
-        return True
-
-
-class SetpointClock:
-    """When a setpoint is due, in autopilot time (``mavlink.setpoint_rate_hz``).
-
-    Setpoints answer ATTITUDE samples, phase-locked to the rate: with ATTITUDE at 100 Hz and
-    50 Hz setpoints every other sample is answered. A sample a little early still counts
-    (by up to half the ATTITUDE interval, at most a quarter period), so that timestamp jitter
-    does not halve the rate; after a gap the phase restarts. ATTITUDE slower than the rate
-    is answered every time.
-    """
-
-    def __init__(self, rate_hz: float):
-        self.period_s = 1.0 / rate_hz
-        self._last_t = -math.inf        # last sample seen
-        self._next_t = -math.inf        # when the next answer is due
-        self._sample_dt = 0.0           # ATTITUDE interval, smoothed (0: not known yet)
-
-    def due(self, t_s: float) -> bool:
-        """Is a setpoint due for the ATTITUDE stamped ``t_s`` (s)? Counts it if so."""
-        if t_s <= self._last_t:
-            return False
-        dt = t_s - self._last_t
-        if dt < 2.0 * self.period_s:
-            self._sample_dt = dt if not self._sample_dt else self._sample_dt + 0.1 * (
-                dt - self._sample_dt)
-        self._last_t = t_s
-        period = self.period_s
-        if t_s < self._next_t - min(0.25 * period, 0.5 * self._sample_dt):
-            return False
-        self._next_t = self._next_t + period if t_s - self._next_t < period else t_s + period
-        return True
 
 
 @dataclass(frozen=True, slots=True)

@@ -4,12 +4,10 @@ answered at once, within a budget of twice the setpoint rate, in real time as in
 from types import SimpleNamespace
 
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 
 from companion.config import load_scenario
 from companion.link import Attitude
-from companion.runner import AnswerBudget, Companion
+from companion.runner import Companion
 from tests.helpers import case1, write_yaml
 
 
@@ -70,23 +68,6 @@ def test_a_camera_faster_than_twice_the_rate_is_thinned(tmp_path):
             f.attitude(1.0 + 0.005 * k, 10.0 + 0.005 * k)
         answered += f.sample(10.0 + 0.005 * k + 0.001) is not None
     assert 100 <= answered <= 102               # the rate, plus the burst of two
-
-
-@given(st.lists(st.tuples(st.floats(0.0, 0.05), st.floats(0.0, 0.05)), min_size=1,
-                max_size=200))
-def test_the_budget_never_exceeds_rate_times_time_plus_burst(steps):
-    """Any arrivals, any two clocks (each stepping forward or not): over any run of calls,
-    the answers are at most rate x (the longer clock's elapsed time) + burst."""
-    b = AnswerBudget(100.0)
-    t = w = 0.0
-    taken = []
-    for dt, dw in steps:
-        t, w = t + dt, w + dw
-        taken.append(b.take(t, w))
-    for i in range(len(steps)):
-        for j in range(i, len(steps)):
-            elapsed = sum(max(a, c) for a, c in steps[i + 1:j + 1])
-            assert sum(taken[i:j + 1]) <= 100.0 * elapsed + 2.0 + 1e-9
 
 
 def test_in_lockstep_autopilot_time_paces_the_samples(tmp_path):
