@@ -121,7 +121,6 @@ class Companion:
         self._clock = SetpointClock(scenario.mavlink.setpoint_rate_hz)
         self._att_wall_s = 0.0          # wall time the last ATTITUDE came
         self._samples_used = 0          # bearing samples answered so far (separate sources)
-        self._last_sp_t = -math.inf     # autopilot time of the last setpoint
         self._budget = AnswerBudget(2.0 * scenario.mavlink.setpoint_rate_hz)
         self._course_pos: Position | None = None
         self._trigger_ns: int | None = None  # arrival stamp of the datagram being answered
@@ -136,7 +135,6 @@ class Companion:
         self.log(f"[t={t_s:9.3f} s] {stage.value}{': ' + detail if detail else ''}")
 
     def _send(self, t_s: float, vel, z_m: float, yaw_rate: float, body: bool = False) -> None:
-        self._last_sp_t = t_s
         # time_boot_ms echoes the latest ATTITUDE (PX4 ignores it; the stub's lockstep
         # matches answers to ticks with it), also for a bearing tick between ATTITUDEs
         ms = int(round((self.att.t_s if self.att is not None else t_s) * 1000.0))
@@ -252,9 +250,9 @@ class Companion:
         socket the camera is the guidance clock, in every stage: a new sample is answered at
         once, stamped with the extrapolated autopilot time, within a budget of twice
         ``setpoint_rate_hz`` (see :class:`AnswerBudget`; in practice the camera's rate);
-        a sample over the budget waits for the next event. An ATTITUDE is answered only
-        when no setpoint went out for ``KEEPALIVE_PERIODS`` periods (the camera is slow or
-        silent). Times may step back a little when an ATTITUDE follows an extrapolated tick;
+        a sample over the budget waits for the next event. While the camera has been silent
+        for ``KEEPALIVE_PERIODS`` periods the due ATTITUDEs are answered instead, at the
+        setpoint rate. Times may step back a little when an ATTITUDE follows an extrapolated tick;
         the core ignores a dt <= 0.
         """
         if self.att is None:
@@ -270,8 +268,9 @@ class Companion:
                     self._trigger_ns = self.source.rx_ns
                     return t
                 return None
-            if ticked and self.att.t_s - self._last_sp_t >= KEEPALIVE_PERIODS * period and (
-                    self._clock.due(self.att.t_s)):
+            # the ATTITUDE stream keeps its phase, and is answered while the camera is silent
+            if ticked and self._clock.due(self.att.t_s) and self.source.sample(
+                    self.att.t_s, KEEPALIVE_PERIODS * period) is None:
                 self._trigger_ns = self.link.rx_ns
                 return self.att.t_s
             return None

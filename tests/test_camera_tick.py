@@ -20,19 +20,31 @@ class _Flight:
         self.wall_s = 10.0
         self.link = SimpleNamespace(pending=lambda: False, rx_ns=1, sent_setpoints=0,
                                     setpoint=lambda *a: None)
-        self.source = SimpleNamespace(separate=True, samples=0, rx_ns=2)
+        self.source = SimpleNamespace(separate=True, samples=0, rx_ns=2, sample=self._newest)
+        self._sample_t = None
         self.c = Companion(load_scenario(path), self.link, self.source, log=lambda s: None,
                            clock=lambda: self.wall_s)
 
-    def attitude(self, t_s: float, wall_s: float) -> None:
+    def _newest(self, now_s: float, max_age_s: float):
+        """The source's sample(): the newest, unless older than max_age_s."""
+        if self._sample_t is None or now_s - self._sample_t > max_age_s:
+            return None
+        return self._sample_t, {1: 0.1}
+
+    def attitude(self, t_s: float, wall_s: float) -> float | None:
+        """An ATTITUDE arrives; answer it if the companion would."""
         self.wall_s = wall_s
         self.c.att, self.c._att_wall_s = Attitude(t_s, 0.0, 0.0), wall_s
+        return self._answer(self.c._tick_time(True))
 
     def sample(self, wall_s: float) -> float | None:
         """A camera sample arrives; answer it if the companion would."""
         self.wall_s = wall_s
         self.source.samples += 1
-        t = self.c._tick_time(False)
+        self._sample_t = self.c._autopilot_now()
+        return self._answer(self.c._tick_time(False))
+
+    def _answer(self, t: float | None) -> float | None:
         if t is not None:
             self.c._send(t, (0.0, 0.0), -2.0, 0.0)
         return t
@@ -76,3 +88,20 @@ def test_in_lockstep_autopilot_time_paces_the_samples(tmp_path):
     for k in range(5):
         f.attitude(1.0 + 0.02 * k, 10.0 + 1e-4 * k)
         assert f.sample(10.0 + 1e-4 * k + 2e-5) == pytest.approx(1.0 + 0.02 * k, abs=1e-4)
+
+
+def test_while_the_camera_is_silent_attitude_is_answered_at_the_setpoint_rate(tmp_path):
+    """ATTITUDE at 100 Hz, 50 Hz setpoints, a camera at 50 Hz (2 ms after the ATTITUDE)
+    that is silent from 1.30 to 1.50 s: the ATTITUDEs are answered before the first sample,
+    then left alone while samples come, answered every 20 ms (not every 30 or 40) once the
+    last sample (1.282 s) is 1.5 periods old, until the one just before the camera is
+    back, and left alone after."""
+    f = _Flight(tmp_path)
+    answered = []
+    for k in range(100):                         # 1 s of ATTITUDE at 100 Hz
+        t = 1.0 + 0.01 * k
+        if f.attitude(t, 10.0 + 0.01 * k) is not None:
+            answered.append(round(t, 3))
+        if k % 2 == 0 and not 30 <= k < 50:     # the camera, silent from 1.30 s to 1.50 s
+            f.sample(10.0 + 0.01 * k + 0.002)
+    assert answered == [1.0, 1.32, 1.34, 1.36, 1.38, 1.40, 1.42, 1.44, 1.46, 1.48, 1.50]
