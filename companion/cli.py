@@ -132,17 +132,19 @@ def cmd_run(args) -> int:
     url = args.connect or scenario.mavlink.url
     companion, link = _companion_factory(scenario, _log)(url)
     try:
-        result = companion.run()
-    finally:
+        return companion.run().exit_code
+    finally:       # also when the flight ended in an error (its one line follows on stderr)
         link.close()
         companion.source.close()
-    print(f"outcome {result.outcome}{' (' + result.reason + ')' if result.reason else ''}: "
-          f"{len(result.switches)} segment ends, {result.setpoints_sent} setpoints, "
-          f"{link.bad_crc} corrupt frames dropped")
-    latency = result.answer_latency.summary()
-    if latency is not None:
-        print(latency.describe())
-    return result.exit_code
+        result = companion.result
+        if result.first_heartbeat_wall_s is not None:
+            outcome = "error" if result.outcome == "running" else result.outcome
+            print(f"outcome {outcome}{' (' + result.reason + ')' if result.reason else ''}: "
+                  f"{len(result.switches)} segment ends, {result.setpoints_sent} setpoints, "
+                  f"{link.bad_crc} corrupt frames dropped")
+            latency = result.answer_latency.summary()
+            if latency is not None:
+                print(latency.describe())
 
 
 def cmd_simulate(args) -> int:

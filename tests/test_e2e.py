@@ -218,8 +218,10 @@ def test_heartbeat_loss_stops_and_exits_3(tmp_path):
         _wait_for_line(comp, "guide:")
         stub.kill()
         stub.wait(timeout=5)
-        _, err = comp.communicate(timeout=15)
+        out, err = comp.communicate(timeout=15)
         assert comp.returncode == 3 and "no heartbeat" in err and "Traceback" not in err
+        # the flight's summary is not lost with it
+        assert out.startswith("outcome error: ") and "answer latency median" in out
     finally:
         _stop(comp, stub)
 
