@@ -62,13 +62,16 @@ class LinkTimeout(CompanionError):
         How long we waited, seconds.
     url : str
         The MAVLink connection URL.
+    hint : str
+        What to check, if anything is known.
     """
 
     exit_code = 3
 
-    def __init__(self, what: str, timeout_s: float, url: str):
-        self.what, self.timeout_s, self.url = what, timeout_s, url
-        super().__init__(f"no {what} from the autopilot on {url} within {timeout_s:g} s")
+    def __init__(self, what: str, timeout_s: float, url: str, hint: str = ""):
+        self.what, self.timeout_s, self.url, self.hint = what, timeout_s, url, hint
+        super().__init__(f"no {what} from the autopilot on {url} within {timeout_s:g} s"
+                         + (f"; {hint}" if hint else ""))
 
 
 class AutopilotRejected(CompanionError):

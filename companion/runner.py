@@ -47,6 +47,8 @@ COURSE_MIN_SPEED_FRACTION = 0.5  # slower than this, the measured course is not 
 COURSE_MAX_AGE_S = 0.2           # nor when LOCAL_POSITION_NED is older than this
 MAX_EXTRAPOLATION_S = 0.1        # autopilot time is extrapolated at most this far
 KEEPALIVE_PERIODS = 1.5          # separate camera silent this long: answer ATTITUDE
+STREAM_REQUEST_AFTER_S = 1.0     # heartbeat seen, needed telemetry missing: ask for it
+POSITION_REQUEST_HZ = 30.0       # LOCAL_POSITION_NED when we ask (PX4's onboard default)
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,6 +130,7 @@ class Companion:
         self._spin_ahead_s = (scenario.mavlink.spin_ahead_s if spin_ahead_s is None
                               else spin_ahead_s)
         self._samples_seen = 0          # bearing samples forecast so far (separate sources)
+        self._streams_requested = False  # MAV_CMD_SET_MESSAGE_INTERVAL sent (see _check_streams)
 
     # --- helpers --------------------------------------------------------------------
     def _go(self, stage: Stage, t_s: float, detail: str = "") -> None:
@@ -218,12 +221,41 @@ class Companion:
                 if self.life.stage is Stage.WAIT_HEARTBEAT:
                     if self.hb is None and now - wall0 > mcfg.connect_timeout_s:
                         raise LinkTimeout("heartbeat", mcfg.connect_timeout_s, self.link.url)
+                    if self.hb is not None:
+                        self._check_streams(now - self.result.first_heartbeat_wall_s)
                 elif last_hb_wall is not None and now - last_hb_wall > mcfg.heartbeat_timeout_s:
                     self.life.go(Stage.STOPPED, self.att.t_s if self.att else 0.0)
                     raise LinkTimeout("heartbeat", mcfg.heartbeat_timeout_s, self.link.url)
         finally:
             self.result.setpoints_sent = self.link.sent_setpoints
         return self.result
+
+    def _check_streams(self, waited_s: float) -> None:
+        """The autopilot is there but a stream the flight needs is not (a link configured
+        without it, or PX4 without a local position estimate): ask for it once with
+        MAV_CMD_SET_MESSAGE_INTERVAL, then give up after ``mavlink.connect_timeout_s``."""
+        needed = ((M.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", self.att,
+                   self.sc.mavlink.setpoint_rate_hz, ""),
+                  (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, "LOCAL_POSITION_NED", self.pos,
+                   POSITION_REQUEST_HZ, "does the autopilot have a local position estimate?"))
+        missing = [(msg_id, name, hz, hint) for msg_id, name, seen, hz, hint in needed
+                   if seen is None]
+        if not missing:
+            return
+        if waited_s >= STREAM_REQUEST_AFTER_S and not self._streams_requested:
+            self._streams_requested = True
+            when = f"{self.att.t_s:9.3f}" if self.att is not None else f"{'n/a':>9}"
+            for msg_id, name, hz, _hint in missing:
+                self.link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+                self.log(f"[t={when} s] no {name} on this link after "
+                         f"{STREAM_REQUEST_AFTER_S:g} s; asked for it at {hz:g} Hz "
+                         f"(MAV_CMD_SET_MESSAGE_INTERVAL)")
+        timeout_s = self.sc.mavlink.connect_timeout_s
+        if waited_s > max(timeout_s, STREAM_REQUEST_AFTER_S + 1.0):
+            _msg_id, name, _hz, hint = missing[0]
+            self.life.go(Stage.STOPPED, 0.0)
+            self.result.outcome, self.result.reason = "error", f"no {name}"
+            raise LinkTimeout(name, timeout_s, self.link.url, hint)
 
     def _observe_tick(self, answered: bool) -> None:
         """Feed the forecast with what drives the tick: the ATTITUDEs that are answered

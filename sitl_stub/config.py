@@ -45,6 +45,13 @@ class SimConfig:
     seed: int = 0
     pilot_takeover_s: float | None = None    # scripted RC switch to POSCTL at this time
     sensor_blackout: tuple[tuple[float, float], ...] = ()  # (start_s, end_s) windows
+    #: telemetry not sent until a MAV_CMD_SET_MESSAGE_INTERVAL asks for it (a link
+    #: configured without it): names among STREAMS
+    streams_off: tuple[str, ...] = ()
+
+
+#: the streams a scenario may switch off (sim.streams_off)
+STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED")
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,6 +142,10 @@ def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
         s0 = float(_num(item, "start_s", p, lo=0, lo_closed=True))
         s1 = float(_num(item, "end_s", p, lo=s0))
         blackouts.append((s0, s1))
+    off = node.get("streams_off", []) or []
+    if not isinstance(off, list) or any(x not in STREAMS for x in off):
+        raise StubConfigError(f"{path}.streams_off", f"must be a list of {', '.join(STREAMS)}",
+                              off, True)
     sensor_fov = _num(node, "sensor_fov_deg", path, fov_deg + 10.0, 0, 180)
     pos_rate = float(_num(node, "position_rate_hz", path, tel, 0, tel))
     return SimConfig(
@@ -160,6 +171,7 @@ def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
         pilot_takeover_s=(None if node.get("pilot_takeover_s") is None else
                           float(_num(node, "pilot_takeover_s", path, lo=0))),
         sensor_blackout=tuple(blackouts),
+        streams_off=tuple(off),
     )
 
 

@@ -154,6 +154,7 @@ class Stub:
         self.step_n = 0
         self.stats = Stats()
         self.last_answer_ms = -1
+        self.streams_off = set(scenario.sim.streams_off)   # until a companion asks for them
         self.answer_period_ms = 0       # interval between the companion's last two answers
         self._hb_state = (self.ap.mode, self.ap.armed)
         self.running = True
@@ -258,11 +259,27 @@ class Stub:
             result = self.ap.takeoff(params[6] if math.isfinite(params[6]) else math.nan, t, pos)
         elif cmd == M.MAV_CMD_NAV_LAND:
             result = self.ap.request_mode(Mode.LAND, t, pos)
+        elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self.set_message_interval(params[0], params[1])
         else:
             result = M.MAV_RESULT_UNSUPPORTED
         if result not in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_UNSUPPORTED):
             self.ap.say(M.MAV_SEVERITY_WARNING, f"command {cmd} rejected ({result})")
         self.ack(cmd, result, msg)
+
+    def set_message_interval(self, msg_id: float, interval_us: float) -> int:
+        """Switch a stream on (interval > 0, or 0: the default) or off (-1). The stub keeps
+        its own rates (``telemetry_rate_hz``, ``position_rate_hz``): only on/off is honoured."""
+        name = {M.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
+                M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED"}.get(
+                    int(msg_id) if math.isfinite(msg_id) else -1)
+        if name is None or not math.isfinite(interval_us):
+            return M.MAV_RESULT_UNSUPPORTED if name is None else M.MAV_RESULT_DENIED
+        if interval_us < 0:
+            self.streams_off.add(name)
+        else:
+            self.streams_off.discard(name)
+        return M.MAV_RESULT_ACCEPTED
 
     def ack(self, cmd: int, result: int, msg) -> None:
         self.conn.mav.command_ack_send(cmd, result, 0, 0, msg.get_srcSystem(),
@@ -295,11 +312,14 @@ class Stub:
                     out.write(f)
             else:          # sent right after the tick's datagram (see run)
                 self._side_pending = (readings, frames)
+        off = self.streams_off
         if self.t_s >= self._next_pos_t - 0.5 * self.tel_dt:
             self._next_pos_t += self.pos_dt     # at position_rate_hz, on the nearest tick
-            out.write(enc.local_position_ned(t_ms, v.pos[0], v.pos[1], v.pos[2], v.vel[0],
-                                             v.vel[1], v.vel[2]))
-        out.write(enc.attitude(t_ms, 0.0, 0.0, v.yaw, 0.0, 0.0, v.yaw_rate))
+            if "LOCAL_POSITION_NED" not in off:
+                out.write(enc.local_position_ned(t_ms, v.pos[0], v.pos[1], v.pos[2], v.vel[0],
+                                                 v.vel[1], v.vel[2]))
+        if "ATTITUDE" not in off:
+            out.write(enc.attitude(t_ms, 0.0, 0.0, v.yaw, 0.0, 0.0, v.yaw_rate))
 
     def _send_side(self, readings, frames) -> None:
         """The camera on its own socket (the companion's ``sensor.url``)."""

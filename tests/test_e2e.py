@@ -177,6 +177,52 @@ def test_no_autopilot_exits_3_with_clear_message(tmp_path):
     assert "no heartbeat from the autopilot" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_telemetry_missing_on_the_link_is_requested_and_the_flight_completes(tmp_path):
+    """A link configured without ATTITUDE and LOCAL_POSITION_NED (``sim.streams_off``): the
+    companion asks for both with MAV_CMD_SET_MESSAGE_INTERVAL and flies case 1."""
+    path = write_yaml(tmp_path, case1(sim={"streams_off": ["ATTITUDE", "LOCAL_POSITION_NED"]}))
+    r, d = simulate(path)
+    assert r.returncode == 0 and d["outcome"] == "completed", r.stderr
+    for name in ("ATTITUDE", "LOCAL_POSITION_NED"):
+        assert f"no {name} on this link after 1 s; asked for it" in r.stderr
+
+
+def test_no_local_position_exits_3_with_a_hint(tmp_path):
+    """A PX4 (scripted) that sends HEARTBEAT and ATTITUDE but never LOCAL_POSITION_NED, as
+    one without a position estimate: the companion asks for it, then exits 3 saying what
+    to check, instead of waiting forever."""
+    import os
+
+    from pymavlink import mavutil
+
+    port = free_udp_port()
+    path = write_yaml(tmp_path, case1(mavlink={"connect_timeout_s": 0.5}))
+    comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
+                             f"udpin:127.0.0.1:{port}"], cwd=ROOT, text=True,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    ap = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                    source_component=1, dialect="common")
+    requested = []
+    try:
+        end = time.monotonic() + 15.0
+        while comp.poll() is None and time.monotonic() < end:
+            ap.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
+                                  M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, M.MAV_STATE_STANDBY)
+            ap.mav.attitude_send(int(time.monotonic() * 1000) % 2**32, 0, 0, 0, 0, 0, 0)
+            while (msg := ap.recv_match(blocking=True, timeout=0.02)) is not None:
+                if msg.get_type() == "COMMAND_LONG":
+                    requested.append((msg.command, int(msg.param1)))
+        out, err = comp.communicate(timeout=10)
+    finally:
+        _stop(comp)
+        ap.close()
+    assert comp.returncode == 3, err
+    assert requested == [(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]
+    assert "no LOCAL_POSITION_NED from the autopilot" in err
+    assert "local position estimate" in err and "Traceback" not in err
+
+
 def _companion_and_stub(tmp_path, doc):
     """Start the companion (`run`) on a free port and the stub pointed at it."""
     port = free_udp_port()

@@ -274,3 +274,27 @@ def test_bad_sim_values_exit_2(tmp_path):
     doc = case1(sensor={"source": "udp_json", "url": "tcp:127.0.0.1:5760"})
     r = run_cli(str(write_yaml(tmp_path, doc, "tcp.yaml")), module="sitl_stub")
     assert r.returncode == 2 and "sensor.url" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_streams_switched_off_start_on_a_set_message_interval(tmp_path, stub_factory, mav_client):
+    """``sim.streams_off``: no ATTITUDE nor LOCAL_POSITION_NED until the client asks with
+    MAV_CMD_SET_MESSAGE_INTERVAL (ACCEPTED), and ATTITUDE stops again on interval -1."""
+    c = mav_client
+    setint = M.MAV_CMD_SET_MESSAGE_INTERVAL
+    _start(tmp_path, stub_factory, c, sim={"streams_off": ["ATTITUDE", "LOCAL_POSITION_NED"]},
+           extra=("--speed", "10"))
+    c.pump(0.3)
+    assert c.obs.last_att is None and c.obs.last_pos is None and c.obs.landing
+    c.command(setint, M.MAVLINK_MSG_ID_ATTITUDE, 20000)
+    assert c.pump(2.0, lambda: c.obs.last_att is not None)
+    assert c.obs.last_pos is None                    # asked for one only
+    c.command(setint, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 33333)
+    assert c.pump(2.0, lambda: c.obs.last_pos is not None)
+    c.command(setint, M.MAVLINK_MSG_ID_ATTITUDE, -1)
+    c.pump(0.3)
+    last = c.obs.last_att.time_boot_ms
+    c.pump(0.3)
+    assert c.obs.last_att.time_boot_ms == last       # off again
+    c.command(setint, M.MAVLINK_MSG_ID_HIGHRES_IMU, 10000)
+    c.pump(0.3)
+    assert _acks(c, setint) == [M.MAV_RESULT_ACCEPTED] * 3 + [M.MAV_RESULT_UNSUPPORTED]
