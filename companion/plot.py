@@ -31,10 +31,13 @@ def plot_flight(scenario, report, path: str) -> None:
         ys.append(y)
         head.append(float(r["heading_deg"]))
         seg.append(sum(1 for s in sw_t if t >= s))
+    active = [s["from_beacon"] for s in report.switches]
     fig, ax = plt.subplots(2, 2, figsize=(11, 7))
     for k in sorted(set(seg)):
         idx = [i for i, s in enumerate(seg) if s == k]
-        ax[0][0].plot([xs[i] for i in idx], [ys[i] for i in idx], label=f"segment {k + 1}")
+        label = (f"segment {k + 1} (beacon {active[k]})" if k < len(active)
+                 else "after the last switch")
+        ax[0][0].plot([xs[i] for i in idx], [ys[i] for i in idx], label=label)
         ax[0][1].plot([ts[i] for i in idx], [head[i] for i in idx])
         ax[1][0].plot([ts[i] for i in idx], [ys[i] for i in idx])
     bx = [frame.ned2wall(b.north_m, b.east_m)[0] for b in scenario.beacons]
@@ -45,7 +48,6 @@ def plot_flight(scenario, report, path: str) -> None:
     ax[1][0].set(xlabel="t, s", ylabel="clearance d, m")
     # look angle to the active beacon of each segment, from the truth
     bx_by_id = {b.id: x for b, x in zip(scenario.beacons, bx, strict=True)}
-    active = [s["from_beacon"] for s in report.switches]
     lt, look = [], []
     for t, x, y, h, k in zip(ts, xs, ys, head, seg, strict=True):
         if k < len(active):
