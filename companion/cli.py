@@ -151,6 +151,10 @@ def cmd_simulate(args) -> int:
     from companion.simulate import simulate
 
     scenario = load_scenario(args.config)
+    if args.plot:
+        from companion.plot import pyplot
+
+        pyplot()           # fail before the flight, not after it
     log = _log
     report = simulate(scenario, _companion_factory(scenario, log), args.realtime, args.truth,
                       log)

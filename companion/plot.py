@@ -9,8 +9,9 @@ import math
 from companion.errors import ConfigError
 
 
-def plot_flight(scenario, report, path: str) -> None:
-    """Write a 2x2 figure of the flight in ``report`` (truth rows from the stub) to ``path``."""
+def pyplot():
+    """matplotlib.pyplot on the Agg backend; a :class:`ConfigError` naming the fix without it
+    (call it before the flight, so that a missing extra costs nothing)."""
     try:
         import matplotlib
 
@@ -18,6 +19,12 @@ def plot_flight(scenario, report, path: str) -> None:
         import matplotlib.pyplot as plt
     except ImportError:
         raise ConfigError("--plot", "needs matplotlib: pip install -e '.[plot]'") from None
+    return plt
+
+
+def plot_flight(scenario, report, path: str) -> None:
+    """Write a 2x2 figure of the flight in ``report`` (truth rows from the stub) to ``path``."""
+    plt = pyplot()
     frame = scenario.frame
     rows = [r for r in report.truth if r["mode"] == "OFFBOARD"]
     t0 = float(rows[0]["t_s"]) if rows else 0.0

@@ -36,9 +36,11 @@ def write_yaml(tmp_path: Path, doc, name: str = "scenario.yaml") -> Path:
 
 
 def run_cli(*args: str, module: str = "companion", timeout: float = 120.0,
-            **kw) -> subprocess.CompletedProcess:
-    """Run ``python -m <module> args`` from the repo root; text output."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+            path_first: Path | None = None, **kw) -> subprocess.CompletedProcess:
+    """Run ``python -m <module> args`` from the repo root; text output. ``path_first``: a
+    directory searched for modules before everything else (to hide an installed one)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(p) for p in (path_first, ROOT) if p is not None]))
     return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT, env=env, **kw)
 

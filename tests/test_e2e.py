@@ -170,6 +170,29 @@ def test_stale_sensor_ends_after_hold_max(tmp_path):
     assert d["outcome"] == "sensor_lost" and r.returncode == 5, r.stderr
 
 
+def test_simulate_plots_the_flight(tmp_path):
+    import matplotlib.image
+
+    png = tmp_path / "flight.png"
+    r = run_cli("simulate", str(ROOT / "config" / "paper_case1.yaml"), "--plot", str(png))
+    assert r.returncode == 0, r.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert matplotlib.image.imread(png).shape[:2] == (700, 1100)     # 11 x 7 in at 100 dpi
+
+
+def test_plot_without_matplotlib_is_one_clear_line(tmp_path):
+    """Without the ``plot`` extra: exit 2 naming the fix, no traceback, before flying
+    (matplotlib hidden by a package of that name that fails to import)."""
+    fake = tmp_path / "hide" / "matplotlib"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError('hidden by the test')\n")
+    r = run_cli("simulate", str(ROOT / "config" / "paper_case1.yaml"), "--plot",
+                str(tmp_path / "x.png"), path_first=tmp_path / "hide")
+    assert r.returncode == 2, r.stderr
+    assert "needs matplotlib: pip install -e '.[plot]'" in r.stderr and "Traceback" not in r.stderr
+    assert r.stdout == "" and "guide:" not in r.stderr          # before the flight
+
+
 def test_no_autopilot_exits_3_with_clear_message(tmp_path):
     path = write_yaml(tmp_path, case1(mavlink={"connect_timeout_s": 0.5}))
     r = run_cli("run", str(path), "--connect", "udpin:127.0.0.1:0")
