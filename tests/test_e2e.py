@@ -210,38 +210,48 @@ def test_telemetry_missing_on_the_link_is_requested_and_the_flight_completes(tmp
         assert f"no {name} on this link after 1 s; asked for it" in r.stderr
 
 
-def test_no_local_position_exits_3_with_a_hint(tmp_path):
-    """A PX4 (scripted) that sends HEARTBEAT and ATTITUDE but never LOCAL_POSITION_NED, as
-    one without a position estimate: the companion asks for it, then exits 3 saying what
-    to check, instead of waiting forever."""
+def _scripted_autopilot(tmp_path, doc, autopilot: int, custom_mode: int,
+                        timeout_s: float = 15.0):
+    """``run`` against a scripted autopilot that sends only HEARTBEAT and ATTITUDE; returns
+    the finished companion process, its stderr, and every message it sent."""
     import os
 
     from pymavlink import mavutil
 
     port = free_udp_port()
-    path = write_yaml(tmp_path, case1(mavlink={"connect_timeout_s": 0.5}))
+    path = write_yaml(tmp_path, doc)
     comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
                              f"udpin:127.0.0.1:{port}"], cwd=ROOT, text=True,
                             env=dict(os.environ, PYTHONPATH=str(ROOT)),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     ap = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
                                     source_component=1, dialect="common")
-    requested = []
+    sent = []
     try:
-        end = time.monotonic() + 15.0
+        end = time.monotonic() + timeout_s
         while comp.poll() is None and time.monotonic() < end:
-            ap.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
-                                  M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, M.MAV_STATE_STANDBY)
+            ap.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, autopilot,
+                                  M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode,
+                                  M.MAV_STATE_STANDBY)
             ap.mav.attitude_send(int(time.monotonic() * 1000) % 2**32, 0, 0, 0, 0, 0, 0)
             while (msg := ap.recv_match(blocking=True, timeout=0.02)) is not None:
-                if msg.get_type() == "COMMAND_LONG":
-                    requested.append((msg.command, int(msg.param1)))
-        out, err = comp.communicate(timeout=10)
+                sent.append(msg)
+        _, err = comp.communicate(timeout=10)
     finally:
         _stop(comp)
         ap.close()
+    return comp, err, sent
+
+
+def test_no_local_position_exits_3_with_a_hint(tmp_path):
+    """A PX4 (scripted) that sends HEARTBEAT and ATTITUDE but never LOCAL_POSITION_NED, as
+    one without a position estimate: the companion asks for it, then exits 3 saying what
+    to check, instead of waiting forever."""
+    comp, err, sent = _scripted_autopilot(tmp_path, case1(mavlink={"connect_timeout_s": 0.5}),
+                                          M.MAV_AUTOPILOT_PX4, 0)
     assert comp.returncode == 3, err
-    assert requested == [(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]
+    assert [(m.command, int(m.param1)) for m in sent if m.get_type() == "COMMAND_LONG"] == [
+        (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]
     assert "no LOCAL_POSITION_NED from the autopilot" in err
     assert "local position estimate" in err and "Traceback" not in err
 
@@ -360,34 +370,12 @@ def test_the_companion_reports_its_own_answer_latency(tmp_path):
 
 def test_an_ardupilot_is_refused_with_a_clear_message(tmp_path):
     """A scripted ArduPilot Copter heartbeat (GUIDED): exit 4 at once, one line, no stream."""
-    import os
-
-    from pymavlink import mavutil
-
-    port = free_udp_port()
-    path = write_yaml(tmp_path, case1())
-    comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
-                             f"udpin:127.0.0.1:{port}"], cwd=ROOT, text=True,
-                            env=dict(os.environ, PYTHONPATH=str(ROOT)),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    ap = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
-                                    source_component=1, dialect="common")
-    setpoints = 0
-    try:
-        end = time.monotonic() + 10.0
-        while comp.poll() is None and time.monotonic() < end:
-            ap.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                  M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, M.MAV_STATE_STANDBY)
-            ap.mav.attitude_send(int(time.monotonic() * 1000) % 2**32, 0, 0, 0, 0, 0, 0)
-            while (msg := ap.recv_match(blocking=True, timeout=0.05)) is not None:
-                setpoints += msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
-        _, err = comp.communicate(timeout=10)
-    finally:
-        _stop(comp)
-        ap.close()
+    comp, err, sent = _scripted_autopilot(tmp_path, case1(), M.MAV_AUTOPILOT_ARDUPILOTMEGA, 4,
+                                          timeout_s=10.0)
     assert comp.returncode == 4, err
     assert "ARDUPILOTMEGA" in err and "PX4 only" in err and "Traceback" not in err
-    assert len(err.strip().splitlines()) == 1 and setpoints == 0
+    assert len(err.strip().splitlines()) == 1
+    assert not [m for m in sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
 
 
 def test_bearings_on_their_own_socket_are_answered_before_the_next_attitude(tmp_path):
