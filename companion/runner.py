@@ -284,13 +284,14 @@ class Companion:
         ``setpoint_rate_hz`` (see :class:`AnswerBudget`; in practice the camera's rate);
         a sample over the budget waits for the next event. While the camera has been silent
         for ``KEEPALIVE_PERIODS`` periods the due ATTITUDEs are answered instead, at the
-        setpoint rate. Times may step back a little when an ATTITUDE follows an extrapolated tick;
-        the core ignores a dt <= 0.
+        setpoint rate. Times may step back a little when an ATTITUDE follows an extrapolated
+        tick; the core ignores a dt <= 0.
         """
         if self.att is None:
             return None
         if self.source.separate:
             period = self._clock.period_s
+            due = ticked and self._clock.due(self.att.t_s)    # the ATTITUDE keeps its phase
             if self.source.samples != self._samples_used:
                 if self.link.pending():
                     return None     # read the autopilot first: its ATTITUDE may be newer
@@ -300,9 +301,7 @@ class Companion:
                     self._trigger_ns = self.source.rx_ns
                     return t
                 return None
-            # the ATTITUDE stream keeps its phase, and is answered while the camera is silent
-            if ticked and self._clock.due(self.att.t_s) and self.source.sample(
-                    self.att.t_s, KEEPALIVE_PERIODS * period) is None:
+            if due and self.source.sample(self.att.t_s, KEEPALIVE_PERIODS * period) is None:
                 self._trigger_ns = self.link.rx_ns
                 return self.att.t_s
             return None
