@@ -91,7 +91,7 @@ def _make_source(scenario):
         try:
             return MavlinkBearings(MavLink(scenario.sensor.url, scenario.mavlink.system_id,
                                            scenario.mavlink.component_id))
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, ImportError) as exc:
             raise ConfigError("sensor.url", f"cannot open: {exc}", scenario.sensor.url) from None
     return MavlinkBearings()
 
@@ -107,7 +107,7 @@ def _companion_factory(scenario, log):
     def make(url, spin_ahead_s: float | None = None):
         try:
             link = MavLink(url, scenario.mavlink.system_id, scenario.mavlink.component_id)
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, ImportError) as exc:    # serial errors are OSErrors
             raise ConfigError("--connect", f"cannot open: {exc}", url) from None
         companion = Companion(scenario, link, _make_source(scenario), log,
                               spin_ahead_s=spin_ahead_s)

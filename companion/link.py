@@ -74,6 +74,9 @@ class Bearing:
     bearing_rad: float
 
 
+#: bytes read at once from a stream link (serial, TCP); pymavlink's default is a few
+STREAM_CHUNK = 4096
+
 #: ioctl: the kernel's arrival stamp of the last datagram read (Linux, CLOCK_REALTIME)
 SIOCGSTAMPNS = 0x8907
 _TIMESPEC = struct.Struct("@qq")
@@ -192,7 +195,7 @@ class MavLink:
         mav = conn.mav
         while True:
             try:
-                data = conn.recv()
+                data = conn.recv() if self._datagrams else conn.recv(STREAM_CHUNK)
             except OSError:       # e.g. ICMP port unreachable, reported on a later recv
                 return out
             if not data:

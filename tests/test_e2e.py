@@ -1,6 +1,7 @@
 """End to end: the companion against the stub as a subprocess, over real UDP on loopback."""
 
 import json
+import select
 import signal
 import statistics
 import subprocess
@@ -402,3 +403,71 @@ def test_bearings_on_their_own_socket_are_answered_before_the_next_attitude(tmp_
     own = answer_latency(flown.stdout)
     assert own is not None and own["n"] >= 0.9 * len(latencies)
     assert 0.0 < own["median_ms"] <= statistics.median(latencies) * 1e3 + SENDTO_ALLOWANCE_MS
+
+
+def test_a_serial_link_streams_setpoints(tmp_path):
+    """``--connect DEVICE,BAUD`` (a Pixhawk's TELEM2 UART), here a pseudo-terminal: an
+    autopilot scripted on the other end sends HEARTBEAT, ATTITUDE and LOCAL_POSITION_NED
+    at 50 Hz; the companion finds it, streams hold setpoints that echo the ATTITUDE time
+    over the serial bytes, and a bad device is one line, exit 2."""
+    import os
+    import pty
+    import tty
+
+    from tests.helpers import ByteSink
+
+    master, slave = pty.openpty()
+    tty.setraw(master)
+    path = write_yaml(tmp_path, case1())
+    comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
+                             f"{os.ttyname(slave)},921600"], cwd=ROOT, text=True,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    ap = M.MAVLink(ByteSink(), 1, 1)
+    parser = M.MAVLink(ByteSink(), 255, 0)
+    parser.robust_parsing = True
+    setpoints, sent_ms = [], set()
+    try:
+        end = time.monotonic() + 10.0
+        k = 0
+        while time.monotonic() < end and len(setpoints) < 60:
+            ms = 1000 + 20 * k
+            frames = []
+            if k % 50 == 0:
+                ap.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
+                                  M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                                  | M.MAV_MODE_FLAG_SAFETY_ARMED, 0x03040000, M.MAV_STATE_ACTIVE)
+                frames.append(ap.file.data)
+            ap.local_position_ned_send(ms, 0.0, -1.0, -2.0, 0.0, 0.0, 0.0)
+            frames.append(ap.file.data)
+            ap.attitude_send(ms, 0.0, 0.0, 0.35, 0.0, 0.0, 0.0)
+            frames.append(ap.file.data)
+            os.write(master, b"".join(frames))
+            sent_ms.add(ms)
+            k += 1
+            stop = time.monotonic() + 0.02
+            while time.monotonic() < stop:
+                if select.select([master], [], [], max(0.0, stop - time.monotonic()))[0]:
+                    for msg in parser.parse_buffer(os.read(master, 4096)) or ():
+                        if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                            setpoints.append(msg)
+    finally:
+        comp.send_signal(signal.SIGINT)
+        try:
+            _, err = comp.communicate(timeout=10)
+        finally:
+            _stop(comp)
+            os.close(master)
+            os.close(slave)
+    assert len(setpoints) >= 60, err
+    assert "prestream: autopilot found (LOITER, armed)" in err and "Traceback" not in err
+    assert all(sp.time_boot_ms in sent_ms and sp.target_system == 1 for sp in setpoints)
+    assert {sp.type_mask for sp in setpoints} == {M.POSITION_TARGET_TYPEMASK_X_IGNORE
+                                                  | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                                                  | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+                                                  | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                                                  | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                                                  | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                                                  | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE}
+    bad = run_cli("run", str(path), "--connect", str(tmp_path / "no-such-tty") + ",921600")
+    assert bad.returncode == 2 and "cannot open" in bad.stderr and "Traceback" not in bad.stderr

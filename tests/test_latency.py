@@ -32,18 +32,25 @@ def test_no_answers_no_summary():
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SIOCGSTAMPNS is Linux's")
 def test_the_arrival_stamp_is_when_the_datagram_came_not_when_it_was_read():
+    """Each datagram waits 50 ms in the socket before it is read: its stamp lies between the
+    send and the read, and (median over five, as the kernel may stamp late on a busy
+    machine) about 50 ms before the read."""
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    waits_s = []
     try:
         rx.bind(("127.0.0.1", 0))
         assert enable_rx_stamps(rx.fileno())
-        before = time.time_ns()
-        tx.sendto(b"tick", rx.getsockname())
-        after = time.time_ns()
-        time.sleep(0.05)
-        rx.recv(64)
-        stamp = rx_stamp_ns(rx.fileno())
-        assert stamp is not None and before <= stamp <= after
+        for _ in range(5):
+            before = time.time_ns()
+            tx.sendto(b"tick", rx.getsockname())
+            time.sleep(0.05)
+            rx.recv(64)
+            read = time.time_ns()
+            stamp = rx_stamp_ns(rx.fileno())
+            assert stamp is not None and before <= stamp <= read
+            waits_s.append((read - stamp) / 1e9)
     finally:
         rx.close()
         tx.close()
+    assert sorted(waits_s)[2] > 0.04
