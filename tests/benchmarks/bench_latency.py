@@ -26,7 +26,8 @@ Conditions:
   its readings is time the machine (here: the hypervisor) took away from a running
   process; /proc/stat's steal counter, printed beside it, hardly shows these here.
 
-Run: ``.venv/bin/python -m tests.benchmarks.bench_latency [RUNS]`` (default 3)
+Run: ``.venv/bin/python -m tests.benchmarks.bench_latency [RUNS [SPIN_AHEAD_S ...]]``
+(default 3 runs of 0.002 and 0; with values given, only those direct runs).
 """
 
 from __future__ import annotations
@@ -190,11 +191,14 @@ def _report(name: str, m: Measured) -> None:
         print(f"  companion CPU time {m.cpu_s:.2f} s in {m.wall_s:.1f} s wall")
 
 
-def main(runs: int = 3) -> None:
+def main(runs: int = 3, spins_s: tuple[float, ...] | None = None) -> None:
+    """Every condition; or, with ``spins_s``, only direct runs with those spin-aheads."""
     for k in range(runs):
-        _report(f"direct, real time, 50 Hz, spin_ahead_s 0.002 (run {k + 1})",
-                measure_direct(0.002))
-        _report(f"direct, real time, 50 Hz, spin_ahead_s 0 (run {k + 1})", measure_direct(0.0))
+        for spin_s in spins_s or (0.002, 0.0):
+            _report(f"direct, real time, 50 Hz, spin_ahead_s {spin_s:g} (run {k + 1})",
+                    measure_direct(spin_s))
+    if spins_s:
+        return
     _report("relay, real time, 50 Hz", measure())
     _report("lockstep, warm CPU", measure("--lockstep"))
     _report("separate camera, real time", measure(camera=True))
@@ -204,4 +208,5 @@ def main(runs: int = 3) -> None:
 
 
 if __name__ == "__main__":
-    main(*(int(a) for a in sys.argv[1:2]))
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 3,
+         tuple(float(a) for a in sys.argv[2:]) or None)
