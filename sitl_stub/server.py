@@ -28,6 +28,8 @@ from sitl_stub.wire import FrameEncoder  # noqa: E402
 SYSTEM_ID = 1
 COMPONENT_ID = 1
 SENSOR_COMPONENT_ID = M.MAV_COMP_ID_CAMERA
+#: lockstep: how long a tick is waited for before the companion's answer period is known
+UNKNOWN_PERIOD_GRACE_S = 0.005
 TRUTH_FIELDS = ("t_s", "north_m", "east_m", "down_m", "yaw_deg", "vn_m_s", "ve_m_s", "vd_m_s",
                 "mode", "armed", "sp_frame", "sp_type_mask", "sp_vx_m_s", "sp_vy_m_s",
                 "sp_vz_m_s", "sp_z_m", "sp_yaw_rate_rad_s", "clearance_m", "heading_deg")
@@ -432,14 +434,18 @@ class Stub:
                 self.out.flush()
 
     def _await_answer(self, target_ms: int) -> None:
-        """Lockstep: serve the socket until the tick is answered or the grace runs out."""
-        deadline = time.monotonic() + self.grace_s
+        """Lockstep: serve the socket until the tick is answered or the grace runs out (a
+        tenth of it, at most, until the companion's answer period is known: a companion
+        that answers every other tick is not waited for at length on the first ones)."""
+        grace = self.grace_s if self.answer_period_ms else min(self.grace_s,
+                                                               UNKNOWN_PERIOD_GRACE_S)
+        deadline = time.monotonic() + grace
         while self.last_answer_ms < target_ms and self.running:
             left = deadline - time.monotonic()
             if left <= 0:
                 self.stats.lockstep_timeouts += 1
                 return
-            if left > self.grace_s - self.spin_s:
+            if left > grace - self.spin_s:
                 self.poll(0.0)          # spin first: the answer is usually close
                 os.sched_yield()
             else:
