@@ -157,6 +157,7 @@ class Stub:
         self.stats = Stats()
         self.last_answer_ms = -1
         self.streams_off = set(scenario.sim.streams_off)   # until a companion asks for them
+        self._side_seen_t: float | None = None   # last camera reading sent to its own socket
         self.answer_period_ms = 0       # interval between the companion's last two answers
         self._hb_state = (self.ap.mode, self.ap.armed)
         self.running = True
@@ -412,6 +413,13 @@ class Stub:
                 # the autopilot time it has, which is this tick's
                 self._send_side(*self._side_pending)
                 self._side_pending = None
+                self._side_seen_t = self.t_s
+            elif self._side_seen_t is not None and self.t_s - self._side_seen_t >= (
+                    1.0 / self.sc.sim.sensor_rate_hz - 0.5 * self.tel_dt):
+                # the camera went blind: the companion answers the ATTITUDEs instead, at a
+                # rate to learn again (with the short wait of an unknown period)
+                self._side_seen_t = None
+                self.answer_period_ms = 0
             if self._truth:
                 self.truth_row()
             if self.lockstep and self._stream_engaged():
