@@ -95,7 +95,10 @@ def enable_rx_stamps(fd: int) -> bool:
 
 
 def rx_stamp_ns(fd: int) -> int | None:
-    """Arrival time (CLOCK_REALTIME ns) of the last datagram read from ``fd``, or None."""
+    """Arrival time (CLOCK_REALTIME ns) of the last datagram read from ``fd``, or None.
+
+    A datagram the kernel did not stamp (it may miss the first ones after stamping is
+    switched on) reads as the time of this call: its latency then counts from here."""
     try:
         sec, nsec = _TIMESPEC.unpack(fcntl.ioctl(fd, SIOCGSTAMPNS, bytes(_TIMESPEC.size)))
     except OSError:

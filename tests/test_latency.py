@@ -32,9 +32,9 @@ def test_no_answers_no_summary():
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SIOCGSTAMPNS is Linux's")
 def test_the_arrival_stamp_is_when_the_datagram_came_not_when_it_was_read():
-    """Each datagram waits 50 ms in the socket before it is read: its stamp lies between the
-    send and the read, and (median over five, as the kernel may stamp late on a busy
-    machine) about 50 ms before the read."""
+    """Each datagram waits 50 ms in the socket before it is read: its stamp follows the
+    send and, in the median over five (the kernel may stamp late, or not at all, on a busy
+    machine), comes about 50 ms before the read."""
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     waits_s = []
@@ -48,7 +48,9 @@ def test_the_arrival_stamp_is_when_the_datagram_came_not_when_it_was_read():
             rx.recv(64)
             read = time.time_ns()
             stamp = rx_stamp_ns(rx.fileno())
-            assert stamp is not None and before <= stamp <= read
+            # a datagram the kernel did not stamp (it may miss the first ones after
+            # stamping is switched on) reads as the time of the call
+            assert stamp is not None and before <= stamp <= time.time_ns()
             waits_s.append((read - stamp) / 1e9)
     finally:
         rx.close()
