@@ -126,8 +126,16 @@ class UdpJsonBearings(MavlinkBearings):
             self.rx_ns = rx_stamp_ns(self.sock.fileno()) if self._stamps else None
 
 
+#: the virtual camera extrapolates the position to the ATTITUDE's time at most this far
+MAX_POSITION_EXTRAPOLATION_S = 0.1
+
+
 class VirtualBearings(MavlinkBearings):
     """Bearings computed from LOCAL_POSITION_NED, ATTITUDE and the beacon map.
+
+    The position is carried to each ATTITUDE's time with its velocity (PX4's onboard link
+    sends LOCAL_POSITION_NED at 30 Hz, ATTITUDE at 100 Hz), by at most
+    ``MAX_POSITION_EXTRAPOLATION_S``.
 
     Parameters
     ----------
@@ -141,13 +149,16 @@ class VirtualBearings(MavlinkBearings):
         super().__init__()
         self.beacons = dict(beacons_ned_m)
         self.half_fov = half_fov_rad
-        self._pos: tuple[float, float] | None = None
+        self._pos: Position | None = None
 
     def feed(self, rec) -> None:
         if isinstance(rec, Position):
-            self._pos = rec.pos_ned_m[:2]
+            self._pos = rec
         elif isinstance(rec, Attitude) and self._pos is not None:
-            n, e = self._pos
+            p = self._pos
+            dt = min(max(rec.t_s - p.t_s, 0.0), MAX_POSITION_EXTRAPOLATION_S)
+            n = p.pos_ned_m[0] + p.vel_ned_m_s[0] * dt
+            e = p.pos_ned_m[1] + p.vel_ned_m_s[1] * dt
             out = {}
             for bid, (bn, be) in self.beacons.items():
                 b = (math.atan2(be - e, bn - n) - rec.yaw_rad + math.pi) % (2 * math.pi) - math.pi
