@@ -284,8 +284,10 @@ class Companion:
         ``setpoint_rate_hz`` (see :class:`AnswerBudget`; in practice the camera's rate);
         a sample over the budget waits for the next event. While the camera has been silent
         for ``KEEPALIVE_PERIODS`` periods the due ATTITUDEs are answered instead, at the
-        setpoint rate. Times may step back a little when an ATTITUDE follows an extrapolated
-        tick; the core ignores a dt <= 0.
+        setpoint rate, and no sample is answered once the last ATTITUDE is older than
+        ``MAX_EXTRAPOLATION_S`` (the camera alone must not keep PX4's offboard stream alive).
+        Times may step back a little when an ATTITUDE follows an extrapolated tick; the core
+        ignores a dt <= 0.
         """
         if self.att is None:
             return None
@@ -295,6 +297,8 @@ class Companion:
             if self.source.samples != self._samples_used:
                 if self.link.pending():
                     return None     # read the autopilot first: its ATTITUDE may be newer
+                if self.clock() - self._att_wall_s > MAX_EXTRAPOLATION_S:
+                    return None     # no ATTITUDE: no yaw to steer by, and PX4 must fail safe
                 t = self._autopilot_now()
                 if self._budget.take(t, self.clock()):
                     self._samples_used = self.source.samples

@@ -105,3 +105,16 @@ def test_while_the_camera_is_silent_attitude_is_answered_at_the_setpoint_rate(tm
         if k % 2 == 0 and not 30 <= k < 50:     # the camera, silent from 1.30 s to 1.50 s
             f.sample(10.0 + 0.01 * k + 0.002)
     assert answered == [1.0, 1.32, 1.34, 1.36, 1.38, 1.40, 1.42, 1.44, 1.46, 1.48, 1.50]
+
+
+def test_without_attitude_the_camera_alone_gets_no_answer(tmp_path):
+    """The ATTITUDE stream stopped (the autopilot is hung, or the link half-broken): camera
+    samples more than 0.1 s after the last ATTITUDE are not answered, so PX4's offboard-loss
+    failsafe fires instead of the vehicle flying on a stale yaw."""
+    f = _Flight(tmp_path)
+    f.attitude(1.000, 10.000)
+    assert f.sample(10.020) is not None
+    assert f.sample(10.090) is not None
+    assert [f.sample(10.1 + 0.02 * k) for k in range(1, 20)] == [None] * 19
+    f.attitude(1.500, 10.500)                   # back
+    assert f.sample(10.505) is not None
