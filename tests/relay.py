@@ -131,10 +131,12 @@ class Relay:
     vision process would send them: ``bearings_as`` "json" (the ``udp_json`` format) or
     "mavlink" (LANDING_TARGET on the camera's own clock). ``hold_tick_s`` holds each tick
     back that long after its bearings went out, as a camera ahead of the autopilot would.
+    ``drop_attitude_from_s``: from that autopilot time on, ATTITUDE never reaches the
+    companion (the rest of the telemetry does).
     """
 
     def __init__(self, bearings_to: int | None = None, bearings_as: str = "json",
-                 hold_tick_s: float = 0.0):
+                 hold_tick_s: float = 0.0, drop_attitude_from_s: float | None = None):
         self.stub_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.stub_sock.bind(("127.0.0.1", 0))
         self.comp_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -145,6 +147,10 @@ class Relay:
         self.bearings_to = bearings_to
         self.bearings_as = bearings_as
         self.hold_tick_s = hold_tick_s
+        self.drop_attitude_from_ms = (None if drop_attitude_from_s is None
+                                      else round(drop_attitude_from_s * 1000))
+        self.dropped_attitudes = 0
+        self.first_drop_ns = 0          # when the first ATTITUDE was dropped
         self._held: list[tuple[float, bytes, int | None, bool, int | None]] = []
         self.stub_port = self.stub_sock.getsockname()[1]
         self.companion_port = self.comp_sock.getsockname()[1]
@@ -203,6 +209,11 @@ class Relay:
                 tick_ms = payload(packet, att)[0]
             elif msg_id == M.MAVLINK_MSG_ID_LANDING_TARGET:
                 bearings = True
+        if tick_ms is not None and self.drop_attitude_from_ms is not None and (
+                tick_ms >= self.drop_attitude_from_ms):
+            data = b"".join(p for i, p in frames(data) if i != att.id)
+            self.dropped_attitudes += 1
+            self.first_drop_ns = self.first_drop_ns or time.time_ns()
         if self.bearings_to is not None:
             if self.bearings_as == "json":
                 data, docs = landing_targets_to_json(data)

@@ -369,6 +369,26 @@ def test_the_companion_reports_its_own_answer_latency(tmp_path):
     assert own["median_ms"] <= own["p99_ms"] <= own["max_ms"]
 
 
+def test_attitude_lost_with_the_camera_still_seeing_lets_px4_fail_safe(tmp_path):
+    """From t = 3 s the relay drops every ATTITUDE while the camera on its own socket goes
+    on: the companion stops answering (no yaw to steer by), so the stub's offboard-loss
+    failsafe fires and the companion exits 4 instead of flying on."""
+    from tests.relay import Relay, fly_through
+
+    port = free_udp_port()
+    doc = case1(sensor={"source": "mavlink", "url": f"udpin:127.0.0.1:{port}"})
+    path = write_yaml(tmp_path, doc)
+    stub_path = write_yaml(tmp_path, case1(), "stub.yaml")      # camera on the link
+    with Relay(bearings_to=port, bearings_as="mavlink", drop_attitude_from_s=3.0) as relay:
+        flown = fly_through(relay, path, stub_path, timeout_s=30.0)
+    assert flown.returncode == 4, flown.stderr
+    assert "stopped: autopilot switched to" in flown.stderr
+    assert relay.dropped_attitudes > 10 and relay.rec.side_sent > 150
+    # the last setpoints come within MAX_EXTRAPOLATION_S (0.1 s) of the last ATTITUDE
+    late = [a for a, _ms in relay.rec.setpoints if a > relay.first_drop_ns + 200_000_000]
+    assert late == []
+
+
 def test_an_ardupilot_is_refused_with_a_clear_message(tmp_path):
     """A scripted ArduPilot Copter heartbeat (GUIDED): exit 4 at once, one line, no stream."""
     comp, err, sent = _scripted_autopilot(tmp_path, case1(), M.MAV_AUTOPILOT_ARDUPILOTMEGA, 4,
