@@ -128,6 +128,9 @@ class UdpJsonBearings(MavlinkBearings):
 
 #: the virtual camera extrapolates the position to the ATTITUDE's time at most this far
 MAX_POSITION_EXTRAPOLATION_S = 0.1
+#: and sees nothing from a position older than this (the estimate stopped): the companion's
+#: stale-bearing hold takes over
+MAX_POSITION_AGE_S = 0.3
 
 
 class VirtualBearings(MavlinkBearings):
@@ -135,7 +138,8 @@ class VirtualBearings(MavlinkBearings):
 
     The position is carried to each ATTITUDE's time with its velocity (PX4's onboard link
     sends LOCAL_POSITION_NED at 30 Hz, ATTITUDE at 100 Hz), by at most
-    ``MAX_POSITION_EXTRAPOLATION_S``.
+    ``MAX_POSITION_EXTRAPOLATION_S``; a position older than ``MAX_POSITION_AGE_S`` gives
+    no sample at all.
 
     Parameters
     ----------
@@ -156,6 +160,8 @@ class VirtualBearings(MavlinkBearings):
             self._pos = rec
         elif isinstance(rec, Attitude) and self._pos is not None:
             p = self._pos
+            if rec.t_s - p.t_s > MAX_POSITION_AGE_S:
+                return
             dt = min(max(rec.t_s - p.t_s, 0.0), MAX_POSITION_EXTRAPOLATION_S)
             n = p.pos_ned_m[0] + p.vel_ned_m_s[0] * dt
             e = p.pos_ned_m[1] + p.vel_ned_m_s[1] * dt

@@ -6,7 +6,7 @@ import math
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.bearings import MAX_POSITION_EXTRAPOLATION_S, VirtualBearings
+from companion.bearings import MAX_POSITION_AGE_S, MAX_POSITION_EXTRAPOLATION_S, VirtualBearings
 from companion.link import Attitude, Position
 
 BEACONS = {1: (7.0, 0.0), 2: (12.0, 0.0), 3: (17.0, 0.0), 4: (2.0, 8.0)}
@@ -24,7 +24,7 @@ def _expected(n, e, yaw, half_fov):
 
 
 @given(st.floats(-10, 10), st.floats(-10, 10), st.floats(-3, 3), st.floats(-3, 3),
-       st.floats(-math.pi, math.pi), st.floats(0.0, 0.3), st.floats(0.3, 1.5))
+       st.floats(-math.pi, math.pi), st.floats(0.0, MAX_POSITION_AGE_S), st.floats(0.3, 1.5))
 def test_bearings_from_the_position_carried_to_the_attitude_time(n, e, vn, ve, yaw, age_s,
                                                                   half_fov):
     """A LOCAL_POSITION_NED ``age_s`` older than the ATTITUDE: the bearings are those seen
@@ -46,3 +46,15 @@ def test_no_position_no_bearings():
     src = VirtualBearings(BEACONS, 1.0)
     src.feed(Attitude(1.0, 0.0, 0.0))
     assert src.samples == 0 and src.sample(1.0, 0.5) is None
+
+
+def test_a_stale_position_gives_no_bearings():
+    """LOCAL_POSITION_NED stopped (the estimate failed): after MAX_POSITION_AGE_S no new
+    sample, so the newest one ages and the companion's stale-bearing hold takes over."""
+    src = VirtualBearings(BEACONS, 1.2)
+    src.feed(Position(1.0, (0.0, -1.0, -2.0), (2.0, 0.0, 0.0)))
+    for k in range(30):                          # ages 0.01, 0.03, ... 0.59 s
+        src.feed(Attitude(1.01 + 0.02 * k, 0.3, 0.0))
+    assert src.samples == 15                     # up to the age of 0.29 s
+    assert src.sample(1.6, 0.5)[0] == 1.01 + 0.02 * 14
+    assert src.sample(2.0, 0.5) is None
