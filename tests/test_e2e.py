@@ -352,7 +352,8 @@ def test_bearings_from_a_separate_vision_process_fly_case1(tmp_path, source, url
 
 def test_the_companion_reports_its_own_answer_latency(tmp_path):
     """The run summary's latency (kernel arrival stamp of the tick -> setpoint sent) agrees
-    with the relay's outside bound, tick for tick in count, and lies within it."""
+    with the relay's outside bound: one figure per answered tick, and a median within the
+    relay's but for the return from the companion's own sendto."""
     from tests.relay import Relay, answer_latency, fly_through
 
     path = write_yaml(tmp_path, case1())
