@@ -169,6 +169,8 @@ def cmd_simulate(args) -> int:
               f"final clearance {report.final_clearance_m:.4f} m, heading "
               f"{report.final_heading_deg:.3f} deg; sim {report.sim_time_s:.2f} s in "
               f"{report.wall_time_s:.2f} s wall ({speed:.0f}x); {report.setpoints_sent} setpoints")
+        if report.answer_latency is not None:
+            print(("" if args.realtime else "lockstep ") + report.answer_latency.describe())
     if args.plot:
         from companion.plot import plot_flight
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from companion.config import Scenario
 from companion.errors import CompanionError
+from companion.latency import LatencySummary
 
 #: in lockstep both ends busy-wait (yielding the CPU) this long for the other's answer before
 #: blocking: waking a sleeping process costs about 60 us here, as much as a tick's work
@@ -39,6 +40,7 @@ class SimReport:
     reason: str
     truth: list[dict]
     guide_start_t_s: float = 0.0
+    answer_latency: LatencySummary | None = None    # not in the JSON (its keys are fixed)
 
     def to_json(self) -> dict:
         return {"outcome": self.outcome, "switches": self.switches,
@@ -122,4 +124,5 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
                      float(end["clearance_m"]) if end else math.nan,
                      float(end["heading_deg"]) if end else math.nan,
                      float(rows[-1]["t_s"]) if rows else sim_time, wall,
-                     result.setpoints_sent, code, reason, rows, t0)
+                     result.setpoints_sent, code, reason, rows, t0,
+                     result.answer_latency.summary())

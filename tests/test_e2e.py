@@ -171,12 +171,16 @@ def test_stale_sensor_ends_after_hold_max(tmp_path):
     assert d["outcome"] == "sensor_lost" and r.returncode == 5, r.stderr
 
 
-def test_simulate_plots_the_flight(tmp_path):
+def test_simulate_plots_the_flight_and_prints_a_summary(tmp_path):
     import matplotlib.image
 
     png = tmp_path / "flight.png"
     r = run_cli("simulate", str(ROOT / "config" / "paper_case1.yaml"), "--plot", str(png))
     assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0].split() == ["t", "s", "from", "to", "clearance", "m", "heading", "deg"]
+    assert lines[-2].startswith("outcome completed; final clearance")
+    assert lines[-1].startswith("lockstep answer latency median")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert matplotlib.image.imread(png).shape[:2] == (700, 1100)     # 11 x 7 in at 100 dpi
 

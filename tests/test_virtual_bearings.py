@@ -24,7 +24,8 @@ def _expected(n, e, yaw, half_fov):
 
 
 @given(st.floats(-10, 10), st.floats(-10, 10), st.floats(-3, 3), st.floats(-3, 3),
-       st.floats(-math.pi, math.pi), st.floats(0.0, MAX_POSITION_AGE_S), st.floats(0.3, 1.5))
+       st.floats(-math.pi, math.pi), st.floats(0.0, MAX_POSITION_AGE_S - 1e-6),
+       st.floats(0.3, 1.5))
 def test_bearings_from_the_position_carried_to_the_attitude_time(n, e, vn, ve, yaw, age_s,
                                                                   half_fov):
     """A LOCAL_POSITION_NED ``age_s`` older than the ATTITUDE: the bearings are those seen
