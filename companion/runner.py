@@ -1,7 +1,7 @@
 # Charter: the companion's flight loop. Reads the link, feeds the bearing source and the
-# guidance core, answers every autopilot tick with a setpoint, and walks the lifecycle
-# table. Decisions live in lifecycle/guidance; this module owns time and sockets via the
-# link object it is given.
+# guidance core, answers every due autopilot tick (or camera sample) with a setpoint, and
+# walks the lifecycle table. Decisions live in lifecycle/guidance/pacing; this module owns
+# time and sockets via the link object it is given, and logs the answer latency.
 """Offboard flight: stream, OFFBOARD, arm, climb, align, guide, end."""
 
 from __future__ import annotations
