@@ -7,7 +7,7 @@ Exit codes
 0  flight completed / command succeeded
 1  internal error (a bug: please report the traceback)
 2  bad input: configuration or command line (:class:`ConfigError`)
-3  no autopilot, or the link to it was lost (:class:`LinkTimeout`)
+3  no autopilot, or the link to it was lost (:class:`LinkTimeout`, :class:`LinkClosed`)
 4  the autopilot refused or took over (:class:`AutopilotRejected`, :class:`OffboardLost`)
 5  the flight could not be completed (:class:`FlightAborted`)
 """
@@ -72,6 +72,24 @@ class LinkTimeout(CompanionError):
         self.what, self.timeout_s, self.url, self.hint = what, timeout_s, url, hint
         super().__init__(f"no {what} from the autopilot on {url} within {timeout_s:g} s"
                          + (f"; {hint}" if hint else ""))
+
+
+class LinkClosed(CompanionError):
+    """The stream link (TCP, serial) was closed under us: the link's fault.
+
+    Parameters
+    ----------
+    url : str
+        The MAVLink connection URL.
+    detail : str
+        What the operating system said.
+    """
+
+    exit_code = 3
+
+    def __init__(self, url: str, detail: str):
+        self.url, self.detail = url, detail
+        super().__init__(f"the link to the autopilot ({url}) was closed: {detail}")
 
 
 class AutopilotRejected(CompanionError):

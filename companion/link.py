@@ -24,6 +24,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from companion import wire  # noqa: E402
+from companion.errors import LinkClosed  # noqa: E402
 
 #: velocity + yaw rate, z position held (DESIGN section 5: 1507)
 MASK_VEL_XY_Z_YAWRATE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
@@ -197,10 +198,13 @@ class MavLink:
             return out
         mav = conn.mav
         while True:
-            try:
-                data = conn.recv() if self._datagrams else conn.recv(STREAM_CHUNK)
-            except OSError:       # e.g. ICMP port unreachable, reported on a later recv
-                return out
+            if self._datagrams:
+                try:
+                    data = conn.recv()
+                except OSError:   # e.g. ICMP port unreachable, reported on a later recv
+                    return out
+            else:
+                data = self._recv_stream()
             if not data:
                 return out
             if self._stamps:
@@ -221,6 +225,23 @@ class MavLink:
                         out.append(rec)
             if out and isinstance(out[-1], Attitude):
                 return out        # a tick: answer it before reading on
+
+    def _recv_stream(self) -> bytes:
+        """Up to ``STREAM_CHUNK`` bytes from a TCP or serial link; b"" when none are waiting.
+        Raises :class:`LinkClosed` when the other end closed it (pymavlink would print and
+        go on reading an EOF)."""
+        conn = self.conn
+        try:
+            if isinstance(conn, mavutil.mavtcp):
+                data = conn.port.recv(STREAM_CHUNK)
+                if not data:
+                    raise LinkClosed(self.url, "end of stream")
+                return data
+            return conn.recv(STREAM_CHUNK)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError as exc:      # serial: "device reports readiness ... but no data"
+            raise LinkClosed(self.url, str(exc)) from None
 
     def pending(self) -> bool:
         """Is a datagram waiting on the link (without reading it)?"""

@@ -430,69 +430,123 @@ def test_bearings_on_their_own_socket_are_answered_before_the_next_attitude(tmp_
     assert 0.0 < own["median_ms"] <= statistics.median(latencies) * 1e3 + SENDTO_ALLOWANCE_MS
 
 
-def test_a_serial_link_streams_setpoints(tmp_path):
-    """``--connect DEVICE,BAUD`` (a Pixhawk's TELEM2 UART), here a pseudo-terminal: an
-    autopilot scripted on the other end sends HEARTBEAT, ATTITUDE and LOCAL_POSITION_NED
-    at 50 Hz; the companion finds it, streams hold setpoints that echo the ATTITUDE time
-    over the serial bytes, and a bad device is one line, exit 2."""
+def _stream_autopilot(fd: int, comp, setpoints_wanted: int = 60, timeout_s: float = 10.0):
+    """A PX4 scripted on a byte stream (a pty master or a TCP socket): HEARTBEAT at 1 Hz,
+    LOCAL_POSITION_NED and ATTITUDE at 50 Hz; returns the companion's setpoints and the
+    ATTITUDE times sent, once it has answered ``setpoints_wanted`` or it exited."""
     import os
-    import pty
-    import tty
 
     from tests.helpers import ByteSink
 
-    master, slave = pty.openpty()
-    tty.setraw(master)
-    path = write_yaml(tmp_path, case1())
-    comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
-                             f"{os.ttyname(slave)},921600"], cwd=ROOT, text=True,
-                            env=dict(os.environ, PYTHONPATH=str(ROOT)),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     ap = M.MAVLink(ByteSink(), 1, 1)
     parser = M.MAVLink(ByteSink(), 255, 0)
     parser.robust_parsing = True
     setpoints, sent_ms = [], set()
-    try:
-        end = time.monotonic() + 10.0
-        k = 0
-        while time.monotonic() < end and len(setpoints) < 60:
-            ms = 1000 + 20 * k
-            frames = []
-            if k % 50 == 0:
-                ap.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
-                                  M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                                  | M.MAV_MODE_FLAG_SAFETY_ARMED, 0x03040000, M.MAV_STATE_ACTIVE)
-                frames.append(ap.file.data)
-            ap.local_position_ned_send(ms, 0.0, -1.0, -2.0, 0.0, 0.0, 0.0)
+    end = time.monotonic() + timeout_s
+    k = 0
+    while time.monotonic() < end and len(setpoints) < setpoints_wanted and comp.poll() is None:
+        ms = 1000 + 20 * k
+        frames = []
+        if k % 50 == 0:
+            ap.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
+                              M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED,
+                              0x03040000, M.MAV_STATE_ACTIVE)          # AUTO.LOITER, armed
             frames.append(ap.file.data)
-            ap.attitude_send(ms, 0.0, 0.0, 0.35, 0.0, 0.0, 0.0)
-            frames.append(ap.file.data)
-            os.write(master, b"".join(frames))
-            sent_ms.add(ms)
-            k += 1
-            stop = time.monotonic() + 0.02
-            while time.monotonic() < stop:
-                if select.select([master], [], [], max(0.0, stop - time.monotonic()))[0]:
-                    for msg in parser.parse_buffer(os.read(master, 4096)) or ():
-                        if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
-                            setpoints.append(msg)
-    finally:
-        comp.send_signal(signal.SIGINT)
-        try:
-            _, err = comp.communicate(timeout=10)
-        finally:
-            _stop(comp)
-            os.close(master)
-            os.close(slave)
+        ap.local_position_ned_send(ms, 0.0, -1.0, -2.0, 0.0, 0.0, 0.0)
+        frames.append(ap.file.data)
+        ap.attitude_send(ms, 0.0, 0.0, 0.35, 0.0, 0.0, 0.0)
+        frames.append(ap.file.data)
+        os.write(fd, b"".join(frames))
+        sent_ms.add(ms)
+        k += 1
+        stop = time.monotonic() + 0.02
+        while time.monotonic() < stop:
+            if select.select([fd], [], [], max(0.0, stop - time.monotonic()))[0]:
+                for msg in parser.parse_buffer(os.read(fd, 4096)) or ():
+                    if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                        setpoints.append(msg)
+    return setpoints, sent_ms
+
+
+def _check_hold_stream(setpoints, sent_ms, err):
     assert len(setpoints) >= 60, err
     assert "prestream: autopilot found (LOITER, armed)" in err and "Traceback" not in err
     assert all(sp.time_boot_ms in sent_ms and sp.target_system == 1 for sp in setpoints)
-    assert {sp.type_mask for sp in setpoints} == {M.POSITION_TARGET_TYPEMASK_X_IGNORE
-                                                  | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
-                                                  | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE
-                                                  | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
-                                                  | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
-                                                  | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-                                                  | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE}
+    assert {sp.type_mask for sp in setpoints} == {
+        M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
+        | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
+        | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+        | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE}
+
+
+def _run_on(path, url: str):
+    import os
+
+    return subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
+                             url], cwd=ROOT, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def test_a_serial_link_streams_setpoints(tmp_path):
+    """``--connect DEVICE,BAUD`` (a Pixhawk's TELEM2 UART), here a pseudo-terminal: the
+    companion finds the scripted autopilot and streams hold setpoints that echo the ATTITUDE
+    time over the serial bytes; the other end closing is one line, exit 3; a bad device is
+    one line, exit 2."""
+    import os
+    import pty
+    import tty
+
+    master, slave = pty.openpty()
+    tty.setraw(master)
+    path = write_yaml(tmp_path, case1())
+    comp = _run_on(path, f"{os.ttyname(slave)},921600")
+    try:
+        setpoints, sent_ms = _stream_autopilot(master, comp)
+        os.close(master)              # the companion's reads now fail (EIO)
+        master = None
+        out, err = comp.communicate(timeout=10)
+    finally:
+        _stop(comp)
+        if master is not None:
+            os.close(master)
+        os.close(slave)
+    _check_hold_stream(setpoints, sent_ms, err)
+    assert comp.returncode == 3, err
+    assert err.strip().splitlines()[-1].startswith(
+        "beacon-companion: error: the link to the autopilot"), err
+    assert "was closed" in err and "Traceback" not in err
+    assert out.startswith("outcome error: ")
     bad = run_cli("run", str(path), "--connect", str(tmp_path / "no-such-tty") + ",921600")
     assert bad.returncode == 2 and "cannot open" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_a_tcp_link_streams_setpoints_and_a_closed_link_is_one_line(tmp_path):
+    """``--connect tcp:HOST:PORT`` (mavlink-router's TCP server, say): the same hold stream;
+    when the server closes the connection the companion exits 3 at once, in one line, and
+    does not print pymavlink's "EOF on TCP socket" over and over."""
+    import socket
+
+    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    path = write_yaml(tmp_path, case1())
+    comp = _run_on(path, f"tcp:127.0.0.1:{srv.getsockname()[1]}")
+    conn = None
+    try:
+        srv.settimeout(10.0)
+        conn, _ = srv.accept()
+        setpoints, sent_ms = _stream_autopilot(conn.fileno(), comp)
+        conn.close()
+        conn = None
+        t0 = time.monotonic()
+        out, err = comp.communicate(timeout=10)
+        closed_after_s = time.monotonic() - t0
+    finally:
+        _stop(comp)
+        if conn is not None:
+            conn.close()
+        srv.close()
+    _check_hold_stream(setpoints, sent_ms, err)
+    assert comp.returncode == 3 and "was closed: end of stream" in err, err
+    assert closed_after_s < 2.0                       # not the 3 s heartbeat timeout
+    assert "EOF" not in out and out.startswith("outcome error: ")
