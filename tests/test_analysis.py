@@ -15,7 +15,7 @@ from companion.analysis import (
     design_initial_heading,
     n_min,
 )
-from tests.layouts import cases
+from tests.layouts import Case, cases
 
 SIGMA70 = math.radians(70)
 
@@ -45,14 +45,29 @@ def test_fig5_layout_limits():
 
 @given(cases(max_beacons=8))
 def test_proposition_iv1_heading_decreases_to_zero(case):
-    c = chain(case.layout(), case.alpha1, n_segments=200)
+    """The decay is geometric, but beta_k tends to a limit that can be close to 1: 0.9975
+    for sigma_max 35 deg, 2 m gaps and a start 15 m out at 0.3 m, where the heading still
+    has 30 % of alpha_1i after 400 segments. 3,000 segments bring every layout of the
+    strategy under 1 %; the fast ones underflow long before, so signs and order are checked
+    where the heading is still a normal float."""
+    c = chain(case.layout(), case.alpha1, n_segments=3000)
     a = c.alpha_f_rad
-    assert np.all(a > 0.0)
-    assert np.all(np.diff(a) < 0.0)
+    live = a > 1e-250 * case.alpha1
+    assert np.all(a >= 0.0) and live[0]
+    assert np.all(np.diff(a[live]) < 0.0)
     assert a[0] < case.alpha1
     assert a[-1] < 1e-2 * case.alpha1
     # beta_k < 1 in every segment, eq. (24) and what follows
     assert np.all(c.beta < 1.0)
+
+
+def test_proposition_iv1_the_slowest_layout_found():
+    """The case hypothesis found, where 200 segments left 1.3 % of alpha_1i."""
+    case = Case(first_x_m=9.0, gaps_m=(2.0,), start_y_m=1.0, sigma_max_rad=math.radians(35.0),
+                alpha_fraction=0.9375, azimuth_rad=0.0, side=1)
+    a200 = chain(case.layout(), case.alpha1, n_segments=200).alpha_f_rad
+    a3000 = chain(case.layout(), case.alpha1, n_segments=3000).alpha_f_rad
+    assert 1e-2 * case.alpha1 < a200[-1] and a3000[-1] < 1e-2 * case.alpha1
 
 
 @given(cases())
