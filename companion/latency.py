@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import statistics
 from array import array
 from dataclasses import dataclass
 
@@ -17,6 +18,16 @@ class LatencySummary:
     median_s: float
     p99_s: float
     max_s: float
+
+    @classmethod
+    def of(cls, values_s) -> LatencySummary | None:
+        """Median, 99th percentile (nearest rank) and maximum of latencies in seconds; None
+        for none."""
+        s = sorted(values_s)
+        if not s:
+            return None
+        n = len(s)
+        return cls(n, statistics.median(s), s[-(-99 * n // 100) - 1], s[-1])
 
     def describe(self) -> str:
         """One line for the run summary (milliseconds)."""
@@ -40,11 +51,5 @@ class LatencyLog:
         self._s.append((tx_ns - rx_ns) / 1e9)
 
     def summary(self) -> LatencySummary | None:
-        """Median, 99th percentile (nearest rank) and maximum; None with no samples."""
-        if not self._s:
-            return None
-        s = sorted(self._s)
-        n = len(s)
-        median = s[n // 2] if n % 2 else 0.5 * (s[n // 2 - 1] + s[n // 2])
-        p99 = s[min(n - 1, max(0, -(-99 * n // 100) - 1))]
-        return LatencySummary(n, median, p99, s[-1])
+        """See :meth:`LatencySummary.of`; None with no samples."""
+        return LatencySummary.of(self._s)

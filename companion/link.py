@@ -81,6 +81,7 @@ STREAM_CHUNK = 4096
 #: ioctl: the kernel's arrival stamp of the last datagram read (Linux, CLOCK_REALTIME)
 SIOCGSTAMPNS = 0x8907
 _TIMESPEC = struct.Struct("@qq")
+_TIMESPEC_ARG = bytes(_TIMESPEC.size)
 
 
 def enable_rx_stamps(fd: int) -> bool:
@@ -89,7 +90,7 @@ def enable_rx_stamps(fd: int) -> bool:
     if fcntl is None or not sys.platform.startswith("linux"):
         return False
     try:
-        fcntl.ioctl(fd, SIOCGSTAMPNS, bytes(_TIMESPEC.size))
+        fcntl.ioctl(fd, SIOCGSTAMPNS, _TIMESPEC_ARG)
     except OSError as exc:
         return exc.errno == errno.ENOENT      # on, and nothing received yet
     return True
@@ -101,7 +102,7 @@ def rx_stamp_ns(fd: int) -> int | None:
     A datagram the kernel did not stamp (it may miss the first ones after stamping is
     switched on) reads as the time of this call: its latency then counts from here."""
     try:
-        sec, nsec = _TIMESPEC.unpack(fcntl.ioctl(fd, SIOCGSTAMPNS, bytes(_TIMESPEC.size)))
+        sec, nsec = _TIMESPEC.unpack(fcntl.ioctl(fd, SIOCGSTAMPNS, _TIMESPEC_ARG))
     except OSError:
         return None
     return sec * 1_000_000_000 + nsec
@@ -166,7 +167,8 @@ class MavLink:
         self.rx_ns: int | None = None
         #: CLOCK_REALTIME ns just after the last setpoint was handed to the kernel
         self.tx_ns = 0
-        self._stamps = self._datagrams and enable_rx_stamps(self.fileno())
+        self._fd = self.fileno() if self._datagrams else -1
+        self._stamps = self._datagrams and enable_rx_stamps(self._fd)
 
     @property
     def local_port(self) -> int:
@@ -208,7 +210,7 @@ class MavLink:
             if not data:
                 return out
             if self._stamps:
-                self.rx_ns = rx_stamp_ns(conn.port.fileno())
+                self.rx_ns = rx_stamp_ns(self._fd)
             if self._datagrams:
                 frames, rest, bad = wire.split(data, _FAST)
                 self.bad_crc += bad

@@ -36,7 +36,6 @@ import os
 import resource
 import select
 import socket
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -44,6 +43,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from companion.latency import LatencySummary
 from tests.helpers import ROOT, case1, free_udp_port, write_yaml
 from tests.mavclient import StubProcess
 from tests.relay import Relay, answer_latency, fly_through
@@ -143,10 +143,9 @@ def echo_baseline(n: int = 500, period_s: float = 0.02) -> list[float]:
 
 
 def _summary(lat_s: list[float]) -> str:
-    ms = sorted(x * 1e3 for x in lat_s)
-    p99 = ms[min(len(ms) - 1, -(-99 * len(ms) // 100) - 1)]
-    return (f"median {statistics.median(ms):.3f} ms, p99 {p99:.3f} ms, max {ms[-1]:.3f} ms "
-            f"({len(ms)} samples)")
+    s = LatencySummary.of(lat_s)
+    return (f"median {s.median_s * 1e3:.3f} ms, p99 {s.p99_s * 1e3:.3f} ms, max "
+            f"{s.max_s * 1e3:.3f} ms ({s.n} samples)")
 
 
 def steal_ms() -> float | None:
