@@ -283,3 +283,13 @@ def answer_latency(stdout: str) -> dict | None:
         return None
     return {"median_ms": float(m[1]), "p99_ms": float(m[2]), "max_ms": float(m[3]),
             "n": int(m[4])}
+
+
+_SETPOINTS_SENT = re.compile(r"segment ends, (\d+) setpoints")
+
+
+def setpoints_sent(stdout: str) -> int:
+    """The setpoint count from the companion's run summary."""
+    m = _SETPOINTS_SENT.search(stdout)
+    assert m is not None, stdout
+    return int(m[1])

@@ -358,7 +358,7 @@ def test_the_companion_reports_its_own_answer_latency(tmp_path):
     """The run summary's latency (kernel arrival stamp of the tick -> setpoint sent) agrees
     with the relay's outside bound: one figure per answered tick, and a median within the
     relay's but for the return from the companion's own sendto."""
-    from tests.relay import Relay, answer_latency, fly_through
+    from tests.relay import Relay, answer_latency, fly_through, setpoints_sent
 
     path = write_yaml(tmp_path, case1())
     with Relay() as relay:
@@ -367,7 +367,7 @@ def test_the_companion_reports_its_own_answer_latency(tmp_path):
     outside = relay.rec.latencies_s()            # ticks that carried bearings
     own = answer_latency(flown.stdout)
     assert own is not None, flown.stdout
-    setpoints = int(flown.stdout.split(" setpoints")[0].rsplit(" ", 1)[1])
+    setpoints = setpoints_sent(flown.stdout)
     assert own["n"] == setpoints                 # every setpoint answered a stamped tick
     assert len(outside) <= own["n"] <= len(outside) + 10
     assert 0.0 < own["median_ms"] <= statistics.median(outside) * 1e3 + SENDTO_ALLOWANCE_MS
@@ -409,7 +409,7 @@ def test_bearings_on_their_own_socket_are_answered_before_the_next_attitude(tmp_
     LANDING_TARGETs to sensor.url and holds the tick itself back 5 ms. The companion answers
     a new sample at once (with the extrapolated autopilot time) instead of waiting for the
     next ATTITUDE: most samples get their setpoint before their tick is even forwarded."""
-    from tests.relay import Relay, answer_latency, fly_through
+    from tests.relay import Relay, answer_latency, fly_through, setpoints_sent
 
     port = free_udp_port()
     doc = case1(sensor={"source": "mavlink", "url": f"udpin:127.0.0.1:{port}"})
@@ -426,7 +426,9 @@ def test_bearings_on_their_own_socket_are_answered_before_the_next_attitude(tmp_
     # the companion's own figure starts at the camera datagram (not at the last ATTITUDE,
     # 15 ms earlier): inside the relay's bound but for the return from its own sendto
     own = answer_latency(flown.stdout)
-    assert own is not None and own["n"] >= 0.9 * len(latencies)
+    assert own is not None, flown.stdout
+    setpoints = setpoints_sent(flown.stdout)
+    assert own["n"] == setpoints                 # every setpoint answered a stamped datagram
     assert 0.0 < own["median_ms"] <= statistics.median(latencies) * 1e3 + SENDTO_ALLOWANCE_MS
 
 
