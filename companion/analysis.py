@@ -1,6 +1,6 @@
 # Charter: the paper's closed-form analysis as pure, numpy-vectorised functions: the
-# segment chain (eqs. 5, 6, 8, 9, 15, 23, 25, 45), n_min (eq. 42), Algorithm 1 and the
-# clearance sweeps of Fig. 5 and Fig. 10d. No I/O; angles in radians.
+# segment chain (eqs. 5, 6, 8, 9, 15, 23, 25, 45), n_min (eq. 42) and the chain's own
+# count, Algorithm 1 and the clearance sweeps of Fig. 5 and Fig. 10d. No I/O; angles in radians.
 """Closed-form prediction of a sequential-beacon PN flight (Suresh & Ratnoo 2020).
 
 Everything here works in the wall frame of :mod:`companion.geometry`: beacons on
@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 HALF_PI = 0.5 * math.pi
+MAX_CHAIN_SEGMENTS = 100_000     # segments_to_heading_fraction gives up after these
 
 
 @dataclass(frozen=True, slots=True)
@@ -158,6 +159,48 @@ def n_min(beta1, beta2, final_heading_fraction: float = 0.01):
         k = 1.0 + np.log(final_heading_fraction / b1) / np.log(b2)
     out = np.maximum(1, np.ceil(np.where(np.isfinite(k), k, 1.0))).astype(int)
     return int(out) if out.ndim == 0 else out
+
+
+def segments_to_heading_fraction(layout: Layout, alpha1_rad: float,
+                                 final_heading_fraction: float = 0.01,
+                                 max_segments: int = MAX_CHAIN_SEGMENTS) -> int | None:
+    """How many segments the closed-form chain itself takes to bring |alpha| under
+    ``final_heading_fraction * alpha_1i``: eq. 41 solved along the chain, not by eq. 42.
+
+    Eq. 42 takes beta_2 for every segment after the second, but beta_k keeps changing
+    (alpha_kf = beta_k alpha_ki): where it falls n_min counts too many (the paper's Case 2),
+    where it grows toward 1 (a narrow field of view, close beacons, a start far out) too
+    few. Beyond the last beacon the spacing of the last two
+    is repeated, as in :func:`chain`.
+
+    Parameters
+    ----------
+    layout : Layout
+    alpha1_rad : float
+        Initial heading alpha_1i, radians (> 0).
+    final_heading_fraction : float
+        The 0.01 of eq. 41.
+    max_segments : int
+        Give up after this many segments.
+
+    Returns
+    -------
+    int or None
+        The first segment k (1-based) with |alpha_kf| < fraction * |alpha_1i| (1 for
+        alpha_1i = 0), or None if there is none within ``max_segments``.
+    """
+    target = final_heading_fraction * abs(float(alpha1_rad))
+    if target == 0.0:
+        return 1                    # alpha_1i = 0: along the wall from the start
+    n = max(len(layout.beacon_x_m), 16)
+    while True:
+        n = min(n, max_segments)
+        below = np.abs(chain(layout, float(alpha1_rad), n_segments=n).alpha_f_rad) < target
+        if below.any():
+            return int(np.argmax(below)) + 1
+        if n == max_segments:
+            return None
+        n *= 4
 
 
 def clearance_after_n_min(layout: Layout, alpha1_rad, sigma_max_rad=None,

@@ -13,7 +13,7 @@ import json
 import math
 import sys
 
-from companion.analysis import ClearanceOutOfRange, design_initial_heading
+from companion.analysis import MAX_CHAIN_SEGMENTS, ClearanceOutOfRange, design_initial_heading
 from companion.config import load_scenario
 from companion.errors import CompanionError, ConfigError
 
@@ -52,7 +52,26 @@ def cmd_plan(args) -> int:
     print(_table(["k", "beacon", "N_k", "alpha_i deg", "theta_i deg", "R_i m", "alpha_f deg",
                   "theta_f deg", "R_f m", "beta", "clearance m"], rows))
     print(f"n_min (eq. 42): {plan.n_min}   final clearance: {plan.final_clearance_m:.4f} m")
+    print(_convergence_line(plan, len(plan.segments), g.final_heading_fraction))
     return 0
+
+
+def _convergence_line(plan, n_beacons: int, fraction: float) -> str:
+    """Where the chain itself brings the heading under the fraction of eq. 41, beside eq. 42
+    (which assumes beta_2 for every later segment and can be off either way)."""
+    needed, goal = plan.segments_needed, f"|alpha| < {fraction * 100:g} % of alpha_1i"
+    if needed is None:
+        line = f"{goal}: not within {MAX_CHAIN_SEGMENTS} segments of the chain"
+    else:
+        line = f"{goal} after segment {needed} of the chain"
+        if needed > n_beacons:
+            line += ", with beacons continued at the last spacing"
+        if needed != plan.n_min:
+            line += f" (eq. 42's n_min: {plan.n_min})"
+    if needed is None or needed > n_beacons:
+        left = abs(plan.segments[-1].alpha_f_deg / plan.alpha1_deg) * 100
+        line += f"; after the last beacon it is still {left:.3g} % of alpha_1i"
+    return line
 
 
 def cmd_design(args) -> int:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.analysis import chain, n_min
+from companion.analysis import chain, n_min, segments_to_heading_fraction
 from companion.config import Scenario
 
 
@@ -30,12 +30,18 @@ class SegmentPlan:
 
 @dataclass(frozen=True, slots=True)
 class FlightPlan:
-    """The whole prediction: alpha_1i, n_min (eq. 42) and one row per beacon."""
+    """The whole prediction: alpha_1i, n_min (eq. 42) and one row per beacon.
+
+    ``segments_needed`` is the chain's own count for eq. 41 (see
+    :func:`~companion.analysis.segments_to_heading_fraction`; None beyond its limit). It is
+    for the human table only: the ``plan --json`` keys are fixed.
+    """
 
     alpha1_deg: float
     n_min: int
     final_clearance_m: float
     segments: tuple[SegmentPlan, ...]
+    segments_needed: int | None = None
 
     def to_json(self) -> dict:
         """The ``plan --json`` document (keys fixed by the CLI contract)."""
@@ -74,4 +80,5 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
                     float(c.range_f_m[k]), float(c.beta[k]), float(c.clearance_m[k]))
         for k, bid in enumerate(layout.beacon_ids)
     )
-    return FlightPlan(deg(alpha1), int(nm), rows[-1].clearance_m, rows)
+    needed = segments_to_heading_fraction(layout, alpha1, scenario.guidance.final_heading_fraction)
+    return FlightPlan(deg(alpha1), int(nm), rows[-1].clearance_m, rows, needed)

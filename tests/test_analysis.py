@@ -14,6 +14,7 @@ from companion.analysis import (
     clearance_after_n_min,
     design_initial_heading,
     n_min,
+    segments_to_heading_fraction,
 )
 from tests.layouts import Case, cases
 
@@ -68,6 +69,39 @@ def test_proposition_iv1_the_slowest_layout_found():
     a200 = chain(case.layout(), case.alpha1, n_segments=200).alpha_f_rad
     a3000 = chain(case.layout(), case.alpha1, n_segments=3000).alpha_f_rad
     assert 1e-2 * case.alpha1 < a200[-1] and a3000[-1] < 1e-2 * case.alpha1
+
+
+@given(cases(max_beacons=8), st.sampled_from([0.01, 0.05]))
+def test_chain_count_solves_eq41_and_brackets_eq42(case, fraction):
+    """The chain's own count is the first segment whose end heading is under the fraction
+    of alpha_1i. Since alpha_kf = beta_k alpha_ki, eq. 42's beta_2 for every later segment
+    can only undercount where the later betas are larger, and only overcount where smaller."""
+    lay = case.layout()
+    k = segments_to_heading_fraction(lay, case.alpha1, fraction)
+    c = chain(lay, case.alpha1, n_segments=max(k, 2))
+    a, goal = np.abs(c.alpha_f_rad), fraction * case.alpha1
+    assert a[k - 1] < goal and np.all(a[:k - 1] >= goal)
+    assert np.allclose(c.alpha_f_rad, c.beta * c.alpha_i_rad, rtol=1e-12, atol=0.0)
+    b = c.beta
+    nm = n_min(b[0], b[1], fraction)
+    if np.all(b[1:] >= b[1]):
+        assert k >= nm
+    if np.all(b[1:] <= b[1]):
+        assert k <= nm
+
+
+def test_chain_count_against_eq42_in_the_paper_layout_and_a_slow_one():
+    """Section V (case 1): both give 5. The slowest layout found above: beta grows from
+    0.98 toward 1 and eq. 42 falls short of the chain by a third."""
+    assert segments_to_heading_fraction(paper_layout(), math.radians(20)) == 5
+    slow = Case(first_x_m=9.0, gaps_m=(2.0,), start_y_m=1.0, sigma_max_rad=math.radians(35.0),
+                alpha_fraction=0.9375, azimuth_rad=0.0, side=1)
+    c = chain(slow.layout(), slow.alpha1)
+    nm = n_min(c.beta[0], c.beta[1])
+    k = segments_to_heading_fraction(slow.layout(), slow.alpha1)
+    assert k > 1.3 * nm
+    assert segments_to_heading_fraction(slow.layout(), slow.alpha1, max_segments=k - 1) is None
+    assert segments_to_heading_fraction(slow.layout(), 0.0) == 1
 
 
 @given(cases())

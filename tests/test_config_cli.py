@@ -1,6 +1,7 @@
 """Every configuration error through the CLI: exit code 2, the key path, no traceback."""
 
 import json
+import re
 
 import pytest
 
@@ -101,6 +102,24 @@ def test_plan_json_contract():
     assert d["final_clearance_m"] == d["segments"][-1]["clearance_m"]
 
 
+def test_plan_says_when_the_layout_is_too_short_to_converge():
+    """Field of view 50 deg: five beacons leave the heading well above 1 % of alpha_1i; the
+    table says how much is left (as in the JSON's last row) and how many segments the chain
+    would need."""
+    cfg = "config/paper_case4_fov50.yaml"
+    doc = json.loads(run_cli("plan", cfg, "--json").stdout)
+    left_pct = doc["segments"][-1]["alpha_f_deg"] / doc["alpha1_deg"] * 100
+    assert left_pct > 1.0
+    r = run_cli("plan", cfg)
+    assert r.returncode == 0, r.stderr
+    last = r.stdout.strip().splitlines()[-1]
+    m = re.search(r"after segment (\d+) of the chain, with beacons continued at the last "
+                  r"spacing; after the last beacon it is still ([\d.]+) % of alpha_1i", last)
+    assert m is not None, last
+    assert int(m[1]) > len(doc["segments"])
+    assert m[2] == f"{left_pct:.3g}"
+
+
 def test_design_json_contract_and_plan_agree():
     r = run_cli("design", "config/paper_case1.yaml", "--clearance", "3.0", "--json")
     assert r.returncode == 0, r.stderr
@@ -114,5 +133,7 @@ def test_human_table_output():
     r = run_cli("plan", "config/paper_case2_d5.yaml")
     assert r.returncode == 0, r.stderr
     assert "Algorithm 1 for 5 m" in r.stdout and "n_min (eq. 42): 6" in r.stdout
+    # the chain needs one segment fewer than eq. 42 says here
+    assert "after segment 5 of the chain (eq. 42's n_min: 6)" in r.stdout
     r = run_cli("design", "config/paper_case1.yaml", "--clearance", "30")
     assert r.returncode == 2 and "--clearance: must be in (1, " in r.stderr
