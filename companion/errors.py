@@ -123,12 +123,13 @@ class UnsupportedAutopilot(CompanionError):
 
     def __init__(self, autopilot: str):
         self.autopilot = autopilot
-        super().__init__(f"the autopilot is {autopilot}; this version flies PX4 only (OFFBOARD "
-                         "mode); ArduPilot's GUIDED mode is not implemented yet")
+        super().__init__(f"the autopilot is {autopilot}; this version flies PX4 (OFFBOARD) "
+                         "and ArduPilot Copter (GUIDED) only")
 
 
 class OffboardLost(CompanionError):
-    """The autopilot left OFFBOARD mid-flight (pilot takeover or failsafe).
+    """The autopilot left OFFBOARD (or ArduCopter's GUIDED) mid-flight (pilot takeover or
+    failsafe).
 
     Parameters
     ----------
@@ -136,13 +137,16 @@ class OffboardLost(CompanionError):
         The mode the autopilot is now in.
     t_s : float
         Autopilot time at which it was noticed, seconds.
+    control_mode : str
+        The mode it left.
     """
 
     exit_code = 4
 
-    def __init__(self, mode: str, t_s: float):
-        self.mode, self.t_s = mode, t_s
-        super().__init__(f"autopilot left OFFBOARD (now {mode}) at t={t_s:.2f} s; stopped commanding")
+    def __init__(self, mode: str, t_s: float, control_mode: str = "OFFBOARD"):
+        self.mode, self.t_s, self.control_mode = mode, t_s, control_mode
+        super().__init__(f"autopilot left {control_mode} (now {mode}) at t={t_s:.2f} s; "
+                         "stopped commanding")
 
 
 class FlightAborted(CompanionError):

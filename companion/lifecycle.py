@@ -1,7 +1,7 @@
 # Charter: the companion's flight lifecycle as one explicit transition table. Every phase
 # change goes through `Lifecycle.go`; a transition not in the table raises.
-"""Flight lifecycle of the companion (issue: wait, stream, OFFBOARD, arm, climb, align,
-guide, hold on stale bearings, end)."""
+"""Flight lifecycle of the companion (issue: wait, stream, OFFBOARD or GUIDED, arm, climb,
+align, guide, hold on stale bearings, end)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import enum
 class Stage(enum.Enum):
     WAIT_HEARTBEAT = "wait_heartbeat"
     PRESTREAM = "prestream"
-    REQUEST_OFFBOARD = "request_offboard"
+    REQUEST_CONTROL = "request_control"   # OFFBOARD (PX4) or GUIDED (ArduCopter)
     ARMING = "arming"
     CLIMB = "climb"
     ALIGN = "align"
@@ -25,8 +25,8 @@ class Stage(enum.Enum):
 S = Stage
 TRANSITIONS: dict[Stage, frozenset[Stage]] = {
     S.WAIT_HEARTBEAT: frozenset({S.PRESTREAM, S.STOPPED}),
-    S.PRESTREAM: frozenset({S.REQUEST_OFFBOARD, S.END, S.STOPPED}),
-    S.REQUEST_OFFBOARD: frozenset({S.ARMING, S.CLIMB, S.ALIGN, S.END, S.STOPPED}),
+    S.PRESTREAM: frozenset({S.REQUEST_CONTROL, S.END, S.STOPPED}),
+    S.REQUEST_CONTROL: frozenset({S.ARMING, S.CLIMB, S.ALIGN, S.END, S.STOPPED}),
     S.ARMING: frozenset({S.CLIMB, S.ALIGN, S.END, S.STOPPED}),
     S.CLIMB: frozenset({S.ALIGN, S.END, S.STOPPED}),
     S.ALIGN: frozenset({S.GUIDE, S.END, S.STOPPED}),
@@ -37,8 +37,8 @@ TRANSITIONS: dict[Stage, frozenset[Stage]] = {
     S.STOPPED: frozenset(),
 }
 
-#: stages in which the companion owns the vehicle through OFFBOARD
-OFFBOARD_STAGES = frozenset({S.ARMING, S.CLIMB, S.ALIGN, S.GUIDE, S.HOLD})
+#: stages in which the companion owns the vehicle (through OFFBOARD or GUIDED)
+CONTROL_STAGES = frozenset({S.ARMING, S.CLIMB, S.ALIGN, S.GUIDE, S.HOLD})
 
 
 class IllegalStage(RuntimeError):

@@ -42,10 +42,11 @@ MASK_VEL_YAWRATE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPE
 
 @dataclass(frozen=True, slots=True)
 class Heartbeat:
-    mode: str          # pymavlink's PX4 mode name (OFFBOARD, LOITER, ...)
+    mode: str          # pymavlink's mode name (PX4: OFFBOARD, LOITER; ArduCopter: GUIDED)
     armed: bool
     custom_mode: int
     autopilot: int = M.MAV_AUTOPILOT_PX4     # MAV_AUTOPILOT_*
+    mav_type: int = M.MAV_TYPE_QUADROTOR     # MAV_TYPE_*
 
 
 @dataclass(frozen=True, slots=True)
@@ -286,9 +287,9 @@ class MavLink:
                 return None     # another companion or a GCS, not the autopilot
             self.target_system = msg.get_srcSystem()
             self.target_component = msg.get_srcComponent()
-            return Heartbeat(mavutil.interpret_px4_mode(msg.base_mode, msg.custom_mode),
+            return Heartbeat(mavutil.mode_string_v10(msg),
                              bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode,
-                             msg.autopilot)
+                             msg.autopilot, msg.type)
         if t == "COMMAND_ACK":
             mav = self.conn.mav       # an ACK addressed to someone else (a GCS) is not ours
             if msg.target_system not in (0, mav.srcSystem) or msg.target_component not in (
@@ -321,7 +322,6 @@ class MavLink:
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         self.conn.mav.command_long_send(self.target_system, self.target_component, command, 0, *p)
 
-    def set_px4_mode(self, name: str) -> None:
-        """MAV_CMD_DO_SET_MODE with PX4's (base, main, sub) for a mode name."""
-        base, main, sub = mavutil.px4_map[name]
-        self.command(M.MAV_CMD_DO_SET_MODE, base | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+    def set_mode(self, params: tuple[float, float, float]) -> None:
+        """MAV_CMD_DO_SET_MODE with params 1-3 (see :meth:`Dialect.set_mode_params`)."""
+        self.command(M.MAV_CMD_DO_SET_MODE, *params)

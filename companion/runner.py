@@ -2,7 +2,7 @@
 # guidance core, answers every due autopilot tick (or camera sample) with a setpoint, and
 # walks the lifecycle table. Decisions live in lifecycle/guidance/pacing; this module owns
 # time and sockets via the link object it is given, and logs the answer latency.
-"""Offboard flight: stream, OFFBOARD, arm, climb, align, guide, end."""
+"""Companion flight: stream, OFFBOARD or GUIDED, arm, climb, align, guide, end."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as M
 
+from companion.autopilot import PX4, Dialect, dialect_for
 from companion.config import Scenario
 from companion.errors import (
     AutopilotRejected,
@@ -24,7 +25,7 @@ from companion.errors import (
 from companion.geometry import wrap_pi
 from companion.guidance import BearingSample, EventKind, SequentialPN, velocity_setpoint_ned
 from companion.latency import LatencyLog
-from companion.lifecycle import OFFBOARD_STAGES, Lifecycle, Stage
+from companion.lifecycle import CONTROL_STAGES, Lifecycle, Stage
 from companion.link import (
     MASK_VEL_XY_Z_YAWRATE,
     MASK_VEL_YAWRATE,
@@ -37,7 +38,7 @@ from companion.link import (
 from companion.pacing import AnswerBudget, SetpointClock, TickForecast
 
 CONFIRM_TIMEOUT_S = 5.0        # autopilot time allowed for a mode or arming to show
-PRESTREAM_S = 1.0              # hold setpoints before asking for OFFBOARD
+PRESTREAM_S = 1.0              # hold setpoints before asking for OFFBOARD (or GUIDED)
 ALIGN_TOLERANCE_RAD = math.radians(0.5)
 ALIGN_GAIN_1_S = 2.0
 ALIGN_MAX_RATE_RAD_S = 1.0
@@ -49,6 +50,7 @@ MAX_EXTRAPOLATION_S = 0.1        # autopilot time is extrapolated at most this f
 KEEPALIVE_PERIODS = 1.5          # separate camera silent this long: answer ATTITUDE
 STREAM_REQUEST_AFTER_S = 1.0     # heartbeat seen, needed telemetry missing: ask for it
 POSITION_REQUEST_HZ = 30.0       # LOCAL_POSITION_NED when we ask (PX4's onboard default)
+TAKEOFF_MIN_M_S = 0.25           # MAV_CMD_NAV_TAKEOFF slower than this: give up
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,6 +112,10 @@ class Companion:
         self.life = Lifecycle()
         self.result = FlightResult()
         self.hb: Heartbeat | None = None
+        self.ap: Dialect = PX4          # set from the first HEARTBEAT (_check_autopilot)
+        self._armed_by_us = False       # armed on the ground here: ArduCopter takes off
+        self._taking_off = False        # CLIMB by MAV_CMD_NAV_TAKEOFF, without setpoints
+        self._end_mode = ""             # the mode END hands over to
         self.att: Attitude | None = None
         self.pos: Position | None = None
         self.acks: list[Ack] = []
@@ -141,11 +147,11 @@ class Companion:
         # time_boot_ms echoes the latest ATTITUDE (PX4 ignores it; the stub's lockstep
         # matches answers to ticks with it), also for a bearing tick between ATTITUDEs
         ms = int(round((self.att.t_s if self.att is not None else t_s) * 1000.0))
-        if body:
+        if body or self.ap.altitude_by_velocity:
             z = self.pos.pos_ned_m[2] if self.pos else z_m
             vz = Z_GAIN_1_S * (z_m - z)
-            self.link.setpoint(ms, M.MAV_FRAME_BODY_NED, MASK_VEL_YAWRATE, (vel[0], vel[1], vz),
-                               0.0, yaw_rate)
+            frame = M.MAV_FRAME_BODY_NED if body else M.MAV_FRAME_LOCAL_NED
+            self.link.setpoint(ms, frame, MASK_VEL_YAWRATE, (vel[0], vel[1], vz), 0.0, yaw_rate)
         else:
             self.link.setpoint(ms, M.MAV_FRAME_LOCAL_NED, MASK_VEL_XY_Z_YAWRATE,
                                (vel[0], vel[1], 0.0), z_m, yaw_rate)
@@ -166,13 +172,13 @@ class Companion:
 
     def _begin_end(self, t_s: float, outcome: str, reason: str, action: str) -> None:
         self._end_reason = (outcome, reason)
-        self._end_action = action
+        self._end_mode = self.ap.land_mode if action == "land" else self.ap.hold_mode
         if action == "land":
             self.link.command(M.MAV_CMD_NAV_LAND)
         else:
-            self.link.set_px4_mode("LOITER")
+            self.link.set_mode(self.ap.set_mode_params(self.ap.hold_mode))
         self._go(Stage.END, t_s, f"{outcome}{' (' + reason + ')' if reason else ''}; "
-                 f"handing over to {'AUTO.LAND' if action == 'land' else 'AUTO.LOITER'}")
+                 f"handing over to {self._end_mode}")
 
     # --- the loop -------------------------------------------------------------------
     def run(self) -> FlightResult:
@@ -230,29 +236,36 @@ class Companion:
             self.result.setpoints_sent = self.link.sent_setpoints
         return self.result
 
+    def _needed_streams(self):
+        """(msg id, name, last seen, rate to ask for, hint) of the telemetry a flight needs."""
+        return ((M.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", self.att,
+                 self.sc.mavlink.setpoint_rate_hz, ""),
+                (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, "LOCAL_POSITION_NED", self.pos,
+                 POSITION_REQUEST_HZ, "does the autopilot have a local position estimate?"))
+
+    def _request_streams(self, streams, why: str) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for each stream, once per flight; ``why`` is the log
+        line's lead, with ``{name}`` for the message."""
+        self._streams_requested = True
+        when = f"{self.att.t_s:9.3f}" if self.att is not None else f"{'n/a':>9}"
+        for msg_id, name, _seen, hz, _hint in streams:
+            self.link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+            self.log(f"[t={when} s] {why.format(name=name)}; asked for it at {hz:g} Hz "
+                     f"(MAV_CMD_SET_MESSAGE_INTERVAL)")
+
     def _check_streams(self, waited_s: float) -> None:
         """The autopilot is there but a stream the flight needs is not (a link configured
         without it, or PX4 without a local position estimate): ask for it once with
         MAV_CMD_SET_MESSAGE_INTERVAL, then give up after ``mavlink.connect_timeout_s``."""
-        needed = ((M.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", self.att,
-                   self.sc.mavlink.setpoint_rate_hz, ""),
-                  (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, "LOCAL_POSITION_NED", self.pos,
-                   POSITION_REQUEST_HZ, "does the autopilot have a local position estimate?"))
-        missing = [(msg_id, name, hz, hint) for msg_id, name, seen, hz, hint in needed
-                   if seen is None]
+        missing = [s for s in self._needed_streams() if s[2] is None]
         if not missing:
             return
         if waited_s >= STREAM_REQUEST_AFTER_S and not self._streams_requested:
-            self._streams_requested = True
-            when = f"{self.att.t_s:9.3f}" if self.att is not None else f"{'n/a':>9}"
-            for msg_id, name, hz, _hint in missing:
-                self.link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
-                self.log(f"[t={when} s] no {name} on this link after "
-                         f"{STREAM_REQUEST_AFTER_S:g} s; asked for it at {hz:g} Hz "
-                         f"(MAV_CMD_SET_MESSAGE_INTERVAL)")
+            self._request_streams(missing, "no {name} on this link after "
+                                  f"{STREAM_REQUEST_AFTER_S:g} s")
         timeout_s = self.sc.mavlink.connect_timeout_s
         if waited_s > max(timeout_s, STREAM_REQUEST_AFTER_S + 1.0):
-            _msg_id, name, _hz, hint = missing[0]
+            _msg_id, name, _seen, _hz, hint = missing[0]
             self.life.go(Stage.STOPPED, 0.0)
             self.result.outcome, self.result.reason = "error", f"no {name}"
             raise LinkTimeout(name, timeout_s, self.link.url, hint)
@@ -315,12 +328,20 @@ class Companion:
         return None
 
     def _check_autopilot(self, hb: Heartbeat) -> None:
-        """Only PX4 is flown: say so at once instead of failing on OFFBOARD later."""
-        if hb.autopilot != M.MAV_AUTOPILOT_PX4:
-            entry = M.enums["MAV_AUTOPILOT"].get(hb.autopilot)
+        """Pick the dialect (PX4 or ArduPilot Copter), or say at once that this autopilot
+        cannot be flown, instead of failing on its mode later. ArduPilot is asked for the
+        streams the flight needs straight away."""
+        try:
+            self.ap = dialect_for(hb.autopilot, hb.mav_type)
+        except UnsupportedAutopilot:
             self.life.go(Stage.STOPPED, 0.0)
             self.result.outcome, self.result.reason = "error", "unsupported autopilot"
-            raise UnsupportedAutopilot(entry.name if entry else str(hb.autopilot))
+            raise
+        self.log(f"[t={'n/a':>9} s] autopilot: {self.ap.name} ({hb.mode}, "
+                 f"{'armed' if hb.armed else 'disarmed'})")
+        if self.ap.request_streams:
+            self._request_streams(self._needed_streams(),
+                                  "{name}: ArduPilot streams at the port's SRn_ rates")
 
     def _on_signal(self) -> None:
         stage = self.life.stage
@@ -335,13 +356,14 @@ class Companion:
         self._begin_end(t, "interrupted", f"signal {self.stop_signal}", "hold")
 
     def _supervise_mode(self) -> None:
-        """Leaving OFFBOARD while we fly it: stop commanding at once, never re-request."""
-        if self.life.stage in OFFBOARD_STAGES and self.hb.mode != "OFFBOARD":
+        """Leaving OFFBOARD (GUIDED) while we fly it: stop commanding at once, never
+        re-request."""
+        if self.life.stage in CONTROL_STAGES and self.hb.mode != self.ap.control_mode:
             t = self.att.t_s if self.att else 0.0
             self.life.go(Stage.STOPPED, t)
             self.log(f"[t={t:9.3f} s] stopped: autopilot switched to {self.hb.mode}")
             self.result.outcome, self.result.reason = "offboard_lost", self.hb.mode
-            raise OffboardLost(self.hb.mode, t)
+            raise OffboardLost(self.hb.mode, t, self.ap.control_mode)
 
     # --- one autopilot tick -------------------------------------------------------------
     def _tick(self, t: float) -> None:
@@ -357,24 +379,26 @@ class Companion:
             self._hold(t)
             if t - life.since_s >= PRESTREAM_S:
                 self.acks.clear()
-                self.link.set_px4_mode("OFFBOARD")
-                self._go(Stage.REQUEST_OFFBOARD, t, "MAV_CMD_DO_SET_MODE OFFBOARD sent")
-        elif stage is Stage.REQUEST_OFFBOARD:
+                mode = self.ap.control_mode
+                self.link.set_mode(self.ap.set_mode_params(mode))
+                self._go(Stage.REQUEST_CONTROL, t, f"MAV_CMD_DO_SET_MODE {mode} sent")
+        elif stage is Stage.REQUEST_CONTROL:
             self._hold(t)
+            mode = self.ap.control_mode
             bad = self._rejected(M.MAV_CMD_DO_SET_MODE)
             if bad is not None:
-                raise AutopilotRejected("OFFBOARD", _result_name(bad.result))
-            if self.hb.mode == "OFFBOARD":
+                raise AutopilotRejected(mode, _result_name(bad.result))
+            if self.hb.mode == mode:
                 if self.hb.armed:
                     self._climb_or_align(t)
                 else:
                     if self.sc.mavlink.arm:
                         self.acks.clear()
                         self.link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-                    self._go(Stage.ARMING, t, "OFFBOARD confirmed by HEARTBEAT; " + (
+                    self._go(Stage.ARMING, t, f"{mode} confirmed by HEARTBEAT; " + (
                         "arming" if self.sc.mavlink.arm else "waiting for the pilot to arm"))
             elif t - life.since_s > CONFIRM_TIMEOUT_S:
-                raise AutopilotRejected("OFFBOARD", f"HEARTBEAT still shows {self.hb.mode} "
+                raise AutopilotRejected(mode, f"HEARTBEAT still shows {self.hb.mode} "
                                         f"after {CONFIRM_TIMEOUT_S:g} s")
         elif stage is Stage.ARMING:
             self._hold(t)
@@ -382,13 +406,21 @@ class Companion:
             if bad is not None:
                 raise AutopilotRejected("arming", _result_name(bad.result))
             if self.hb.armed:
+                self._armed_by_us = True
                 self._climb_or_align(t)
             elif t - life.since_s > (CONFIRM_TIMEOUT_S if self.sc.mavlink.arm
                                      else self.sc.mavlink.connect_timeout_s):
                 raise FlightAborted("vehicle not armed" + ("" if self.sc.mavlink.arm else
                                     " (mavlink.arm is false and nobody armed it)"))
         elif stage is Stage.CLIMB:
-            self._hold(t, -self.alt_target_m)
+            if self._taking_off:
+                bad = self._rejected(M.MAV_CMD_NAV_TAKEOFF)   # and no setpoint: it would
+                if bad is not None:                           # end ArduCopter's takeoff
+                    raise AutopilotRejected("takeoff", _result_name(bad.result))
+                if t - life.since_s > CONFIRM_TIMEOUT_S + self.alt_target_m / TAKEOFF_MIN_M_S:
+                    raise FlightAborted(f"takeoff to {self.alt_target_m:g} m not done")
+            else:
+                self._hold(t, -self.alt_target_m)
             if abs(self._altitude_m - self.alt_target_m) < ALT_TOLERANCE_M:
                 self._z_hold_m = -self.alt_target_m
                 self._go(Stage.ALIGN, t, f"at {self._altitude_m:.2f} m; aligning yaw to "
@@ -415,8 +447,7 @@ class Companion:
                 self._hold(t)
         elif stage is Stage.END:
             self._hold(t)
-            want = "LAND" if self._end_action == "land" else "LOITER"
-            if self.hb.mode == want or t - life.since_s > CONFIRM_TIMEOUT_S:
+            if self.hb.mode == self._end_mode or t - life.since_s > CONFIRM_TIMEOUT_S:
                 outcome, reason = self._end_reason
                 self.result.outcome, self.result.reason = outcome, reason
                 self.result.end_t_s = t
@@ -427,11 +458,19 @@ class Companion:
                 self._go(Stage.DONE, t, f"autopilot in {self.hb.mode}")
 
     def _climb_or_align(self, t: float) -> None:
-        """Next stage once armed in OFFBOARD (this tick's hold setpoint is already sent)."""
+        """Next stage once armed in OFFBOARD or GUIDED (this tick's hold setpoint is already
+        sent). ArduCopter armed on the ground here takes off with MAV_CMD_NAV_TAKEOFF."""
+        mode = self.ap.control_mode
         if self._altitude_m < self.alt_target_m - ALT_TOLERANCE_M:
-            self._go(Stage.CLIMB, t, f"armed in OFFBOARD; climbing to {self.alt_target_m:g} m")
+            self._taking_off = self.ap.takeoff_by_command and self._armed_by_us
+            if self._taking_off:
+                self.acks.clear()
+                # param 7: metres above home; the rest unused by ArduCopter
+                self.link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, self.alt_target_m)
+            self._go(Stage.CLIMB, t, f"armed in {mode}; climbing to {self.alt_target_m:g} m"
+                     + (" (MAV_CMD_NAV_TAKEOFF)" if self._taking_off else ""))
         else:
-            self._go(Stage.ALIGN, t, f"in OFFBOARD, armed; aligning yaw to "
+            self._go(Stage.ALIGN, t, f"in {mode}, armed; aligning yaw to "
                      f"{math.degrees(self.yaw_target_rad):.2f} deg")
 
     def _start_guide(self, t: float) -> None:

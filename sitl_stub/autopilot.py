@@ -151,6 +151,10 @@ class Autopilot:
         PX4's COM_OF_LOSS_T, COM_OBL_RC_ACT (hold/rtl/land) and the return to OFFBOARD.
     """
 
+    AUTOPILOT = M.MAV_AUTOPILOT_PX4
+    ACKS_MODE_AT_ONCE = True     # the MAVLink layer ACKs DO_SET_MODE, then commander answers
+    CONTROL_MODE = Mode.OFFBOARD
+
     def __init__(self, start_ned_m, airborne: bool, loss_timeout_s: float = 1.0,
                  loss_action: str = "hold", resume: bool = True):
         self.home = tuple(start_ned_m)
@@ -168,6 +172,29 @@ class Autopilot:
         self.hold_pos = list(start_ned_m)
         self._took_over = False
         self.messages: list[tuple[int, str]] = []   # (severity, text) to send
+
+    @property
+    def external(self) -> bool:
+        """In the mode a companion flies."""
+        return self.mode is Mode.OFFBOARD
+
+    def mode_for(self, base_mode: int, main: float, sub: float) -> Mode | None:
+        """The mode a MAV_CMD_DO_SET_MODE asks for, or None."""
+        if not base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return None
+        return Mode.from_px4(int(main), int(sub))
+
+    def parse_setpoint(self, msg, t_s: float) -> tuple[Setpoint | None, str | None]:
+        """See :func:`parse_setpoint` (PX4 takes setpoints in any mode)."""
+        return parse_setpoint(msg, t_s)
+
+    def reject(self, why: str, _pos_ned_m) -> None:
+        """A setpoint PX4 cannot use: dropped, with a warning."""
+        self.say(M.MAV_SEVERITY_WARNING, why)
+
+    def land(self, t_s: float, pos_ned_m) -> int:
+        """MAV_CMD_NAV_LAND: AUTO.LAND."""
+        return self.request_mode(Mode.LAND, t_s, pos_ned_m)
 
     # --- transitions -------------------------------------------------------------------
     def _transition(self, ev: Ev, target: Mode, t_s: float, why: str,

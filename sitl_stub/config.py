@@ -20,12 +20,14 @@ import yaml
 from sitl_stub.errors import StubConfigError
 
 LOSS_ACTIONS = ("hold", "rtl", "land")
+AUTOPILOTS = ("px4", "ardupilot")
 
 
 @dataclass(frozen=True, slots=True)
 class SimConfig:
     """The ``sim:`` section (defaults as documented in the README)."""
 
+    autopilot: str = "px4"                   # or "ardupilot": an ArduCopter in GUIDED
     telemetry_rate_hz: float = 50.0          # ATTITUDE (the tick)
     position_rate_hz: float | None = None    # LOCAL_POSITION_NED; default: every tick
     physics_rate_hz: float = 200.0
@@ -46,7 +48,9 @@ class SimConfig:
     pilot_takeover_s: float | None = None    # scripted RC switch to POSCTL at this time
     sensor_blackout: tuple[tuple[float, float], ...] = ()  # (start_s, end_s) windows
     #: telemetry not sent until a MAV_CMD_SET_MESSAGE_INTERVAL asks for it (a link
-    #: configured without it): names among STREAMS
+    #: configured without it): names among STREAMS; with autopilot ardupilot, both unless
+    #: given in the YAML (ArduPilot streams at the port's SRn_ rates, often none on a
+    #: companion's port)
     streams_off: tuple[str, ...] = ()
 
 
@@ -142,14 +146,18 @@ def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
         s0 = float(_num(item, "start_s", p, lo=0, lo_closed=True))
         s1 = float(_num(item, "end_s", p, lo=s0))
         blackouts.append((s0, s1))
-    off = node.get("streams_off", []) or []
+    autopilot = node.get("autopilot", d.autopilot)
+    if autopilot not in AUTOPILOTS:
+        raise StubConfigError(f"{path}.autopilot", f"must be one of {', '.join(AUTOPILOTS)}",
+                              autopilot, True)
+    off = node.get("streams_off", list(STREAMS) if autopilot == "ardupilot" else []) or []
     if not isinstance(off, list) or any(x not in STREAMS for x in off):
         raise StubConfigError(f"{path}.streams_off", f"must be a list of {', '.join(STREAMS)}",
                               off, True)
     sensor_fov = _num(node, "sensor_fov_deg", path, fov_deg + 10.0, 0, 180)
     pos_rate = float(_num(node, "position_rate_hz", path, tel, 0, tel))
     return SimConfig(
-        telemetry_rate_hz=tel, position_rate_hz=pos_rate, physics_rate_hz=phys,
+        autopilot=autopilot, telemetry_rate_hz=tel, position_rate_hz=pos_rate, physics_rate_hz=phys,
         velocity_tau_s=float(_num(node, "velocity_tau_s", path, d.velocity_tau_s, 0, 60,
                                   lo_closed=True)),
         max_yaw_rate_deg_s=float(_num(node, "max_yaw_rate_deg_s", path, d.max_yaw_rate_deg_s,

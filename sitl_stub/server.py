@@ -19,7 +19,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from sitl_stub.autopilot import FORCE_DISARM_MAGIC, Autopilot, Mode, parse_setpoint  # noqa: E402
+from sitl_stub.ardupilot import ArduCopter  # noqa: E402
+from sitl_stub.autopilot import FORCE_DISARM_MAGIC, Autopilot  # noqa: E402
 from sitl_stub.config import StubScenario  # noqa: E402
 from sitl_stub.sensor import BeaconSensor  # noqa: E402
 from sitl_stub.vehicle import PointMass  # noqa: E402
@@ -124,9 +125,10 @@ class Stub:
             start[2] = 0.0
         self.vehicle = PointMass(start, scenario.start_yaw_rad, sim.velocity_tau_s,
                                  math.radians(sim.max_yaw_rate_deg_s))
-        self.ap = Autopilot(start if sim.start_airborne else scenario.start_ned_m,
-                            sim.start_airborne, sim.offboard_loss_timeout_s,
-                            sim.offboard_loss_action, sim.offboard_resume)
+        personality = ArduCopter if sim.autopilot == "ardupilot" else Autopilot
+        self.ap = personality(start if sim.start_airborne else scenario.start_ned_m,
+                              sim.start_airborne, loss_timeout_s=sim.offboard_loss_timeout_s,
+                              loss_action=sim.offboard_loss_action, resume=sim.offboard_resume)
         if not sim.start_airborne:
             self.ap.home = tuple(start)
             self.ap.hold_pos = list(start)
@@ -214,10 +216,11 @@ class Stub:
         if mtype == "SET_POSITION_TARGET_LOCAL_NED":
             if msg.target_system not in (0, SYSTEM_ID):
                 return
-            sp, why = parse_setpoint(msg, self.t_s)
+            sp, why = self.ap.parse_setpoint(msg, self.t_s)
             if sp is None:
                 self.stats.dropped_setpoints += 1
-                self.ap.say(M.MAV_SEVERITY_WARNING, why)
+                if why is not None:
+                    self.ap.reject(why, self.vehicle.pos)
                 return
             self.stats.setpoints += 1
             if sp.time_boot_ms > self.last_answer_ms:
@@ -247,11 +250,11 @@ class Stub:
             else:
                 result = self.ap.arm(params[0] >= 0.5, params[1] == FORCE_DISARM_MAGIC, t)
         elif cmd == M.MAV_CMD_DO_SET_MODE:
-            self.ack(cmd, M.MAV_RESULT_ACCEPTED, msg)   # the MAVLink layer's immediate ACK
+            if self.ap.ACKS_MODE_AT_ONCE:
+                self.ack(cmd, M.MAV_RESULT_ACCEPTED, msg)   # PX4's MAVLink layer, at once
             target = None
-            if all(math.isfinite(p) for p in params[:3]) and (
-                    int(params[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
-                target = Mode.from_px4(int(params[1]), int(params[2]))
+            if all(math.isfinite(p) for p in params[:3]):
+                target = self.ap.mode_for(int(params[0]), params[1], params[2])
             if target is None:
                 self.ap.say(M.MAV_SEVERITY_WARNING,
                             f"mode {params[1]:g}/{params[2]:g} not supported")
@@ -261,7 +264,7 @@ class Stub:
         elif cmd == M.MAV_CMD_NAV_TAKEOFF:
             result = self.ap.takeoff(params[6] if math.isfinite(params[6]) else math.nan, t, pos)
         elif cmd == M.MAV_CMD_NAV_LAND:
-            result = self.ap.request_mode(Mode.LAND, t, pos)
+            result = self.ap.land(t, pos)
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self.set_message_interval(params[0], params[1])
         else:
@@ -293,7 +296,7 @@ class Stub:
         ap = self.ap
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
         status = M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY
-        self.conn.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base,
+        self.conn.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, ap.AUTOPILOT, base,
                                      ap.mode.custom_mode, status)
         self.conn.mav.sys_status_send(0, 0, 0, 100, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
 
@@ -341,7 +344,7 @@ class Stub:
 
     def echo_setpoint(self) -> None:
         sp = self.ap.setpoint
-        if sp is None or self.ap.mode is not Mode.OFFBOARD:
+        if sp is None or not self.ap.external:
             return
         cmd = self.ap.command(self.vehicle.pos, self.vehicle.yaw)
         vx, vy, vz = cmd.vel_m_s
@@ -363,7 +366,7 @@ class Stub:
         v, ap = self.vehicle, self.ap
         course = math.atan2(v.vel[1], v.vel[0]) if math.hypot(v.vel[0], v.vel[1]) > 1e-6 else v.yaw
         clearance, heading = self.sc.wall(v.pos[0], v.pos[1], course)
-        sp = ap.setpoint if ap.mode is Mode.OFFBOARD else None
+        sp = ap.setpoint if ap.external else None
         spv = sp.vel if sp else (None, None, None)
 
         def f(x):

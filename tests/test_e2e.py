@@ -72,7 +72,7 @@ def test_ground_start_arms_climbs_and_completes(tmp_path):
     path = write_yaml(tmp_path, case1(sim={"start_airborne": False}, mavlink={"arm": True}))
     r, d = simulate(path)
     assert d["outcome"] == "completed", r.stderr
-    for stage in ("request_offboard", "arming", "climb", "align", "guide", "done"):
+    for stage in ("request_control", "arming", "climb", "align", "guide", "done"):
         assert stage in r.stderr
     assert r.stderr.index("arming") < r.stderr.index("climb") < r.stderr.index("guide")
 
@@ -216,7 +216,7 @@ def test_telemetry_missing_on_the_link_is_requested_and_the_flight_completes(tmp
 
 
 def _scripted_autopilot(tmp_path, doc, autopilot: int, custom_mode: int,
-                        timeout_s: float = 15.0):
+                        timeout_s: float = 15.0, mav_type: int = M.MAV_TYPE_QUADROTOR):
     """``run`` against a scripted autopilot that sends only HEARTBEAT and ATTITUDE; returns
     the finished companion process, its stderr, and every message it sent."""
     import os
@@ -235,7 +235,7 @@ def _scripted_autopilot(tmp_path, doc, autopilot: int, custom_mode: int,
     try:
         end = time.monotonic() + timeout_s
         while comp.poll() is None and time.monotonic() < end:
-            ap.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, autopilot,
+            ap.mav.heartbeat_send(mav_type, autopilot,
                                   M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode,
                                   M.MAV_STATE_STANDBY)
             ap.mav.attitude_send(int(time.monotonic() * 1000) % 2**32, 0, 0, 0, 0, 0, 0)
@@ -318,7 +318,7 @@ def test_sigint_holds_then_exits_cleanly(tmp_path):
         comp.send_signal(signal.SIGINT)
         out, err = comp.communicate(timeout=15)
         assert comp.returncode == 128 + signal.SIGINT, err
-        assert "interrupted" in err and "AUTO.LOITER" in err and "Traceback" not in err
+        assert "interrupted" in err and "handing over to LOITER" in err and "Traceback" not in err
         assert "done: autopilot in LOITER" in err
     finally:
         _stop(comp, stub)
@@ -394,12 +394,13 @@ def test_attitude_lost_with_the_camera_still_seeing_lets_px4_fail_safe(tmp_path)
     assert late == []
 
 
-def test_an_ardupilot_is_refused_with_a_clear_message(tmp_path):
-    """A scripted ArduPilot Copter heartbeat (GUIDED): exit 4 at once, one line, no stream."""
-    comp, err, sent = _scripted_autopilot(tmp_path, case1(), M.MAV_AUTOPILOT_ARDUPILOTMEGA, 4,
-                                          timeout_s=10.0)
+def test_an_arduplane_is_refused_with_a_clear_message(tmp_path):
+    """A scripted ArduPilot heartbeat from a fixed-wing (ArduPlane, in its GUIDED): exit 4 at
+    once, one line, no stream. Only ArduPilot's multicopters are flown."""
+    comp, err, sent = _scripted_autopilot(tmp_path, case1(), M.MAV_AUTOPILOT_ARDUPILOTMEGA, 15,
+                                          timeout_s=10.0, mav_type=M.MAV_TYPE_FIXED_WING)
     assert comp.returncode == 4, err
-    assert "ARDUPILOTMEGA" in err and "PX4 only" in err and "Traceback" not in err
+    assert "ARDUPILOTMEGA on a MAV_TYPE_FIXED_WING" in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
     assert not [m for m in sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
 

@@ -1,0 +1,285 @@
+# Charter: the ArduPilot-Copter-like autopilot (sim.autopilot: ardupilot): flight modes and
+# arming as an explicit transition table, GUIDED's rules for SET_POSITION_TARGET_LOCAL_NED
+# (as ArduCopter's GCS_Mavlink.cpp reads the type_mask), its takeoff command and its
+# velocity timeout. Same interface as sitl_stub.autopilot.Autopilot; pure: time comes in
+# as an argument, text is returned, never sent.
+"""An ArduCopter-like flight-mode logic for the stub (GUIDED, takeoff, BRAKE, LAND)."""
+
+from __future__ import annotations
+
+import collections
+import enum
+import math
+
+from pymavlink.dialects.v20 import ardupilotmega as apm
+from pymavlink.dialects.v20 import common as M
+
+from sitl_stub.autopilot import (
+    GROUND_DISARM_S,
+    LAND_SPEED_M_S,
+    POS_GAIN_1_S,
+    TAKEOFF_SPEED_M_S,
+    YAW_GAIN_1_S,
+    IllegalModeTransition,
+    Setpoint,
+)
+from sitl_stub.vehicle import VelocityCommand
+
+GUIDED_TIMEOUT_S = 3.0       # GUID_TIMEOUT: a velocity target older than this is dropped
+_POS_BITS = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
+             | M.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+_VEL_BITS = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE
+             | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+
+
+class CopterMode(enum.Enum):
+    """The ArduCopter modes the stub knows, valued by their custom_mode number."""
+
+    STABILIZE = apm.COPTER_MODE_STABILIZE
+    GUIDED = apm.COPTER_MODE_GUIDED
+    LOITER = apm.COPTER_MODE_LOITER
+    RTL = apm.COPTER_MODE_RTL
+    LAND = apm.COPTER_MODE_LAND
+    BRAKE = apm.COPTER_MODE_BRAKE
+
+    @property
+    def custom_mode(self) -> int:
+        """HEARTBEAT.custom_mode: the mode number itself."""
+        return self.value
+
+
+class Ev(enum.Enum):
+    """Everything that can change the mode."""
+
+    REQUEST = "request"      # MAV_CMD_DO_SET_MODE, or MAV_CMD_NAV_LAND
+    PILOT = "pilot"          # the RC mode switch (scripted takeover)
+    RTL_HOME = "rtl_home"
+
+
+_ALL = tuple(CopterMode)
+#: (mode, event) -> allowed target modes. The one place that decides every transition.
+TRANSITIONS: dict[tuple[CopterMode, Ev], frozenset[CopterMode]] = {
+    **{(m, Ev.REQUEST): frozenset(_ALL) for m in _ALL},
+    **{(m, Ev.PILOT): frozenset({CopterMode.LOITER}) for m in _ALL},
+    (CopterMode.RTL, Ev.RTL_HOME): frozenset({CopterMode.LAND}),
+}
+
+#: modes that need a position estimate to be entered (the stub always has one) and hold
+#: position when there is nothing else to do
+_POSITION_MODES = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.BRAKE,
+                             CopterMode.RTL})
+
+
+class ArduCopter:
+    """Modes, arming, GUIDED targets and takeoff, as ArduCopter 4.x handles them.
+
+    What differs from the PX4 stub: setpoints count only in GUIDED (no stream is needed
+    to enter it, and none keeps it: there is no offboard-loss failsafe, only the velocity
+    target's 3 s timeout); a type_mask that ignores any position axis ignores the
+    position, so a z position beside an xy velocity is dropped; on the ground, GUIDED
+    needs MAV_CMD_NAV_TAKEOFF (velocity targets do not lift off); DO_SET_MODE is
+    answered once, with the result.
+
+    Parameters
+    ----------
+    start_ned_m : tuple of float
+        Start position (also home), NED metres.
+    airborne : bool
+        Start hovering armed in LOITER, or landed and disarmed in STABILIZE.
+    """
+
+    AUTOPILOT = M.MAV_AUTOPILOT_ARDUPILOTMEGA
+    ACKS_MODE_AT_ONCE = False         # one COMMAND_ACK, with the result
+    CONTROL_MODE = CopterMode.GUIDED
+
+    def __init__(self, start_ned_m, airborne: bool, **_px4_only):
+        self.home = tuple(start_ned_m)
+        self.mode = CopterMode.LOITER if airborne else CopterMode.STABILIZE
+        self.armed = airborne
+        self.landed = not airborne
+        self.setpoint: Setpoint | None = None
+        self._sp_times: collections.deque = collections.deque(maxlen=64)
+        self._armed_ground_since: float | None = None
+        self.hold_pos = list(start_ned_m)
+        self.takeoff_alt_m: float | None = None     # a takeoff under way in GUIDED
+        self._took_over = False
+        self.messages: list[tuple[int, str]] = []
+
+    @property
+    def external(self) -> bool:
+        """In the mode a companion flies."""
+        return self.mode is CopterMode.GUIDED
+
+    def mode_for(self, base_mode: int, custom_mode: float, _sub: float) -> CopterMode | None:
+        """The mode a MAV_CMD_DO_SET_MODE asks for, or None."""
+        if not base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return None
+        return next((m for m in CopterMode if m.value == int(custom_mode)), None)
+
+    # --- transitions -------------------------------------------------------------------
+    def _transition(self, ev: Ev, target: CopterMode, t_s: float, why: str,
+                    pos_ned_m=None) -> None:
+        if target not in TRANSITIONS.get((self.mode, ev), frozenset()):
+            raise IllegalModeTransition(f"{self.mode.name} --{ev.value}--> {target.name}")
+        if pos_ned_m is not None:
+            self.hold_pos = list(pos_ned_m)
+        self.mode = target
+        self.setpoint = None            # a new mode starts without a guided target
+        self.takeoff_alt_m = None
+        self.say(M.MAV_SEVERITY_INFO, f"mode {target.name} ({why}) t={t_s:.2f}")
+
+    def say(self, severity: int, text: str) -> None:
+        self.messages.append((severity, text[:50]))
+
+    # --- setpoints ----------------------------------------------------------------------
+    def parse_setpoint(self, msg, t_s: float) -> tuple[Setpoint | None, str | None]:
+        """Read a SET_POSITION_TARGET_LOCAL_NED as ArduCopter does: a field group counts only
+        when none of its axes is ignored; position, velocity, or both. (ArduCopter also flies
+        acceleration alone; the stub does not.) Returns (None, None) for a setpoint ignored
+        without a word (outside GUIDED), (None, reason) for one that stops the vehicle."""
+        if not self.external:
+            return None, None               # ignored, silently, outside GUIDED
+        frame = msg.coordinate_frame
+        if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED):
+            return None, f"setpoint frame {frame} not supported: stop"
+        tm = msg.type_mask
+        use_pos, use_vel = not tm & _POS_BITS, not tm & _VEL_BITS
+        if not (use_pos or use_vel):
+            return None, "setpoint without position or velocity: stop"
+        pos = (msg.x, msg.y, msg.z) if use_pos else (None, None, None)
+        vel = (msg.vx, msg.vy, msg.vz) if use_vel else (None, None, None)
+        if not all(math.isfinite(v) for v in (*pos, *vel) if v is not None):
+            return None, "setpoint not finite: stop"
+        yaw = None if tm & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE else msg.yaw
+        yaw_rate = None if tm & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else msg.yaw_rate
+        return Setpoint(t_s, int(msg.time_boot_ms), frame, tm, pos, vel, yaw, yaw_rate), None
+
+    def reject(self, why: str, pos_ned_m) -> None:
+        """A target GUIDED cannot use: ArduCopter stops and holds where it is."""
+        self.say(M.MAV_SEVERITY_WARNING, why)
+        self.setpoint = None
+        self.hold_pos = list(pos_ned_m)
+
+    def on_setpoint(self, sp: Setpoint, pos_ned_m) -> None:
+        self.setpoint = sp
+        self._sp_times.append(sp.t_s)
+        if self.takeoff_alt_m is not None:
+            self.takeoff_alt_m = None        # a new target ends the takeoff (submode change)
+            self.say(M.MAV_SEVERITY_WARNING, "takeoff cut short by a guided target")
+
+    # --- commands ----------------------------------------------------------------------
+    def request_mode(self, target: CopterMode, t_s: float, pos_ned_m) -> int:
+        if target is self.mode:
+            return M.MAV_RESULT_ACCEPTED
+        self._transition(Ev.REQUEST, target, t_s, "commanded", pos_ned_m)
+        return M.MAV_RESULT_ACCEPTED
+
+    def arm(self, arm: bool, force: bool, t_s: float) -> int:
+        if arm:
+            if not self.armed:
+                self.armed = True
+                self._armed_ground_since = t_s if self.landed else None
+                self.say(M.MAV_SEVERITY_INFO, f"armed t={t_s:.2f}")
+            return M.MAV_RESULT_ACCEPTED
+        if self.armed and not self.landed and not force:
+            self.say(M.MAV_SEVERITY_WARNING, "disarm denied: flying")
+            return M.MAV_RESULT_FAILED
+        if self.armed:
+            self._disarm(t_s, "commanded")
+        return M.MAV_RESULT_ACCEPTED
+
+    def _disarm(self, t_s: float, why: str) -> None:
+        self.armed = False
+        self._armed_ground_since = None
+        self.say(M.MAV_SEVERITY_INFO, f"disarmed ({why}) t={t_s:.2f}")
+
+    def takeoff(self, alt_m: float, t_s: float, pos_ned_m) -> int:
+        """MAV_CMD_NAV_TAKEOFF: in GUIDED, armed and landed, to ``alt_m`` above home."""
+        if (not self.external or not self.armed or not self.landed or not math.isfinite(alt_m)
+                or alt_m <= -pos_ned_m[2]):
+            self.say(M.MAV_SEVERITY_WARNING, "takeoff refused")
+            return M.MAV_RESULT_FAILED
+        self.takeoff_alt_m = alt_m
+        self.setpoint = None
+        self.hold_pos = [pos_ned_m[0], pos_ned_m[1], self.home[2] - alt_m]
+        self._armed_ground_since = None
+        self.say(M.MAV_SEVERITY_INFO, f"takeoff to {alt_m:g} m t={t_s:.2f}")
+        return M.MAV_RESULT_ACCEPTED
+
+    def land(self, t_s: float, pos_ned_m) -> int:
+        """MAV_CMD_NAV_LAND: ArduCopter switches to LAND."""
+        return self.request_mode(CopterMode.LAND, t_s, pos_ned_m)
+
+    # --- supervision, called every physics step ----------------------------------------
+    def supervise(self, t_s: float, pos_ned_m, pilot_takeover_s: float | None) -> None:
+        if (pilot_takeover_s is not None and t_s >= pilot_takeover_s
+                and not self._took_over):
+            self._took_over = True
+            self._transition(Ev.PILOT, CopterMode.LOITER, t_s, "pilot took over", pos_ned_m)
+        alt = -pos_ned_m[2]
+        if self.takeoff_alt_m is not None and alt >= self.takeoff_alt_m - 0.05:
+            self.takeoff_alt_m = None
+            self.say(M.MAV_SEVERITY_INFO, f"takeoff done t={t_s:.2f}")
+        if self.mode is CopterMode.RTL and math.hypot(pos_ned_m[0] - self.home[0],
+                                                      pos_ned_m[1] - self.home[1]) < 0.2:
+            self._transition(Ev.RTL_HOME, CopterMode.LAND, t_s, "home reached", pos_ned_m)
+        if self.armed and alt > 0.1:
+            self.landed = False
+            self._armed_ground_since = None
+        if self.armed and not self.landed and alt <= 0.01 and self.mode is CopterMode.LAND:
+            self.landed = True
+            self._disarm(t_s, "landed")
+        if self.armed and self.landed and self.takeoff_alt_m is None:
+            if self._armed_ground_since is None:
+                self._armed_ground_since = t_s
+            elif t_s - self._armed_ground_since > GROUND_DISARM_S:
+                self._disarm(t_s, "DISARM_DELAY: no takeoff")
+        sp = self.setpoint
+        if (sp is not None and sp.vel[0] is not None and sp.pos[0] is None
+                and t_s - sp.t_s > GUIDED_TIMEOUT_S):
+            self.setpoint = None
+            self.hold_pos = list(pos_ned_m)
+            self.say(M.MAV_SEVERITY_WARNING, "guided velocity timed out: holding")
+
+    # --- control ------------------------------------------------------------------------
+    def command(self, pos_ned_m, yaw_rad: float) -> VelocityCommand:
+        if not self.armed:
+            return VelocityCommand((0.0, 0.0, 0.0), 0.0)
+        hn, he, hd = self.hold_pos
+        if self.mode is CopterMode.LAND:
+            return VelocityCommand(((hn - pos_ned_m[0]) * POS_GAIN_1_S,
+                                    (he - pos_ned_m[1]) * POS_GAIN_1_S, LAND_SPEED_M_S), 0.0)
+        if self.takeoff_alt_m is not None:
+            return VelocityCommand(((hn - pos_ned_m[0]) * POS_GAIN_1_S,
+                                    (he - pos_ned_m[1]) * POS_GAIN_1_S, -TAKEOFF_SPEED_M_S), 0.0)
+        if self.landed:
+            return VelocityCommand((0.0, 0.0, 0.0), 0.0)   # targets do not lift off
+        if self.mode is CopterMode.GUIDED and self.setpoint is not None:
+            return self._guided(pos_ned_m, yaw_rad, self.setpoint)
+        if self.mode is CopterMode.RTL:
+            dn, de = self.home[0] - pos_ned_m[0], self.home[1] - pos_ned_m[1]
+            dist = math.hypot(dn, de)
+            k = min(2.0, dist * POS_GAIN_1_S) / dist if dist > 1e-9 else 0.0
+            return VelocityCommand((dn * k, de * k, (hd - pos_ned_m[2]) * POS_GAIN_1_S), 0.0)
+        # LOITER with the sticks centred, BRAKE, GUIDED without a target, STABILIZE: hold
+        return VelocityCommand(((hn - pos_ned_m[0]) * POS_GAIN_1_S,
+                                (he - pos_ned_m[1]) * POS_GAIN_1_S,
+                                (hd - pos_ned_m[2]) * POS_GAIN_1_S), 0.0)
+
+    @staticmethod
+    def _guided(pos, yaw, sp: Setpoint) -> VelocityCommand:
+        body = sp.frame == M.MAV_FRAME_BODY_NED
+        if sp.vel[0] is not None:
+            v = list(sp.vel)
+            if sp.pos[0] is not None and not body:        # position + velocity feedforward
+                v = [v[i] + (sp.pos[i] - pos[i]) * POS_GAIN_1_S for i in range(3)]
+        else:
+            v = [(sp.pos[i] - pos[i]) * POS_GAIN_1_S for i in range(3)]
+            body = False
+        if sp.yaw_rate is not None:
+            r = sp.yaw_rate
+        elif sp.yaw is not None:
+            r = YAW_GAIN_1_S * ((sp.yaw - yaw + math.pi) % (2 * math.pi) - math.pi)
+        else:
+            r = 0.0
+        return VelocityCommand((v[0], v[1], v[2]), r, body)
