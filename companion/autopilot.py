@@ -35,6 +35,9 @@ class Dialect:
         Hold altitude with a vertical velocity loop (velocity-only type_mask 1479), never a
         z position beside an xy velocity (type_mask 1507): ArduCopter ignores the whole
         position when any axis of it is ignored, and would let the altitude drift.
+    prestream_s : float
+        Hold setpoints streamed before the mode is asked for (PX4 refuses OFFBOARD without
+        a stream; ArduCopter ignores setpoints outside GUIDED and needs none).
     request_streams : bool
         Ask for ATTITUDE and LOCAL_POSITION_NED with MAV_CMD_SET_MESSAGE_INTERVAL as soon
         as the autopilot is found (ArduPilot streams at the port's SRn_ rates, often a few
@@ -47,6 +50,7 @@ class Dialect:
     land_mode: str
     takeoff_by_command: bool
     altitude_by_velocity: bool
+    prestream_s: float
     request_streams: bool
     _modes: dict[str, tuple[int, int, int]]     # name -> MAV_CMD_DO_SET_MODE params 1-3
 
@@ -67,10 +71,10 @@ def _copter_modes(*names: str) -> dict[str, tuple[int, int, int]]:
 
 
 PX4 = Dialect("PX4", "OFFBOARD", "LOITER", "LAND", takeoff_by_command=False,
-              altitude_by_velocity=False, request_streams=False,
+              altitude_by_velocity=False, prestream_s=1.0, request_streams=False,
               _modes=_px4_modes("OFFBOARD", "LOITER", "LAND"))
 ARDUCOPTER = Dialect("ArduPilot Copter", "GUIDED", "BRAKE", "LAND", takeoff_by_command=True,
-                     altitude_by_velocity=True, request_streams=True,
+                     altitude_by_velocity=True, prestream_s=0.0, request_streams=True,
                      _modes=_copter_modes("GUIDED", "BRAKE", "LAND"))
 
 

@@ -38,7 +38,6 @@ from companion.link import (
 from companion.pacing import AnswerBudget, SetpointClock, TickForecast
 
 CONFIRM_TIMEOUT_S = 5.0        # autopilot time allowed for a mode or arming to show
-PRESTREAM_S = 1.0              # hold setpoints before asking for OFFBOARD (or GUIDED)
 ALIGN_TOLERANCE_RAD = math.radians(0.5)
 ALIGN_GAIN_1_S = 2.0
 ALIGN_MAX_RATE_RAD_S = 1.0
@@ -377,7 +376,7 @@ class Companion:
             stage = life.stage
         if stage is Stage.PRESTREAM:
             self._hold(t)
-            if t - life.since_s >= PRESTREAM_S:
+            if t - life.since_s >= self.ap.prestream_s:
                 self.acks.clear()
                 mode = self.ap.control_mode
                 self.link.set_mode(self.ap.set_mode_params(mode))

@@ -31,6 +31,10 @@ COMPONENT_ID = 1
 SENSOR_COMPONENT_ID = M.MAV_COMP_ID_CAMERA
 #: lockstep: how long a tick is waited for before the companion's answer period is known
 UNKNOWN_PERIOD_GRACE_S = 0.005
+#: lockstep: after this many ticks in a row without an answer the companion is taken to have
+#: stopped answering (an ArduCopter taking off: no setpoints then), and time runs at
+#: ``speed`` until its next answer, instead of a grace wait at every tick
+MISSED_ANSWERS_DISENGAGE = 3
 TRUTH_FIELDS = ("t_s", "north_m", "east_m", "down_m", "yaw_deg", "vn_m_s", "ve_m_s", "vd_m_s",
                 "mode", "armed", "sp_frame", "sp_type_mask", "sp_vx_m_s", "sp_vy_m_s",
                 "sp_vz_m_s", "sp_z_m", "sp_yaw_rate_rad_s", "clearance_m", "heading_deg")
@@ -158,6 +162,8 @@ class Stub:
         self.step_n = 0
         self.stats = Stats()
         self.last_answer_ms = -1
+        self._answered_t_s = -math.inf      # sim time of the companion's last setpoint
+        self._missed_in_row = 0             # lockstep waits timed out since that answer
         self.streams_off = set(scenario.sim.streams_off)   # until a companion asks for them
         self._side_seen_t: float | None = None   # last camera reading sent to its own socket
         self.answer_period_ms = 0       # interval between the companion's last two answers
@@ -216,6 +222,15 @@ class Stub:
         if mtype == "SET_POSITION_TARGET_LOCAL_NED":
             if msg.target_system not in (0, SYSTEM_ID):
                 return
+            # lockstep follows the companion's answers, used by the autopilot or not (an
+            # ArduCopter ignores them outside GUIDED)
+            self._answered_t_s = self.t_s
+            self._missed_in_row = 0
+            answered_ms = int(msg.time_boot_ms)
+            if answered_ms > self.last_answer_ms:
+                if self.last_answer_ms >= 0:
+                    self.answer_period_ms = answered_ms - self.last_answer_ms
+                self.last_answer_ms = answered_ms
             sp, why = self.ap.parse_setpoint(msg, self.t_s)
             if sp is None:
                 self.stats.dropped_setpoints += 1
@@ -223,10 +238,6 @@ class Stub:
                     self.ap.reject(why, self.vehicle.pos)
                 return
             self.stats.setpoints += 1
-            if sp.time_boot_ms > self.last_answer_ms:
-                if self.last_answer_ms >= 0:
-                    self.answer_period_ms = sp.time_boot_ms - self.last_answer_ms
-                self.last_answer_ms = sp.time_boot_ms
             self.ap.on_setpoint(sp, self.vehicle.pos)
         elif mtype == "COMMAND_LONG":
             self.command(msg)
@@ -455,6 +466,7 @@ class Stub:
             left = deadline - time.monotonic()
             if left <= 0:
                 self.stats.lockstep_timeouts += 1
+                self._missed_in_row += 1
                 return
             if left > grace - self.spin_s:
                 self.poll(0.0)          # spin first: the answer is usually close
@@ -471,8 +483,10 @@ class Stub:
         return self.t_ms - self.last_answer_ms >= self.answer_period_ms - 0.5 * tick_ms
 
     def _stream_engaged(self) -> bool:
-        sp = self.ap.setpoint
-        return sp is not None and self.t_s - sp.t_s <= self.sc.sim.offboard_loss_timeout_s
+        """Lockstep: the companion answers ticks (it did within offboard_loss_timeout_s, and
+        has not let ``MISSED_ANSWERS_DISENGAGE`` waits in a row time out since)."""
+        return (self.t_s - self._answered_t_s <= self.sc.sim.offboard_loss_timeout_s
+                and self._missed_in_row < MISSED_ANSWERS_DISENGAGE)
 
     def close(self) -> str:
         """Close files and the socket; return the one-line summary."""
