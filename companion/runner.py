@@ -49,7 +49,7 @@ MAX_EXTRAPOLATION_S = 0.1        # autopilot time is extrapolated at most this f
 KEEPALIVE_PERIODS = 1.5          # separate camera silent this long: answer ATTITUDE
 STREAM_REQUEST_AFTER_S = 1.0     # heartbeat seen, needed telemetry missing: ask for it
 POSITION_REQUEST_HZ = 30.0       # LOCAL_POSITION_NED when we ask (PX4's onboard default)
-TAKEOFF_MIN_M_S = 0.25           # MAV_CMD_NAV_TAKEOFF slower than this: give up
+CLIMB_MIN_M_S = 0.25             # a climb slower than this (after 5 s): give up
 
 
 @dataclass(frozen=True, slots=True)
@@ -416,10 +416,11 @@ class Companion:
                 bad = self._rejected(M.MAV_CMD_NAV_TAKEOFF)   # and no setpoint: it would
                 if bad is not None:                           # end ArduCopter's takeoff
                     raise AutopilotRejected("takeoff", _result_name(bad.result))
-                if t - life.since_s > CONFIRM_TIMEOUT_S + self.alt_target_m / TAKEOFF_MIN_M_S:
-                    raise FlightAborted(f"takeoff to {self.alt_target_m:g} m not done")
             else:
                 self._hold(t, -self.alt_target_m)
+            if t - life.since_s > CONFIRM_TIMEOUT_S + self.alt_target_m / CLIMB_MIN_M_S:
+                raise FlightAborted(f"climb to {self.alt_target_m:g} m not done after "
+                                    f"{t - life.since_s:.1f} s (at {self._altitude_m:.2f} m)")
             if abs(self._altitude_m - self.alt_target_m) < ALT_TOLERANCE_M:
                 self._z_hold_m = -self.alt_target_m
                 self._go(Stage.ALIGN, t, f"at {self._altitude_m:.2f} m; aligning yaw to "

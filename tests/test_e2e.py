@@ -46,6 +46,19 @@ def test_every_shipped_case_completes_and_matches_closed_form(name):
         assert [(s["from_beacon"], s["to_beacon"]) for s in d["switches"]][1] == (2, 4)
 
 
+@pytest.mark.parametrize(("name", "mode"), [("px4_sih.yaml", "OFFBOARD"),
+                                            ("ardupilot_sitl.yaml", "GUIDED")])
+def test_shipped_sitl_scenarios_fly_against_the_stub(name, mode):
+    """The scenarios for a real PX4 SIH and ArduPilot SITL also fly against the stub: from
+    the ground (climb), with virtual bearings, to the closed-form final clearance."""
+    path = ROOT / "config" / name
+    r, d = simulate(path)
+    assert r.returncode == 0 and d["outcome"] == "completed", r.stderr
+    assert f"{mode} confirmed by HEARTBEAT; arming" in r.stderr and "climb:" in r.stderr
+    ideal = plan_scenario(load_scenario(path)).final_clearance_m
+    assert d["final_clearance_m"] == pytest.approx(ideal, rel=0.02)
+
+
 def test_virtual_source_flies_case1(tmp_path):
     path = write_yaml(tmp_path, case1(sensor={"source": "virtual"}))
     r, d = simulate(path)

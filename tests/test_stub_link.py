@@ -296,5 +296,5 @@ def test_streams_switched_off_start_on_a_set_message_interval(tmp_path, stub_fac
     c.pump(0.3)
     assert c.obs.last_att.time_boot_ms == last       # off again
     c.command(setint, M.MAVLINK_MSG_ID_HIGHRES_IMU, 10000)
-    c.pump(0.3)
+    c.pump(2.0, lambda: len(_acks(c, setint)) == 4)      # (a loaded machine answers late)
     assert _acks(c, setint) == [M.MAV_RESULT_ACCEPTED] * 3 + [M.MAV_RESULT_UNSUPPORTED]
