@@ -167,7 +167,7 @@ class Companion:
 
     @property
     def _altitude_m(self) -> float:
-        return -self.pos.pos_ned_m[2] if self.pos else 0.0
+        return 0.0 - self.pos.pos_ned_m[2] if self.pos else 0.0     # never -0.0
 
     def _begin_end(self, t_s: float, outcome: str, reason: str, action: str) -> None:
         self._end_reason = (outcome, reason)

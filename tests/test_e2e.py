@@ -229,9 +229,12 @@ def test_telemetry_missing_on_the_link_is_requested_and_the_flight_completes(tmp
 
 
 def _scripted_autopilot(tmp_path, doc, autopilot: int, custom_mode: int,
-                        timeout_s: float = 15.0, mav_type: int = M.MAV_TYPE_QUADROTOR):
-    """``run`` against a scripted autopilot that sends only HEARTBEAT and ATTITUDE; returns
-    the finished companion process, its stderr, and every message it sent."""
+                        timeout_s: float = 15.0, mav_type: int = M.MAV_TYPE_QUADROTOR,
+                        base_mode: int = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                        position_ned_m=None):
+    """``run`` against a scripted autopilot that sends only HEARTBEAT and ATTITUDE (and
+    LOCAL_POSITION_NED at a fixed ``position_ned_m``, if given); returns the finished
+    companion process, its stderr, and every message it sent."""
     import os
 
     from pymavlink import mavutil
@@ -248,10 +251,12 @@ def _scripted_autopilot(tmp_path, doc, autopilot: int, custom_mode: int,
     try:
         end = time.monotonic() + timeout_s
         while comp.poll() is None and time.monotonic() < end:
-            ap.mav.heartbeat_send(mav_type, autopilot,
-                                  M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode,
+            ap.mav.heartbeat_send(mav_type, autopilot, base_mode, custom_mode,
                                   M.MAV_STATE_STANDBY)
-            ap.mav.attitude_send(int(time.monotonic() * 1000) % 2**32, 0, 0, 0, 0, 0, 0)
+            ms = int(time.monotonic() * 1000) % 2**32
+            if position_ned_m is not None:
+                ap.mav.local_position_ned_send(ms, *position_ned_m, 0.0, 0.0, 0.0)
+            ap.mav.attitude_send(ms, 0, 0, 0, 0, 0, 0)
             while (msg := ap.recv_match(blocking=True, timeout=0.02)) is not None:
                 sent.append(msg)
         _, err = comp.communicate(timeout=10)
@@ -405,6 +410,22 @@ def test_attitude_lost_with_the_camera_still_seeing_lets_px4_fail_safe(tmp_path)
     # the last setpoints come within MAX_EXTRAPOLATION_S (0.1 s) of the last ATTITUDE
     late = [a for a, _ms in relay.rec.setpoints if a > relay.first_drop_ns + 200_000_000]
     assert late == []
+
+
+def test_a_climb_that_never_comes_ends_the_flight(tmp_path):
+    """A PX4 (scripted) armed in OFFBOARD that stays on the ground whatever it is sent: the
+    companion climbs to 0.5 m for 5 s + 4 s/m of autopilot time, then exits 5 instead of
+    streaming climb setpoints forever."""
+    doc = case1()
+    doc["vehicle"]["start"]["altitude_m"] = 0.5
+    armed_offboard = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED
+    comp, err, sent = _scripted_autopilot(tmp_path, doc, M.MAV_AUTOPILOT_PX4, 6 << 16,
+                                          timeout_s=20.0, base_mode=armed_offboard,
+                                          position_ned_m=(0.0, -1.0, 0.0))
+    assert comp.returncode == 5, err
+    assert "climb to 0.5 m not done after 7.0" in err and "(at 0.00 m)" in err
+    climb = [m for m in sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert climb and climb[-1].z == pytest.approx(-0.5)
 
 
 def test_an_arduplane_is_refused_with_a_clear_message(tmp_path):
