@@ -1,27 +1,25 @@
 # Charter: the ArduPilot-Copter-like autopilot (sim.autopilot: ardupilot): flight modes and
 # arming as an explicit transition table, GUIDED's rules for SET_POSITION_TARGET_LOCAL_NED
 # (as ArduCopter's GCS_Mavlink.cpp reads the type_mask), its takeoff command and its
-# velocity timeout. Same interface as sitl_stub.autopilot.Autopilot; pure: time comes in
-# as an argument, text is returned, never sent.
+# velocity timeout, on sitl_stub.commander like the PX4 stub (sitl_stub.autopilot), whose
+# interface it has. Pure: time comes in as an argument, text is returned, never sent.
 """An ArduCopter-like flight-mode logic for the stub (GUIDED, takeoff, BRAKE, LAND)."""
 
 from __future__ import annotations
 
-import collections
 import enum
 import math
 
 from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as M
 
-from sitl_stub.autopilot import (
-    GROUND_DISARM_S,
+from sitl_stub.commander import (
     LAND_SPEED_M_S,
     POS_GAIN_1_S,
     TAKEOFF_SPEED_M_S,
-    YAW_GAIN_1_S,
-    IllegalModeTransition,
+    Commander,
     Setpoint,
+    yaw_rate_of,
 )
 from sitl_stub.vehicle import VelocityCommand
 
@@ -64,21 +62,14 @@ TRANSITIONS: dict[tuple[CopterMode, Ev], frozenset[CopterMode]] = {
     (CopterMode.RTL, Ev.RTL_HOME): frozenset({CopterMode.LAND}),
 }
 
-#: modes that need a position estimate to be entered (the stub always has one) and hold
-#: position when there is nothing else to do
-_POSITION_MODES = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.BRAKE,
-                             CopterMode.RTL})
-
-
-class ArduCopter:
+class ArduCopter(Commander):
     """Modes, arming, GUIDED targets and takeoff, as ArduCopter 4.x handles them.
 
     What differs from the PX4 stub: setpoints count only in GUIDED (no stream is needed
     to enter it, and none keeps it: there is no offboard-loss failsafe, only the velocity
-    target's 3 s timeout); a type_mask that ignores any position axis ignores the
-    position, so a z position beside an xy velocity is dropped; on the ground, GUIDED
-    needs MAV_CMD_NAV_TAKEOFF (velocity targets do not lift off); DO_SET_MODE is
-    answered once, with the result.
+    target's 3 s timeout); a type_mask that ignores any axis of a group ignores the group;
+    on the ground, GUIDED needs MAV_CMD_NAV_TAKEOFF (velocity targets do not lift off);
+    DO_SET_MODE is answered once, with the result.
 
     Parameters
     ----------
@@ -91,24 +82,12 @@ class ArduCopter:
     AUTOPILOT = M.MAV_AUTOPILOT_ARDUPILOTMEGA
     ACKS_MODE_AT_ONCE = False         # one COMMAND_ACK, with the result
     CONTROL_MODE = CopterMode.GUIDED
+    LAND_MODE = CopterMode.LAND
 
     def __init__(self, start_ned_m, airborne: bool, **_px4_only):
-        self.home = tuple(start_ned_m)
+        super().__init__(start_ned_m, airborne)
         self.mode = CopterMode.LOITER if airborne else CopterMode.STABILIZE
-        self.armed = airborne
-        self.landed = not airborne
-        self.setpoint: Setpoint | None = None
-        self._sp_times: collections.deque = collections.deque(maxlen=64)
-        self._armed_ground_since: float | None = None
-        self.hold_pos = list(start_ned_m)
         self.takeoff_alt_m: float | None = None     # a takeoff under way in GUIDED
-        self._took_over = False
-        self.messages: list[tuple[int, str]] = []
-
-    @property
-    def external(self) -> bool:
-        """In the mode a companion flies."""
-        return self.mode is CopterMode.GUIDED
 
     def mode_for(self, base_mode: int, custom_mode: float, _sub: float) -> CopterMode | None:
         """The mode a MAV_CMD_DO_SET_MODE asks for, or None."""
@@ -119,17 +98,10 @@ class ArduCopter:
     # --- transitions -------------------------------------------------------------------
     def _transition(self, ev: Ev, target: CopterMode, t_s: float, why: str,
                     pos_ned_m=None) -> None:
-        if target not in TRANSITIONS.get((self.mode, ev), frozenset()):
-            raise IllegalModeTransition(f"{self.mode.name} --{ev.value}--> {target.name}")
-        if pos_ned_m is not None:
-            self.hold_pos = list(pos_ned_m)
-        self.mode = target
+        self._enter(TRANSITIONS, ev, target, pos_ned_m)
         self.setpoint = None            # a new mode starts without a guided target
         self.takeoff_alt_m = None
         self.say(M.MAV_SEVERITY_INFO, f"mode {target.name} ({why}) t={t_s:.2f}")
-
-    def say(self, severity: int, text: str) -> None:
-        self.messages.append((severity, text[:50]))
 
     # --- setpoints ----------------------------------------------------------------------
     def parse_setpoint(self, msg, t_s: float) -> tuple[Setpoint | None, str | None]:
@@ -177,9 +149,7 @@ class ArduCopter:
     def arm(self, arm: bool, force: bool, t_s: float) -> int:
         if arm:
             if not self.armed:
-                self.armed = True
-                self._armed_ground_since = t_s if self.landed else None
-                self.say(M.MAV_SEVERITY_INFO, f"armed t={t_s:.2f}")
+                self._arm(t_s)
             return M.MAV_RESULT_ACCEPTED
         if self.armed and not self.landed and not force:
             self.say(M.MAV_SEVERITY_WARNING, "disarm denied: flying")
@@ -187,11 +157,6 @@ class ArduCopter:
         if self.armed:
             self._disarm(t_s, "commanded")
         return M.MAV_RESULT_ACCEPTED
-
-    def _disarm(self, t_s: float, why: str) -> None:
-        self.armed = False
-        self._armed_ground_since = None
-        self.say(M.MAV_SEVERITY_INFO, f"disarmed ({why}) t={t_s:.2f}")
 
     def takeoff(self, alt_m: float, t_s: float, pos_ned_m) -> int:
         """MAV_CMD_NAV_TAKEOFF: in GUIDED, armed and landed, to ``alt_m`` above home."""
@@ -212,28 +177,15 @@ class ArduCopter:
 
     # --- supervision, called every physics step ----------------------------------------
     def supervise(self, t_s: float, pos_ned_m, pilot_takeover_s: float | None) -> None:
-        if (pilot_takeover_s is not None and t_s >= pilot_takeover_s
-                and not self._took_over):
-            self._took_over = True
+        if self._pilot_due(t_s, pilot_takeover_s):
             self._transition(Ev.PILOT, CopterMode.LOITER, t_s, "pilot took over", pos_ned_m)
         alt = -pos_ned_m[2]
         if self.takeoff_alt_m is not None and alt >= self.takeoff_alt_m - 0.05:
             self.takeoff_alt_m = None
             self.say(M.MAV_SEVERITY_INFO, f"takeoff done t={t_s:.2f}")
-        if self.mode is CopterMode.RTL and math.hypot(pos_ned_m[0] - self.home[0],
-                                                      pos_ned_m[1] - self.home[1]) < 0.2:
+        if self.mode is CopterMode.RTL and self._home_reached(pos_ned_m):
             self._transition(Ev.RTL_HOME, CopterMode.LAND, t_s, "home reached", pos_ned_m)
-        if self.armed and alt > 0.1:
-            self.landed = False
-            self._armed_ground_since = None
-        if self.armed and not self.landed and alt <= 0.01 and self.mode is CopterMode.LAND:
-            self.landed = True
-            self._disarm(t_s, "landed")
-        if self.armed and self.landed and self.takeoff_alt_m is None:
-            if self._armed_ground_since is None:
-                self._armed_ground_since = t_s
-            elif t_s - self._armed_ground_since > GROUND_DISARM_S:
-                self._disarm(t_s, "DISARM_DELAY: no takeoff")
+        self._ground_checks(t_s, alt, timer_paused=self.takeoff_alt_m is not None)
         sp = self.setpoint
         if (sp is not None and sp.vel[0] is not None and sp.pos[0] is None
                 and t_s - sp.t_s > GUIDED_TIMEOUT_S):
@@ -245,26 +197,18 @@ class ArduCopter:
     def command(self, pos_ned_m, yaw_rad: float) -> VelocityCommand:
         if not self.armed:
             return VelocityCommand((0.0, 0.0, 0.0), 0.0)
-        hn, he, hd = self.hold_pos
         if self.mode is CopterMode.LAND:
-            return VelocityCommand(((hn - pos_ned_m[0]) * POS_GAIN_1_S,
-                                    (he - pos_ned_m[1]) * POS_GAIN_1_S, LAND_SPEED_M_S), 0.0)
+            return self._vertical_velocity(pos_ned_m, LAND_SPEED_M_S)
         if self.takeoff_alt_m is not None:
-            return VelocityCommand(((hn - pos_ned_m[0]) * POS_GAIN_1_S,
-                                    (he - pos_ned_m[1]) * POS_GAIN_1_S, -TAKEOFF_SPEED_M_S), 0.0)
+            return self._vertical_velocity(pos_ned_m, -TAKEOFF_SPEED_M_S)
         if self.landed:
             return VelocityCommand((0.0, 0.0, 0.0), 0.0)   # targets do not lift off
         if self.mode is CopterMode.GUIDED and self.setpoint is not None:
             return self._guided(pos_ned_m, yaw_rad, self.setpoint)
         if self.mode is CopterMode.RTL:
-            dn, de = self.home[0] - pos_ned_m[0], self.home[1] - pos_ned_m[1]
-            dist = math.hypot(dn, de)
-            k = min(2.0, dist * POS_GAIN_1_S) / dist if dist > 1e-9 else 0.0
-            return VelocityCommand((dn * k, de * k, (hd - pos_ned_m[2]) * POS_GAIN_1_S), 0.0)
+            return self._return_velocity(pos_ned_m)
         # LOITER with the sticks centred, BRAKE, GUIDED without a target, STABILIZE: hold
-        return VelocityCommand(((hn - pos_ned_m[0]) * POS_GAIN_1_S,
-                                (he - pos_ned_m[1]) * POS_GAIN_1_S,
-                                (hd - pos_ned_m[2]) * POS_GAIN_1_S), 0.0)
+        return self._hold_velocity(pos_ned_m)
 
     @staticmethod
     def _guided(pos, yaw, sp: Setpoint) -> VelocityCommand:
@@ -276,10 +220,4 @@ class ArduCopter:
         else:
             v = [(sp.pos[i] - pos[i]) * POS_GAIN_1_S for i in range(3)]
             body = False
-        if sp.yaw_rate is not None:
-            r = sp.yaw_rate
-        elif sp.yaw is not None:
-            r = YAW_GAIN_1_S * ((sp.yaw - yaw + math.pi) % (2 * math.pi) - math.pi)
-        else:
-            r = 0.0
-        return VelocityCommand((v[0], v[1], v[2]), r, body)
+        return VelocityCommand((v[0], v[1], v[2]), yaw_rate_of(sp, yaw), body)

@@ -1,4 +1,5 @@
-# Charter: the PX4-like autopilot: flight modes and arming as an explicit transition table,
+# Charter: the PX4-like autopilot (on sitl_stub.commander, shared with the ArduCopter one):
+# flight modes and arming as an explicit transition table,
 # offboard proof-of-life supervision and failsafe, command handling, and the controller
 # that turns the mode and setpoint into a velocity command. Pure: time comes in as an
 # argument; outgoing text and acks are returned, never sent.
@@ -6,13 +7,20 @@
 
 from __future__ import annotations
 
-import collections
 import enum
 import math
-from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mav
 
+from sitl_stub.commander import (
+    LAND_SPEED_M_S,
+    POS_GAIN_1_S,
+    TAKEOFF_SPEED_M_S,
+    Commander,
+    IllegalModeTransition,
+    Setpoint,
+    yaw_rate_of,
+)
 from sitl_stub.vehicle import VelocityCommand
 
 PX4_MAIN_POSCTL = 3
@@ -24,12 +32,8 @@ PX4_SUB_RTL = 5
 PX4_SUB_LAND = 6
 
 FORCE_DISARM_MAGIC = 21196
-GROUND_DISARM_S = 10.0       # COM_DISARM_PRFLT
-TAKEOFF_SPEED_M_S = 1.0
-LAND_SPEED_M_S = 0.7
-RTL_SPEED_M_S = 2.0
-POS_GAIN_1_S = 1.0
-YAW_GAIN_1_S = 2.0
+__all__ = ["Autopilot", "Ev", "IllegalModeTransition", "Mode", "Setpoint", "TRANSITIONS",
+           "parse_setpoint"]
 
 
 class Mode(enum.Enum):
@@ -78,24 +82,6 @@ TRANSITIONS: dict[tuple[Mode, Ev], frozenset[Mode]] = {
 }
 
 
-class IllegalModeTransition(RuntimeError):
-    """A transition the table does not allow (a bug in the stub)."""
-
-
-@dataclass(frozen=True, slots=True)
-class Setpoint:
-    """A validated SET_POSITION_TARGET_LOCAL_NED, with None for every ignored field."""
-
-    t_s: float
-    time_boot_ms: int
-    frame: int
-    type_mask: int
-    pos: tuple[float | None, float | None, float | None]
-    vel: tuple[float | None, float | None, float | None]
-    yaw: float | None
-    yaw_rate: float | None
-
-
 M = mav
 _IGN = ((M.POSITION_TARGET_TYPEMASK_X_IGNORE, M.POSITION_TARGET_TYPEMASK_Y_IGNORE,
          M.POSITION_TARGET_TYPEMASK_Z_IGNORE),
@@ -138,7 +124,7 @@ def parse_setpoint(msg, t_s: float) -> tuple[Setpoint | None, str | None]:
     return Setpoint(t_s, int(msg.time_boot_ms), frame, tm, pos, vel, yaw, yaw_rate), None
 
 
-class Autopilot:
+class Autopilot(Commander):
     """Modes, arming and offboard supervision.
 
     Parameters
@@ -154,29 +140,17 @@ class Autopilot:
     AUTOPILOT = M.MAV_AUTOPILOT_PX4
     ACKS_MODE_AT_ONCE = True     # the MAVLink layer ACKs DO_SET_MODE, then commander answers
     CONTROL_MODE = Mode.OFFBOARD
+    LAND_MODE = Mode.LAND
 
     def __init__(self, start_ned_m, airborne: bool, loss_timeout_s: float = 1.0,
                  loss_action: str = "hold", resume: bool = True):
-        self.home = tuple(start_ned_m)
+        super().__init__(start_ned_m, airborne)
         self.takeoff_alt_m = -start_ned_m[2] if start_ned_m[2] < 0 else 2.0
         self.mode = Mode.LOITER if airborne else Mode.POSCTL
-        self.armed = airborne
-        self.landed = not airborne
         self.loss_timeout_s = loss_timeout_s
         self.loss_action = {"hold": Mode.LOITER, "rtl": Mode.RTL, "land": Mode.LAND}[loss_action]
         self.resume = resume
-        self.setpoint: Setpoint | None = None
-        self._sp_times: collections.deque = collections.deque(maxlen=64)
         self._in_loss_hold = False
-        self._armed_ground_since: float | None = None
-        self.hold_pos = list(start_ned_m)
-        self._took_over = False
-        self.messages: list[tuple[int, str]] = []   # (severity, text) to send
-
-    @property
-    def external(self) -> bool:
-        """In the mode a companion flies."""
-        return self.mode is Mode.OFFBOARD
 
     def mode_for(self, base_mode: int, main: float, sub: float) -> Mode | None:
         """The mode a MAV_CMD_DO_SET_MODE asks for, or None."""
@@ -199,18 +173,10 @@ class Autopilot:
     # --- transitions -------------------------------------------------------------------
     def _transition(self, ev: Ev, target: Mode, t_s: float, why: str,
                     pos_ned_m=None) -> None:
-        allowed = TRANSITIONS.get((self.mode, ev), frozenset())
-        if target not in allowed:
-            raise IllegalModeTransition(f"{self.mode.name} --{ev.value}--> {target.name}")
-        if pos_ned_m is not None:
-            self.hold_pos = list(pos_ned_m)
-        self.mode = target
+        self._enter(TRANSITIONS, ev, target, pos_ned_m)
         self._in_loss_hold = ev is Ev.OFFBOARD_LOSS and target is Mode.LOITER
         self.say(M.MAV_SEVERITY_INFO if ev is Ev.REQUEST else M.MAV_SEVERITY_WARNING,
                  f"mode {target.name} ({why}) t={t_s:.2f}")
-
-    def say(self, severity: int, text: str) -> None:
-        self.messages.append((severity, text[:50]))
 
     # --- offboard stream ----------------------------------------------------------------
     def stream_alive(self, t_s: float) -> bool:
@@ -246,9 +212,7 @@ class Autopilot:
             if self.mode is Mode.OFFBOARD and not self.stream_alive(t_s) and not force:
                 self.say(M.MAV_SEVERITY_WARNING, "arming denied: OFFBOARD without setpoints")
                 return M.MAV_RESULT_TEMPORARILY_REJECTED
-            self.armed = True
-            self._armed_ground_since = t_s if self.landed else None
-            self.say(M.MAV_SEVERITY_INFO, f"armed t={t_s:.2f}")
+            self._arm(t_s)
             return M.MAV_RESULT_ACCEPTED
         if not self.armed:
             return M.MAV_RESULT_ACCEPTED
@@ -257,11 +221,6 @@ class Autopilot:
             return M.MAV_RESULT_DENIED
         self._disarm(t_s, "commanded")
         return M.MAV_RESULT_ACCEPTED
-
-    def _disarm(self, t_s: float, why: str) -> None:
-        self.armed = False
-        self._armed_ground_since = None
-        self.say(M.MAV_SEVERITY_INFO, f"disarmed ({why}) t={t_s:.2f}")
 
     def takeoff(self, alt_m: float, t_s: float, pos_ned_m) -> int:
         if math.isfinite(alt_m) and alt_m > 0.0:
@@ -276,28 +235,15 @@ class Autopilot:
                 self.say(M.MAV_SEVERITY_CRITICAL, "failsafe: offboard setpoints lost")
                 self._transition(Ev.OFFBOARD_LOSS, self.loss_action, t_s, "offboard loss",
                                  pos_ned_m)
-        if (pilot_takeover_s is not None and t_s >= pilot_takeover_s
-                and not self._took_over):
-            self._took_over = True
+        if self._pilot_due(t_s, pilot_takeover_s):
             self._transition(Ev.PILOT, Mode.POSCTL, t_s, "pilot took over", pos_ned_m)
         alt = -pos_ned_m[2]
         if self.mode is Mode.TAKEOFF and alt >= self.takeoff_alt_m - 0.05:
             self.landed = False
             self._transition(Ev.TAKEOFF_DONE, Mode.LOITER, t_s, "takeoff done", pos_ned_m)
-        if self.mode is Mode.RTL and math.hypot(pos_ned_m[0] - self.home[0],
-                                                pos_ned_m[1] - self.home[1]) < 0.2:
+        if self.mode is Mode.RTL and self._home_reached(pos_ned_m):
             self._transition(Ev.RTL_HOME, Mode.LAND, t_s, "home reached", pos_ned_m)
-        if self.armed and alt > 0.1:
-            self.landed = False
-            self._armed_ground_since = None
-        if self.armed and not self.landed and alt <= 0.01 and self.mode is Mode.LAND:
-            self.landed = True
-            self._disarm(t_s, "landed")
-        if self.armed and self.landed:
-            if self._armed_ground_since is None:
-                self._armed_ground_since = t_s
-            elif t_s - self._armed_ground_since > GROUND_DISARM_S:
-                self._disarm(t_s, "no takeoff within 10 s")
+        self._ground_checks(t_s, alt)
 
     # --- control ------------------------------------------------------------------------
     def command(self, pos_ned_m, yaw_rad: float) -> VelocityCommand:
@@ -306,24 +252,16 @@ class Autopilot:
             return VelocityCommand((0.0, 0.0, 0.0), 0.0)
         if self.mode is Mode.OFFBOARD and self.setpoint is not None:
             return self._offboard(pos_ned_m, yaw_rad, self.setpoint)
-        hn, he, hd = self.hold_pos
         if self.mode is Mode.TAKEOFF:
             return VelocityCommand((0.0, 0.0, -TAKEOFF_SPEED_M_S), 0.0)
         if self.mode is Mode.LAND:
-            return VelocityCommand(((hn - pos_ned_m[0]) * POS_GAIN_1_S,
-                                    (he - pos_ned_m[1]) * POS_GAIN_1_S, LAND_SPEED_M_S), 0.0)
+            return self._vertical_velocity(pos_ned_m, LAND_SPEED_M_S)
         if self.mode is Mode.RTL:
-            dn, de = self.home[0] - pos_ned_m[0], self.home[1] - pos_ned_m[1]
-            dist = math.hypot(dn, de)
-            speed = min(RTL_SPEED_M_S, dist * POS_GAIN_1_S)
-            k = speed / dist if dist > 1e-9 else 0.0
-            return VelocityCommand((dn * k, de * k, (hd - pos_ned_m[2]) * POS_GAIN_1_S), 0.0)
+            return self._return_velocity(pos_ned_m)
         # POSCTL with sticks centred, LOITER, or OFFBOARD before any setpoint: hold.
         if self.landed:
             return VelocityCommand((0.0, 0.0, 0.0), 0.0)
-        return VelocityCommand(((hn - pos_ned_m[0]) * POS_GAIN_1_S,
-                                (he - pos_ned_m[1]) * POS_GAIN_1_S,
-                                (hd - pos_ned_m[2]) * POS_GAIN_1_S), 0.0)
+        return self._hold_velocity(pos_ned_m)
 
     @staticmethod
     def _offboard(pos, yaw, sp: Setpoint) -> VelocityCommand:
@@ -338,10 +276,4 @@ class Autopilot:
                 v.append(0.0)
         if body and sp.pos[2] is not None and sp.vel[2] is None:
             v[2] = (sp.pos[2] - pos[2]) * POS_GAIN_1_S
-        if sp.yaw_rate is not None:
-            r = sp.yaw_rate
-        elif sp.yaw is not None:
-            r = YAW_GAIN_1_S * ((sp.yaw - yaw + math.pi) % (2 * math.pi) - math.pi)
-        else:
-            r = 0.0
-        return VelocityCommand((v[0], v[1], v[2]), r, body)
+        return VelocityCommand((v[0], v[1], v[2]), yaw_rate_of(sp, yaw), body)

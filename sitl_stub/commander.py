@@ -1,0 +1,147 @@
+# Charter: what the stub's two autopilot personalities (PX4 in sitl_stub.autopilot,
+# ArduCopter in sitl_stub.ardupilot) share: the validated setpoint, arming state, landing
+# and ground-disarm detection, the hold / land / return velocity laws, and the yaw rate a
+# setpoint asks for. Each personality keeps its own modes and transition table. Pure.
+"""The common part of the stub's autopilots."""
+
+from __future__ import annotations
+
+import collections
+import enum
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as M
+
+from sitl_stub.vehicle import VelocityCommand
+
+GROUND_DISARM_S = 10.0       # PX4 COM_DISARM_PRFLT, ArduCopter DISARM_DELAY
+TAKEOFF_SPEED_M_S = 1.0
+LAND_SPEED_M_S = 0.7
+RTL_SPEED_M_S = 2.0
+POS_GAIN_1_S = 1.0
+YAW_GAIN_1_S = 2.0
+
+
+class IllegalModeTransition(RuntimeError):
+    """A transition the table does not allow (a bug in the stub)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """A validated SET_POSITION_TARGET_LOCAL_NED, with None for every ignored field."""
+
+    t_s: float
+    time_boot_ms: int
+    frame: int
+    type_mask: int
+    pos: tuple[float | None, float | None, float | None]
+    vel: tuple[float | None, float | None, float | None]
+    yaw: float | None
+    yaw_rate: float | None
+
+
+class Commander:
+    """State and behaviour both personalities share.
+
+    Subclasses set ``AUTOPILOT`` (HEARTBEAT autopilot), ``ACKS_MODE_AT_ONCE``,
+    ``CONTROL_MODE`` (the mode a companion flies) and ``LAND_MODE``, and keep ``mode``.
+    """
+
+    AUTOPILOT: int
+    ACKS_MODE_AT_ONCE: bool
+    CONTROL_MODE: enum.Enum
+    LAND_MODE: enum.Enum
+
+    def __init__(self, start_ned_m, airborne: bool):
+        self.home = tuple(start_ned_m)
+        self.armed = airborne
+        self.landed = not airborne
+        self.setpoint: Setpoint | None = None
+        self._sp_times: collections.deque = collections.deque(maxlen=64)
+        self._armed_ground_since: float | None = None
+        self.hold_pos = list(start_ned_m)
+        self._took_over = False
+        self.messages: list[tuple[int, str]] = []   # (severity, text) to send
+
+    @property
+    def external(self) -> bool:
+        """In the mode a companion flies."""
+        return self.mode is self.CONTROL_MODE
+
+    def _enter(self, table: dict, ev: enum.Enum, target: enum.Enum, pos_ned_m) -> None:
+        """The one place a mode changes: ``table[(mode, ev)]`` must allow ``target``; the
+        hold point moves to ``pos_ned_m`` when given."""
+        if target not in table.get((self.mode, ev), frozenset()):
+            raise IllegalModeTransition(f"{self.mode.name} --{ev.value}--> {target.name}")
+        if pos_ned_m is not None:
+            self.hold_pos = list(pos_ned_m)
+        self.mode = target
+
+    def say(self, severity: int, text: str) -> None:
+        self.messages.append((severity, text[:50]))
+
+    def _arm(self, t_s: float) -> None:
+        self.armed = True
+        self._armed_ground_since = t_s if self.landed else None
+        self.say(M.MAV_SEVERITY_INFO, f"armed t={t_s:.2f}")
+
+    def _disarm(self, t_s: float, why: str) -> None:
+        self.armed = False
+        self._armed_ground_since = None
+        self.say(M.MAV_SEVERITY_INFO, f"disarmed ({why}) t={t_s:.2f}")
+
+    def _pilot_due(self, t_s: float, pilot_takeover_s: float | None) -> bool:
+        """The scripted RC mode switch, once, at ``pilot_takeover_s``."""
+        if pilot_takeover_s is None or t_s < pilot_takeover_s or self._took_over:
+            return False
+        self._took_over = True
+        return True
+
+    def _home_reached(self, pos_ned_m) -> bool:
+        return math.hypot(pos_ned_m[0] - self.home[0], pos_ned_m[1] - self.home[1]) < 0.2
+
+    def _ground_checks(self, t_s: float, alt_m: float, timer_paused: bool = False) -> None:
+        """Lift-off, touchdown in the land mode (disarm), and the disarm of a vehicle armed
+        on the ground that does not take off within ``GROUND_DISARM_S``."""
+        if self.armed and alt_m > 0.1:
+            self.landed = False
+            self._armed_ground_since = None
+        if self.armed and not self.landed and alt_m <= 0.01 and self.mode is self.LAND_MODE:
+            self.landed = True
+            self._disarm(t_s, "landed")
+        if self.armed and self.landed and not timer_paused:
+            if self._armed_ground_since is None:
+                self._armed_ground_since = t_s
+            elif t_s - self._armed_ground_since > GROUND_DISARM_S:
+                self._disarm(t_s, "no takeoff within 10 s")
+
+    # --- velocity laws --------------------------------------------------------------------
+    def _hold_velocity(self, pos_ned_m) -> VelocityCommand:
+        hn, he, hd = self.hold_pos
+        return VelocityCommand(((hn - pos_ned_m[0]) * POS_GAIN_1_S,
+                                (he - pos_ned_m[1]) * POS_GAIN_1_S,
+                                (hd - pos_ned_m[2]) * POS_GAIN_1_S), 0.0)
+
+    def _vertical_velocity(self, pos_ned_m, vd_m_s: float) -> VelocityCommand:
+        """Over the hold point, at a vertical speed (landing > 0, climbing < 0)."""
+        hn, he, _ = self.hold_pos
+        return VelocityCommand(((hn - pos_ned_m[0]) * POS_GAIN_1_S,
+                                (he - pos_ned_m[1]) * POS_GAIN_1_S, vd_m_s), 0.0)
+
+    def _return_velocity(self, pos_ned_m) -> VelocityCommand:
+        """Home at ``RTL_SPEED_M_S`` at the hold altitude."""
+        dn, de = self.home[0] - pos_ned_m[0], self.home[1] - pos_ned_m[1]
+        dist = math.hypot(dn, de)
+        k = min(RTL_SPEED_M_S, dist * POS_GAIN_1_S) / dist if dist > 1e-9 else 0.0
+        return VelocityCommand((dn * k, de * k, (self.hold_pos[2] - pos_ned_m[2]) * POS_GAIN_1_S),
+                               0.0)
+
+
+def yaw_rate_of(sp: Setpoint, yaw_rad: float) -> float:
+    """The yaw rate a setpoint asks for: its rate, else a P loop on its yaw, else 0."""
+    if sp.yaw_rate is not None:
+        return sp.yaw_rate
+    if sp.yaw is not None:
+        return YAW_GAIN_1_S * ((sp.yaw - yaw_rad + math.pi) % (2 * math.pi) - math.pi)
+    return 0.0
