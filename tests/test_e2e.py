@@ -1,6 +1,7 @@
 """End to end: the companion against the stub as a subprocess, over real UDP on loopback."""
 
 import json
+import re
 import select
 import signal
 import statistics
@@ -423,7 +424,9 @@ def test_a_climb_that_never_comes_ends_the_flight(tmp_path):
                                           timeout_s=20.0, base_mode=armed_offboard,
                                           position_ned_m=(0.0, -1.0, 0.0))
     assert comp.returncode == 5, err
-    assert "climb to 0.5 m not done after 7.0" in err and "(at 0.00 m)" in err
+    m = re.search(r"climb to 0.5 m not done after ([\d.]+) s \(at 0.00 m\)", err)
+    assert m is not None, err
+    assert 7.0 <= float(m[1]) < 7.5       # the first scripted tick past 5 s + 4 s/m * 0.5 m
     climb = [m for m in sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     assert climb and climb[-1].z == pytest.approx(-0.5)
 
