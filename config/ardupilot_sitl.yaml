@@ -2,7 +2,8 @@
 # SITL starts on the ground at its home, the local origin: the companion asks for the
 # telemetry it needs, switches to GUIDED, arms, takes off to 2 m with MAV_CMD_NAV_TAKEOFF,
 # yaws to alpha_1i and flies the paper's Case 1 layout shifted so that the start is the
-# origin, then lands. SITL's second MAVLink port (SERIAL1) is TCP 5762.
+# origin, then lands. SITL's first MAVLink port (SERIAL0) is TCP 5760; under sim_vehicle.py
+# MAVProxy holds it: use --connect tcp:127.0.0.1:5762 (SERIAL1) then.
 beacons:
   - {id: 1, north_m: 7.0, east_m: 1.0}
   - {id: 2, north_m: 12.0, east_m: 1.0}
@@ -16,7 +17,7 @@ guidance:
   fov_deg: 70
   initial_heading_deg: 20
 mavlink:
-  url: tcp:127.0.0.1:5762
+  url: tcp:127.0.0.1:5760
   arm: true
   end_action: land
   connect_timeout_s: 30
