@@ -329,16 +329,17 @@ def test_heartbeat_loss_stops_and_exits_3(tmp_path):
         _stop(comp, stub)
 
 
-def test_sigint_holds_then_exits_cleanly(tmp_path):
-    comp, stub = _companion_and_stub(tmp_path, case1())
+@pytest.mark.parametrize(("autopilot", "hold"), [("px4", "LOITER"), ("ardupilot", "BRAKE")])
+def test_sigint_holds_then_exits_cleanly(tmp_path, autopilot, hold):
+    comp, stub = _companion_and_stub(tmp_path, case1(sim={"autopilot": autopilot}))
     try:
         _wait_for_line(comp, "guide:")
         time.sleep(0.5)
         comp.send_signal(signal.SIGINT)
         out, err = comp.communicate(timeout=15)
         assert comp.returncode == 128 + signal.SIGINT, err
-        assert "interrupted" in err and "handing over to LOITER" in err and "Traceback" not in err
-        assert "done: autopilot in LOITER" in err
+        assert "interrupted" in err and f"handing over to {hold}" in err
+        assert f"done: autopilot in {hold}" in err and "Traceback" not in err
     finally:
         _stop(comp, stub)
 
