@@ -298,3 +298,21 @@ def test_streams_switched_off_start_on_a_set_message_interval(tmp_path, stub_fac
     c.command(setint, M.MAVLINK_MSG_ID_HIGHRES_IMU, 10000)
     c.pump(2.0, lambda: len(_acks(c, setint)) == 4)      # (a loaded machine answers late)
     assert _acks(c, setint) == [M.MAV_RESULT_ACCEPTED] * 3 + [M.MAV_RESULT_UNSUPPORTED]
+
+
+def test_lockstep_stops_waiting_for_a_companion_that_went_quiet(tmp_path, stub_factory,
+                                                               mav_client):
+    """A client answers every tick for 1 s of sim time, then nothing: the stub waits out
+    MISSED_ANSWERS_DISENGAGE graces, then runs at --speed (PX4's loss failsafe still fires).
+    Waiting at every tick until the stream counted as lost would be about 50 timeouts."""
+    from sitl_stub.server import MISSED_ANSWERS_DISENGAGE
+
+    c = mav_client
+    c.answer = lambda att: {} if att.time_boot_ms <= 1000 else None
+    proc = _start(tmp_path, stub_factory, c)
+    c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0)   # OFFBOARD
+    assert c.pump(20.0, lambda: c.t_s > 3.0)
+    assert c.mode == "LOITER" and c.armed            # the failsafe fired: the stream stopped
+    summary = proc.stop()
+    timeouts = int(summary.rsplit("lockstep waits timed out ", 1)[1].split()[0])
+    assert MISSED_ANSWERS_DISENGAGE <= timeouts <= MISSED_ANSWERS_DISENGAGE + 5, summary
