@@ -62,6 +62,7 @@ TRANSITIONS: dict[tuple[CopterMode, Ev], frozenset[CopterMode]] = {
     (CopterMode.RTL, Ev.RTL_HOME): frozenset({CopterMode.LAND}),
 }
 
+
 class ArduCopter(Commander):
     """Modes, arming, GUIDED targets and takeoff, as ArduCopter 4.x handles them.
 
@@ -134,7 +135,6 @@ class ArduCopter(Commander):
 
     def on_setpoint(self, sp: Setpoint, pos_ned_m) -> None:
         self.setpoint = sp
-        self._sp_times.append(sp.t_s)
         if self.takeoff_alt_m is not None:
             self.takeoff_alt_m = None        # a new target ends the takeoff (submode change)
             self.say(M.MAV_SEVERITY_WARNING, "takeoff cut short by a guided target")

@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import collections
 import enum
 import math
 
@@ -151,6 +152,7 @@ class Autopilot(Commander):
         self.loss_action = {"hold": Mode.LOITER, "rtl": Mode.RTL, "land": Mode.LAND}[loss_action]
         self.resume = resume
         self._in_loss_hold = False
+        self._sp_times: collections.deque = collections.deque(maxlen=64)   # proof of life
 
     def mode_for(self, base_mode: int, main: float, sub: float) -> Mode | None:
         """The mode a MAV_CMD_DO_SET_MODE asks for, or None."""

@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import collections
 import enum
 import math
 from dataclasses import dataclass
@@ -58,7 +57,6 @@ class Commander:
         self.armed = airborne
         self.landed = not airborne
         self.setpoint: Setpoint | None = None
-        self._sp_times: collections.deque = collections.deque(maxlen=64)
         self._armed_ground_since: float | None = None
         self.hold_pos = list(start_ned_m)
         self._took_over = False
