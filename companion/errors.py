@@ -101,13 +101,16 @@ class AutopilotRejected(CompanionError):
         The command or mode asked for.
     result : str
         The autopilot's answer (MAV_RESULT name or the mode it stayed in).
+    reason : str
+        What the autopilot said about it (its latest warning STATUSTEXT), or "".
     """
 
     exit_code = 4
 
-    def __init__(self, command: str, result: str):
-        self.command, self.result = command, result
-        super().__init__(f"autopilot rejected {command}: {result}")
+    def __init__(self, command: str, result: str, reason: str = ""):
+        self.command, self.result, self.reason = command, result, reason
+        super().__init__(f"autopilot rejected {command}: {result}"
+                         + (f' (it said: "{reason}")' if reason else ""))
 
 
 class UnsupportedAutopilot(CompanionError):

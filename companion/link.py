@@ -70,6 +70,14 @@ class Ack:
 
 
 @dataclass(frozen=True, slots=True)
+class StatusText:
+    """A STATUSTEXT from the autopilot (why it refused something, usually)."""
+
+    severity: int      # MAV_SEVERITY_*: 0 emergency .. 7 debug
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
 class Bearing:
     t_s: float         # sample time (LANDING_TARGET.time_usec), seconds
     beacon_id: int
@@ -290,6 +298,11 @@ class MavLink:
             return Heartbeat(mavutil.mode_string_v10(msg),
                              bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode,
                              msg.autopilot, msg.type)
+        if t == "STATUSTEXT":
+            if (msg.get_srcSystem(), msg.get_srcComponent()) != (self.target_system,
+                                                                  self.target_component):
+                return None     # another component's, or a GCS's
+            return StatusText(msg.severity, msg.text.rstrip("\0"))
         if t == "COMMAND_ACK":
             mav = self.conn.mav       # an ACK addressed to someone else (a GCS) is not ours
             if msg.target_system not in (0, mav.srcSystem) or msg.target_component not in (

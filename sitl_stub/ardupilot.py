@@ -85,8 +85,9 @@ class ArduCopter(Commander):
     CONTROL_MODE = CopterMode.GUIDED
     LAND_MODE = CopterMode.LAND
 
-    def __init__(self, start_ned_m, airborne: bool, **_px4_only):
-        super().__init__(start_ned_m, airborne)
+    def __init__(self, start_ned_m, airborne: bool, refuse_arming: str | None = None,
+                 **_px4_only):
+        super().__init__(start_ned_m, airborne, refuse_arming)
         self.mode = CopterMode.LOITER if airborne else CopterMode.STABILIZE
         self.takeoff_alt_m: float | None = None     # a takeoff under way in GUIDED
 
@@ -149,6 +150,8 @@ class ArduCopter(Commander):
     def arm(self, arm: bool, force: bool, t_s: float) -> int:
         if arm:
             if not self.armed:
+                if self._prearm_failed():
+                    return M.MAV_RESULT_FAILED
                 self._arm(t_s)
             return M.MAV_RESULT_ACCEPTED
         if self.armed and not self.landed and not force:

@@ -144,8 +144,9 @@ class Autopilot(Commander):
     LAND_MODE = Mode.LAND
 
     def __init__(self, start_ned_m, airborne: bool, loss_timeout_s: float = 1.0,
-                 loss_action: str = "hold", resume: bool = True):
-        super().__init__(start_ned_m, airborne)
+                 loss_action: str = "hold", resume: bool = True,
+                 refuse_arming: str | None = None):
+        super().__init__(start_ned_m, airborne, refuse_arming)
         self.takeoff_alt_m = -start_ned_m[2] if start_ned_m[2] < 0 else 2.0
         self.mode = Mode.LOITER if airborne else Mode.POSCTL
         self.loss_timeout_s = loss_timeout_s
@@ -213,6 +214,8 @@ class Autopilot(Commander):
                 return M.MAV_RESULT_ACCEPTED
             if self.mode is Mode.OFFBOARD and not self.stream_alive(t_s) and not force:
                 self.say(M.MAV_SEVERITY_WARNING, "arming denied: OFFBOARD without setpoints")
+                return M.MAV_RESULT_TEMPORARILY_REJECTED
+            if self._prearm_failed():
                 return M.MAV_RESULT_TEMPORARILY_REJECTED
             self._arm(t_s)
             return M.MAV_RESULT_ACCEPTED

@@ -52,8 +52,9 @@ class Commander:
     CONTROL_MODE: enum.Enum
     LAND_MODE: enum.Enum
 
-    def __init__(self, start_ned_m, airborne: bool):
+    def __init__(self, start_ned_m, airborne: bool, refuse_arming: str | None = None):
         self.home = tuple(start_ned_m)
+        self.refuse_arming = refuse_arming    # a pre-arm failure to report, or None
         self.armed = airborne
         self.landed = not airborne
         self.setpoint: Setpoint | None = None
@@ -78,6 +79,14 @@ class Commander:
 
     def say(self, severity: int, text: str) -> None:
         self.messages.append((severity, text[:50]))
+
+    def _prearm_failed(self) -> bool:
+        """``sim.refuse_arming``: the pre-arm check fails, with that text (sent after the
+        COMMAND_ACK, as autopilots do)."""
+        if self.refuse_arming is None:
+            return False
+        self.say(M.MAV_SEVERITY_CRITICAL, self.refuse_arming)
+        return True
 
     def _arm(self, t_s: float) -> None:
         self.armed = True

@@ -52,6 +52,8 @@ class SimConfig:
     #: given in the YAML (ArduPilot streams at the port's SRn_ rates, often none on a
     #: companion's port)
     streams_off: tuple[str, ...] = ()
+    #: arming refused with this STATUSTEXT (a pre-arm check that fails), or None
+    refuse_arming: str | None = None
 
 
 #: the streams a scenario may switch off (sim.streams_off)
@@ -100,6 +102,15 @@ def _num(node, key, path, default=None, lo=None, hi=None, lo_closed=False, integ
         hi_s = f"{hi:g}]" if hi is not None else "inf)"
         raise StubConfigError(where, f"must be in {lo_s}, {hi_s}", v, True)
     return v
+
+
+def _text(node: dict, key: str, path: str) -> str | None:
+    """An optional short text (a STATUSTEXT carries 50 characters)."""
+    value = node.get(key)
+    if value is not None and (not isinstance(value, str) or not 0 < len(value) <= 50):
+        raise StubConfigError(f"{path}.{key}", "must be a text of 1 to 50 characters", value,
+                              True)
+    return value
 
 
 def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
@@ -180,6 +191,7 @@ def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
                           float(_num(node, "pilot_takeover_s", path, lo=0))),
         sensor_blackout=tuple(blackouts),
         streams_off=tuple(off),
+        refuse_arming=_text(node, "refuse_arming", path),
     )
 
 

@@ -132,7 +132,8 @@ class Stub:
         personality = ArduCopter if sim.autopilot == "ardupilot" else Autopilot
         self.ap = personality(start if sim.start_airborne else scenario.start_ned_m,
                               sim.start_airborne, loss_timeout_s=sim.offboard_loss_timeout_s,
-                              loss_action=sim.offboard_loss_action, resume=sim.offboard_resume)
+                              loss_action=sim.offboard_loss_action, resume=sim.offboard_resume,
+                              refuse_arming=sim.refuse_arming)
         if not sim.start_airborne:
             self.ap.home = tuple(start)
             self.ap.hold_pos = list(start)
@@ -209,10 +210,11 @@ class Stub:
                         self.handle(msg)
                     except Exception:
                         self.stats.bad_packets += 1
-            if self.ap.messages:
-                self.flush_text()
+            self.out.flush()    # the ACKs; STATUSTEXT follows in a datagram of its own,
+            ready, _, _ = select.select(socks, [], [], 0.0)    # as autopilots queue it
+        if self.ap.messages:
+            self.flush_text()
             self.out.flush()
-            ready, _, _ = select.select(socks, [], [], 0.0)
 
     def handle(self, msg) -> None:
         mtype = msg.get_type()
@@ -253,6 +255,7 @@ class Stub:
         if msg.get_srcSystem() == SYSTEM_ID and msg.get_srcComponent() == COMPONENT_ID:
             return   # PX4 drops commands that claim to come from itself
         cmd, t, pos = msg.command, self.t_s, self.vehicle.pos
+        said = len(self.ap.messages)
         params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
                   msg.param7]
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -280,7 +283,8 @@ class Stub:
             result = self.set_message_interval(params[0], params[1])
         else:
             result = M.MAV_RESULT_UNSUPPORTED
-        if result not in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_UNSUPPORTED):
+        if result not in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_UNSUPPORTED) and len(
+                self.ap.messages) == said:       # nothing said why: say that much
             self.ap.say(M.MAV_SEVERITY_WARNING, f"command {cmd} rejected ({result})")
         self.ack(cmd, result, msg)
 
