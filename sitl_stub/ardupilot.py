@@ -82,6 +82,7 @@ class ArduCopter(Commander):
 
     AUTOPILOT = M.MAV_AUTOPILOT_ARDUPILOTMEGA
     ACKS_MODE_AT_ONCE = False         # one COMMAND_ACK, with the result
+    TEXT_TO_GCS_ONLY = False          # STATUSTEXT to every link
     CONTROL_MODE = CopterMode.GUIDED
     LAND_MODE = CopterMode.LAND
 

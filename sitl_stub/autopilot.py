@@ -140,6 +140,7 @@ class Autopilot(Commander):
 
     AUTOPILOT = M.MAV_AUTOPILOT_PX4
     ACKS_MODE_AT_ONCE = True     # the MAVLink layer ACKs DO_SET_MODE, then commander answers
+    TEXT_TO_GCS_ONLY = True      # STATUSTEXT goes only to peers whose HEARTBEAT says GCS
     CONTROL_MODE = Mode.OFFBOARD
     LAND_MODE = Mode.LAND
 

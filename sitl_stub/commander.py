@@ -44,11 +44,13 @@ class Commander:
     """State and behaviour both personalities share.
 
     Subclasses set ``AUTOPILOT`` (HEARTBEAT autopilot), ``ACKS_MODE_AT_ONCE``,
-    ``CONTROL_MODE`` (the mode a companion flies) and ``LAND_MODE``, and keep ``mode``.
+    ``TEXT_TO_GCS_ONLY``, ``CONTROL_MODE`` (the mode a companion flies) and ``LAND_MODE``,
+    and keep ``mode``.
     """
 
     AUTOPILOT: int
     ACKS_MODE_AT_ONCE: bool
+    TEXT_TO_GCS_ONLY: bool
     CONTROL_MODE: enum.Enum
     LAND_MODE: enum.Enum
 

@@ -165,6 +165,7 @@ class Stub:
         self.last_answer_ms = -1
         self._answered_t_s = -math.inf      # sim time of the companion's last setpoint
         self._missed_in_row = 0             # lockstep waits timed out since that answer
+        self._gcs_heard = False             # a HEARTBEAT of type GCS came (see flush_text)
         self.streams_off = set(scenario.sim.streams_off)   # until a companion asks for them
         self._side_seen_t: float | None = None   # last camera reading sent to its own socket
         self.answer_period_ms = 0       # interval between the companion's last two answers
@@ -243,7 +244,9 @@ class Stub:
             self.ap.on_setpoint(sp, self.vehicle.pos)
         elif mtype == "COMMAND_LONG":
             self.command(msg)
-        elif mtype in ("HEARTBEAT", "REQUEST_DATA_STREAM", "PARAM_REQUEST_LIST", "SYSTEM_TIME",
+        elif mtype == "HEARTBEAT":
+            self._gcs_heard = self._gcs_heard or msg.type == M.MAV_TYPE_GCS
+        elif mtype in ("REQUEST_DATA_STREAM", "PARAM_REQUEST_LIST", "SYSTEM_TIME",
                        "PING", "MISSION_REQUEST_LIST", "TIMESYNC"):
             return
         else:
@@ -373,6 +376,9 @@ class Stub:
             0.0, nan if sp.yaw is None else sp.yaw, cmd.yaw_rate_rad_s)
 
     def flush_text(self) -> None:
+        if self.ap.TEXT_TO_GCS_ONLY and not self._gcs_heard:
+            self.ap.messages.clear()      # PX4 sends STATUSTEXT only to peers that are GCSs
+            return
         for severity, text in self.ap.messages:
             self.conn.mav.statustext_send(severity, text.encode())
         self.ap.messages.clear()

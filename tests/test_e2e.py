@@ -91,18 +91,21 @@ def test_ground_start_arms_climbs_and_completes(tmp_path):
     assert r.stderr.index("arming") < r.stderr.index("climb") < r.stderr.index("guide")
 
 
-@pytest.mark.parametrize(("autopilot", "result"), [("px4", "MAV_RESULT_TEMPORARILY_REJECTED"),
-                                                   ("ardupilot", "MAV_RESULT_FAILED")])
-def test_a_refused_arming_says_what_the_autopilot_said(tmp_path, autopilot, result):
+def test_a_refused_arming_says_what_the_autopilot_said(tmp_path):
     """A pre-arm check fails (sim.refuse_arming): exit 4 with the MAV_RESULT and the
-    autopilot's STATUSTEXT, which comes after the COMMAND_ACK, as on the real ones."""
+    autopilot's STATUSTEXT, which comes after the COMMAND_ACK, as on the real ones. PX4
+    sends STATUSTEXT to GCS peers only, so a companion hears the result alone."""
     why = "PreArm: Need Position Estimate"
-    path = write_yaml(tmp_path, case1(sim={"autopilot": autopilot, "start_airborne": False,
-                                           "refuse_arming": why}, mavlink={"arm": True}))
-    r = run_cli("simulate", str(path))
-    assert r.returncode == 4, r.stderr
-    assert f'autopilot rejected arming: {result} (it said: "{why}")' in r.stdout
-    assert f"autopilot says: {why}" in r.stderr and "Traceback" not in r.stderr
+    for autopilot, result, said in (
+            ("ardupilot", "MAV_RESULT_FAILED", f' (it said: "{why}")'),
+            ("px4", "MAV_RESULT_TEMPORARILY_REJECTED", "")):
+        path = write_yaml(tmp_path, case1(sim={"autopilot": autopilot, "start_airborne": False,
+                                               "refuse_arming": why}, mavlink={"arm": True}))
+        r = run_cli("simulate", str(path))
+        assert r.returncode == 4, r.stderr
+        assert f"autopilot rejected arming: {result}{said}); final" in r.stdout
+        assert (f"autopilot says: {why}" in r.stderr) == bool(said)
+        assert "Traceback" not in r.stderr
 
 
 @pytest.mark.parametrize("companion_side", [

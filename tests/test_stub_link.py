@@ -16,6 +16,8 @@ def _start(tmp_path, stub_factory, client, sim=None, extra=("--lockstep", "--spe
     path = write_yaml(tmp_path, case1(sim=sim or {}))
     proc = stub_factory(path, *extra)
     assert client.pump(10.0, lambda: client.obs.last_hb is not None), proc.stop()
+    # a GCS's heartbeat on the link: PX4 sends STATUSTEXT only to GCS peers
+    client.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
     return proc
 
 
