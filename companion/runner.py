@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -17,7 +16,6 @@ from pymavlink.dialects.v20 import common as M
 from companion.autopilot import PX4, Dialect, dialect_for
 from companion.config import Scenario
 from companion.errors import (
-    AutopilotRejected,
     FlightAborted,
     LinkTimeout,
     OffboardLost,
@@ -38,6 +36,7 @@ from companion.link import (
     StatusText,
 )
 from companion.pacing import AnswerBudget, SetpointClock, TickForecast
+from companion.refusal import Refusals
 
 CONFIRM_TIMEOUT_S = 5.0        # autopilot time allowed for a mode or arming to show
 ALIGN_TOLERANCE_RAD = math.radians(0.5)
@@ -52,8 +51,6 @@ KEEPALIVE_PERIODS = 1.5          # separate camera silent this long: answer ATTI
 STREAM_REQUEST_AFTER_S = 1.0     # heartbeat seen, needed telemetry missing: ask for it
 POSITION_REQUEST_HZ = 30.0       # LOCAL_POSITION_NED when we ask (PX4's onboard default)
 CLIMB_MIN_M_S = 0.25             # a climb slower than this (after 5 s): give up
-REASON_MAX_AGE_S = 2.0           # an autopilot warning this recent explains a refusal
-REASON_WAIT_S = 0.3              # after a refusal, wait this long for the autopilot's reason
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,9 +116,7 @@ class Companion:
         self._armed_by_us = False       # armed on the ground here: ArduCopter takes off
         self._taking_off = False        # CLIMB by MAV_CMD_NAV_TAKEOFF, without setpoints
         self._end_mode = ""             # the mode END hands over to
-        self._warnings: deque[tuple[float, str]] = deque(maxlen=8)   # (wall s, text)
-        self._ack_wall_s: dict[int, float] = {}   # command -> wall time of its last ACK
-        self._refused: tuple[float, str, str] | None = None   # (wall s, command, result)
+        self.refusals = Refusals()      # why the autopilot refused, when it does
         self.att: Attitude | None = None
         self.pos: Position | None = None
         self.acks: list[Ack] = []
@@ -166,33 +161,17 @@ class Companion:
         self._send(t_s, (0.0, 0.0), self._z_hold_m if z_m is None else z_m, 0.0)
 
     def _on_text(self, rec: StatusText) -> None:
-        """The autopilot's warnings (and worse) go to the log and are kept a while, to
-        explain a refusal (PreArm failures, a denied mode)."""
+        """The autopilot's warnings (and worse) go to the log, and to :class:`Refusals`."""
         if rec.severity > M.MAV_SEVERITY_WARNING:
             return
-        self._warnings.append((self.clock(), rec.text))
+        self.refusals.warning(self.clock(), rec.text)
         when = f"{self.att.t_s:9.3f}" if self.att is not None else f"{'n/a':>9}"
         self.log(f"[t={when} s] autopilot says: {rec.text}")
 
-    def _refuse(self, command: str, result: str, acked: int | None = None) -> None:
-        """The autopilot refused ``command`` (in the COMMAND_ACK of ``acked``, or by not
-        doing it): end the flight with :class:`AutopilotRejected` once its reason has had
-        ``REASON_WAIT_S`` to come (a STATUSTEXT usually follows the ACK); meanwhile the
-        stage goes on holding."""
-        if self._refused is None:
-            since = self._ack_wall_s.get(acked, self.clock()) if acked else self.clock()
-            self._refused = (since, command, result)
-
-    def _raise_refusal(self) -> None:
-        """See :meth:`_refuse`: raise once a warning came after the refusal, or the wait
-        is over, with every warning from ``REASON_MAX_AGE_S`` before it."""
-        since, command, result = self._refused
-        if (not any(w >= since for w, _ in self._warnings)
-                and self.clock() - since < REASON_WAIT_S):
-            return
-        texts = list(dict.fromkeys(t for w, t in self._warnings if w >= since - REASON_MAX_AGE_S))
-        self.life.go(Stage.STOPPED, self.att.t_s if self.att else 0.0)
-        raise AutopilotRejected(command, result, "; ".join(texts))
+    def _refuse(self, what: str, result: str, command: int | None = None) -> None:
+        """The autopilot refused: the flight ends with its reason (see :class:`Refusals`);
+        meanwhile the stage goes on holding."""
+        self.refusals.refuse(what, result, self.clock(), command)
 
     def _rejected(self, command: int) -> Ack | None:
         for a in self.acks:
@@ -245,12 +224,13 @@ class Companion:
                         self._supervise_mode()
                     elif isinstance(rec, Ack):
                         self.acks.append(rec)
-                        self._ack_wall_s[rec.command] = self.clock()
+                        self.refusals.acked(rec.command, self.clock())
                     elif isinstance(rec, StatusText):
                         self._on_text(rec)
                 self.source.poll(self._autopilot_now())    # stamps what arrived
-                if self._refused is not None:
-                    self._raise_refusal()
+                if (refused := self.refusals.due(self.clock())) is not None:
+                    self.life.go(Stage.STOPPED, self.att.t_s if self.att else 0.0)
+                    raise refused
                 if self.stop_signal is not None:
                     self._on_signal()
                 t = self._tick_time(ticked)

@@ -1,80 +1,65 @@
-"""A refused command ends the flight with the autopilot's own words (runner._refuse): the
-COMMAND_ACK comes first, its STATUSTEXT may follow; both are waited for a short while."""
+"""A refused command ends the flight with the autopilot's own words (companion.refusal):
+the COMMAND_ACK comes first and its STATUSTEXT may follow, so it is waited for a moment."""
 
-from types import SimpleNamespace
-
-import pytest
 from pymavlink.dialects.v20 import common as M
 
-from companion.config import load_scenario
-from companion.errors import AutopilotRejected
-from companion.link import StatusText
-from companion.runner import REASON_MAX_AGE_S, REASON_WAIT_S, Companion
-from tests.helpers import case1, write_yaml
+from companion.refusal import REASON_MAX_AGE_S, REASON_WAIT_S, Refusals
 
 ARM = M.MAV_CMD_COMPONENT_ARM_DISARM
 
 
-class _Clock:
-    def __init__(self):
-        self.now_s = 100.0
-
-    def __call__(self) -> float:
-        return self.now_s
-
-
-def _companion(tmp_path, clock):
-    link = SimpleNamespace(pending=lambda: False, rx_ns=1, sent_setpoints=0)
-    source = SimpleNamespace(separate=False, samples=0, rx_ns=None)
-    return Companion(load_scenario(write_yaml(tmp_path, case1())), link, source,
-                     log=lambda s: None, clock=clock)
+def _refused_at(wall_s: float) -> Refusals:
+    r = Refusals()
+    r.acked(ARM, wall_s)
+    r.refuse("arming", "MAV_RESULT_FAILED", wall_s + 0.02, ARM)   # seen at the next tick
+    return r
 
 
-def _refused_at(c, clock, t_s):
-    clock.now_s = t_s
-    c._ack_wall_s[ARM] = t_s
-    c._refuse("arming", "MAV_RESULT_FAILED", ARM)
+def test_nothing_is_due_without_a_refusal():
+    r = Refusals()
+    r.warning(1.0, "PreArm: Need Position Estimate")
+    assert r.due(100.0) is None
 
 
-def test_the_reason_that_follows_the_ack_is_waited_for(tmp_path):
-    clock = _Clock()
-    c = _companion(tmp_path, clock)
-    _refused_at(c, clock, 100.0)
-    clock.now_s = 100.0 + 0.5 * REASON_WAIT_S
-    c._raise_refusal()                                    # nothing said yet: wait
-    c._on_text(StatusText(M.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate"))
-    with pytest.raises(AutopilotRejected) as exc:
-        c._raise_refusal()
-    assert exc.value.reason == "PreArm: Need Position Estimate"
-    assert str(exc.value) == ('autopilot rejected arming: MAV_RESULT_FAILED (it said: '
-                              '"PreArm: Need Position Estimate")')
+def test_the_reason_that_follows_the_ack_is_waited_for():
+    r = _refused_at(100.0)
+    assert r.due(100.0 + 0.5 * REASON_WAIT_S) is None          # nothing said yet: wait
+    r.warning(100.0 + 0.5 * REASON_WAIT_S, "PreArm: Need Position Estimate")
+    exc = r.due(100.0 + 0.5 * REASON_WAIT_S)
+    assert exc.reason == "PreArm: Need Position Estimate"
+    assert str(exc) == ('autopilot rejected arming: MAV_RESULT_FAILED (it said: '
+                        '"PreArm: Need Position Estimate")')
 
 
-def test_without_a_reason_the_refusal_ends_the_flight_after_the_wait(tmp_path):
-    clock = _Clock()
-    c = _companion(tmp_path, clock)
-    clock.now_s = 100.0 - REASON_MAX_AGE_S - 0.1
-    c._on_text(StatusText(M.MAV_SEVERITY_WARNING, "an old, unrelated warning"))
-    clock.now_s = 99.9
-    c._on_text(StatusText(M.MAV_SEVERITY_INFO, "info is not a reason"))
-    _refused_at(c, clock, 100.0)
-    clock.now_s = 100.0 + REASON_WAIT_S - 0.01
-    c._raise_refusal()
-    clock.now_s = 100.0 + REASON_WAIT_S + 0.01
-    with pytest.raises(AutopilotRejected) as exc:
-        c._raise_refusal()
-    assert exc.value.reason == "" and str(exc.value).endswith("MAV_RESULT_FAILED")
+def test_without_a_reason_the_refusal_is_due_after_the_wait():
+    r = Refusals()
+    r.warning(100.0 - REASON_MAX_AGE_S - 0.1, "an old, unrelated warning")
+    r.acked(ARM, 100.0)
+    r.refuse("arming", "MAV_RESULT_FAILED", 100.0, ARM)
+    assert r.due(100.0 + REASON_WAIT_S - 0.01) is None
+    exc = r.due(100.0 + REASON_WAIT_S + 0.01)
+    assert exc.reason == "" and str(exc) == "autopilot rejected arming: MAV_RESULT_FAILED"
 
 
-def test_a_reason_just_before_the_ack_counts_and_repeats_are_said_once(tmp_path):
-    clock = _Clock()
-    c = _companion(tmp_path, clock)
+def test_the_wait_dates_from_the_ack_not_from_when_the_refusal_was_seen():
+    r = Refusals()
+    r.acked(ARM, 100.0)
+    r.refuse("arming", "MAV_RESULT_FAILED", 100.0 + REASON_WAIT_S, ARM)
+    assert r.due(100.0 + REASON_WAIT_S + 0.01) is not None
+
+
+def test_a_reason_just_before_the_ack_counts_and_repeats_are_said_once():
+    r = Refusals()
     for t in (99.0, 99.5):
-        clock.now_s = t
-        c._on_text(StatusText(M.MAV_SEVERITY_CRITICAL, "PreArm: Gyros inconsistent"))
-    _refused_at(c, clock, 100.0)
-    clock.now_s = 100.05
-    c._on_text(StatusText(M.MAV_SEVERITY_WARNING, "PreArm: Compass not calibrated"))
-    with pytest.raises(AutopilotRejected) as exc:
-        c._raise_refusal()
-    assert exc.value.reason == "PreArm: Gyros inconsistent; PreArm: Compass not calibrated"
+        r.warning(t, "PreArm: Gyros inconsistent")
+    r.acked(ARM, 100.0)
+    r.refuse("arming", "MAV_RESULT_FAILED", 100.0, ARM)
+    r.warning(100.05, "PreArm: Compass not calibrated")
+    assert r.due(100.05).reason == "PreArm: Gyros inconsistent; PreArm: Compass not calibrated"
+
+
+def test_only_the_first_refusal_counts():
+    r = Refusals()
+    r.refuse("GUIDED", "HEARTBEAT still shows LOITER after 5 s", 100.0)
+    r.refuse("arming", "MAV_RESULT_FAILED", 100.1, ARM)
+    assert r.due(100.0 + REASON_WAIT_S + 0.01).command == "GUIDED"
