@@ -102,7 +102,8 @@ class AutopilotRejected(CompanionError):
     result : str
         The autopilot's answer (MAV_RESULT name or the mode it stayed in).
     reason : str
-        What the autopilot said about it (its latest warning STATUSTEXT), or "".
+        What the autopilot said about it (its warning STATUSTEXTs around the refusal,
+        joined by "; "; see :mod:`companion.refusal`), or "".
     """
 
     exit_code = 4
