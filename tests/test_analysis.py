@@ -54,7 +54,10 @@ def test_proposition_iv1_heading_decreases_to_zero(case):
     c = chain(case.layout(), case.alpha1, n_segments=3000)
     a = c.alpha_f_rad
     live = a > 1e-250 * case.alpha1
-    assert np.all(a >= 0.0) and live[0]
+    assert live[0] and np.all(a[live] > 0.0)
+    # past that the heading is rounding noise of either sign (-5e-324 in segment 313 of
+    # sigma_max 83 deg, gaps 2 then 9.375 m, a start 5 m back and 1.28 m out)
+    assert np.all(np.abs(a[~live]) <= 1e-250 * case.alpha1)
     assert np.all(np.diff(a[live]) < 0.0)
     assert a[0] < case.alpha1
     assert a[-1] < 1e-2 * case.alpha1
