@@ -23,6 +23,9 @@ from companion.latency import LatencySummary
 #: in lockstep both ends busy-wait (yielding the CPU) this long for the other's answer before
 #: blocking: waking a sleeping process costs about 60 us here, as much as a tick's work
 LOCKSTEP_SPIN_S = 0.002
+#: lockstep: the stub's pace while the companion is not answering ticks (before its first
+#: setpoint, or while an ArduCopter takes off by command), times real time
+UNANSWERED_SPEED = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,7 +79,8 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
     cmd = [sys.executable, "-m", "sitl_stub", str(scenario.source_path), "--connect",
            f"udpout:127.0.0.1:{link.local_port}", "--truth", str(truth)]
     if not realtime:
-        cmd += ["--lockstep", "--lockstep-spin-s", str(LOCKSTEP_SPIN_S)]
+        cmd += ["--lockstep", "--lockstep-spin-s", str(LOCKSTEP_SPIN_S),
+                "--speed", str(UNANSWERED_SPEED)]
     stub = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, MAVLINK20="1"))
     error: CompanionError | None = None
