@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import bisect
 import csv
 import math
 import os
@@ -50,6 +51,20 @@ class SimReport:
                 "final_clearance_m": self.final_clearance_m,
                 "final_heading_deg": self.final_heading_deg, "sim_time_s": self.sim_time_s,
                 "wall_time_s": self.wall_time_s, "setpoints_sent": self.setpoints_sent}
+
+
+class _RowAt:
+    """The truth row of the last tick at or before an autopilot time. A camera sample on
+    its own socket is answered at an extrapolated time a little after its tick (the
+    reading belongs to that tick); None before the first row."""
+
+    def __init__(self, rows: list[dict]):
+        self._rows = rows
+        self._t = [float(r["t_s"]) for r in rows]
+
+    def __call__(self, t_s: float) -> dict | None:
+        i = bisect.bisect_right(self._t, t_s + 1e-6) - 1
+        return self._rows[i] if i >= 0 else None
 
 
 def _read_truth(path: Path) -> list[dict]:
@@ -107,16 +122,16 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
         tmpdir.cleanup()
         raise CompanionError(f"sitl-stub failed: {stub_err.strip().splitlines()[-1:] or '?'}")
     rows = _read_truth(truth) if truth.exists() else []
-    by_t = {round(float(r["t_s"]), 3): r for r in rows}
+    row_at = _RowAt(rows)
     t0 = result.guide_start_t_s or 0.0
     switches = []
     for s in result.switches:
-        r = by_t.get(round(s.t_s, 3))
+        r = row_at(s.t_s)
         switches.append({"t_s": s.t_s - t0, "from_beacon": s.from_beacon,
                          "to_beacon": s.to_beacon,
                          "clearance_m": float(r["clearance_m"]) if r else math.nan,
                          "heading_deg": float(r["heading_deg"]) if r else math.nan})
-    end = by_t.get(round(result.end_t_s, 3)) or (rows[-1] if rows else None)
+    end = row_at(result.end_t_s) or (rows[-1] if rows else None)
     tmpdir.cleanup()
     if error is not None:
         outcome, code, reason = (result.outcome if result.outcome != "running" else "error",
