@@ -406,7 +406,8 @@ def test_the_companion_reports_its_own_answer_latency(tmp_path):
     assert own is not None, flown.stdout
     setpoints = setpoints_sent(flown.stdout)
     assert own["n"] == setpoints                 # every setpoint answered a stamped tick
-    assert len(outside) <= own["n"] <= len(outside) + 10
+    assert own["n"] == len(relay.rec.setpoints)  # ... and each one crossed the relay
+    assert own["n"] >= len(outside)              # at least one per tick with bearings
     assert 0.0 < own["median_ms"] <= statistics.median(outside) * 1e3 + SENDTO_ALLOWANCE_MS
     assert own["median_ms"] <= own["p99_ms"] <= own["max_ms"]
 
