@@ -31,10 +31,12 @@ COMPONENT_ID = 1
 SENSOR_COMPONENT_ID = M.MAV_COMP_ID_CAMERA
 #: lockstep: how long a tick is waited for before the companion's answer period is known
 UNKNOWN_PERIOD_GRACE_S = 0.005
-#: lockstep: after this many ticks in a row without an answer the companion is taken to have
-#: stopped answering (an ArduCopter taking off: no setpoints then), and time runs at
-#: ``speed`` until its next answer, instead of a grace wait at every tick
-MISSED_ANSWERS_DISENGAGE = 3
+#: lockstep: after this much wall time of grace waits in a row without an answer the
+#: companion is taken to have stopped answering (an ArduCopter taking off: no setpoints
+#: then), and time runs at ``speed`` until its next answer instead of a grace wait at every
+#: tick. Long enough that a companion merely paused (by the machine: tens of ms) is waited
+#: for, at a grace per tick, as before
+DISENGAGE_AFTER_S = 0.5
 TRUTH_FIELDS = ("t_s", "north_m", "east_m", "down_m", "yaw_deg", "vn_m_s", "ve_m_s", "vd_m_s",
                 "mode", "armed", "sp_frame", "sp_type_mask", "sp_vx_m_s", "sp_vy_m_s",
                 "sp_vz_m_s", "sp_z_m", "sp_yaw_rate_rad_s", "clearance_m", "heading_deg")
@@ -164,7 +166,7 @@ class Stub:
         self.stats = Stats()
         self.last_answer_ms = -1
         self._answered_t_s = -math.inf      # sim time of the companion's last setpoint
-        self._missed_in_row = 0             # lockstep waits timed out since that answer
+        self._missed_s = 0.0                # lockstep grace waited in vain since that answer
         self._gcs_heard = False             # a HEARTBEAT of type GCS came (see flush_text)
         self.streams_off = set(scenario.sim.streams_off)   # until a companion asks for them
         self._side_seen_t: float | None = None   # last camera reading sent to its own socket
@@ -228,7 +230,7 @@ class Stub:
             # lockstep follows the companion's answers, used by the autopilot or not (an
             # ArduCopter ignores them outside GUIDED)
             self._answered_t_s = self.t_s
-            self._missed_in_row = 0
+            self._missed_s = 0.0
             answered_ms = int(msg.time_boot_ms)
             if answered_ms > self.last_answer_ms:
                 if self.last_answer_ms >= 0:
@@ -476,7 +478,7 @@ class Stub:
             left = deadline - time.monotonic()
             if left <= 0:
                 self.stats.lockstep_timeouts += 1
-                self._missed_in_row += 1
+                self._missed_s += grace
                 return
             if left > grace - self.spin_s:
                 self.poll(0.0)          # spin first: the answer is usually close
@@ -494,9 +496,9 @@ class Stub:
 
     def _stream_engaged(self) -> bool:
         """Lockstep: the companion answers ticks (it did within offboard_loss_timeout_s, and
-        has not let ``MISSED_ANSWERS_DISENGAGE`` waits in a row time out since)."""
+        has not let ``DISENGAGE_AFTER_S`` of waits in a row time out since)."""
         return (self.t_s - self._answered_t_s <= self.sc.sim.offboard_loss_timeout_s
-                and self._missed_in_row < MISSED_ANSWERS_DISENGAGE)
+                and self._missed_s < DISENGAGE_AFTER_S)
 
     def close(self) -> str:
         """Close files and the socket; return the one-line summary."""

@@ -305,9 +305,10 @@ def test_streams_switched_off_start_on_a_set_message_interval(tmp_path, stub_fac
 def test_lockstep_stops_waiting_for_a_companion_that_went_quiet(tmp_path, stub_factory,
                                                                mav_client):
     """A client answers every tick for 1 s of sim time, then nothing: the stub waits out
-    MISSED_ANSWERS_DISENGAGE graces, then runs at --speed (PX4's loss failsafe still fires).
-    Waiting at every tick until the stream counted as lost would be about 50 timeouts."""
-    from sitl_stub.server import MISSED_ANSWERS_DISENGAGE
+    DISENGAGE_AFTER_S of graces (10 of 50 ms), then runs at --speed (PX4's loss failsafe
+    still fires). Waiting at every tick until the stream counted as lost would be about 50
+    timeouts."""
+    from sitl_stub.server import DISENGAGE_AFTER_S
 
     c = mav_client
     c.answer = lambda att: {} if att.time_boot_ms <= 1000 else None
@@ -317,4 +318,5 @@ def test_lockstep_stops_waiting_for_a_companion_that_went_quiet(tmp_path, stub_f
     assert c.mode == "LOITER" and c.armed            # the failsafe fired: the stream stopped
     summary = proc.stop()
     timeouts = int(summary.rsplit("lockstep waits timed out ", 1)[1].split()[0])
-    assert MISSED_ANSWERS_DISENGAGE <= timeouts <= MISSED_ANSWERS_DISENGAGE + 5, summary
+    waits = round(DISENGAGE_AFTER_S / 0.05)          # the default --lockstep-grace-s
+    assert waits <= timeouts <= waits + 5, summary
