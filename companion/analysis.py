@@ -170,8 +170,10 @@ def segments_to_heading_fraction(layout: Layout, alpha1_rad: float,
     Eq. 42 takes beta_2 for every segment after the second, but beta_k keeps changing
     (alpha_kf = beta_k alpha_ki): where it falls n_min counts too many (the paper's Case 2),
     where it grows toward 1 (a narrow field of view, close beacons, a start far out) too
-    few. Beyond the last beacon the spacing of the last two
-    is repeated, as in :func:`chain`.
+    few. Beyond the last beacon the spacing of the last two is repeated, as in
+    :func:`chain`. The chain breaks down (non-finite values) where a segment ends past the
+    next beacon, which is then no longer ahead: closely spaced beacons and a narrow field
+    of view; the count stops there.
 
     Parameters
     ----------
@@ -187,7 +189,8 @@ def segments_to_heading_fraction(layout: Layout, alpha1_rad: float,
     -------
     int or None
         The first segment k (1-based) with |alpha_kf| < fraction * |alpha_1i| (1 for
-        alpha_1i = 0), or None if there is none within ``max_segments``.
+        alpha_1i = 0), or None if there is none before the chain breaks down or within
+        ``max_segments``.
     """
     target = final_heading_fraction * abs(float(alpha1_rad))
     if target == 0.0:
@@ -195,10 +198,14 @@ def segments_to_heading_fraction(layout: Layout, alpha1_rad: float,
     n = max(len(layout.beacon_x_m), 16)
     while True:
         n = min(n, max_segments)
-        below = np.abs(chain(layout, float(alpha1_rad), n_segments=n).alpha_f_rad) < target
+        with np.errstate(invalid="ignore"):
+            a = np.abs(chain(layout, float(alpha1_rad), n_segments=n).alpha_f_rad)
+        valid = np.isfinite(a)
+        end = n if valid.all() else int(np.argmin(valid))    # the first broken segment
+        below = a[:end] < target
         if below.any():
             return int(np.argmax(below)) + 1
-        if n == max_segments:
+        if end < n or n == max_segments:
             return None
         n *= 4
 

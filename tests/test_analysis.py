@@ -93,6 +93,24 @@ def test_chain_count_solves_eq41_and_brackets_eq42(case, fraction):
         assert k <= nm
 
 
+def test_chain_count_stops_where_the_chain_breaks_down():
+    """Beacons 0.5 m apart, a 2 deg field of view, a start 15 m back and 5 m out (so a
+    heading toward the wall): the chain goes non-finite at segment 37, with |alpha| still
+    over 1 % of alpha_1i. The count says None, without numpy warnings. (It also stops
+    there instead of running 100,000 segments of NaN: a speed, not checked here.)"""
+    import warnings
+
+    lay = Layout((1, 2), (0.0, 0.5), -15.0, 5.0, math.radians(2.0))
+    alpha1 = 0.5 * lay.alpha1_max_rad
+    with np.errstate(invalid="ignore"):
+        a = chain(lay, alpha1, n_segments=64).alpha_f_rad
+    assert not np.all(np.isfinite(a))
+    assert np.all(np.abs(a[np.isfinite(a)]) > 0.01 * abs(alpha1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert segments_to_heading_fraction(lay, alpha1) is None
+
+
 def test_chain_count_against_eq42_in_the_paper_layout_and_a_slow_one():
     """Section V (case 1): both give 5. The slowest layout found above: beta grows from
     0.98 toward 1 and eq. 42 falls short of the chain by a third."""
