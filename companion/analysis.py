@@ -171,9 +171,9 @@ def segments_to_heading_fraction(layout: Layout, alpha1_rad: float,
     (alpha_kf = beta_k alpha_ki): where it falls n_min counts too many (the paper's Case 2),
     where it grows toward 1 (a narrow field of view, close beacons, a start far out) too
     few. Beyond the last beacon the spacing of the last two is repeated, as in
-    :func:`chain`. The chain breaks down (non-finite values) where a segment ends past the
-    next beacon, which is then no longer ahead: closely spaced beacons and a narrow field
-    of view; the count stops there.
+    :func:`chain`. The chain breaks down (non-finite values) where a segment starts with
+    its beacon outside the view (look angle outside (0, sigma_max); closely spaced beacons
+    and a narrow field of view); the count stops there.
 
     Parameters
     ----------

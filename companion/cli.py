@@ -62,7 +62,8 @@ def _convergence_line(plan, n_beacons: int, fraction: float) -> str:
     needed, goal = plan.segments_needed, f"|alpha| < {fraction * 100:g} % of alpha_1i"
     if needed is None:
         line = (f"{goal}: not reached along the chain with beacons continued at the last "
-                f"spacing (it breaks down first, or takes over {MAX_CHAIN_SEGMENTS} segments)")
+                f"spacing (a beacon out of view at a segment's start ends it first, or it "
+                f"takes over {MAX_CHAIN_SEGMENTS} segments)")
     else:
         line = f"{goal} after segment {needed} of the chain"
         if needed > n_beacons:

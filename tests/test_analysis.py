@@ -94,18 +94,21 @@ def test_chain_count_solves_eq41_and_brackets_eq42(case, fraction):
 
 
 def test_chain_count_stops_where_the_chain_breaks_down():
-    """Beacons 0.5 m apart, a 2 deg field of view, a start 15 m back and 5 m out (so a
-    heading toward the wall): the chain goes non-finite at segment 37, with |alpha| still
-    over 1 % of alpha_1i. The count says None, without numpy warnings. (It also stops
-    there instead of running 100,000 segments of NaN: a speed, not checked here.)"""
+    """Three beacons 0.5 m apart, a 2 deg field of view, a start 15 m back and 5 m out, so
+    alpha_1i = -17.4 deg (toward the wall, B1 1 deg inside the view): segment 4, on the
+    first beacon past the layout, starts with it at a look angle of -1.7 deg, out of view,
+    and the chain goes non-finite, with |alpha| still over 90 % of alpha_1i. The count
+    says None, without numpy warnings. (It also stops there instead of running
+    100,000 segments of NaN: a speed, not checked here.)"""
     import warnings
 
-    lay = Layout((1, 2), (0.0, 0.5), -15.0, 5.0, math.radians(2.0))
-    alpha1 = 0.5 * lay.alpha1_max_rad
+    lay = Layout((1, 2, 3), (0.0, 0.5, 1.0), -15.0, 5.0, math.radians(2.0))
+    alpha1 = math.radians(-17.4)
+    assert 0.0 < alpha1 - lay.theta1_rad < lay.sigma_max_rad          # a valid start (eq. 1)
     with np.errstate(invalid="ignore"):
-        a = chain(lay, alpha1, n_segments=64).alpha_f_rad
-    assert not np.all(np.isfinite(a))
-    assert np.all(np.abs(a[np.isfinite(a)]) > 0.01 * abs(alpha1))
+        a = chain(lay, alpha1, n_segments=8).alpha_f_rad
+    assert np.all(np.isfinite(a[:4])) and not np.any(np.isfinite(a[4:]))
+    assert np.all(np.abs(a[:4]) > 0.9 * abs(alpha1))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert segments_to_heading_fraction(lay, alpha1) is None
