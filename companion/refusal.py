@@ -37,6 +37,11 @@ class Refusals:
             since = self._acked_s.get(command, wall_s) if command is not None else wall_s
             self._refused = (since, what, result)
 
+    @property
+    def pending(self) -> bool:
+        """A refusal waits for its reason (cheap: the flight loop asks every iteration)."""
+        return self._refused is not None
+
     def due(self, wall_s: float) -> AutopilotRejected | None:
         """The error to end the flight with, once a warning came after the refusal or
         ``REASON_WAIT_S`` passed, with every warning from ``REASON_MAX_AGE_S`` before it

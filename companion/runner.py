@@ -228,7 +228,7 @@ class Companion:
                     elif isinstance(rec, StatusText):
                         self._on_text(rec)
                 self.source.poll(self._autopilot_now())    # stamps what arrived
-                if (refused := self.refusals.due(self.clock())) is not None:
+                if self.refusals.pending and (refused := self.refusals.due(self.clock())):
                     self.life.go(Stage.STOPPED, self.att.t_s if self.att else 0.0)
                     raise refused
                 if self.stop_signal is not None:

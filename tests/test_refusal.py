@@ -18,7 +18,9 @@ def _refused_at(wall_s: float) -> Refusals:
 def test_nothing_is_due_without_a_refusal():
     r = Refusals()
     r.warning(1.0, "PreArm: Need Position Estimate")
-    assert r.due(100.0) is None
+    assert r.due(100.0) is None and not r.pending
+    r.refuse("arming", "MAV_RESULT_FAILED", 100.0)
+    assert r.pending
 
 
 def test_the_reason_that_follows_the_ack_is_waited_for():
