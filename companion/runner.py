@@ -160,13 +160,16 @@ class Companion:
     def _hold(self, t_s: float, z_m: float | None = None) -> None:
         self._send(t_s, (0.0, 0.0), self._z_hold_m if z_m is None else z_m, 0.0)
 
+    def _stamp(self) -> str:
+        """A log line's time: the latest ATTITUDE's, or n/a before the first."""
+        return f"[t={self.att.t_s:9.3f} s]" if self.att is not None else f"[t={'n/a':>9} s]"
+
     def _on_text(self, rec: StatusText) -> None:
         """The autopilot's warnings (and worse) go to the log, and to :class:`Refusals`."""
         if rec.severity > M.MAV_SEVERITY_WARNING:
             return
         self.refusals.warning(self.clock(), rec.text)
-        when = f"{self.att.t_s:9.3f}" if self.att is not None else f"{'n/a':>9}"
-        self.log(f"[t={when} s] autopilot says: {rec.text}")
+        self.log(f"{self._stamp()} autopilot says: {rec.text}")
 
     def _refuse(self, what: str, result: str, command: int | None = None) -> None:
         """The autopilot refused: the flight ends with its reason (see :class:`Refusals`);
@@ -267,10 +270,9 @@ class Companion:
         """MAV_CMD_SET_MESSAGE_INTERVAL for each stream, once per flight; ``why`` is the log
         line's lead, with ``{name}`` for the message."""
         self._streams_requested = True
-        when = f"{self.att.t_s:9.3f}" if self.att is not None else f"{'n/a':>9}"
         for msg_id, name, _seen, hz, _hint in streams:
             self.link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
-            self.log(f"[t={when} s] {why.format(name=name)}; asked for it at {hz:g} Hz "
+            self.log(f"{self._stamp()} {why.format(name=name)}; asked for it at {hz:g} Hz "
                      f"(MAV_CMD_SET_MESSAGE_INTERVAL)")
 
     def _check_streams(self, waited_s: float) -> None:
@@ -357,7 +359,7 @@ class Companion:
             self.life.go(Stage.STOPPED, 0.0)
             self.result.outcome, self.result.reason = "error", "unsupported autopilot"
             raise
-        self.log(f"[t={'n/a':>9} s] autopilot: {self.ap.name} ({hb.mode}, "
+        self.log(f"{self._stamp()} autopilot: {self.ap.name} ({hb.mode}, "
                  f"{'armed' if hb.armed else 'disarmed'})")
         if self.ap.request_streams:
             self._request_streams(self._needed_streams(),

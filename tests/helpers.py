@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import os
 import random
 import socket
@@ -68,3 +69,10 @@ class ByteSink:
 
     def write(self, buf) -> None:
         self.data = bytes(buf)
+
+
+def simulate(path, *extra: str) -> tuple[subprocess.CompletedProcess, dict]:
+    """``beacon-companion simulate PATH --json``: the finished process and its JSON."""
+    r = run_cli("simulate", str(path), "--json", *extra)
+    assert r.stdout, r.stderr
+    return r, json.loads(r.stdout)

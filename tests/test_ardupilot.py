@@ -15,8 +15,7 @@ from companion.errors import UnsupportedAutopilot
 from companion.link import MASK_VEL_XY_Z_YAWRATE, MASK_VEL_YAWRATE
 from companion.plan import plan_scenario
 from sitl_stub.ardupilot import GUIDED_TIMEOUT_S, ArduCopter, CopterMode
-from tests.helpers import case1, run_cli, write_yaml
-from tests.test_e2e import simulate
+from tests.helpers import case1, run_cli, simulate, write_yaml
 
 AP = {"autopilot": "ardupilot"}
 

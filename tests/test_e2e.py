@@ -1,6 +1,5 @@
 """End to end: the companion against the stub as a subprocess, over real UDP on loopback."""
 
-import json
 import re
 import select
 import signal
@@ -14,18 +13,12 @@ from pymavlink.dialects.v20 import common as M
 
 from companion.config import load_scenario
 from companion.plan import plan_scenario
-from tests.helpers import ROOT, case1, free_udp_port, run_cli, write_yaml
+from tests.helpers import ROOT, case1, free_udp_port, run_cli, simulate, write_yaml
 
 #: the companion stamps a setpoint after its sendto returns; the relay's kernel stamp of it
 #: comes inside that call, so the companion's figure may exceed the relay's by the return
 SENDTO_ALLOWANCE_MS = 0.2
 PAPER_CASES = sorted(p.name for p in (ROOT / "config").glob("paper_case*.yaml"))
-
-
-def simulate(path, *extra):
-    r = run_cli("simulate", str(path), "--json", *extra)
-    assert r.stdout, r.stderr
-    return r, json.loads(r.stdout)
 
 
 @pytest.mark.parametrize("name", PAPER_CASES)
