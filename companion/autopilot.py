@@ -42,6 +42,8 @@ class Dialect:
         Ask for ATTITUDE and LOCAL_POSITION_NED with MAV_CMD_SET_MESSAGE_INTERVAL as soon
         as the autopilot is found (ArduPilot streams at the port's SRn_ rates, often a few
         hertz or none on a companion's port) rather than only when one is missing.
+    position_wait : str
+        What a missing LOCAL_POSITION_NED means on this autopilot, for the waiting line.
     """
 
     name: str
@@ -52,6 +54,7 @@ class Dialect:
     altitude_by_velocity: bool
     prestream_s: float
     request_streams: bool
+    position_wait: str
     _modes: dict[str, tuple[int, int, int]]     # name -> MAV_CMD_DO_SET_MODE params 1-3
 
     def set_mode_params(self, mode: str) -> tuple[float, float, float]:
@@ -72,9 +75,11 @@ def _copter_modes(*names: str) -> dict[str, tuple[int, int, int]]:
 
 PX4 = Dialect("PX4", "OFFBOARD", "LOITER", "LAND", takeoff_by_command=False,
               altitude_by_velocity=False, prestream_s=1.0, request_streams=False,
+              position_wait="PX4 sends it once it has a local position estimate",
               _modes=_px4_modes("OFFBOARD", "LOITER", "LAND"))
 ARDUCOPTER = Dialect("ArduPilot Copter", "GUIDED", "BRAKE", "LAND", takeoff_by_command=True,
                      altitude_by_velocity=True, prestream_s=0.0, request_streams=True,
+                     position_wait="ArduPilot sends it once its EKF uses GPS",
                      _modes=_copter_modes("GUIDED", "BRAKE", "LAND"))
 
 

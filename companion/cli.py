@@ -125,13 +125,14 @@ def _companion_factory(scenario, log):
     from companion.link import MavLink
     from companion.runner import Companion
 
-    def make(url, spin_ahead_s: float | None = None):
+    def make(url, spin_ahead_s: float | None = None, lockstep: bool = False):
         try:
             link = MavLink(url, scenario.mavlink.system_id, scenario.mavlink.component_id)
         except (OSError, ValueError, ImportError) as exc:    # serial errors are OSErrors
             raise ConfigError("--connect", f"cannot open: {exc}", url) from None
         companion = Companion(scenario, link, _make_source(scenario), log,
-                              spin_ahead_s=spin_ahead_s)
+                              spin_ahead_s=spin_ahead_s,
+                              max_tick_age_s=math.inf if lockstep else None)
         _install_signals(companion)
         return companion, link
 

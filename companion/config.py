@@ -68,7 +68,10 @@ class GuidanceConfig:
     final_heading_fraction: float = 0.01
     yaw_gain_1_s: float = 4.0
     beacon_timeout_s: float = 0.2
-    course_ki_1_s: float = 2.0
+    course_ki_1_s: float = 0.0
+    track_gain_1_s: float = 1.0
+    track_ki_1_s2: float = 0.2
+    min_clearance_m: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,6 +88,8 @@ class MavlinkConfig:
     component_id: int = 191
     heartbeat_timeout_s: float = 3.0
     spin_ahead_s: float = 0.002
+    position_timeout_s: float = 120.0
+    stall_timeout_s: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -252,6 +257,10 @@ def _mavlink(node: Any) -> MavlinkConfig:
                                     lo=0.0, hi=60.0),
         spin_ahead_s=_number(node, "spin_ahead_s", path, d.spin_ahead_s, lo=0.0, hi=0.05,
                              lo_open=False, hi_open=False),
+        position_timeout_s=_number(node, "position_timeout_s", path, d.position_timeout_s,
+                                   lo=0.0, hi=3600.0),
+        stall_timeout_s=_number(node, "stall_timeout_s", path, d.stall_timeout_s,
+                                lo=0.05, hi=60.0, lo_open=False),
     )
 
 
@@ -277,13 +286,16 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
     node = _mapping(node, path)
     _check_keys(node, path, {"fov_deg", "initial_heading_deg", "desired_clearance_m",
                              "final_heading_fraction", "yaw_gain_1_s", "beacon_timeout_s",
-                             "course_ki_1_s"})
+                             "course_ki_1_s", "track_gain_1_s", "track_ki_1_s2",
+                             "min_clearance_m"})
     fov_rad = math.radians(_number(node, "fov_deg", path, lo=0.0, hi=90.0))
     fraction = _number(node, "final_heading_fraction", path, 0.01, lo=0.0, hi=1.0)
     yaw_gain = _number(node, "yaw_gain_1_s", path, 4.0, lo=0.0, hi=100.0)
     beacon_timeout = _number(node, "beacon_timeout_s", path, 0.2, lo=0.0, hi=10.0,
                              lo_open=False)
-    course_ki = _number(node, "course_ki_1_s", path, 2.0, lo=0.0, hi=20.0, lo_open=False)
+    course_ki = _number(node, "course_ki_1_s", path, 0.0, lo=0.0, hi=20.0, lo_open=False)
+    track = (_number(node, "track_gain_1_s", path, 1.0, lo=0.0, hi=20.0, lo_open=False),
+             _number(node, "track_ki_1_s2", path, 0.2, lo=0.0, hi=20.0, lo_open=False))
     has_heading = "initial_heading_deg" in node
     has_clearance = "desired_clearance_m" in node
     if has_heading == has_clearance:
@@ -298,6 +310,12 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
                           f"({vehicle.start_north_m}, {vehicle.start_east_m})") from None
     _check_line(beacons, frame)
     layout = _layout(beacons, vehicle, frame, fov_rad)
+    min_clearance = _number(node, "min_clearance_m", path, 0.5 * layout.start_y_m, lo=0.0,
+                            lo_open=False)
+    if min_clearance >= layout.start_y_m:
+        raise ConfigError(f"{path}.min_clearance_m", f"must be below the start clearance "
+                          f"{layout.start_y_m:.3f} m", min_clearance)
+    tail = (course_ki, *track, min_clearance)
     if has_heading:
         heading_deg = _number(node, "initial_heading_deg", path, lo=-90.0, hi=90.0)
         alpha1 = math.radians(heading_deg)
@@ -310,14 +328,14 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
                 f" ({math.degrees(layout.theta1_rad):.2f}, {math.degrees(layout.alpha1_max_rad):.2f})",
                 heading_deg)
         return GuidanceConfig(fov_rad, alpha1, None, fraction, yaw_gain, beacon_timeout,
-                              course_ki)
+                              *tail)
     clearance = _number(node, "desired_clearance_m", path, lo=0.0)
     try:
         design = design_initial_heading(layout, clearance, fraction)
     except ClearanceOutOfRange as exc:
         raise ConfigError(f"{path}.desired_clearance_m", str(exc), clearance) from None
     return GuidanceConfig(fov_rad, design.alpha1_rad, clearance, fraction, yaw_gain,
-                          beacon_timeout, course_ki)
+                          beacon_timeout, *tail)
 
 
 def _check_line(beacons, frame: WallFrame) -> None:

@@ -143,14 +143,16 @@ class OffboardLost(CompanionError):
         Autopilot time at which it was noticed, seconds.
     control_mode : str
         The mode it left.
+    why : str
+        What the companion knows of the cause (e.g. its own loop stalled), or "".
     """
 
     exit_code = 4
 
-    def __init__(self, mode: str, t_s: float, control_mode: str = "OFFBOARD"):
-        self.mode, self.t_s, self.control_mode = mode, t_s, control_mode
-        super().__init__(f"autopilot left {control_mode} (now {mode}) at t={t_s:.2f} s; "
-                         "stopped commanding")
+    def __init__(self, mode: str, t_s: float, control_mode: str = "OFFBOARD", why: str = ""):
+        self.mode, self.t_s, self.control_mode, self.why = mode, t_s, control_mode, why
+        super().__init__(f"autopilot left {control_mode} (now {mode}) at t={t_s:.2f} s"
+                         f"{' ' + why if why else ''}; stopped commanding")
 
 
 class FlightAborted(CompanionError):

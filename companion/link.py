@@ -38,6 +38,11 @@ MASK_VEL_YAWRATE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPE
                     | M.POSITION_TARGET_TYPEMASK_Z_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
                     | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
                     | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
+#: position + yaw rate (1528): a hold or a transit target, flown by PX4 and ArduCopter alike
+MASK_POS_YAWRATE = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                    | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                    | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                    | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
 
 
 @dataclass(frozen=True, slots=True)
@@ -174,6 +179,9 @@ class MavLink:
         self._datagrams = isinstance(self.conn, mavutil.mavudp)
         #: kernel arrival stamp (CLOCK_REALTIME ns) of the last datagram read, if known
         self.rx_ns: int | None = None
+        #: when the last datagram (or stream chunk) arrived, CLOCK_REALTIME ns: the kernel's
+        #: stamp where there is one, else the time it was read
+        self.rx_age_ref_ns = 0
         #: CLOCK_REALTIME ns just after the last setpoint was handed to the kernel
         self.tx_ns = 0
         self._fd = self.fileno() if self._datagrams else -1
@@ -220,6 +228,7 @@ class MavLink:
                 return out
             if self._stamps:
                 self.rx_ns = rx_stamp_ns(self._fd)
+            self.rx_age_ref_ns = self.rx_ns if self._stamps and self.rx_ns else time.time_ns()
             if self._datagrams:
                 frames, rest, bad = wire.split(data, _FAST)
                 self.bad_crc += bad
@@ -253,6 +262,20 @@ class MavLink:
             return b""
         except OSError as exc:      # serial: "device reports readiness ... but no data"
             raise LinkClosed(self.url, str(exc)) from None
+
+    def drain(self) -> int:
+        """Read and discard everything waiting on the link (the backlog of a stall, which
+        the kernel kept while it dropped what came after it); returns the bytes dropped."""
+        dropped = 0
+        while self.pending():
+            try:
+                data = self.conn.recv() if self._datagrams else self._recv_stream()
+            except OSError:
+                break
+            if not data:
+                break
+            dropped += len(data)
+        return dropped
 
     def pending(self) -> bool:
         """Is a datagram waiting on the link (without reading it)?"""
@@ -316,16 +339,19 @@ class MavLink:
         self.conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
                                      M.MAV_STATE_ACTIVE)
 
-    def setpoint(self, time_boot_ms: int, frame: int, type_mask: int, vel_m_s, z_m: float,
+    def setpoint(self, time_boot_ms: int, frame: int, type_mask: int, pos_ned_m, vel_m_s,
                  yaw_rate_rad_s: float) -> None:
         """SET_POSITION_TARGET_LOCAL_NED (time_boot_ms echoes the sample it answers).
 
-        Packed by :func:`companion.wire.frame` (unsigned; this link never signs).
+        ``pos_ned_m`` and ``vel_m_s`` are (x, y, z); what ``type_mask`` ignores is sent as
+        given (0 by convention). Packed by :func:`companion.wire.frame` (unsigned; this
+        link never signs).
         """
         mav = self.conn.mav
         payload = _SP.unpacker.pack(
-            time_boot_ms, 0.0, 0.0, z_m, vel_m_s[0], vel_m_s[1], vel_m_s[2], 0.0, 0.0, 0.0, 0.0,
-            yaw_rate_rad_s, type_mask, self.target_system, self.target_component, frame)
+            time_boot_ms, pos_ned_m[0], pos_ned_m[1], pos_ned_m[2], vel_m_s[0], vel_m_s[1],
+            vel_m_s[2], 0.0, 0.0, 0.0, 0.0, yaw_rate_rad_s, type_mask, self.target_system,
+            self.target_component, frame)
         self.conn.write(wire.frame(_SP, payload, mav.seq, mav.srcSystem, mav.srcComponent))
         self.tx_ns = time.time_ns()
         mav.seq = (mav.seq + 1) % 256

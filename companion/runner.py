@@ -2,7 +2,7 @@
 # guidance core, answers every due autopilot tick (or camera sample) with a setpoint, and
 # walks the lifecycle table. Decisions live in lifecycle/guidance/pacing; this module owns
 # time and sockets via the link object it is given, and logs the answer latency.
-"""Companion flight: stream, OFFBOARD or GUIDED, arm, climb, align, guide, end."""
+"""Companion flight: stream, OFFBOARD or GUIDED, arm, climb, transit, align, guide, end."""
 
 from __future__ import annotations
 
@@ -24,8 +24,9 @@ from companion.errors import (
 from companion.geometry import wrap_pi
 from companion.guidance import BearingSample, EventKind, SequentialPN, velocity_setpoint_ned
 from companion.latency import LatencyLog
-from companion.lifecycle import CONTROL_STAGES, Lifecycle, Stage
+from companion.lifecycle import CONTROL_STAGES, STALL_STAGES, Lifecycle, Stage
 from companion.link import (
+    MASK_POS_YAWRATE,
     MASK_VEL_XY_Z_YAWRATE,
     MASK_VEL_YAWRATE,
     Ack,
@@ -37,6 +38,7 @@ from companion.link import (
 )
 from companion.pacing import AnswerBudget, SetpointClock, TickForecast
 from companion.refusal import Refusals
+from companion.track import TrackHold
 
 CONFIRM_TIMEOUT_S = 5.0        # autopilot time allowed for a mode or arming to show
 ALIGN_TOLERANCE_RAD = math.radians(0.5)
@@ -51,6 +53,11 @@ KEEPALIVE_PERIODS = 1.5          # separate camera silent this long: answer ATTI
 STREAM_REQUEST_AFTER_S = 1.0     # heartbeat seen, needed telemetry missing: ask for it
 POSITION_REQUEST_HZ = 30.0       # LOCAL_POSITION_NED when we ask (PX4's onboard default)
 CLIMB_MIN_M_S = 0.25             # a climb slower than this (after 5 s): give up
+START_TOLERANCE_M = 0.15         # guidance begins this close to the configured start
+START_MAX_SPEED_M_S = 0.15       # and this slow (the issue's bound is 0.2 m)
+SETTLE_TIMEOUT_S = 30.0          # transit plus align not done in this (after the transit)
+POSITION_PROGRESS_S = 5.0        # waiting for a position estimate: a line this often
+POSITION_MAX_AGE_S = 0.3         # an older LOCAL_POSITION_NED is not the vehicle's position
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,6 +77,7 @@ class FlightResult:
     reason: str = ""
     switches: list[SwitchRecord] = field(default_factory=list)
     guide_start_t_s: float | None = None
+    guide_start_off_m: float = math.nan          # distance from the configured start then
     end_t_s: float = 0.0
     setpoints_sent: int = 0
     final_alpha_rad: float = math.nan
@@ -99,11 +107,15 @@ class Companion:
     spin_ahead_s : float or None
         Busy-wait from this long before the expected tick to this long after it (None:
         ``mavlink.spin_ahead_s``; ``simulate`` sets its own in lockstep).
+    max_tick_age_s : float or None
+        A tick whose datagram arrived longer ago than this (wall time) is not answered
+        (None: one setpoint period; ``simulate`` in lockstep sets ``math.inf``, since the
+        stub's time then waits for the answer).
     """
 
     def __init__(self, scenario: Scenario, link: MavLink, source, log: Callable[[str], None],
                  clock: Callable[[], float] = time.monotonic,
-                 spin_ahead_s: float | None = None):
+                 spin_ahead_s: float | None = None, max_tick_age_s: float | None = None):
         self.sc = scenario
         self.link = link
         self.source = source
@@ -126,6 +138,20 @@ class Companion:
         self.alt_target_m = scenario.vehicle.start_altitude_m
         self.yaw_target_rad = self.frame.wall2ned_angle(scenario.guidance.initial_heading_rad)
         self._z_hold_m: float | None = None
+        self._hold_ned: tuple[float, float, float] | None = None   # position held, NED m
+        v = scenario.vehicle
+        self.start_ned_m = (v.start_north_m, v.start_east_m, -v.start_altitude_m)
+        self._carrot: list[float] | None = None   # the transit's moving target, NED m
+        self._carrot_t = math.nan
+        self.track: TrackHold | None = None
+        self._tick_age_ns = int(1e9 * (1.0 / scenario.mavlink.setpoint_rate_hz
+                                       if max_tick_age_s is None else min(max_tick_age_s, 1e6)))
+        self.stale_ticks = 0            # ticks not answered: their datagram was too old
+        self._last_hb_wall: float | None = None
+        self._loop_wall: float | None = None
+        self._stall_s = 0.0             # the last stall of our own loop, s
+        self._stall_t = 0.0             # autopilot time when it began (last ATTITUDE), s
+        self._position_said = -math.inf  # waiting for a position estimate: last line
         self._end_reason = ("completed", "")
         self._clock = SetpointClock(scenario.mavlink.setpoint_rate_hz)
         self._att_wall_s = 0.0          # wall time the last ATTITUDE came
@@ -144,21 +170,43 @@ class Companion:
         self.life.go(stage, t_s)
         self.log(f"[t={t_s:9.3f} s] {stage.value}{': ' + detail if detail else ''}")
 
-    def _send(self, t_s: float, vel, z_m: float, yaw_rate: float, body: bool = False) -> None:
+    def _ms(self, t_s: float) -> int:
         # time_boot_ms echoes the latest ATTITUDE (PX4 ignores it; the stub's lockstep
         # matches answers to ticks with it), also for a bearing tick between ATTITUDEs
-        ms = int(round((self.att.t_s if self.att is not None else t_s) * 1000.0))
+        return int(round((self.att.t_s if self.att is not None else t_s) * 1000.0))
+
+    def _send(self, t_s: float, vel, z_m: float, yaw_rate: float, body: bool = False) -> None:
+        """A velocity setpoint (guidance): xy velocity, the altitude held at ``z_m``."""
+        ms = self._ms(t_s)
         if body or self.ap.altitude_by_velocity:
             z = self.pos.pos_ned_m[2] if self.pos else z_m
             vz = Z_GAIN_1_S * (z_m - z)
             frame = M.MAV_FRAME_BODY_NED if body else M.MAV_FRAME_LOCAL_NED
-            self.link.setpoint(ms, frame, MASK_VEL_YAWRATE, (vel[0], vel[1], vz), 0.0, yaw_rate)
+            self.link.setpoint(ms, frame, MASK_VEL_YAWRATE, (0.0, 0.0, 0.0),
+                               (vel[0], vel[1], vz), yaw_rate)
         else:
             self.link.setpoint(ms, M.MAV_FRAME_LOCAL_NED, MASK_VEL_XY_Z_YAWRATE,
-                               (vel[0], vel[1], 0.0), z_m, yaw_rate)
+                               (0.0, 0.0, z_m), (vel[0], vel[1], 0.0), yaw_rate)
 
-    def _hold(self, t_s: float, z_m: float | None = None) -> None:
-        self._send(t_s, (0.0, 0.0), self._z_hold_m if z_m is None else z_m, 0.0)
+    def _send_position(self, t_s: float, pos_ned_m, yaw_rate: float = 0.0) -> None:
+        """A position setpoint (hold, climb, transit, align): type_mask 1528, which PX4 and
+        ArduCopter both fly as a position target with a yaw rate."""
+        self.link.setpoint(self._ms(t_s), M.MAV_FRAME_LOCAL_NED, MASK_POS_YAWRATE,
+                           pos_ned_m, (0.0, 0.0, 0.0), yaw_rate)
+
+    def _hold_here(self) -> None:
+        """Hold where the vehicle is now (or, before any position, where it next shows)."""
+        self._hold_ned = self.pos.pos_ned_m if self.pos is not None else None
+
+    def _hold(self, t_s: float, z_m: float | None = None, yaw_rate: float = 0.0) -> None:
+        """Hold a position, not a velocity: a velocity of zero lets a vehicle whose
+        velocity estimate is off drift (PX4 SIH: 0.45-1.14 m during climb and align)."""
+        if self._hold_ned is None:
+            if self.pos is None:
+                return self._send(t_s, (0.0, 0.0), self._z_hold_m or 0.0, yaw_rate)
+            self._hold_ned = self.pos.pos_ned_m
+        n, e, d = self._hold_ned
+        self._send_position(t_s, (n, e, d if z_m is None else z_m), yaw_rate)
 
     def _stamp(self) -> str:
         """A log line's time: the latest ATTITUDE's, or n/a before the first."""
@@ -189,6 +237,7 @@ class Companion:
 
     def _begin_end(self, t_s: float, outcome: str, reason: str, action: str) -> None:
         self._end_reason = (outcome, reason)
+        self._hold_here()
         self._end_mode = self.ap.land_mode if action == "land" else self.ap.hold_mode
         if action == "land":
             self.link.command(M.MAV_CMD_NAV_LAND)
@@ -202,13 +251,15 @@ class Companion:
         """Fly until done; raises a :class:`CompanionError` on link loss or takeover."""
         mcfg = self.sc.mavlink
         wall0 = self.clock()
-        last_hb_wall = None
         last_own_hb = -math.inf
         wake_fd = self.source.fileno()      # a camera's own socket also wakes the loop
+        self._loop_wall = wall0
         try:
             while self.life.stage not in (Stage.DONE, Stage.STOPPED):
                 spin_in, spin_for = self._forecast.spin_window(self.clock(), self._spin_ahead_s)
                 records = self.link.read(0.02, wake_fd, spin_in, spin_for)
+                if self._stalled(self.clock()):
+                    continue                      # what was read is the stall's backlog
                 ticked = False
                 for rec in records:
                     self.source.feed(rec)
@@ -220,9 +271,9 @@ class Companion:
                         self.pos = rec
                     elif isinstance(rec, Heartbeat):
                         self.hb = rec
-                        last_hb_wall = self.clock()
+                        self._last_hb_wall = self.clock()
                         if self.result.first_heartbeat_wall_s is None:
-                            self.result.first_heartbeat_wall_s = last_hb_wall
+                            self.result.first_heartbeat_wall_s = self._last_hb_wall
                             self._check_autopilot(rec)
                         self._supervise_mode()
                     elif isinstance(rec, Ack):
@@ -238,6 +289,9 @@ class Companion:
                     self._on_signal()
                 t = self._tick_time(ticked)
                 self._observe_tick(t is not None)
+                if t is not None and time.time_ns() - self.link.rx_age_ref_ns > self._tick_age_ns:
+                    self.stale_ticks += 1         # never answer a tick older than a period
+                    t = None
                 if t is not None:
                     sent = self.link.sent_setpoints
                     self._tick(t)                 # answer first, housekeeping after
@@ -252,12 +306,55 @@ class Companion:
                         raise LinkTimeout("heartbeat", mcfg.connect_timeout_s, self.link.url)
                     if self.hb is not None:
                         self._check_streams(now - self.result.first_heartbeat_wall_s)
-                elif last_hb_wall is not None and now - last_hb_wall > mcfg.heartbeat_timeout_s:
+                elif (self._last_hb_wall is not None
+                      and now - self._last_hb_wall > mcfg.heartbeat_timeout_s):
                     self.life.go(Stage.STOPPED, self.att.t_s if self.att else 0.0)
                     raise LinkTimeout("heartbeat", mcfg.heartbeat_timeout_s, self.link.url)
         finally:
             self.result.setpoints_sent = self.link.sent_setpoints
         return self.result
+
+    def _stalled(self, now: float) -> bool:
+        """Was our own loop stopped for longer than ``mavlink.stall_timeout_s`` (a machine
+        pause, SIGSTOP, a swap storm)? Then the autopilot may have failed safe meanwhile,
+        and what waits on the link is the stall's backlog (the kernel keeps the oldest
+        datagrams and drops the rest once the buffer is full). Drop it all, forget the
+        telemetry, and send nothing until a fresh HEARTBEAT says which mode the vehicle is
+        in (see :meth:`_after_stall`)."""
+        gap, self._loop_wall = now - self._loop_wall, now
+        if gap <= self.sc.mavlink.stall_timeout_s:
+            return False
+        dropped = self.link.drain()
+        self._stall_s = gap
+        self._stall_t = self.att.t_s if self.att is not None else 0.0
+        self.att = self.pos = None
+        self._att_wall_s = now
+        self._forecast = TickForecast()
+        if self._last_hb_wall is not None:
+            self._last_hb_wall = now          # a fresh HEARTBEAT gets the whole timeout
+        stage = self.life.stage
+        self.log(f"[t={'n/a':>9} s] the companion's loop was stopped for {gap:.2f} s (over "
+                 f"mavlink.stall_timeout_s {self.sc.mavlink.stall_timeout_s:g} s) in {stage.value}; "
+                 f"dropped {dropped} bytes of backlog")
+        if stage in STALL_STAGES:
+            self.hb = None
+            self.life.go(Stage.STALLED, self._stall_t)
+            self.log(f"[t={'n/a':>9} s] stalled: no setpoint until a fresh HEARTBEAT")
+        return True
+
+    def _after_stall(self) -> None:
+        """The first HEARTBEAT after a stall: if the autopilot already took over (PX4's
+        offboard-loss failsafe), the flight is over; if it did not (ArduCopter has no such
+        failsafe, only GUID_TIMEOUT), the companion hands the vehicle to the hold mode
+        itself. Either way it never resumes a flight on data from before the stall."""
+        why = (f"after the companion stalled for {self._stall_s:.2f} s")
+        if self.hb.mode != self.ap.control_mode:
+            self.life.go(Stage.STOPPED, self._stall_t)
+            self.log(f"[t={'n/a':>9} s] stopped: autopilot switched to {self.hb.mode} {why}")
+            self.result.outcome, self.result.reason = "offboard_lost", self.hb.mode
+            raise OffboardLost(self.hb.mode, self._stall_t, self.ap.control_mode, why)
+        self._begin_end(self._stall_t, "offboard_lost",
+                        f"still in {self.hb.mode} {why}", "hold")
 
     def _needed_streams(self):
         """(msg id, name, last seen, rate to ask for, hint) of the telemetry a flight needs."""
@@ -285,8 +382,23 @@ class Companion:
         if waited_s >= STREAM_REQUEST_AFTER_S and not self._streams_requested:
             self._request_streams(missing, "no {name} on this link after "
                                   f"{STREAM_REQUEST_AFTER_S:g} s")
-        timeout_s = self.sc.mavlink.connect_timeout_s
-        if waited_s > max(timeout_s, STREAM_REQUEST_AFTER_S + 1.0):
+        floor_s = STREAM_REQUEST_AFTER_S + 1.0
+        position_only = missing[0][0] == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+        if position_only and self.att is not None:
+            # the autopilot is alive but has no position estimate yet (PX4: no local
+            # position; ArduPilot: the EKF does not use GPS yet): wait for it, saying so
+            timeout_s = self.sc.mavlink.position_timeout_s
+            if waited_s - self._position_said >= POSITION_PROGRESS_S:
+                first = self._position_said == -math.inf
+                self._position_said = waited_s if not first else 0.0
+                self.log(f"{self._stamp()} " + (
+                    f"waiting for a position estimate ({self.ap.position_wait}): no "
+                    f"LOCAL_POSITION_NED yet; up to {timeout_s:g} s (mavlink.position_timeout_s)"
+                    if first else f"still no position estimate after {waited_s:.0f} s "
+                    f"of {timeout_s:g} s"))
+        else:
+            timeout_s = self.sc.mavlink.connect_timeout_s
+        if waited_s > max(timeout_s, floor_s):
             _msg_id, name, _seen, _hz, hint = missing[0]
             self.life.go(Stage.STOPPED, 0.0)
             self.result.outcome, self.result.reason = "error", f"no {name}"
@@ -379,7 +491,9 @@ class Companion:
 
     def _supervise_mode(self) -> None:
         """Leaving OFFBOARD (GUIDED) while we fly it: stop commanding at once, never
-        re-request."""
+        re-request. After a stall, the first HEARTBEAT decides (:meth:`_after_stall`)."""
+        if self.life.stage is Stage.STALLED:
+            return self._after_stall()
         if self.life.stage in CONTROL_STAGES and self.hb.mode != self.ap.control_mode:
             t = self.att.t_s if self.att else 0.0
             self.life.go(Stage.STOPPED, t)
@@ -394,6 +508,7 @@ class Companion:
             if self.hb is None or self.pos is None:
                 return
             self._z_hold_m = self.pos.pos_ned_m[2]
+            self._hold_here()
             self._go(Stage.PRESTREAM, t, f"autopilot found ({self.hb.mode}, "
                      f"{'armed' if self.hb.armed else 'disarmed'}); streaming hold setpoints")
             stage = life.stage
@@ -445,17 +560,23 @@ class Companion:
                 raise FlightAborted(f"climb to {self.alt_target_m:g} m not done after "
                                     f"{t - life.since_s:.1f} s (at {self._altitude_m:.2f} m)")
             if abs(self._altitude_m - self.alt_target_m) < ALT_TOLERANCE_M:
-                self._z_hold_m = -self.alt_target_m
-                self._go(Stage.ALIGN, t, f"at {self._altitude_m:.2f} m; aligning yaw to "
-                         f"{math.degrees(self.yaw_target_rad):.2f} deg")
+                self._start_transit(t, f"at {self._altitude_m:.2f} m")
+        elif stage is Stage.TRANSIT:
+            self._transit(t)
         elif stage is Stage.ALIGN:
             err = wrap_pi(self.yaw_target_rad - self.att.yaw_rad)
-            if abs(err) < ALIGN_TOLERANCE_RAD:
-                self._start_guide(t)
+            off_m = self._off_start_m()
+            if (abs(err) < ALIGN_TOLERANCE_RAD and off_m < START_TOLERANCE_M
+                    and self._speed_m_s() < START_MAX_SPEED_M_S):
+                self._start_guide(t, off_m)
                 self._guide(t)
+            elif t - life.since_s > SETTLE_TIMEOUT_S:
+                raise FlightAborted(f"could not settle at the start within {SETTLE_TIMEOUT_S:g} s"
+                                    f" ({off_m:.2f} m off it, yaw {math.degrees(err):+.1f} deg"
+                                    " from alpha_1i)")
             else:
                 rate = max(-ALIGN_MAX_RATE_RAD_S, min(ALIGN_MAX_RATE_RAD_S, ALIGN_GAIN_1_S * err))
-                self._send(t, (0.0, 0.0), self._z_hold_m, rate)
+                self._send_position(t, self.start_ned_m, rate)
         elif stage is Stage.GUIDE:
             self._guide(t)
         elif stage is Stage.HOLD:
@@ -476,6 +597,8 @@ class Companion:
                 self.result.end_t_s = t
                 if outcome == "interrupted":
                     self.result.exit_code = 128 + (self.stop_signal or 0)
+                elif outcome == "offboard_lost":
+                    self.result.exit_code = OffboardLost.exit_code
                 elif outcome != "completed":
                     self.result.exit_code = FlightAborted.exit_code
                 self._go(Stage.DONE, t, f"autopilot in {self.hb.mode}")
@@ -490,24 +613,90 @@ class Companion:
                 self.acks.clear()
                 # param 7: metres above home; the rest unused by ArduCopter
                 self.link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, self.alt_target_m)
+            self._hold_here()
             self._go(Stage.CLIMB, t, f"armed in {mode}; climbing to {self.alt_target_m:g} m"
                      + (" (MAV_CMD_NAV_TAKEOFF)" if self._taking_off else ""))
         else:
-            self._go(Stage.ALIGN, t, f"in {mode}, armed; aligning yaw to "
-                     f"{math.degrees(self.yaw_target_rad):.2f} deg")
+            self._start_transit(t, f"in {mode}, armed")
 
-    def _start_guide(self, t: float) -> None:
+    # --- to the start -------------------------------------------------------------------
+    def _start_transit(self, t: float, why: str) -> None:
+        """Fly to the configured start at the start altitude, at most the guidance speed:
+        a position target (the carrot) moves from where the vehicle is to the start."""
+        n, e, _d = self.pos.pos_ned_m
+        self._z_hold_m = -self.alt_target_m
+        self._carrot = [n, e, -self.alt_target_m]
+        self._carrot_t = t
+        self._go(Stage.TRANSIT, t, f"{why}; to the start ({self._off_start_m():.2f} m away) "
+                 f"at {self.sc.vehicle.speed_m_s:g} m/s")
+
+    def _transit(self, t: float) -> None:
+        c = self._carrot
+        sn, se, sd = self.start_ned_m
+        dn, de = sn - c[0], se - c[1]
+        left_m = math.hypot(dn, de)
+        step_m = min(left_m, self.sc.vehicle.speed_m_s * max(0.0, t - self._carrot_t))
+        self._carrot_t = t
+        if left_m > 0.0:
+            c[0] += dn * step_m / left_m
+            c[1] += de * step_m / left_m
+        err = wrap_pi(self.yaw_target_rad - self.att.yaw_rad)   # yaw on the way
+        rate = max(-ALIGN_MAX_RATE_RAD_S, min(ALIGN_MAX_RATE_RAD_S, ALIGN_GAIN_1_S * err))
+        if left_m - step_m <= 0.0 and self._off_start_m() < START_TOLERANCE_M:
+            self._send_position(t, self.start_ned_m, rate)
+            self._go(Stage.ALIGN, t, f"at the start ({self._off_start_m():.2f} m off); aligning "
+                     f"yaw to {math.degrees(self.yaw_target_rad):.2f} deg")
+            return
+        if t - self.life.since_s > SETTLE_TIMEOUT_S + left_m / self.sc.vehicle.speed_m_s:
+            raise FlightAborted(f"transit to the start not done after {t - self.life.since_s:.1f}"
+                                f" s ({self._off_start_m():.2f} m off it)")
+        self._send_position(t, (c[0], c[1], sd), rate)
+
+    def _off_start_m(self) -> float:
+        """Horizontal distance from the configured start, m (inf without a position)."""
+        if self.pos is None:
+            return math.inf
+        n, e, _d = self.pos.pos_ned_m
+        return math.hypot(n - self.start_ned_m[0], e - self.start_ned_m[1])
+
+    def _speed_m_s(self) -> float:
+        if self.pos is None:
+            return math.inf
+        return math.hypot(self.pos.vel_ned_m_s[0], self.pos.vel_ned_m_s[1])
+
+    def _start_guide(self, t: float, off_m: float) -> None:
         g = self.sc.guidance
         self.core = SequentialPN(self.frame, [b.id for b in self.sc.beacons], g.fov_rad,
                                  yaw_gain_1_s=g.yaw_gain_1_s, beacon_timeout_s=g.beacon_timeout_s,
                                  course_ki_1_s=g.course_ki_1_s)
+        self.track = TrackHold(g.track_gain_1_s, g.track_ki_1_s2)
         self.result.guide_start_t_s = t
+        self.result.guide_start_off_m = off_m
         self._go(Stage.GUIDE, t, f"alpha_1i {math.degrees(g.initial_heading_rad):.3f} deg, "
-                 f"speed {self.sc.vehicle.speed_m_s:g} m/s")
+                 f"speed {self.sc.vehicle.speed_m_s:g} m/s, {off_m:.3f} m from the start")
+
+    def _too_close(self, t: float) -> bool:
+        """The safety floor: estimated closer to the beacon line than
+        ``guidance.min_clearance_m`` -> hold at once, and the flight ends as a fault."""
+        pos = self.pos
+        if pos is None or t - pos.t_s > POSITION_MAX_AGE_S:
+            return False
+        y_m = self.frame.ned2wall(pos.pos_ned_m[0], pos.pos_ned_m[1])[1]
+        floor_m = self.sc.guidance.min_clearance_m
+        if y_m >= floor_m:
+            return False
+        self._hold_here()
+        self._hold(t)
+        self._begin_end(t, "too_close", f"{y_m:.2f} m from the beacon line, under "
+                        f"guidance.min_clearance_m {floor_m:g} m", "hold")
+        return True
 
     def _guide(self, t: float) -> None:
+        if self._too_close(t):
+            return
         sample = self.source.sample(t, self.sc.sensor.timeout_s)
         if sample is None:
+            self._hold_here()
             self._hold(t)
             self._go(Stage.HOLD, t, f"bearings older than {self.sc.sensor.timeout_s:g} s; holding")
             return
@@ -522,11 +711,15 @@ class Companion:
                      f"alpha {math.degrees(cmd.alpha_rad):.3f} deg")
         self.result.final_alpha_rad = cmd.alpha_rad
         if cmd.done:
+            self._hold_here()
             self._hold(t)
             self._begin_end(t, "completed", "", self.sc.mavlink.end_action)
             return
         veh = self.sc.vehicle
-        vn, ve = velocity_setpoint_ned(cmd.course_rad, cmd.course_rate_rad_s, veh.speed_m_s,
+        pos = self.pos
+        course = self.track.step(t, cmd.course_rad, veh.speed_m_s,
+                                 *((pos.t_s, pos.pos_ned_m[:2]) if pos else ()))
+        vn, ve = velocity_setpoint_ned(course, cmd.course_rate_rad_s, veh.speed_m_s,
                                        veh.velocity_tau_s)
         if self.sc.mavlink.frame == "body_ned":
             c, s = math.cos(yaw), math.sin(yaw)

@@ -80,9 +80,10 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
     ----------
     scenario : Scenario
         Must have been loaded from a file (the stub reads the same file).
-    make_companion : callable(url, spin_ahead_s) -> (Companion, MavLink)
+    make_companion : callable(url, spin_ahead_s, lockstep) -> (Companion, MavLink)
         Builds the companion on a fresh loopback link (``spin_ahead_s``: see
-        :class:`companion.runner.Companion`; None keeps the scenario's).
+        :class:`companion.runner.Companion`; None keeps the scenario's; lockstep: the
+        stub waits for each answer, so a tick is never too old to answer).
     realtime : bool
         Run the stub in real time instead of lockstep.
     truth_path : str, optional
@@ -90,7 +91,8 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
     """
     tmpdir = tempfile.TemporaryDirectory()
     truth = Path(truth_path) if truth_path else Path(tmpdir.name) / "truth.csv"
-    companion, link = make_companion("udpin:127.0.0.1:0", None if realtime else LOCKSTEP_SPIN_S)
+    companion, link = make_companion("udpin:127.0.0.1:0", None if realtime else LOCKSTEP_SPIN_S,
+                                     not realtime)
     cmd = [sys.executable, "-m", "sitl_stub", str(scenario.source_path), "--connect",
            f"udpout:127.0.0.1:{link.local_port}", "--truth", str(truth)]
     if not realtime:

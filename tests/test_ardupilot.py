@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import common as M
 from companion.autopilot import ARDUCOPTER, PX4, dialect_for
 from companion.config import load_scenario
 from companion.errors import UnsupportedAutopilot
-from companion.link import MASK_VEL_XY_Z_YAWRATE, MASK_VEL_YAWRATE
+from companion.link import MASK_POS_YAWRATE, MASK_VEL_XY_Z_YAWRATE, MASK_VEL_YAWRATE
 from companion.plan import plan_scenario
 from sitl_stub.ardupilot import GUIDED_TIMEOUT_S, ArduCopter, CopterMode
 from tests.helpers import case1, run_cli, simulate, write_yaml
@@ -134,14 +134,15 @@ def _truth(path):
 def test_case1_in_guided_matches_the_closed_form_with_velocity_only_setpoints(tmp_path):
     """Airborne in LOITER: streams asked for at once, GUIDED confirmed by HEARTBEAT, every
     switch as the closed form says, BRAKE at the end; every setpoint GUIDED flew was
-    velocity-only (1479), never a z position beside an xy velocity."""
+    velocity-only (1479) or a position target (1528, the holds before and after guidance),
+    never a z position beside an xy velocity."""
     path = write_yaml(tmp_path, case1(sim=AP))
     truth = tmp_path / "truth.csv"
     r, d = simulate(path, "--truth", str(truth))
     assert r.returncode == 0 and d["outcome"] == "completed", r.stderr
     for line in ("autopilot: ArduPilot Copter (LOITER, armed)",
                  "ATTITUDE: ArduPilot streams", "LOCAL_POSITION_NED: ArduPilot streams",
-                 "MAV_CMD_DO_SET_MODE GUIDED sent", "GUIDED, armed; aligning",
+                 "MAV_CMD_DO_SET_MODE GUIDED sent", "transit: in GUIDED, armed", "align: at the start",
                  "handing over to BRAKE", "done: autopilot in BRAKE"):
         assert line in r.stderr
     plan = plan_scenario(load_scenario(path))
@@ -150,7 +151,8 @@ def test_case1_in_guided_matches_the_closed_form_with_velocity_only_setpoints(tm
         assert sw["heading_deg"] == pytest.approx(seg.alpha_f_deg, abs=0.5)
     guided = [row for row in _truth(truth) if row["mode"] == "GUIDED" and row["sp_type_mask"]]
     assert len(guided) > 500
-    assert {int(row["sp_type_mask"]) for row in guided} == {MASK_VEL_YAWRATE}
+    assert {int(row["sp_type_mask"]) for row in guided} == {MASK_VEL_YAWRATE, MASK_POS_YAWRATE}
+    assert sum(int(row["sp_type_mask"]) == MASK_VEL_YAWRATE for row in guided) > 500
     assert max(abs(float(row["down_m"]) + 2.0) for row in guided) < 0.05
 
 

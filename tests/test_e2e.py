@@ -12,6 +12,7 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from companion.config import load_scenario
+from companion.link import MASK_POS_YAWRATE
 from companion.plan import plan_scenario
 from tests.helpers import ROOT, case1, free_udp_port, run_cli, simulate, write_yaml
 
@@ -279,14 +280,18 @@ def _scripted_autopilot(tmp_path, doc, autopilot: int, custom_mode: int,
 
 def test_no_local_position_exits_3_with_a_hint(tmp_path):
     """A PX4 (scripted) that sends HEARTBEAT and ATTITUDE but never LOCAL_POSITION_NED, as
-    one without a position estimate: the companion asks for it, then exits 3 saying what
-    to check, instead of waiting forever."""
-    comp, err, sent = _scripted_autopilot(tmp_path, case1(mavlink={"connect_timeout_s": 0.5}),
-                                          M.MAV_AUTOPILOT_PX4, 0)
+    one without a position estimate: the companion asks for it, says once what it waits
+    for, then a progress line every 5 s, and exits 3 after ``mavlink.position_timeout_s``
+    (not the shorter connect timeout) saying what to check, instead of waiting forever."""
+    comp, err, sent = _scripted_autopilot(
+        tmp_path, case1(mavlink={"connect_timeout_s": 0.5, "position_timeout_s": 11.0}),
+        M.MAV_AUTOPILOT_PX4, 0, timeout_s=16.0)
     assert comp.returncode == 3, err
     assert [(m.command, int(m.param1)) for m in sent if m.get_type() == "COMMAND_LONG"] == [
         (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]
-    assert "no LOCAL_POSITION_NED from the autopilot" in err
+    assert err.count("waiting for a position estimate (PX4 sends it once it has a local") == 1
+    assert err.count("still no position estimate after") == 2      # at 5 and 10 s
+    assert "no LOCAL_POSITION_NED from the autopilot on" in err and "within 11 s" in err
     assert "local position estimate" in err and "Traceback" not in err
 
 
@@ -524,11 +529,9 @@ def _check_hold_stream(setpoints, sent_ms, err):
     assert len(setpoints) >= 60, err
     assert "prestream: autopilot found (LOITER, armed)" in err and "Traceback" not in err
     assert all(sp.time_boot_ms in sent_ms and sp.target_system == 1 for sp in setpoints)
-    assert {sp.type_mask for sp in setpoints} == {
-        M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
-        | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
-        | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-        | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE}
+    # a hold is a position target (1528), not a zero velocity: that lets a real vehicle drift
+    assert {sp.type_mask for sp in setpoints} == {MASK_POS_YAWRATE}
+    assert len({(sp.x, sp.y, sp.z) for sp in setpoints}) == 1
 
 
 def _run_on(path, url: str):

@@ -1,0 +1,131 @@
+# Charter: the cross-track hold. It keeps the vehicle on the path the guidance law flies,
+# measured in the autopilot's position estimate rather than its velocity estimate. Pure:
+# times and positions come in, a course correction goes out; no clock, socket or logger.
+"""Cross-track hold on the reference path of the guidance law.
+
+The reference path is where an ideal vehicle would be: it starts at the position where
+guidance began and integrates the law's velocity (``speed`` along the law's course, before
+any correction) from tick to tick. Each new position estimate is compared with the
+reference at the estimate's own time; the along-track part of the difference is dropped
+(the reference slides along with the vehicle: the law is geometric, timing does not matter
+to it), and the cross-track part ``e`` (m, positive to the right of the course) turns the
+commanded velocity by::
+
+    delta = -atan((k_p e + k_i * integral(e dt)) / speed),   |delta| <= max_correction_rad
+
+A vehicle that flies exactly what it is told stays on the reference (``e`` = 0, no
+correction), so the ideal results are unchanged. A real one whose velocity estimate is
+biased (PX4 SIH: 0.2-0.3 m/s for seconds; ArduCopter SITL: 0.02 m/s) or whose velocity lags
+its setpoint flies another course; its position estimate, which GPS keeps near the truth,
+shows it, and the hold steers it back.
+"""
+
+from __future__ import annotations
+
+import math
+
+#: the hold may steer the velocity at most this far from the law's course, rad
+MAX_TRACK_CORRECTION_RAD = math.radians(30.0)
+#: the integral term is limited to this cross-track speed, m/s
+MAX_INTEGRAL_M_S = 0.5
+#: a position estimate more than this older than the tick is not used, s
+MAX_POSITION_AGE_S = 0.3
+
+
+class TrackHold:
+    """Cross-track hold, one object per guided flight.
+
+    Parameters
+    ----------
+    gain_1_s : float
+        Proportional gain on the cross-track error, 1/s (0: the hold is off).
+    integral_1_s2 : float
+        Integral gain, 1/s^2: removes a steady offset that a constant velocity bias leaves
+        with the proportional term alone (bias / gain_1_s).
+    max_correction_rad : float
+        Limit of the course correction, rad.
+    """
+
+    __slots__ = ("_kp", "_ki", "_max", "_ref", "_t", "_vel", "_err", "_int", "_pos_t")
+
+    def __init__(self, gain_1_s: float = 1.0, integral_1_s2: float = 0.2,
+                 max_correction_rad: float = MAX_TRACK_CORRECTION_RAD):
+        self._kp = gain_1_s
+        self._ki = integral_1_s2
+        self._max = max_correction_rad
+        self._ref: list[float] | None = None   # reference position (north, east) at _t, m
+        self._t = math.nan                     # time of the last tick, s
+        self._vel = (0.0, 0.0)                 # the law's velocity since _t, m/s (N, E)
+        self._err = 0.0                        # latest cross-track error, m (right +)
+        self._int = 0.0                        # integral term, m/s
+        self._pos_t = -math.inf                # time of the last position used, s
+
+    @property
+    def cross_track_m(self) -> float:
+        """The latest cross-track error, m (positive: right of the law's course)."""
+        return self._err
+
+    @property
+    def enabled(self) -> bool:
+        return self._kp > 0.0 or self._ki > 0.0
+
+    def reference_at(self, t_s: float) -> tuple[float, float] | None:
+        """The reference position (north, east) at ``t_s``, extrapolated from the last
+        tick with the law's velocity; None before the first tick."""
+        if self._ref is None:
+            return None
+        dt = t_s - self._t
+        return self._ref[0] + self._vel[0] * dt, self._ref[1] + self._vel[1] * dt
+
+    def step(self, t_s: float, course_rad: float, speed_m_s: float,
+             pos_t_s: float | None = None, pos_ne_m: tuple[float, float] | None = None) -> float:
+        """The corrected course for this tick.
+
+        Parameters
+        ----------
+        t_s : float
+            Tick time (autopilot time), s.
+        course_rad : float
+            The law's course for this tick, NED, rad.
+        speed_m_s : float
+            Commanded speed, m/s.
+        pos_t_s, pos_ne_m : float, tuple of float, optional
+            A position estimate (autopilot time, s; north, east, m), given when there is a
+            new one. The first one starts the reference.
+
+        Returns
+        -------
+        float
+            Course to command, NED, rad.
+        """
+        if self._ref is None:
+            if pos_ne_m is None:
+                return course_rad
+            self._ref = [pos_ne_m[0], pos_ne_m[1]]
+            self._t = pos_t_s
+            self._pos_t = pos_t_s
+        dt = t_s - self._t
+        if dt > 0.0:
+            self._ref[0] += self._vel[0] * dt
+            self._ref[1] += self._vel[1] * dt
+            self._t = t_s
+        c, s = math.cos(course_rad), math.sin(course_rad)
+        if (pos_ne_m is not None and pos_t_s > self._pos_t
+                and t_s - pos_t_s <= MAX_POSITION_AGE_S):
+            ref = self.reference_at(pos_t_s)
+            dn, de = pos_ne_m[0] - ref[0], pos_ne_m[1] - ref[1]
+            along = dn * c + de * s
+            self._ref[0] += along * c              # slide along with the vehicle
+            self._ref[1] += along * s
+            self._err = -dn * s + de * c          # right of the course: positive
+            step_s = min(pos_t_s - self._pos_t, 0.1)
+            self._int = max(-MAX_INTEGRAL_M_S, min(MAX_INTEGRAL_M_S,
+                                                   self._int + self._ki * self._err * step_s))
+            self._pos_t = pos_t_s
+        self._vel = (speed_m_s * c, speed_m_s * s)
+        if not self.enabled or speed_m_s <= 0.0:
+            return course_rad
+        push = self._kp * self._err + self._int
+        delta = -math.atan2(push, speed_m_s)
+        delta = max(-self._max, min(self._max, delta))
+        return course_rad + delta
