@@ -69,9 +69,10 @@ class GuidanceConfig:
     yaw_gain_1_s: float = 4.0
     beacon_timeout_s: float = 0.2
     course_ki_1_s: float = 0.0
-    track_gain_1_s: float = 1.0
-    track_ki_1_s2: float = 0.2
+    track_gain_1_s: float = 3.0
+    track_ki_1_s2: float = 1.0
     min_clearance_m: float = 0.0
+    bias_window_s: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -287,15 +288,15 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
     _check_keys(node, path, {"fov_deg", "initial_heading_deg", "desired_clearance_m",
                              "final_heading_fraction", "yaw_gain_1_s", "beacon_timeout_s",
                              "course_ki_1_s", "track_gain_1_s", "track_ki_1_s2",
-                             "min_clearance_m"})
+                             "min_clearance_m", "bias_window_s"})
     fov_rad = math.radians(_number(node, "fov_deg", path, lo=0.0, hi=90.0))
     fraction = _number(node, "final_heading_fraction", path, 0.01, lo=0.0, hi=1.0)
     yaw_gain = _number(node, "yaw_gain_1_s", path, 4.0, lo=0.0, hi=100.0)
     beacon_timeout = _number(node, "beacon_timeout_s", path, 0.2, lo=0.0, hi=10.0,
                              lo_open=False)
     course_ki = _number(node, "course_ki_1_s", path, 0.0, lo=0.0, hi=20.0, lo_open=False)
-    track = (_number(node, "track_gain_1_s", path, 1.0, lo=0.0, hi=20.0, lo_open=False),
-             _number(node, "track_ki_1_s2", path, 0.2, lo=0.0, hi=20.0, lo_open=False))
+    track = (_number(node, "track_gain_1_s", path, 3.0, lo=0.0, hi=20.0, lo_open=False),
+             _number(node, "track_ki_1_s2", path, 1.0, lo=0.0, hi=20.0, lo_open=False))
     has_heading = "initial_heading_deg" in node
     has_clearance = "desired_clearance_m" in node
     if has_heading == has_clearance:
@@ -315,7 +316,8 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
     if min_clearance >= layout.start_y_m:
         raise ConfigError(f"{path}.min_clearance_m", f"must be below the start clearance "
                           f"{layout.start_y_m:.3f} m", min_clearance)
-    tail = (course_ki, *track, min_clearance)
+    bias_window = _number(node, "bias_window_s", path, 1.0, lo=0.0, hi=30.0, lo_open=False)
+    tail = (course_ki, *track, min_clearance, bias_window)
     if has_heading:
         heading_deg = _number(node, "initial_heading_deg", path, lo=-90.0, hi=90.0)
         alpha1 = math.radians(heading_deg)

@@ -206,16 +206,22 @@ class SequentialPN:
         the velocity lags its command. Integral, not proportional: with a vehicle that
         follows at once the measured course is the last command, and a proportional gain
         above 1 would oscillate. 0 turns the loop off.
+    initial_alpha_rad : float or None
+        The heading the first segment starts from (alpha_1i). None: measured from the first
+        sample (its course, else its yaw). A companion that starts guidance from rest gives
+        the configured alpha_1i: from rest the velocity setpoint sets the course, and the
+        nose, aligned only within a tolerance, does not.
     """
 
     __slots__ = ("_frame", "_ids", "_sigma_max", "_yaw_gain", "_timeout", "_tau",
                  "_phase", "_index", "_segment", "_gain", "_alpha_ki", "_theta_ki",
                  "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
-                 "_azimuth", "_course_ki", "_course_fix", "_course_t")
+                 "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
-                 rate_filter_tau_s: float = 0.05, course_ki_1_s: float = 2.0):
+                 rate_filter_tau_s: float = 0.05, course_ki_1_s: float = 2.0,
+                 initial_alpha_rad: float | None = None):
         if not 0.0 < sigma_max_rad < HALF_PI:
             raise ValueError("sigma_max_rad must be in (0, pi/2)")
         self._frame = frame
@@ -240,6 +246,7 @@ class SequentialPN:
         self._prev_t = NAN
         self._prev_course = NAN
         self._rate_ff = 0.0
+        self._alpha_1i = initial_alpha_rad
 
     @property
     def phase(self) -> Phase:
@@ -309,8 +316,11 @@ class SequentialPN:
         phase = self._phase
         look = NAN
         if phase is Phase.READY:
-            course = sample.course_rad if sample.course_rad is not None else sample.yaw_rad
-            self._alpha = wrap_pi(self._side * (self._azimuth - course))
+            if self._alpha_1i is not None:
+                self._alpha = self._alpha_1i
+            else:
+                course = sample.course_rad if sample.course_rad is not None else sample.yaw_rad
+                self._alpha = wrap_pi(self._side * (self._azimuth - course))
             if self._acquire(0, sample):
                 events.append(GuidanceEvent(EventKind.SEGMENT_START, sample.t_s, None,
                                             self.active_beacon, self._segment))

@@ -38,7 +38,7 @@ from companion.link import (
 )
 from companion.pacing import AnswerBudget, SetpointClock, TickForecast
 from companion.refusal import Refusals
-from companion.track import TrackHold
+from companion.track import BIAS_WINDOW_S, TrackHold, VelocityBias
 
 CONFIRM_TIMEOUT_S = 5.0        # autopilot time allowed for a mode or arming to show
 ALIGN_TOLERANCE_RAD = math.radians(0.5)
@@ -53,7 +53,9 @@ KEEPALIVE_PERIODS = 1.5          # separate camera silent this long: answer ATTI
 STREAM_REQUEST_AFTER_S = 1.0     # heartbeat seen, needed telemetry missing: ask for it
 POSITION_REQUEST_HZ = 30.0       # LOCAL_POSITION_NED when we ask (PX4's onboard default)
 CLIMB_MIN_M_S = 0.25             # a climb slower than this (after 5 s): give up
-START_TOLERANCE_M = 0.15         # guidance begins this close to the configured start
+START_TOLERANCE_M = 0.1          # guidance begins this close to the configured start
+START_KI_1_S = 0.5               # align: integral on the start's offset (see _hold_start)
+START_MAX_TRIM_M = 1.0           # and its limit
 START_MAX_SPEED_M_S = 0.15       # and this slow (the issue's bound is 0.2 m)
 SETTLE_TIMEOUT_S = 30.0          # transit plus align not done in this (after the transit)
 POSITION_PROGRESS_S = 5.0        # waiting for a position estimate: a line this often
@@ -143,7 +145,13 @@ class Companion:
         self.start_ned_m = (v.start_north_m, v.start_east_m, -v.start_altitude_m)
         self._carrot: list[float] | None = None   # the transit's moving target, NED m
         self._carrot_t = math.nan
+        self._trim = [0.0, 0.0, math.nan]   # align: position-target trim (N, E, m; time, s)
         self.track: TrackHold | None = None
+        # the velocity estimate's error: fed forward in guidance when bias_window_s > 0,
+        # and always what the speed over ground is measured with (_speed_m_s)
+        window_s = scenario.guidance.bias_window_s
+        self.vbias = VelocityBias(window_s or BIAS_WINDOW_S)
+        self._bias_feedforward = window_s > 0.0
         self._tick_age_ns = int(1e9 * (1.0 / scenario.mavlink.setpoint_rate_hz
                                        if max_tick_age_s is None else min(max_tick_age_s, 1e6)))
         self.stale_ticks = 0            # ticks not answered: their datagram was too old
@@ -170,6 +178,16 @@ class Companion:
         self.life.go(stage, t_s)
         self.log(f"[t={t_s:9.3f} s] {stage.value}{': ' + detail if detail else ''}")
 
+    def _stale(self) -> bool:
+        """Is the datagram being answered older than ``max_tick_age_s`` (wall time)? Then
+        the loop was held up (a machine pause, a SIGSTOP between reading it and answering
+        it) and its answer would be a command from the past: it is not sent."""
+        ref_ns = self._trigger_ns if self._trigger_ns is not None else self.link.rx_age_ref_ns
+        if time.time_ns() - ref_ns <= self._tick_age_ns:
+            return False
+        self.stale_ticks += 1
+        return True
+
     def _ms(self, t_s: float) -> int:
         # time_boot_ms echoes the latest ATTITUDE (PX4 ignores it; the stub's lockstep
         # matches answers to ticks with it), also for a bearing tick between ATTITUDEs
@@ -177,6 +195,8 @@ class Companion:
 
     def _send(self, t_s: float, vel, z_m: float, yaw_rate: float, body: bool = False) -> None:
         """A velocity setpoint (guidance): xy velocity, the altitude held at ``z_m``."""
+        if self._stale():
+            return
         ms = self._ms(t_s)
         if body or self.ap.altitude_by_velocity:
             z = self.pos.pos_ned_m[2] if self.pos else z_m
@@ -191,6 +211,8 @@ class Companion:
     def _send_position(self, t_s: float, pos_ned_m, yaw_rate: float = 0.0) -> None:
         """A position setpoint (hold, climb, transit, align): type_mask 1528, which PX4 and
         ArduCopter both fly as a position target with a yaw rate."""
+        if self._stale():
+            return
         self.link.setpoint(self._ms(t_s), M.MAV_FRAME_LOCAL_NED, MASK_POS_YAWRATE,
                            pos_ned_m, (0.0, 0.0, 0.0), yaw_rate)
 
@@ -269,6 +291,7 @@ class Companion:
                         ticked = True
                     elif isinstance(rec, Position):
                         self.pos = rec
+                        self.vbias.feed(rec.t_s, rec.pos_ned_m, rec.vel_ned_m_s)
                     elif isinstance(rec, Heartbeat):
                         self.hb = rec
                         self._last_hb_wall = self.clock()
@@ -289,8 +312,7 @@ class Companion:
                     self._on_signal()
                 t = self._tick_time(ticked)
                 self._observe_tick(t is not None)
-                if t is not None and time.time_ns() - self.link.rx_age_ref_ns > self._tick_age_ns:
-                    self.stale_ticks += 1         # never answer a tick older than a period
+                if t is not None and self._stale():
                     t = None
                 if t is not None:
                     sent = self.link.sent_setpoints
@@ -576,7 +598,7 @@ class Companion:
                                     " from alpha_1i)")
             else:
                 rate = max(-ALIGN_MAX_RATE_RAD_S, min(ALIGN_MAX_RATE_RAD_S, ALIGN_GAIN_1_S * err))
-                self._send_position(t, self.start_ned_m, rate)
+                self._hold_start(t, rate)
         elif stage is Stage.GUIDE:
             self._guide(t)
         elif stage is Stage.HOLD:
@@ -642,8 +664,9 @@ class Companion:
             c[1] += de * step_m / left_m
         err = wrap_pi(self.yaw_target_rad - self.att.yaw_rad)   # yaw on the way
         rate = max(-ALIGN_MAX_RATE_RAD_S, min(ALIGN_MAX_RATE_RAD_S, ALIGN_GAIN_1_S * err))
-        if left_m - step_m <= 0.0 and self._off_start_m() < START_TOLERANCE_M:
-            self._send_position(t, self.start_ned_m, rate)
+        if left_m - step_m <= 0.0:            # the target is at the start: hold it there
+            self._trim = [0.0, 0.0, math.nan]
+            self._hold_start(t, rate)
             self._go(Stage.ALIGN, t, f"at the start ({self._off_start_m():.2f} m off); aligning "
                      f"yaw to {math.degrees(self.yaw_target_rad):.2f} deg")
             return
@@ -651,6 +674,22 @@ class Companion:
             raise FlightAborted(f"transit to the start not done after {t - self.life.since_s:.1f}"
                                 f" s ({self._off_start_m():.2f} m off it)")
         self._send_position(t, (c[0], c[1], sd), rate)
+
+    def _hold_start(self, t: float, yaw_rate: float) -> None:
+        """Hold the configured start, trimmed by an integral of the offset from it: an
+        autopilot whose position loop is proportional on its estimate, with a velocity
+        estimate that is off, holds a little beside its target (PX4 SIH: MPC_XY_P 0.95
+        against a velocity error of 0.2-0.3 m/s, a quarter of a metre)."""
+        trim = self._trim
+        if self.pos is not None and self.pos.t_s > (trim[2] if trim[2] == trim[2] else -math.inf):
+            dt = min(0.1, self.pos.t_s - trim[2]) if trim[2] == trim[2] else 0.0
+            trim[2] = self.pos.t_s
+            for i in (0, 1):
+                off = self.start_ned_m[i] - self.pos.pos_ned_m[i]
+                trim[i] = max(-START_MAX_TRIM_M, min(START_MAX_TRIM_M, trim[i] + START_KI_1_S
+                                                     * off * dt))
+        sn, se, sd = self.start_ned_m
+        self._send_position(t, (sn + trim[0], se + trim[1], sd), yaw_rate)
 
     def _off_start_m(self) -> float:
         """Horizontal distance from the configured start, m (inf without a position)."""
@@ -660,16 +699,21 @@ class Companion:
         return math.hypot(n - self.start_ned_m[0], e - self.start_ned_m[1])
 
     def _speed_m_s(self) -> float:
+        """Horizontal speed over ground, m/s: the reported velocity less its measured error
+        (an autopilot holding still with a biased estimate reports the bias)."""
         if self.pos is None:
             return math.inf
-        return math.hypot(self.pos.vel_ned_m_s[0], self.pos.vel_ned_m_s[1])
+        bn, be = self.vbias.estimate()
+        return math.hypot(self.pos.vel_ned_m_s[0] - bn, self.pos.vel_ned_m_s[1] - be)
 
     def _start_guide(self, t: float, off_m: float) -> None:
         g = self.sc.guidance
         self.core = SequentialPN(self.frame, [b.id for b in self.sc.beacons], g.fov_rad,
                                  yaw_gain_1_s=g.yaw_gain_1_s, beacon_timeout_s=g.beacon_timeout_s,
-                                 course_ki_1_s=g.course_ki_1_s)
-        self.track = TrackHold(g.track_gain_1_s, g.track_ki_1_s2)
+                                 course_ki_1_s=g.course_ki_1_s,
+                                 initial_alpha_rad=g.initial_heading_rad)   # from rest
+        self.track = TrackHold(g.track_gain_1_s, g.track_ki_1_s2,
+                               start_ne_m=self.start_ned_m[:2])
         self.result.guide_start_t_s = t
         self.result.guide_start_off_m = off_m
         self._go(Stage.GUIDE, t, f"alpha_1i {math.degrees(g.initial_heading_rad):.3f} deg, "
@@ -721,6 +765,9 @@ class Companion:
                                  *((pos.t_s, pos.pos_ned_m[:2]) if pos else ()))
         vn, ve = velocity_setpoint_ned(course, cmd.course_rate_rad_s, veh.speed_m_s,
                                        veh.velocity_tau_s)
+        if self._bias_feedforward:     # the autopilot flies its velocity estimate: offset it
+            bn, be = self.vbias.estimate()
+            vn, ve = vn + bn, ve + be
         if self.sc.mavlink.frame == "body_ned":
             c, s = math.cos(yaw), math.sin(yaw)
             self._send(t, (c * vn + s * ve, -s * vn + c * ve), self._z_hold_m,

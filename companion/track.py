@@ -3,9 +3,10 @@
 # times and positions come in, a course correction goes out; no clock, socket or logger.
 """Cross-track hold on the reference path of the guidance law.
 
-The reference path is where an ideal vehicle would be: it starts at the position where
-guidance began and integrates the law's velocity (``speed`` along the law's course, before
-any correction) from tick to tick. Each new position estimate is compared with the
+The reference path is where an ideal vehicle would be: it starts at the configured start
+(where the plan starts; guidance begins within a few centimetres of it), or where the first
+position estimate puts the vehicle, and integrates the law's velocity (``speed`` along the
+law's course, before any correction) from tick to tick. Each new position estimate is compared with the
 reference at the estimate's own time; the along-track part of the difference is dropped
 (the reference slides along with the vehicle: the law is geometric, timing does not matter
 to it), and the cross-track part ``e`` (m, positive to the right of the course) turns the
@@ -23,6 +24,7 @@ shows it, and the hold steers it back.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 #: the hold may steer the velocity at most this far from the law's course, rad
 MAX_TRACK_CORRECTION_RAD = math.radians(30.0)
@@ -44,12 +46,16 @@ class TrackHold:
         with the proportional term alone (bias / gain_1_s).
     max_correction_rad : float
         Limit of the course correction, rad.
+    start_ne_m : tuple of float, optional
+        Where the reference path starts (north, east, m), at the first tick; None: at the
+        first position estimate.
     """
 
     __slots__ = ("_kp", "_ki", "_max", "_ref", "_t", "_vel", "_err", "_int", "_pos_t")
 
-    def __init__(self, gain_1_s: float = 1.0, integral_1_s2: float = 0.2,
-                 max_correction_rad: float = MAX_TRACK_CORRECTION_RAD):
+    def __init__(self, gain_1_s: float = 3.0, integral_1_s2: float = 1.0,
+                 max_correction_rad: float = MAX_TRACK_CORRECTION_RAD,
+                 start_ne_m: tuple[float, float] | None = None):
         self._kp = gain_1_s
         self._ki = integral_1_s2
         self._max = max_correction_rad
@@ -59,6 +65,8 @@ class TrackHold:
         self._err = 0.0                        # latest cross-track error, m (right +)
         self._int = 0.0                        # integral term, m/s
         self._pos_t = -math.inf                # time of the last position used, s
+        if start_ne_m is not None:
+            self._ref = [start_ne_m[0], start_ne_m[1]]
 
     @property
     def cross_track_m(self) -> float:
@@ -104,6 +112,8 @@ class TrackHold:
             self._ref = [pos_ne_m[0], pos_ne_m[1]]
             self._t = pos_t_s
             self._pos_t = pos_t_s
+        if self._t != self._t:                 # the first tick, from a given start
+            self._t = t_s
         dt = t_s - self._t
         if dt > 0.0:
             self._ref[0] += self._vel[0] * dt
@@ -129,3 +139,65 @@ class TrackHold:
         delta = -math.atan2(push, speed_m_s)
         delta = max(-self._max, min(self._max, delta))
         return course_rad + delta
+
+
+#: how long the velocity-error estimate averages over, s
+BIAS_WINDOW_S = 1.0
+#: its limit, m/s
+MAX_BIAS_M_S = 0.5
+
+
+class VelocityBias:
+    """The autopilot's velocity-estimate error, measured against its own position track.
+
+    Over the last ``window_s`` of LOCAL_POSITION_NED samples, the mean reported velocity
+    (trapezoidal, time-weighted) minus the displacement over the same span divided by its
+    length. The two are the same for any consistent estimate (the integral of the velocity
+    is the displacement), so it is zero on a vehicle that does what it reports, and it is the
+    offset of a velocity estimate that disagrees with the position (ArduCopter SITL: 0.02
+    m/s; PX4 SIH: 0.05-0.32 m/s for seconds). An autopilot flies its estimated velocity to
+    the setpoint, so adding this to the setpoint makes the vehicle fly the setpoint.
+
+    Parameters
+    ----------
+    window_s : float
+        Averaging span, s.
+    max_m_s : float
+        Limit of the magnitude, m/s.
+    """
+
+    __slots__ = ("_w", "_max", "_samples")
+
+    def __init__(self, window_s: float = BIAS_WINDOW_S, max_m_s: float = MAX_BIAS_M_S):
+        self._w = window_s
+        self._max = max_m_s
+        self._samples: deque = deque()
+
+    def feed(self, t_s: float, pos_ne_m, vel_ne_m_s) -> None:
+        """One position estimate (autopilot time, s; north, east, m and m/s)."""
+        q = self._samples
+        if q and t_s <= q[-1][0]:
+            return                      # the same sample again, or out of order
+        q.append((t_s, pos_ne_m[0], pos_ne_m[1], vel_ne_m_s[0], vel_ne_m_s[1]))
+        while len(q) > 2 and t_s - q[1][0] >= self._w:
+            q.popleft()
+
+    def estimate(self) -> tuple[float, float]:
+        """The velocity error (north, east), m/s; zero until a full window was seen."""
+        q = self._samples
+        if len(q) < 2 or q[-1][0] - q[0][0] < 0.5 * self._w:
+            return 0.0, 0.0
+        span = q[-1][0] - q[0][0]
+        mean_n = mean_e = 0.0
+        prev = q[0]
+        for cur in list(q)[1:]:
+            dt = cur[0] - prev[0]
+            mean_n += 0.5 * (prev[3] + cur[3]) * dt
+            mean_e += 0.5 * (prev[4] + cur[4]) * dt
+            prev = cur
+        bn = (mean_n - (q[-1][1] - q[0][1])) / span
+        be = (mean_e - (q[-1][2] - q[0][2])) / span
+        size = math.hypot(bn, be)
+        if size > self._max:
+            bn, be = bn * self._max / size, be * self._max / size
+        return bn, be

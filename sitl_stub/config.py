@@ -18,6 +18,7 @@ from typing import Any
 import yaml
 
 from sitl_stub.errors import StubConfigError
+from sitl_stub.estimator import IDEAL, VehicleModel, model_from
 
 LOSS_ACTIONS = ("hold", "rtl", "land")
 AUTOPILOTS = ("px4", "ardupilot")
@@ -31,7 +32,7 @@ class SimConfig:
     telemetry_rate_hz: float = 50.0          # ATTITUDE (the tick)
     position_rate_hz: float | None = None    # LOCAL_POSITION_NED; default: every tick
     physics_rate_hz: float = 200.0
-    velocity_tau_s: float = 0.0
+    velocity_tau_s: float = 0.0              # > 0: instead of the vehicle model's
     max_yaw_rate_deg_s: float = 120.0
     start_airborne: bool = True
     offboard_loss_timeout_s: float = 1.0
@@ -54,6 +55,10 @@ class SimConfig:
     streams_off: tuple[str, ...] = ()
     #: arming refused with this STATUSTEXT (a pre-arm check that fails), or None
     refuse_arming: str | None = None
+    #: the vehicle and its state estimate (``sim.vehicle``: ideal, px4_sih, arducopter)
+    vehicle: VehicleModel = IDEAL
+    #: the vehicle starts this far (north, east, m) from the scenario's start
+    start_offset_ne_m: tuple[float, float] = (0.0, 0.0)
 
 
 #: the streams a scenario may switch off (sim.streams_off)
@@ -102,6 +107,18 @@ def _num(node, key, path, default=None, lo=None, hi=None, lo_closed=False, integ
         hi_s = f"{hi:g}]" if hi is not None else "inf)"
         raise StubConfigError(where, f"must be in {lo_s}, {hi_s}", v, True)
     return v
+
+
+def _pair(node: dict, key: str, path: str) -> tuple[float, float]:
+    """An optional [north, east] in metres, each within 1 km; (0, 0) when absent."""
+    value = node.get(key, [0.0, 0.0])
+    ok = (isinstance(value, list) and len(value) == 2
+          and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                  and abs(v) <= 1000.0 for v in value))
+    if not ok:
+        raise StubConfigError(f"{path}.{key}", "must be [north_m, east_m], each within 1000",
+                              value, True)
+    return float(value[0]), float(value[1])
 
 
 def _text(node: dict, key: str, path: str) -> str | None:
@@ -166,6 +183,11 @@ def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
         raise StubConfigError(f"{path}.streams_off", f"must be a list of {', '.join(STREAMS)}",
                               off, True)
     sensor_fov = _num(node, "sensor_fov_deg", path, fov_deg + 10.0, 0, 180)
+    try:
+        vehicle = model_from(node.get("vehicle"))
+    except ValueError as exc:
+        raise StubConfigError(exc.args[0], exc.args[1], node.get("vehicle"), True) from None
+
     pos_rate = float(_num(node, "position_rate_hz", path, tel, 0, tel))
     return SimConfig(
         autopilot=autopilot, telemetry_rate_hz=tel, position_rate_hz=pos_rate, physics_rate_hz=phys,
@@ -192,6 +214,8 @@ def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
         sensor_blackout=tuple(blackouts),
         streams_off=tuple(off),
         refuse_arming=_text(node, "refuse_arming", path),
+        vehicle=vehicle,
+        start_offset_ne_m=_pair(node, "start_offset_ne_m", path),
     )
 
 

@@ -22,8 +22,9 @@ from pymavlink.dialects.v20 import common as M  # noqa: E402
 from sitl_stub.ardupilot import ArduCopter  # noqa: E402
 from sitl_stub.autopilot import FORCE_DISARM_MAGIC, Autopilot  # noqa: E402
 from sitl_stub.config import StubScenario  # noqa: E402
+from sitl_stub.estimator import Estimator  # noqa: E402
 from sitl_stub.sensor import BeaconSensor  # noqa: E402
-from sitl_stub.vehicle import PointMass  # noqa: E402
+from sitl_stub.vehicle import PointMass, VelocityCommand  # noqa: E402
 from sitl_stub.wire import FrameEncoder  # noqa: E402
 
 SYSTEM_ID = 1
@@ -39,7 +40,11 @@ UNKNOWN_PERIOD_GRACE_S = 0.005
 DISENGAGE_AFTER_S = 0.5
 TRUTH_FIELDS = ("t_s", "north_m", "east_m", "down_m", "yaw_deg", "vn_m_s", "ve_m_s", "vd_m_s",
                 "mode", "armed", "sp_frame", "sp_type_mask", "sp_vx_m_s", "sp_vy_m_s",
-                "sp_vz_m_s", "sp_z_m", "sp_yaw_rate_rad_s", "clearance_m", "heading_deg")
+                "sp_vz_m_s", "sp_z_m", "sp_yaw_rate_rad_s", "clearance_m", "heading_deg",
+                # what the autopilot believes and reports (sim.vehicle's estimate errors)
+                "est_north_m", "est_east_m", "est_vn_m_s", "est_ve_m_s", "est_yaw_deg",
+                # the horizontal velocity its controller wants (NED), the setpoint's or its own
+                "ap_vn_m_s", "ap_ve_m_s")
 
 
 class _Datagram:
@@ -127,10 +132,17 @@ class Stub:
         self.echo_every = max(1, round(sim.telemetry_rate_hz / 10.0)) * self.tel_every
         self.hb_every = round(sim.physics_rate_hz)
         start = list(scenario.start_ned_m)
+        start[0] += sim.start_offset_ne_m[0]
+        start[1] += sim.start_offset_ne_m[1]
         if not sim.start_airborne:
             start[2] = 0.0
-        self.vehicle = PointMass(start, scenario.start_yaw_rad, sim.velocity_tau_s,
-                                 math.radians(sim.max_yaw_rate_deg_s))
+        model = sim.vehicle
+        self.vehicle = PointMass(start, scenario.start_yaw_rad,
+                                 sim.velocity_tau_s or model.velocity_tau_s,
+                                 math.radians(sim.max_yaw_rate_deg_s), model.max_accel_m_s2)
+        self.est = Estimator(model, sim.seed)
+        self._ap_vel_ne = (math.nan, math.nan)   # last horizontal velocity the autopilot wanted
+        self._ideal = model.ideal         # then the truth is the estimate: no conversion
         personality = ArduCopter if sim.autopilot == "ardupilot" else Autopilot
         self.ap = personality(start if sim.start_airborne else scenario.start_ned_m,
                               sim.start_airborne, loss_timeout_s=sim.offboard_loss_timeout_s,
@@ -240,10 +252,10 @@ class Stub:
             if sp is None:
                 self.stats.dropped_setpoints += 1
                 if why is not None:
-                    self.ap.reject(why, self.vehicle.pos)
+                    self.ap.reject(why, self.est_pos)
                 return
             self.stats.setpoints += 1
-            self.ap.on_setpoint(sp, self.vehicle.pos)
+            self.ap.on_setpoint(sp, self.est_pos)
         elif mtype == "COMMAND_LONG":
             self.command(msg)
         elif mtype == "HEARTBEAT":
@@ -259,7 +271,7 @@ class Stub:
             return
         if msg.get_srcSystem() == SYSTEM_ID and msg.get_srcComponent() == COMPONENT_ID:
             return   # PX4 drops commands that claim to come from itself
-        cmd, t, pos = msg.command, self.t_s, self.vehicle.pos
+        cmd, t, pos = msg.command, self.t_s, self.est_pos
         said = len(self.ap.messages)
         params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
                   msg.param7]
@@ -320,6 +332,28 @@ class Stub:
                                      ap.mode.custom_mode, status)
         self.conn.mav.sys_status_send(0, 0, 0, 100, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
 
+    @property
+    def est_pos(self):
+        """The autopilot's position estimate, NED m (the truth on the ideal vehicle)."""
+        return self.vehicle.pos if self._ideal else self.est.position(self.vehicle.pos)
+
+    @property
+    def est_yaw(self) -> float:
+        """The autopilot's yaw estimate, rad."""
+        return self.vehicle.yaw if self._ideal else self.est.yaw(self.vehicle.yaw)
+
+    def _fly_estimate(self, cmd: VelocityCommand) -> VelocityCommand:
+        """What the true vehicle is asked for when the autopilot drives its *estimated*
+        velocity to ``cmd`` (see :mod:`sitl_stub.estimator`): NED, rotated by the estimated
+        yaw where ``cmd`` is in the body frame, minus the velocity error."""
+        vx, vy, vz = cmd.vel_m_s
+        if cmd.body:
+            c, s = math.cos(self.est_yaw), math.sin(self.est_yaw)
+            vx, vy = c * vx - s * vy, s * vx + c * vy
+        self._ap_vel_ne = (vx, vy)
+        en, ee = self.est.velocity_error_ne()
+        return VelocityCommand((vx - en, vy - ee, vz), cmd.yaw_rate_rad_s)
+
     def telemetry(self) -> None:
         """This tick's bearings, position and attitude (fast framing, see ``wire``)."""
         enc, out = self.enc, self.out
@@ -342,10 +376,11 @@ class Stub:
         if self.t_s >= self._next_pos_t - 0.5 * self.tel_dt:
             self._next_pos_t += self.pos_dt     # at position_rate_hz, on the nearest tick
             if "LOCAL_POSITION_NED" not in off:
-                out.write(enc.local_position_ned(t_ms, v.pos[0], v.pos[1], v.pos[2], v.vel[0],
-                                                 v.vel[1], v.vel[2]))
+                self.est.sample_noise()
+                (pn, pe, pd), (vn, ve, vd) = self.est_pos, self.est.velocity(v.vel)
+                out.write(enc.local_position_ned(t_ms, pn, pe, pd, vn, ve, vd))
         if "ATTITUDE" not in off:
-            out.write(enc.attitude(t_ms, 0.0, 0.0, v.yaw, 0.0, 0.0, v.yaw_rate))
+            out.write(enc.attitude(t_ms, 0.0, 0.0, self.est_yaw, 0.0, 0.0, v.yaw_rate))
 
     def _send_side(self, readings, frames) -> None:
         """The camera on its own socket (the companion's ``sensor.url``)."""
@@ -366,10 +401,10 @@ class Stub:
         sp = self.ap.setpoint
         if sp is None or not self.ap.external:
             return
-        cmd = self.ap.command(self.vehicle.pos, self.vehicle.yaw)
+        cmd = self.ap.command(self.est_pos, self.est_yaw)
         vx, vy, vz = cmd.vel_m_s
         if cmd.body:
-            c, s = math.cos(self.vehicle.yaw), math.sin(self.vehicle.yaw)
+            c, s = math.cos(self.est_yaw), math.sin(self.est_yaw)
             vx, vy = c * vx - s * vy, s * vx + c * vy
         nan = math.nan
         px, py, pz = (nan if p is None else p for p in sp.pos)
@@ -400,7 +435,9 @@ class Stub:
             f(v.vel[0]), f(v.vel[1]), f(v.vel[2]), ap.mode.name, int(ap.armed),
             "" if sp is None else sp.frame, "" if sp is None else sp.type_mask,
             f(spv[0]), f(spv[1]), f(spv[2]), f(sp.pos[2] if sp else None),
-            f(sp.yaw_rate if sp else None), f(clearance), f(math.degrees(heading))))
+            f(sp.yaw_rate if sp else None), f(clearance), f(math.degrees(heading)),
+            *(f(x) for x in self.est_pos[:2]), *(f(x) for x in self.est.velocity(v.vel)[:2]),
+            f(math.degrees(self.est_yaw)), f(self._ap_vel_ne[0]), f(self._ap_vel_ne[1])))
 
     # --- the loop ------------------------------------------------------------------------
     def run(self) -> None:
@@ -414,8 +451,12 @@ class Stub:
             if self.duration_s is not None and self.t_s >= self.duration_s:
                 break
             ap, v = self.ap, self.vehicle
-            ap.supervise(self.t_s, v.pos, sim.pilot_takeover_s)
-            v.step(ap.command(v.pos, v.yaw), self.dt)
+            est_pos = self.est_pos
+            ap.supervise(self.t_s, est_pos, sim.pilot_takeover_s)
+            cmd = ap.command(est_pos, self.est_yaw)
+            v.step(cmd if self._ideal else self._fly_estimate(cmd), self.dt)
+            if not self._ideal:
+                self.est.step(self.dt)
             self.step_n += 1
             n = self.step_n
             if n % self.sens_every == 0:

@@ -3,7 +3,8 @@
 # fixed step. Pure: no time source, no I/O.
 """Point-mass multicopter kinematics.
 
-With ``tau = 0`` the velocity equals the command. A body-frame velocity command with a
+With ``tau = 0`` the velocity equals the command; with ``tau > 0`` it follows it through a
+first-order lag, the horizontal change limited to ``max_accel_m_s2``. A body-frame velocity command with a
 constant yaw rate is integrated in closed form over each step (an exact arc), so with the
 defaults a command of speed v along the nose plus a yaw rate is exactly the paper's
 kinematics (eqs. 3-4).
@@ -37,16 +38,17 @@ class VelocityCommand:
 class PointMass:
     """State: position NED (m), velocity NED (m/s), yaw (rad), yaw rate (rad/s)."""
 
-    __slots__ = ("pos", "vel", "yaw", "yaw_rate", "tau_s", "max_yaw_rate")
+    __slots__ = ("pos", "vel", "yaw", "yaw_rate", "tau_s", "max_yaw_rate", "max_accel")
 
     def __init__(self, pos_ned_m, yaw_rad: float, tau_s: float = 0.0,
-                 max_yaw_rate_rad_s: float = math.inf):
+                 max_yaw_rate_rad_s: float = math.inf, max_accel_m_s2: float = math.inf):
         self.pos = list(pos_ned_m)
         self.vel = [0.0, 0.0, 0.0]
         self.yaw = yaw_rad
         self.yaw_rate = 0.0
         self.tau_s = tau_s
         self.max_yaw_rate = max_yaw_rate_rad_s
+        self.max_accel = max_accel_m_s2     # horizontal, m/s^2 (with tau_s > 0)
 
     def step(self, cmd: VelocityCommand, dt_s: float, ground_down_m: float = 0.0) -> None:
         """Advance by ``dt_s`` seconds; the vehicle cannot go below the ground."""
@@ -77,7 +79,11 @@ class PointMass:
                 vx, vy = c * vx - s * vy, s * vx + c * vy
             k = 1.0 - math.exp(-dt_s / self.tau_s)      # exact first-order step
             v0 = self.vel
-            v1 = [v0[0] + (vx - v0[0]) * k, v0[1] + (vy - v0[1]) * k, v0[2] + (vz - v0[2]) * k]
+            dvn, dve = (vx - v0[0]) * k, (vy - v0[1]) * k
+            dv = math.hypot(dvn, dve)
+            if dv > self.max_accel * dt_s:                # the tilt limit, horizontally
+                dvn, dve = dvn * self.max_accel * dt_s / dv, dve * self.max_accel * dt_s / dv
+            v1 = [v0[0] + dvn, v0[1] + dve, v0[2] + (vz - v0[2]) * k]
             dn, de, dd = ((a + b) * 0.5 * dt_s for a, b in zip(v0, v1, strict=True))
             self.vel = v1
         self.pos[0] += dn

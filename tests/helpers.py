@@ -10,6 +10,7 @@ import random
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import yaml
@@ -76,3 +77,37 @@ def simulate(path, *extra: str) -> tuple[subprocess.CompletedProcess, dict]:
     r = run_cli("simulate", str(path), "--json", *extra)
     assert r.stdout, r.stderr
     return r, json.loads(r.stdout)
+
+
+def companion_and_stub(tmp_path, doc, *stub_args: str):
+    """Start the companion (`run`) on a free port and the stub pointed at it (real time)."""
+    port = free_udp_port()
+    path = write_yaml(tmp_path, doc)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
+                             f"udpin:127.0.0.1:{port}"], cwd=ROOT, env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    stub = subprocess.Popen([sys.executable, "-m", "sitl_stub", str(path), "--connect",
+                             f"udpout:127.0.0.1:{port}", *stub_args], cwd=ROOT, env=env,
+                            text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    return comp, stub
+
+
+def wait_for_line(proc, text, timeout=20.0):
+    """Read ``proc``'s stderr until a line holds ``text``; what was read (else raise)."""
+    end = time.monotonic() + timeout
+    seen = []
+    while time.monotonic() < end:
+        line = proc.stderr.readline()
+        seen.append(line)
+        if text in line:
+            return "".join(seen)
+    raise AssertionError("".join(seen))
+
+
+def stop(*procs):
+    """Kill whatever still runs and reap it."""
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.communicate(timeout=10)

@@ -1,5 +1,6 @@
 """End to end: the companion against the stub as a subprocess, over real UDP on loopback."""
 
+import csv
 import re
 import select
 import signal
@@ -14,7 +15,17 @@ from pymavlink.dialects.v20 import common as M
 from companion.config import load_scenario
 from companion.link import MASK_POS_YAWRATE
 from companion.plan import plan_scenario
-from tests.helpers import ROOT, case1, free_udp_port, run_cli, simulate, write_yaml
+from tests.helpers import (
+    ROOT,
+    case1,
+    companion_and_stub,
+    free_udp_port,
+    run_cli,
+    simulate,
+    stop,
+    wait_for_line,
+    write_yaml,
+)
 
 #: the companion stamps a setpoint after its sendto returns; the relay's kernel stamp of it
 #: comes inside that call, so the companion's figure may exceed the relay's by the return
@@ -273,7 +284,7 @@ def _scripted_autopilot(tmp_path, doc, autopilot: int, custom_mode: int,
                 sent.append(msg)
         _, err = comp.communicate(timeout=10)
     finally:
-        _stop(comp)
+        stop(comp)
         ap.close()
     return comp, err, sent
 
@@ -295,45 +306,10 @@ def test_no_local_position_exits_3_with_a_hint(tmp_path):
     assert "local position estimate" in err and "Traceback" not in err
 
 
-def _companion_and_stub(tmp_path, doc):
-    """Start the companion (`run`) on a free port and the stub pointed at it."""
-    port = free_udp_port()
-    path = write_yaml(tmp_path, doc)
-    env = {"PYTHONPATH": str(ROOT)}
-    import os
-
-    env = dict(os.environ, **env)
-    comp = subprocess.Popen([sys.executable, "-m", "companion", "run", str(path), "--connect",
-                             f"udpin:127.0.0.1:{port}"], cwd=ROOT, env=env, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    stub = subprocess.Popen([sys.executable, "-m", "sitl_stub", str(path), "--connect",
-                             f"udpout:127.0.0.1:{port}"], cwd=ROOT, env=env, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    return comp, stub
-
-
-def _wait_for_line(proc, text, timeout=20.0):
-    end = time.monotonic() + timeout
-    seen = []
-    while time.monotonic() < end:
-        line = proc.stderr.readline()
-        seen.append(line)
-        if text in line:
-            return "".join(seen)
-    raise AssertionError("".join(seen))
-
-
-def _stop(*procs):
-    for p in procs:
-        if p.poll() is None:
-            p.kill()
-        p.communicate(timeout=10)
-
-
 def test_heartbeat_loss_stops_and_exits_3(tmp_path):
-    comp, stub = _companion_and_stub(tmp_path, case1())
+    comp, stub = companion_and_stub(tmp_path, case1())
     try:
-        _wait_for_line(comp, "guide:")
+        wait_for_line(comp, "guide:")
         stub.kill()
         stub.wait(timeout=5)
         out, err = comp.communicate(timeout=15)
@@ -341,14 +317,14 @@ def test_heartbeat_loss_stops_and_exits_3(tmp_path):
         # the flight's summary is not lost with it
         assert out.startswith("outcome error: ") and "answer latency median" in out
     finally:
-        _stop(comp, stub)
+        stop(comp, stub)
 
 
 @pytest.mark.parametrize(("autopilot", "hold"), [("px4", "LOITER"), ("ardupilot", "BRAKE")])
 def test_sigint_holds_then_exits_cleanly(tmp_path, autopilot, hold):
-    comp, stub = _companion_and_stub(tmp_path, case1(sim={"autopilot": autopilot}))
+    comp, stub = companion_and_stub(tmp_path, case1(sim={"autopilot": autopilot}))
     try:
-        _wait_for_line(comp, "guide:")
+        wait_for_line(comp, "guide:")
         time.sleep(0.5)
         comp.send_signal(signal.SIGINT)
         out, err = comp.communicate(timeout=15)
@@ -356,7 +332,7 @@ def test_sigint_holds_then_exits_cleanly(tmp_path, autopilot, hold):
         assert "interrupted" in err and f"handing over to {hold}" in err
         assert f"done: autopilot in {hold}" in err and "Traceback" not in err
     finally:
-        _stop(comp, stub)
+        stop(comp, stub)
 
 
 @pytest.mark.parametrize(("source", "url"), [("udp_json", "udp:127.0.0.1:{port}"),
@@ -384,9 +360,10 @@ def test_bearings_from_a_separate_vision_process_fly_case1(tmp_path, source, url
     assert switches == ["1 -> 2", "2 -> 3", "3 -> 4", "4 -> 5", "5 -> None"]
     assert "hold: bearings older than 0.5 s" in err and "resuming guidance" in err
     assert relay.rec.side_sent > 100 and relay.rec.stripped == relay.rec.side_sent
-    last = truth.read_text().splitlines()[-1].split(",")
+    with open(truth, newline="") as f:
+        last = list(csv.DictReader(f))[-1]
     ideal = plan_scenario(load_scenario(path)).final_clearance_m
-    assert float(last[-2]) == pytest.approx(ideal, rel=0.02)
+    assert float(last["clearance_m"]) == pytest.approx(ideal, rel=0.02)
 
 
 def test_the_companion_reports_its_own_answer_latency(tmp_path):
@@ -561,7 +538,7 @@ def test_a_serial_link_streams_setpoints(tmp_path):
         master = None
         out, err = comp.communicate(timeout=10)
     finally:
-        _stop(comp)
+        stop(comp)
         if master is not None:
             os.close(master)
         os.close(slave)
@@ -597,7 +574,7 @@ def test_a_tcp_link_streams_setpoints_and_a_closed_link_is_one_line(tmp_path):
         out, err = comp.communicate(timeout=10)
         closed_after_s = time.monotonic() - t0
     finally:
-        _stop(comp)
+        stop(comp)
         if conn is not None:
             conn.close()
         srv.close()

@@ -1,0 +1,127 @@
+"""The cross-track hold and the velocity-error estimate (companion/track.py), against a
+small independent integration of a vehicle that flies what it is told, or that flies its
+biased velocity estimate."""
+
+from __future__ import annotations
+
+import math
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.track import MAX_TRACK_CORRECTION_RAD, TrackHold, VelocityBias
+
+DT = 0.02
+
+
+def _fly(courses, hold: TrackHold, bias: VelocityBias | None, vel_error=(0.0, 0.0),
+         speed=1.0, dt=DT, report_error=(0.0, 0.0)):
+    """Integrate a point mass whose true velocity is the command minus ``vel_error`` (an
+    autopilot that drives its estimated velocity, true + ``vel_error``, to the command) and
+    that reports ``true + report_error`` as its velocity. Returns the cross-track errors and
+    the corrections, per tick."""
+    pos = [0.0, 0.0]
+    vel_true = None                  # over the last tick: what the vehicle reports now
+    errors, corrections = [], []
+    for k, law in enumerate(courses):
+        t = k * dt
+        if bias is not None and vel_true is not None:
+            bias.feed(t, tuple(pos), (vel_true[0] + report_error[0],
+                                      vel_true[1] + report_error[1]))
+        course = hold.step(t, law, speed, t, tuple(pos))
+        vn, ve = speed * math.cos(course), speed * math.sin(course)
+        if bias is not None:
+            bn, be = bias.estimate()
+            vn, ve = vn + bn, ve + be
+        vel_true = (vn - vel_error[0], ve - vel_error[1])
+        pos[0] += vel_true[0] * dt
+        pos[1] += vel_true[1] * dt
+        errors.append(hold.cross_track_m)
+        corrections.append(course - law)
+    return errors, corrections
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.floats(-math.radians(0.3), math.radians(0.3)), min_size=50, max_size=400),
+       st.floats(-math.pi, math.pi), st.floats(0.3, 5.0))
+def test_a_vehicle_that_flies_what_it_is_told_is_never_corrected(turns, course0, speed):
+    """The law's course changes by up to 0.3 deg a tick (Case 1 at 2 m/s: under 0.1 deg),
+    and the vehicle holds each command until the next (the stub's ideal vehicle): the
+    reference is the vehicle, so the hold never corrects. The velocity-error estimate
+    averages the sampled velocity by the trapezoid rule (right for a real vehicle, whose
+    velocity is smooth); a velocity sampled at the end of each held command lags that by
+    half a sample, which in a steady turn reads as an error of speed x turn rate x dt / 2
+    (at most 13 mm/s here): the vehicle then strays by a few millimetres."""
+    courses = [course0 + sum(turns[:k]) for k in range(len(turns))]
+    errors, corrections = _fly(courses, TrackHold(3.0, 1.0), None, speed=speed)
+    assert max(abs(e) for e in errors) < 1e-9
+    assert max(abs(c) for c in corrections) < 1e-9
+    errors, corrections = _fly(courses, TrackHold(3.0, 1.0), VelocityBias(), speed=speed)
+    assert max(abs(e) for e in errors) < 0.005
+    assert max(abs(c) for c in corrections) < math.radians(0.3)
+
+
+def test_the_velocity_error_of_a_consistent_estimate_is_zero():
+    bias = VelocityBias(window_s=1.0)
+    for k in range(200):
+        t = k * DT
+        vel = (math.cos(0.3 * t), math.sin(0.3 * t))        # turning, accelerating
+        pos = (math.sin(0.3 * t) / 0.3, (1.0 - math.cos(0.3 * t)) / 0.3)
+        bias.feed(t, pos, vel)
+    bn, be = bias.estimate()
+    assert math.hypot(bn, be) < 1e-4      # the trapezoid's error only
+
+
+def test_the_velocity_error_is_the_offset_of_the_reported_velocity():
+    bias = VelocityBias(window_s=1.0)
+    assert bias.estimate() == (0.0, 0.0)          # nothing seen yet
+    for k in range(100):
+        t = k * DT
+        bias.feed(t, (t * 1.0, 0.0), (1.0 + 0.1, -0.05))
+    bn, be = bias.estimate()
+    assert math.isclose(bn, 0.1, abs_tol=1e-9) and math.isclose(be, -0.05, abs_tol=1e-9)
+
+
+def test_the_velocity_error_is_limited():
+    bias = VelocityBias(window_s=1.0, max_m_s=0.5)
+    for k in range(100):
+        bias.feed(k * DT, (0.0, 0.0), (3.0, 4.0))
+    assert math.isclose(math.hypot(*bias.estimate()), 0.5)
+
+
+def test_a_vehicle_right_of_its_path_is_turned_left():
+    hold = TrackHold(1.0, 0.0, start_ne_m=(0.0, 0.0))
+    hold.step(0.0, 0.0, 1.0)
+    course = hold.step(0.1, 0.0, 1.0, 0.1, (0.1, 0.5))    # course north, 0.5 m east: right
+    assert hold.cross_track_m == 0.5
+    assert course < 0.0                                    # turned toward the west
+    assert math.isclose(course, -math.atan2(0.5, 1.0))
+
+
+def test_the_correction_is_limited():
+    hold = TrackHold(10.0, 0.0, start_ne_m=(0.0, 0.0))
+    hold.step(0.0, 0.0, 1.0)
+    assert hold.step(0.1, 0.0, 1.0, 0.1, (0.1, -5.0)) == MAX_TRACK_CORRECTION_RAD
+
+
+def test_the_along_track_part_is_dropped():
+    """A vehicle behind its reference (it accelerated from rest, say) is not corrected."""
+    hold = TrackHold(3.0, 1.0, start_ne_m=(0.0, 0.0))
+    hold.step(0.0, 0.5, 1.0)
+    course = hold.step(1.0, 0.5, 1.0, 1.0, (0.3 * math.cos(0.5), 0.3 * math.sin(0.5)))
+    assert abs(hold.cross_track_m) < 1e-12 and math.isclose(course, 0.5, abs_tol=1e-12)
+
+
+def test_a_biased_velocity_estimate_is_flown_back_to_the_path():
+    """The autopilot drives its estimate, 0.25 m/s off the truth across the path, to the
+    command: without the hold the vehicle leaves the path at that rate; with the PI hold
+    alone it comes back; with the velocity-error estimate too, it never gets far."""
+    courses = [0.3] * 1500                                 # 30 s at 50 Hz
+    err = (-0.25 * math.sin(0.3), 0.25 * math.cos(0.3))   # the estimate: 0.25 m/s too far right
+    free, _ = _fly(courses, TrackHold(0.0, 0.0), None, vel_error=err)
+    assert math.isclose(free[-1], -0.25 * 29.98, rel_tol=1e-3)        # so 7.5 m to the left
+    pi_only, _ = _fly(courses, TrackHold(3.0, 1.0), None, vel_error=err)
+    assert max(abs(e) for e in pi_only) < 0.1 and abs(pi_only[-1]) < 0.005
+    both, _ = _fly(courses, TrackHold(3.0, 1.0), VelocityBias(), vel_error=err,
+                   report_error=err)
+    assert max(abs(e) for e in both) < 0.1 and abs(both[-1]) < 1e-3
