@@ -1,0 +1,157 @@
+"""The companion against real autopilots in software-in-the-loop: PX4 SIH and ArduCopter
+SITL, fresh for every flight, the shipped scenarios from the ground with virtual bearings,
+measured in the autopilot's own estimate (recorded on its GCS link).
+
+Marked ``sitl``; skipped unless ``PX4_SITL_BIN`` / ``ARDUPILOT_SITL_BIN`` name a built
+binary. They use the autopilots' fixed ports: run them one at a time, e.g.
+``PX4_SITL_BIN=... .venv/bin/python -m pytest -m sitl -p no:xdist tests/sitl -v``.
+Each flight prints one summary line (``-s`` shows it); docs/sitl.md has the figures.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from companion.config import load_scenario
+from companion.plan import plan_scenario
+from tests.sitl.autopilots import ROOT, ArduCopterSitl, Px4Sih, fly, wait_for
+
+pytestmark = pytest.mark.sitl
+
+#: (class, env var, final-clearance tolerance of the plan, a fraction)
+AUTOPILOTS = {"px4": (Px4Sih, "PX4_SITL_BIN", 0.10),
+              "ardupilot": (ArduCopterSitl, "ARDUPILOT_SITL_BIN", 0.05)}
+FLIGHTS = 5
+START_TOLERANCE_M = 0.2
+#: the estimate's own noise: a flight "never closer to the line than at the start" may dip
+#: this much (PX4 SIH's estimated position moves by 4-15 mm a sample at hover)
+DIP_TOLERANCE_M = 0.05
+
+
+def _autopilot(name: str):
+    cls, var, tolerance = AUTOPILOTS[name]
+    binary = os.environ.get(var)
+    if not binary or not Path(binary).is_file():
+        pytest.skip(f"{var} does not name a built {name} SITL binary")
+    return cls(binary), tolerance
+
+
+def _scenario(ap, tmp_path: Path, **guidance) -> Path:
+    """The shipped scenario for this autopilot, with the companion on its port."""
+    doc = yaml.safe_load((ROOT / "config" / ap.config).read_text())
+    doc["mavlink"]["url"] = ap.companion_url
+    doc["guidance"].update(guidance)
+    path = tmp_path / ap.config
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def _keep(name: str, what: str, flight, rec) -> None:
+    """With ``SITL_RECORD_DIR`` set, keep the flight there for a closer look."""
+    folder = os.environ.get("SITL_RECORD_DIR")
+    if folder:
+        rec.save(Path(folder) / f"{name}_{what}_{int(time.time())}", flight.stderr)
+
+
+def _summary(name, k, flight, rec, scenario_path):
+    """Guide start offset, final clearance, least clearance (the estimate's), as a dict."""
+    sc = load_scenario(scenario_path)
+    frame = sc.frame
+    t_guide, t_end = flight.boot_time("guide"), flight.boot_time("complete")
+    assert t_guide is not None and t_end is not None, flight.stderr
+
+    def clearance(row):
+        return frame.ned2wall(row[2], row[3])[1]
+
+    start = rec.at(t_guide)
+    guided = rec.between(t_guide, t_end)
+    out = {"start_off_m": math.hypot(start[2] - sc.vehicle.start_north_m,
+                                     start[3] - sc.vehicle.start_east_m),
+           "start_clearance_m": clearance(start),
+           "final_clearance_m": clearance(rec.at(t_end)),
+           "least_clearance_m": min(clearance(r) for r in guided),
+           "plan_m": plan_scenario(sc).final_clearance_m}
+    print(f"\nSITL {name} flight {k}: " + ", ".join(f"{key} {v:.3f}" for key, v in out.items()))
+    return out
+
+
+@pytest.mark.parametrize("k", range(1, FLIGHTS + 1))
+@pytest.mark.parametrize("name", ["px4", "ardupilot"])
+def test_the_shipped_scenario_holds_the_plan(name, k, tmp_path):
+    ap, tolerance = _autopilot(name)
+    path = _scenario(ap, tmp_path)
+    with ap:
+        flight = fly(ap, path)
+        rec = ap.recorder.rec
+    _keep(name, f"flight{k}", flight, rec)
+    assert flight.returncode == 0, flight.stderr
+    s = _summary(name, k, flight, rec, path)
+    assert s["start_off_m"] < START_TOLERANCE_M, s
+    assert s["final_clearance_m"] == pytest.approx(s["plan_m"], rel=tolerance), s
+    if name == "px4":
+        assert s["least_clearance_m"] > s["start_clearance_m"] - DIP_TOLERANCE_M, s
+
+
+@pytest.mark.parametrize("name", ["px4", "ardupilot"])
+def test_a_gcs_mode_change_ends_the_flight_within_one_setpoint_period(name, tmp_path):
+    """Two seconds after the first switch the GCS asks for the hold mode (PX4 LOITER,
+    ArduCopter BRAKE); the companion stops, exit 4, within one setpoint period of the
+    HEARTBEAT that shows it (both links carry the same HEARTBEAT)."""
+    ap, _ = _autopilot(name)
+    path = _scenario(ap, tmp_path)
+
+    def change_mode(proc, lines):
+        wait_for(lines, "segment_switch: beacon 1 -> 2")
+        time.sleep(2.0)
+        ap.recorder.set_mode(ap.mode_params(ap.hold_mode))
+
+    with ap:
+        flight = fly(ap, path, during=change_mode)
+        rec = ap.recorder.rec
+    _keep(name, "mode_change", flight, rec)
+    assert flight.returncode == 4, flight.stderr
+    stopped = flight.wall_time(f"stopped: autopilot switched to {ap.hold_mode}")
+    seen = next(w for w, mode in rec.modes if mode == ap.hold_mode)
+    period_s = 1.0 / 50.0
+    print(f"\nSITL {name} mode change: companion stopped {1e3 * (stopped - seen):.1f} ms after "
+          "the recorder saw the HEARTBEAT")
+    assert stopped - seen < period_s, (stopped, seen)
+
+
+@pytest.mark.parametrize("name", ["px4", "ardupilot"])
+def test_a_stalled_companion_ends_in_the_failsafe_never_a_resumed_flight(name, tmp_path):
+    """The companion is stopped (SIGSTOP) for 2 s two seconds after the first switch. PX4
+    fails safe (COM_OF_LOSS_T 1 s) and would re-enter OFFBOARD if setpoints came back; the
+    companion must notice the stall, drop its backlog and exit 4 without a setpoint.
+    ArduCopter has no such failsafe: the companion hands it to BRAKE and exits 4."""
+    ap, _ = _autopilot(name)
+    path = _scenario(ap, tmp_path)
+
+    def stall(proc, lines):
+        wait_for(lines, "segment_switch: beacon 1 -> 2")
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGSTOP)
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGCONT)
+
+    with ap:
+        flight = fly(ap, path, during=stall)
+        rec = ap.recorder.rec
+    _keep(name, "stall", flight, rec)
+    print(f"\nSITL {name} stall: exit {flight.returncode}; modes "
+          + " -> ".join(mode for _w, mode in rec.modes))
+    assert flight.returncode == 4, flight.stderr
+    assert "the companion's loop was stopped for 2." in flight.stderr
+    modes = [mode for _w, mode in rec.modes]
+    left = max(i for i, m in enumerate(modes) if m == ap.control_mode) + 1
+    assert left < len(modes), modes                 # it left the control mode...
+    assert ap.control_mode not in modes[left:]       # ...for good
+    first_out = modes.index(ap.control_mode)
+    assert modes[first_out:].count(ap.control_mode) == 1, modes   # never re-entered
