@@ -54,7 +54,7 @@ STREAM_REQUEST_AFTER_S = 1.0     # heartbeat seen, needed telemetry missing: ask
 POSITION_REQUEST_HZ = 30.0       # LOCAL_POSITION_NED when we ask (PX4's onboard default)
 CLIMB_MIN_M_S = 0.25             # a climb slower than this (after 5 s): give up
 START_TOLERANCE_M = 0.1          # guidance begins this close to the configured start
-START_KI_1_S = 0.5               # align: integral on the start's offset (see _hold_start)
+START_KI_1_S = 0.2               # align: integral on the start's offset (see _hold_start)
 START_MAX_TRIM_M = 1.0           # and its limit
 START_MAX_SPEED_M_S = 0.15       # and this slow (the issue's bound is 0.2 m)
 SETTLE_TIMEOUT_S = 30.0          # transit plus align not done in this (after the transit)
@@ -679,10 +679,15 @@ class Companion:
         """Hold the configured start, trimmed by an integral of the offset from it: an
         autopilot whose position loop is proportional on its estimate, with a velocity
         estimate that is off, holds a little beside its target (PX4 SIH: MPC_XY_P 0.95
-        against a velocity error of 0.2-0.3 m/s, a quarter of a metre)."""
+        against a velocity error of 0.2-0.3 m/s, a quarter of a metre). The trim integrates
+        only while the vehicle is all but still: integrating the approach (PX4 answers a
+        position target in a second or two) winds it up, and PX4 SIH then swung 0.1-0.6 m
+        about the start for 16 s before guidance could begin."""
         trim = self._trim
         if self.pos is not None and self.pos.t_s > (trim[2] if trim[2] == trim[2] else -math.inf):
             dt = min(0.1, self.pos.t_s - trim[2]) if trim[2] == trim[2] else 0.0
+            if self._speed_m_s() >= START_MAX_SPEED_M_S:
+                dt = 0.0
             trim[2] = self.pos.t_s
             for i in (0, 1):
                 off = self.start_ned_m[i] - self.pos.pos_ned_m[i]

@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-FLIGHTS_DIR = Path(os.environ.get("SITL_FLIGHTS_DIR", "/work/shared/sitl/flights"))
+FLIGHTS_DIR = Path(os.environ.get("SITL_FLIGHTS_DIR",
+                                  Path(__file__).resolve().parents[2] / "shared" / "sitl" / "flights"))
 """Default root of the recordings (``px4_sih/*`` and ``ardupilot/*``); ``SITL_FLIGHTS_DIR`` overrides."""
 
 EARTH_RADIUS_M = 6371000.0

@@ -168,6 +168,12 @@ class Autopilot:
                     self.proc.wait(timeout=10)
             shutil.rmtree(self.workdir, ignore_errors=True)
 
+    def spawn(self, argv: list[str], cwd: Path, **env: str) -> None:
+        """Start the autopilot, its output to ``log_path``."""
+        with open(self.log_path, "wb") as log:
+            self.proc = subprocess.Popen(argv, cwd=cwd, env=dict(os.environ, **env), stdout=log,
+                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
     def log_text(self) -> str:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
 
@@ -197,12 +203,8 @@ class Px4Sih(Autopilot):
         rootfs = self.binary.parent.parent / "rootfs"
         shutil.copytree(rootfs, self.workdir / "rootfs", symlinks=True,
                         ignore=shutil.ignore_patterns("parameters*.bson", "log", "dataman"))
-        env = dict(os.environ, PX4_SYS_AUTOSTART="10040", PX4_SIMULATOR="sihsim",
-                   PX4_SIM_MODEL="sihsim_quadx")
-        with open(self.log_path, "wb") as log:
-            self.proc = subprocess.Popen([str(self.binary), "-d"], cwd=self.workdir / "rootfs",
-                                         env=env, stdout=log, stderr=subprocess.STDOUT,
-                                         stdin=subprocess.DEVNULL)
+        self.spawn([str(self.binary), "-d"], self.workdir / "rootfs",
+                   PX4_SYS_AUTOSTART="10040", PX4_SIMULATOR="sihsim", PX4_SIM_MODEL="sihsim_quadx")
         self.wait_log(r"Ready for takeoff", 60.0)
         self.recorder.start()
         time.sleep(5.0)             # the heading estimate settles (a preflight check)
@@ -230,11 +232,8 @@ class ArduCopterSitl(Autopilot):
         return self.binary.parents[3] / "Tools" / "autotest" / "default_params" / "copter.parm"
 
     def start(self) -> None:
-        with open(self.log_path, "wb") as log:
-            self.proc = subprocess.Popen(
-                [str(self.binary), "--model", "+", "--speedup", "1", "--defaults",
-                 str(self.defaults()), "-w"], cwd=self.workdir, stdout=log,
-                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        self.spawn([str(self.binary), "--model", "+", "--speedup", "1", "--defaults",
+                    str(self.defaults()), "-w"], self.workdir)
         self.wait_log(r"Waiting for connection|bind port 5760", 30.0)
 
     def after_companion_connected(self) -> None:

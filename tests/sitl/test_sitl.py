@@ -30,9 +30,10 @@ AUTOPILOTS = {"px4": (Px4Sih, "PX4_SITL_BIN", 0.10),
               "ardupilot": (ArduCopterSitl, "ARDUPILOT_SITL_BIN", 0.05)}
 FLIGHTS = 5
 START_TOLERANCE_M = 0.2
-#: the estimate's own noise: a flight "never closer to the line than at the start" may dip
-#: this much (PX4 SIH's estimated position moves by 4-15 mm a sample at hover)
-DIP_TOLERANCE_M = 0.05
+#: "never closer to the line than at the start", less this: PX4 SIH dipped 0-6 cm in the
+#: first 0.6 s of guidance in five flights (it accelerates on a velocity estimate that is off,
+#: and answers the cross-track hold only after its 0.2 s dead time); docs/real-autopilots.md
+DIP_TOLERANCE_M = 0.1
 
 
 def _autopilot(name: str):
@@ -118,7 +119,8 @@ def test_a_gcs_mode_change_ends_the_flight_within_one_setpoint_period(name, tmp_
     _keep(name, "mode_change", flight, rec)
     assert flight.returncode == 4, flight.stderr
     stopped = flight.wall_time(f"stopped: autopilot switched to {ap.hold_mode}")
-    seen = next(w for w, mode in rec.modes if mode == ap.hold_mode)
+    took = next(w for w, mode in rec.modes if mode == ap.control_mode)
+    seen = next(w for w, mode in rec.modes if mode == ap.hold_mode and w > took)
     period_s = 1.0 / 50.0
     print(f"\nSITL {name} mode change: companion stopped {1e3 * (stopped - seen):.1f} ms after "
           "the recorder saw the HEARTBEAT")
