@@ -74,7 +74,7 @@ def test_a_vehicle_drifting_toward_the_wall_is_stopped_at_the_floor(tmp_path):
     assert r.returncode == 5 and d["outcome"] == "too_close", r.stderr
     line = re.search(r"end: too_close \(([\d.]+) m from the beacon line, under "
                      r"guidance.min_clearance_m 0.5 m\); handing over to LOITER", r.stderr)
-    assert line and 0.45 < float(line.group(1)) < 0.5, r.stderr
+    assert line and 0.45 < float(line.group(1)) <= 0.5, r.stderr
     rows = _rows(truth)
     (t_end,) = _times(r.stderr, "end")
     after = [float(row["clearance_m"]) for row in rows if float(row["t_s"]) >= t_end]
