@@ -151,9 +151,11 @@ class VelocityBias:
     """The autopilot's velocity-estimate error, measured against its own position track.
 
     Over the last ``window_s`` of LOCAL_POSITION_NED samples, the mean reported velocity
-    (trapezoidal, time-weighted) minus the displacement over the same span divided by its
-    length. The two are the same for any consistent estimate (the integral of the velocity
-    is the displacement), so it is zero on a vehicle that does what it reports, and it is the
+    (time-weighted, each sample's velocity taken over the interval that ends at it, as an
+    autopilot that holds each setpoint until the next reports it) minus the displacement
+    over the same span divided by its length. The two are the same for any consistent
+    estimate (the integral of the velocity is the displacement), so it is zero on a vehicle
+    that does what it reports, and it is the
     offset of a velocity estimate that disagrees with the position (ArduCopter SITL: 0.02
     m/s; PX4 SIH: 0.05-0.32 m/s for seconds). An autopilot flies its estimated velocity to
     the setpoint, so adding this to the setpoint makes the vehicle fly the setpoint.
@@ -192,8 +194,8 @@ class VelocityBias:
         prev = q[0]
         for cur in list(q)[1:]:
             dt = cur[0] - prev[0]
-            mean_n += 0.5 * (prev[3] + cur[3]) * dt
-            mean_e += 0.5 * (prev[4] + cur[4]) * dt
+            mean_n += cur[3] * dt
+            mean_e += cur[4] * dt
             prev = cur
         bn = (mean_n - (q[-1][1] - q[0][1])) / span
         be = (mean_e - (q[-1][2] - q[0][2])) / span

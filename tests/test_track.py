@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -47,29 +48,26 @@ def _fly(courses, hold: TrackHold, bias: VelocityBias | None, vel_error=(0.0, 0.
 def test_a_vehicle_that_flies_what_it_is_told_is_never_corrected(turns, course0, speed):
     """The law's course changes by up to 0.3 deg a tick (Case 1 at 2 m/s: under 0.1 deg),
     and the vehicle holds each command until the next (the stub's ideal vehicle): the
-    reference is the vehicle, so the hold never corrects. The velocity-error estimate
-    averages the sampled velocity by the trapezoid rule (right for a real vehicle, whose
-    velocity is smooth); a velocity sampled at the end of each held command lags that by
-    half a sample, which in a steady turn reads as an error of speed x turn rate x dt / 2
-    (at most 13 mm/s here): the vehicle then strays by a few millimetres."""
+    reference is the vehicle and the velocity-error estimate is zero, so nothing is
+    corrected."""
     courses = [course0 + sum(turns[:k]) for k in range(len(turns))]
-    errors, corrections = _fly(courses, TrackHold(3.0, 1.0), None, speed=speed)
-    assert max(abs(e) for e in errors) < 1e-9
-    assert max(abs(c) for c in corrections) < 1e-9
-    errors, corrections = _fly(courses, TrackHold(3.0, 1.0), VelocityBias(), speed=speed)
-    assert max(abs(e) for e in errors) < 0.005
-    assert max(abs(c) for c in corrections) < math.radians(0.3)
+    for bias in (None, VelocityBias()):
+        errors, corrections = _fly(courses, TrackHold(3.0, 1.0), bias, speed=speed)
+        assert max(abs(e) for e in errors) < 1e-9
+        assert max(abs(c) for c in corrections) < 1e-9
 
 
-def test_the_velocity_error_of_a_consistent_estimate_is_zero():
+def test_the_velocity_error_of_a_smooth_consistent_estimate_is_small():
+    """A real vehicle's velocity is smooth, sampled at its instant: the estimate then errs
+    by half a sample of the change (turn rate x speed x dt / 2), here 3 mm/s."""
     bias = VelocityBias(window_s=1.0)
     for k in range(200):
         t = k * DT
-        vel = (math.cos(0.3 * t), math.sin(0.3 * t))        # turning, accelerating
+        vel = (math.cos(0.3 * t), math.sin(0.3 * t))        # turning at 0.3 rad/s
         pos = (math.sin(0.3 * t) / 0.3, (1.0 - math.cos(0.3 * t)) / 0.3)
         bias.feed(t, pos, vel)
     bn, be = bias.estimate()
-    assert math.hypot(bn, be) < 1e-4      # the trapezoid's error only
+    assert math.hypot(bn, be) == pytest.approx(0.3 * 1.0 * DT / 2, rel=0.05)
 
 
 def test_the_velocity_error_is_the_offset_of_the_reported_velocity():
