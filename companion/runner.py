@@ -704,12 +704,12 @@ class Companion:
         return math.hypot(n - self.start_ned_m[0], e - self.start_ned_m[1])
 
     def _speed_m_s(self) -> float:
-        """Horizontal speed over ground, m/s: the reported velocity less its measured error
-        (an autopilot holding still with a biased estimate reports the bias)."""
-        if self.pos is None:
-            return math.inf
-        bn, be = self.vbias.estimate()
-        return math.hypot(self.pos.vel_ned_m_s[0] - bn, self.pos.vel_ned_m_s[1] - be)
+        """Horizontal speed over ground, m/s, from the position track over the last second:
+        the reported velocity is what is wrong on a real vehicle (PX4 SIH began guidance
+        moving at 0.33 m/s toward the wall, its velocity estimate less its error reading
+        still)."""
+        track = self.vbias.track_velocity()
+        return math.inf if track is None or self.pos is None else math.hypot(*track)
 
     def _start_guide(self, t: float, off_m: float) -> None:
         g = self.sc.guidance

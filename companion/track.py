@@ -168,37 +168,49 @@ class VelocityBias:
         Limit of the magnitude, m/s.
     """
 
-    __slots__ = ("_w", "_max", "_samples")
+    __slots__ = ("_w", "_max", "_samples", "_sum_n", "_sum_e")
 
     def __init__(self, window_s: float = BIAS_WINDOW_S, max_m_s: float = MAX_BIAS_M_S):
         self._w = window_s
         self._max = max_m_s
-        self._samples: deque = deque()
+        self._samples: deque = deque()   # (t, north, east, v_n dt, v_e dt) per sample
+        self._sum_n = self._sum_e = 0.0  # the v dt of every sample but the first, m
 
     def feed(self, t_s: float, pos_ne_m, vel_ne_m_s) -> None:
         """One position estimate (autopilot time, s; north, east, m and m/s)."""
         q = self._samples
         if q and t_s <= q[-1][0]:
             return                      # the same sample again, or out of order
-        q.append((t_s, pos_ne_m[0], pos_ne_m[1], vel_ne_m_s[0], vel_ne_m_s[1]))
+        dt = t_s - q[-1][0] if q else 0.0
+        dn, de = vel_ne_m_s[0] * dt, vel_ne_m_s[1] * dt
+        q.append((t_s, pos_ne_m[0], pos_ne_m[1], dn, de))
+        self._sum_n += dn
+        self._sum_e += de
         while len(q) > 2 and t_s - q[1][0] >= self._w:
             q.popleft()
+            first = q[0]                # its interval now starts before the window
+            self._sum_n -= first[3]
+            self._sum_e -= first[4]
+
+    def track_velocity(self) -> tuple[float, float] | None:
+        """The velocity of the position track over the window (north, east), m/s; None
+        until half a window was seen."""
+        q = self._samples
+        if len(q) < 2 or q[-1][0] - q[0][0] < 0.5 * self._w:
+            return None
+        first, last = q[0], q[-1]
+        span = last[0] - first[0]
+        return (last[1] - first[1]) / span, (last[2] - first[2]) / span
 
     def estimate(self) -> tuple[float, float]:
-        """The velocity error (north, east), m/s; zero until a full window was seen."""
+        """The velocity error (north, east), m/s; zero until half a window was seen."""
         q = self._samples
         if len(q) < 2 or q[-1][0] - q[0][0] < 0.5 * self._w:
             return 0.0, 0.0
-        span = q[-1][0] - q[0][0]
-        mean_n = mean_e = 0.0
-        prev = q[0]
-        for cur in list(q)[1:]:
-            dt = cur[0] - prev[0]
-            mean_n += cur[3] * dt
-            mean_e += cur[4] * dt
-            prev = cur
-        bn = (mean_n - (q[-1][1] - q[0][1])) / span
-        be = (mean_e - (q[-1][2] - q[0][2])) / span
+        first, last = q[0], q[-1]
+        span = last[0] - first[0]
+        bn = (self._sum_n - (last[1] - first[1])) / span
+        be = (self._sum_e - (last[2] - first[2])) / span
         size = math.hypot(bn, be)
         if size > self._max:
             bn, be = bn * self._max / size, be * self._max / size
