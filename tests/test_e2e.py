@@ -28,8 +28,12 @@ from tests.helpers import (
 )
 
 #: the companion stamps a setpoint after its sendto returns; the relay's kernel stamp of it
-#: comes inside that call, so the companion's figure may exceed the relay's by the return
-SENDTO_ALLOWANCE_MS = 0.2
+#: comes inside that call, so the companion's figure may exceed the relay's by the return.
+#: On a loaded 2-core machine the relay, woken by the setpoint, often runs before that
+#: return (0.2 ms failed 3 runs in 7 under -n 2 in session 5, with the machine 3-10 x slower
+#: than before). Still far below what the figures tell apart: a figure counted from the
+#: ATTITUDE instead of the camera's datagram would be 15 ms more.
+SENDTO_ALLOWANCE_MS = 0.5
 PAPER_CASES = sorted(p.name for p in (ROOT / "config").glob("paper_case*.yaml"))
 
 
