@@ -56,7 +56,10 @@ CLIMB_MIN_M_S = 0.25             # a climb slower than this (after 5 s): give up
 START_TOLERANCE_M = 0.1          # guidance begins this close to the configured start
 START_KI_1_S = 0.2               # align: integral on the start's offset (see _hold_start)
 START_MAX_TRIM_M = 1.0           # and its limit
-START_MAX_SPEED_M_S = 0.15       # and this slow over ground (its position track, last second)
+START_MAX_SPEED_M_S = 0.15       # and this slow over ground (its position track, last second
+                                 # and last START_RECENT_S)
+START_RECENT_S = 0.3             # the span of the recent track (a drift the mean still hides)
+START_MAX_APPROACH_M_S = 0.05    # and not nearing the beacon line faster than this (recent track)
 SETTLE_TIMEOUT_S = 30.0          # transit plus align not done in this (after the transit)
 POSITION_PROGRESS_S = 5.0        # waiting for a position estimate: a line this often
 POSITION_MAX_AGE_S = 0.3         # an older LOCAL_POSITION_NED is not the vehicle's position
@@ -589,7 +592,7 @@ class Companion:
             err = wrap_pi(self.yaw_target_rad - self.att.yaw_rad)
             off_m = self._off_start_m()
             if (abs(err) < ALIGN_TOLERANCE_RAD and off_m < START_TOLERANCE_M
-                    and self._speed_m_s() < START_MAX_SPEED_M_S):
+                    and self._settled()):
                 self._start_guide(t, off_m)
                 self._guide(t)
             elif t - life.since_s > SETTLE_TIMEOUT_S:
@@ -710,6 +713,21 @@ class Companion:
         still)."""
         track = self.vbias.track_velocity()
         return math.inf if track is None or self.pos is None else math.hypot(*track)
+
+    def _settled(self) -> bool:
+        """Still enough to begin guidance: slower than ``START_MAX_SPEED_M_S`` over the last
+        second and over the last ``START_RECENT_S``, and not nearing the beacon line faster
+        than ``START_MAX_APPROACH_M_S`` over the latter. The second's mean alone let PX4 SIH
+        begin while its hold drifted toward the wall (0.14 m/s over the second, 0.29 m/s in
+        its last quarter), and the flight dipped 0.14 m under the start's clearance."""
+        if self._speed_m_s() >= START_MAX_SPEED_M_S:
+            return False
+        recent = self.vbias.track_velocity(START_RECENT_S)
+        if recent is None or math.hypot(*recent) >= START_MAX_SPEED_M_S:
+            return False
+        a = self.frame.azimuth_rad     # y (away from the wall) rate of the recent track
+        y_rate_m_s = self.frame.side * (math.sin(a) * recent[0] - math.cos(a) * recent[1])
+        return y_rate_m_s > -START_MAX_APPROACH_M_S
 
     def _start_guide(self, t: float, off_m: float) -> None:
         g = self.sc.guidance

@@ -192,13 +192,25 @@ class VelocityBias:
             self._sum_n -= first[3]
             self._sum_e -= first[4]
 
-    def track_velocity(self) -> tuple[float, float] | None:
-        """The velocity of the position track over the window (north, east), m/s; None
-        until half a window was seen."""
+    def track_velocity(self, span_s: float | None = None) -> tuple[float, float] | None:
+        """The velocity of the position track (north, east), m/s: over the whole window, or
+        over its last ``span_s`` (from the newest sample back to the newest one at least
+        ``span_s`` older; a short span sees a drift that the window's mean still hides).
+        None until half a window (or the span) was seen."""
         q = self._samples
         if len(q) < 2 or q[-1][0] - q[0][0] < 0.5 * self._w:
             return None
-        first, last = q[0], q[-1]
+        last = q[-1]
+        if span_s is None:
+            first = q[0]
+        else:
+            first = None
+            for i in range(len(q) - 2, -1, -1):      # newest first: a few samples
+                if last[0] - q[i][0] >= span_s - 1e-9:     # timestamps in float
+                    first = q[i]
+                    break
+            if first is None:
+                return None
         span = last[0] - first[0]
         return (last[1] - first[1]) / span, (last[2] - first[2]) / span
 

@@ -87,6 +87,23 @@ def test_the_velocity_error_is_limited():
     assert math.isclose(math.hypot(*bias.estimate()), 0.5)
 
 
+def test_the_recent_track_sees_a_drift_the_window_mean_hides():
+    """A hold that stood still for 0.7 s, then drifted east at 0.3 m/s: over the second
+    its track moved 0.09 m/s, over the last 0.3 s it moves the full 0.3 m/s."""
+    bias = VelocityBias(window_s=1.0)
+    t, east = 0.0, 0.0
+    for k in range(151):                      # 3 s, the drift in the last 0.3 s
+        t = k * DT
+        if t > 2.7 + 1e-9:
+            east += 0.3 * DT
+        bias.feed(t, (0.0, east), (0.0, 0.0))
+    mean = bias.track_velocity()
+    recent = bias.track_velocity(0.3)
+    assert mean[1] == pytest.approx(0.09, abs=0.01)
+    assert recent[1] == pytest.approx(0.3, abs=1e-9) and recent[0] == 0.0
+    assert bias.track_velocity(5.0) is None   # longer than what was kept
+
+
 def test_a_vehicle_right_of_its_path_is_turned_left():
     hold = TrackHold(1.0, 0.0, start_ne_m=(0.0, 0.0))
     hold.step(0.0, 0.0, 1.0)
