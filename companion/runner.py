@@ -56,10 +56,10 @@ CLIMB_MIN_M_S = 0.25             # a climb slower than this (after 5 s): give up
 START_TOLERANCE_M = 0.1          # guidance begins this close to the configured start
 START_KI_1_S = 0.2               # align: integral on the start's offset (see _hold_start)
 START_MAX_TRIM_M = 1.0           # and its limit
-START_MAX_SPEED_M_S = 0.15       # and this slow over ground (its position track, last second
-                                 # and last START_RECENT_S)
-START_RECENT_S = 0.3             # the span of the recent track (a drift the mean still hides)
-START_MAX_APPROACH_M_S = 0.05    # and not nearing the beacon line faster than this (recent track)
+START_TRIM_MAX_SPEED_M_S = 0.15  # and it integrates only this slow (position track, 1 s)
+START_MAX_SPEED_M_S = 0.3        # and this slow over ground (its position track, last second)
+START_RECENT_S = 0.3             # and, over this last span of the track,
+START_MAX_APPROACH_M_S = 0.05    # not nearing the beacon line faster than this
 SETTLE_TIMEOUT_S = 30.0          # transit plus align not done in this (after the transit)
 POSITION_PROGRESS_S = 5.0        # waiting for a position estimate: a line this often
 POSITION_MAX_AGE_S = 0.3         # an older LOCAL_POSITION_NED is not the vehicle's position
@@ -689,7 +689,7 @@ class Companion:
         trim = self._trim
         if self.pos is not None and self.pos.t_s > (trim[2] if trim[2] == trim[2] else -math.inf):
             dt = min(0.1, self.pos.t_s - trim[2]) if trim[2] == trim[2] else 0.0
-            if self._speed_m_s() >= START_MAX_SPEED_M_S:
+            if self._speed_m_s() >= START_TRIM_MAX_SPEED_M_S:
                 dt = 0.0
             trim[2] = self.pos.t_s
             for i in (0, 1):
@@ -715,15 +715,18 @@ class Companion:
         return math.inf if track is None or self.pos is None else math.hypot(*track)
 
     def _settled(self) -> bool:
-        """Still enough to begin guidance: slower than ``START_MAX_SPEED_M_S`` over the last
-        second and over the last ``START_RECENT_S``, and not nearing the beacon line faster
-        than ``START_MAX_APPROACH_M_S`` over the latter. The second's mean alone let PX4 SIH
-        begin while its hold drifted toward the wall (0.14 m/s over the second, 0.29 m/s in
-        its last quarter), and the flight dipped 0.14 m under the start's clearance."""
+        """Ready to begin guidance: slower than ``START_MAX_SPEED_M_S`` over the last second
+        (the law starts from rest, and will ask for the full speed at once), and not nearing
+        the beacon line faster than ``START_MAX_APPROACH_M_S`` over the last
+        ``START_RECENT_S``: a vehicle that begins while moving toward the wall dips under the
+        start's clearance before the autopilot has turned it (PX4 SIH, 0.29 m/s toward it in
+        the last quarter second: 0.14 m). PX4 SIH's hold wanders 0.1-0.6 m about its target
+        at 0.1-0.4 m/s, so a test for stillness (0.15 m/s over 1 s and over 0.3 s) let it
+        begin only after tens of seconds, or not within the settle timeout."""
         if self._speed_m_s() >= START_MAX_SPEED_M_S:
             return False
         recent = self.vbias.track_velocity(START_RECENT_S)
-        if recent is None or math.hypot(*recent) >= START_MAX_SPEED_M_S:
+        if recent is None:
             return False
         a = self.frame.azimuth_rad     # y (away from the wall) rate of the recent track
         y_rate_m_s = self.frame.side * (math.sin(a) * recent[0] - math.cos(a) * recent[1])
