@@ -30,10 +30,10 @@ AUTOPILOTS = {"px4": (Px4Sih, "PX4_SITL_BIN", 0.10),
               "ardupilot": (ArduCopterSitl, "ARDUPILOT_SITL_BIN", 0.05)}
 FLIGHTS = 5
 START_TOLERANCE_M = 0.2
-#: "never closer to the line than at the start", less this: PX4 SIH dipped 0-6 cm in the
-#: first 0.6 s of guidance in five flights (it accelerates on a velocity estimate that is off,
-#: and answers the cross-track hold only after its 0.2 s dead time); docs/real-autopilots.md
-DIP_TOLERANCE_M = 0.1
+#: "never closer to the line than at the start", less this: the resolution of PX4's
+#: position estimate at rest (0.003 m between samples); guidance begins only when the
+#: vehicle is not nearing the line (docs/real-autopilots.md)
+DIP_TOLERANCE_M = 0.02
 
 
 def _autopilot(name: str):
