@@ -23,7 +23,8 @@ from sitl_stub.commander import (
 )
 from sitl_stub.vehicle import VelocityCommand
 
-GUIDED_TIMEOUT_S = 3.0       # GUID_TIMEOUT: a velocity target older than this is dropped
+GUIDED_TIMEOUT_S = 3.0       # GUID_TIMEOUT (ArduCopter/Parameters.cpp): a velocity target
+                             # older than this is dropped (mode_guided.cpp velaccel_control_run)
 _POS_BITS = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
              | M.POSITION_TARGET_TYPEMASK_Z_IGNORE)
 _VEL_BITS = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE
@@ -51,7 +52,6 @@ class Ev(enum.Enum):
 
     REQUEST = "request"      # MAV_CMD_DO_SET_MODE, or MAV_CMD_NAV_LAND
     PILOT = "pilot"          # the RC mode switch (scripted takeover)
-    RTL_HOME = "rtl_home"
 
 
 _ALL = tuple(CopterMode)
@@ -59,7 +59,6 @@ _ALL = tuple(CopterMode)
 TRANSITIONS: dict[tuple[CopterMode, Ev], frozenset[CopterMode]] = {
     **{(m, Ev.REQUEST): frozenset(_ALL) for m in _ALL},
     **{(m, Ev.PILOT): frozenset({CopterMode.LOITER}) for m in _ALL},
-    (CopterMode.RTL, Ev.RTL_HOME): frozenset({CopterMode.LAND}),
 }
 
 
@@ -84,13 +83,21 @@ class ArduCopter(Commander):
     ACKS_MODE_AT_ONCE = False         # one COMMAND_ACK, with the result
     TEXT_TO_GCS_ONLY = False          # STATUSTEXT to every link
     CONTROL_MODE = CopterMode.GUIDED
-    LAND_MODE = CopterMode.LAND
+    LAND_MODES = (CopterMode.LAND, CopterMode.RTL)   # RTL lands by itself, in RTL
 
     def __init__(self, start_ned_m, airborne: bool, refuse_arming: str | None = None,
                  **_px4_only):
         super().__init__(start_ned_m, airborne, refuse_arming)
         self.mode = CopterMode.LOITER if airborne else CopterMode.STABILIZE
         self.takeoff_alt_m: float | None = None     # a takeoff under way in GUIDED
+        self.guided_timeout_s = GUIDED_TIMEOUT_S
+
+    def set_param(self, name: str, value: float) -> None:
+        """A parameter changed (sitl_stub.services.Params): what it means here."""
+        if name == "GUID_TIMEOUT":
+            self.guided_timeout_s = max(0.1, value)      # ModeGuided::get_timeout_ms
+        elif name == "DISARM_DELAY":                     # motors.cpp auto_disarm_check
+            self.ground_disarm_s = value if value > 0 else math.inf
 
     def mode_for(self, base_mode: int, custom_mode: float, _sub: float) -> CopterMode | None:
         """The mode a MAV_CMD_DO_SET_MODE asks for, or None."""
@@ -175,6 +182,10 @@ class ArduCopter(Commander):
         self.say(M.MAV_SEVERITY_INFO, f"takeoff to {alt_m:g} m t={t_s:.2f}")
         return M.MAV_RESULT_ACCEPTED
 
+    def reject_text(self, target) -> None:
+        """ArduCopter never refuses a mode the stub knows (Copter::set_mode would say "Mode
+        change to %s failed: %s")."""
+
     def land(self, t_s: float, pos_ned_m) -> int:
         """MAV_CMD_NAV_LAND: ArduCopter switches to LAND."""
         return self.request_mode(CopterMode.LAND, t_s, pos_ned_m)
@@ -187,12 +198,10 @@ class ArduCopter(Commander):
         if self.takeoff_alt_m is not None and alt >= self.takeoff_alt_m - 0.05:
             self.takeoff_alt_m = None
             self.say(M.MAV_SEVERITY_INFO, f"takeoff done t={t_s:.2f}")
-        if self.mode is CopterMode.RTL and self._home_reached(pos_ned_m):
-            self._transition(Ev.RTL_HOME, CopterMode.LAND, t_s, "home reached", pos_ned_m)
         self._ground_checks(t_s, alt, timer_paused=self.takeoff_alt_m is not None)
         sp = self.setpoint
         if (sp is not None and sp.vel[0] is not None and sp.pos[0] is None
-                and t_s - sp.t_s > GUIDED_TIMEOUT_S):
+                and t_s - sp.t_s > self.guided_timeout_s):
             self.setpoint = None
             self.hold_pos = list(pos_ned_m)
             self.say(M.MAV_SEVERITY_WARNING, "guided velocity timed out: holding")

@@ -14,7 +14,8 @@ from pymavlink.dialects.v20 import common as M
 
 from sitl_stub.vehicle import VelocityCommand
 
-GROUND_DISARM_S = 10.0       # PX4 COM_DISARM_PRFLT, ArduCopter DISARM_DELAY
+GROUND_DISARM_S = 10.0       # PX4 COM_DISARM_PRFLT, ArduCopter DISARM_DELAY (defaults)
+TAKEOFF_ALT_M = 2.5          # PX4 MIS_TAKEOFF_ALT (navigator/mission_params.c)
 TAKEOFF_SPEED_M_S = 1.0
 LAND_SPEED_M_S = 0.7
 RTL_SPEED_M_S = 2.0
@@ -44,7 +45,8 @@ class Commander:
     """State and behaviour both personalities share.
 
     Subclasses set ``AUTOPILOT`` (HEARTBEAT autopilot), ``ACKS_MODE_AT_ONCE``,
-    ``TEXT_TO_GCS_ONLY``, ``CONTROL_MODE`` (the mode a companion flies) and ``LAND_MODE``,
+    ``TEXT_TO_GCS_ONLY``, ``CONTROL_MODE`` (the mode a companion flies) and ``LAND_MODES``
+    (the modes that land and then disarm),
     and keep ``mode``.
     """
 
@@ -52,7 +54,7 @@ class Commander:
     ACKS_MODE_AT_ONCE: bool
     TEXT_TO_GCS_ONLY: bool
     CONTROL_MODE: enum.Enum
-    LAND_MODE: enum.Enum
+    LAND_MODES: tuple
 
     def __init__(self, start_ned_m, airborne: bool, refuse_arming: str | None = None):
         self.home = tuple(start_ned_m)
@@ -61,6 +63,10 @@ class Commander:
         self.landed = not airborne
         self.setpoint: Setpoint | None = None
         self._armed_ground_since: float | None = None
+        self.ground_disarm_s = GROUND_DISARM_S   # armed on the ground this long: disarm
+        self.land_disarm_s = 0.0                 # landed after a flight this long: disarm
+        self._touchdown_t: float | None = None
+        self._rtl_landing = False                # RTL is over home, coming down
         self.hold_pos = list(start_ned_m)
         self._took_over = False
         self.messages: list[tuple[int, str]] = []   # (severity, text) to send
@@ -78,6 +84,7 @@ class Commander:
         if pos_ned_m is not None:
             self.hold_pos = list(pos_ned_m)
         self.mode = target
+        self._rtl_landing = False
 
     def say(self, severity: int, text: str) -> None:
         self.messages.append((severity, text[:50]))
@@ -111,19 +118,25 @@ class Commander:
         return math.hypot(pos_ned_m[0] - self.home[0], pos_ned_m[1] - self.home[1]) < 0.2
 
     def _ground_checks(self, t_s: float, alt_m: float, timer_paused: bool = False) -> None:
-        """Lift-off, touchdown in the land mode (disarm), and the disarm of a vehicle armed
-        on the ground that does not take off within ``GROUND_DISARM_S``."""
+        """Lift-off, touchdown in the land mode (disarm ``land_disarm_s`` later), and the
+        disarm of a vehicle armed on the ground that does not take off within
+        ``ground_disarm_s``."""
         if self.armed and alt_m > 0.1:
             self.landed = False
             self._armed_ground_since = None
-        if self.armed and not self.landed and alt_m <= 0.01 and self.mode is self.LAND_MODE:
-            self.landed = True
-            self._disarm(t_s, "landed")
+            self._touchdown_t = None
+        if self.armed and not self.landed and alt_m <= 0.01 and self.mode in self.LAND_MODES:
+            self._touchdown_t = t_s if self._touchdown_t is None else self._touchdown_t
+            if t_s - self._touchdown_t >= self.land_disarm_s:
+                self.landed = True
+                self._touchdown_t = None
+                self._disarm(t_s, "landed")
+            return
         if self.armed and self.landed and not timer_paused:
             if self._armed_ground_since is None:
                 self._armed_ground_since = t_s
-            elif t_s - self._armed_ground_since > GROUND_DISARM_S:
-                self._disarm(t_s, "no takeoff within 10 s")
+            elif t_s - self._armed_ground_since > self.ground_disarm_s:
+                self._disarm(t_s, f"no takeoff within {self.ground_disarm_s:g} s")
 
     # --- velocity laws --------------------------------------------------------------------
     def _hold_velocity(self, pos_ned_m) -> VelocityCommand:
@@ -139,7 +152,13 @@ class Commander:
                                 (he - pos_ned_m[1]) * POS_GAIN_1_S, vd_m_s), 0.0)
 
     def _return_velocity(self, pos_ned_m) -> VelocityCommand:
-        """Home at ``RTL_SPEED_M_S`` at the hold altitude."""
+        """Home at ``RTL_SPEED_M_S`` at the hold altitude, then down over it: both autopilots
+        land at the end of RTL without leaving the mode (PX4 navigator/rtl.cpp, ArduCopter
+        mode_rtl.cpp's land stage)."""
+        if self._rtl_landing or self._home_reached(pos_ned_m):
+            self._rtl_landing = True
+            self.hold_pos[0], self.hold_pos[1] = self.home[0], self.home[1]
+            return self._vertical_velocity(pos_ned_m, LAND_SPEED_M_S)
         dn, de = self.home[0] - pos_ned_m[0], self.home[1] - pos_ned_m[1]
         dist = math.hypot(dn, de)
         k = min(RTL_SPEED_M_S, dist * POS_GAIN_1_S) / dist if dist > 1e-9 else 0.0

@@ -36,7 +36,9 @@ class SimConfig:
     max_yaw_rate_deg_s: float = 120.0
     start_airborne: bool = True
     offboard_loss_timeout_s: float = 1.0
-    offboard_loss_action: str = "hold"
+    #: PX4's COM_OBL_RC_ACT as the stub has it: PX4's default (0, position) falls back to
+    #: Return without RC, as on PX4 SITL
+    offboard_loss_action: str | None = None
     offboard_resume: bool = True
     sensor_fov_deg: float | None = None      # default: guidance.fov_deg + 10
     sensor_rate_hz: float = 50.0
@@ -59,6 +61,15 @@ class SimConfig:
     vehicle: VehicleModel = IDEAL
     #: the vehicle starts this far (north, east, m) from the scenario's start
     start_offset_ne_m: tuple[float, float] = (0.0, 0.0)
+    #: the geodetic origin of the local frame (lat_deg, lon_deg, alt_m AMSL); default per
+    #: autopilot, where its SITL starts (HOMES)
+    home: tuple[float, float, float] | None = None
+
+
+#: where each autopilot's SITL puts home by default: PX4 SIH (SIH_LOC_LAT0 / LON0 / H0 in
+#: simulation/simulator_sih/sih_params.c: Zurich) and ArduPilot (Tools/autotest/
+#: locations.txt CMAC, Canberra Model Aircraft Club)
+HOMES = {"px4": (47.397742, 8.545594, 489.4), "ardupilot": (-35.363261, 149.165230, 584.0)}
 
 
 #: the streams a scenario may switch off (sim.streams_off)
@@ -148,7 +159,7 @@ def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
             raise StubConfigError(f"{path}.{key}", f"must divide physics_rate_hz ({phys:g})", rate,
                                   True)
     action = node.get("offboard_loss_action", d.offboard_loss_action)
-    if action not in LOSS_ACTIONS:
+    if action is not None and action not in LOSS_ACTIONS:
         raise StubConfigError(f"{path}.offboard_loss_action",
                               f"must be one of {', '.join(LOSS_ACTIONS)}", action, True)
     for key in ("start_airborne", "offboard_resume"):
@@ -189,6 +200,16 @@ def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
         raise StubConfigError(exc.args[0], exc.args[1], node.get("vehicle"), True) from None
 
     pos_rate = float(_num(node, "position_rate_hz", path, tel, 0, tel))
+    home = node.get("home", None)
+    if home is None:
+        home = HOMES[autopilot]
+    else:
+        where = f"{path}.home"
+        if not isinstance(home, dict) or set(home) - {"lat_deg", "lon_deg", "alt_m"}:
+            raise StubConfigError(where, "must be {lat_deg, lon_deg, alt_m}", home, True)
+        home = (float(_num(home, "lat_deg", where, lo=-90, hi=90, lo_closed=True)),
+                float(_num(home, "lon_deg", where, lo=-180, hi=180, lo_closed=True)),
+                float(_num(home, "alt_m", where, 0.0, lo=-500, hi=9000, lo_closed=True)))
     return SimConfig(
         autopilot=autopilot, telemetry_rate_hz=tel, position_rate_hz=pos_rate, physics_rate_hz=phys,
         velocity_tau_s=float(_num(node, "velocity_tau_s", path, d.velocity_tau_s, 0, 60,
@@ -216,6 +237,7 @@ def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
         refuse_arming=_text(node, "refuse_arming", path),
         vehicle=vehicle,
         start_offset_ne_m=_pair(node, "start_offset_ne_m", path),
+        home=home,
     )
 
 

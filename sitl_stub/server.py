@@ -20,10 +20,22 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from sitl_stub.ardupilot import ArduCopter  # noqa: E402
-from sitl_stub.autopilot import FORCE_DISARM_MAGIC, Autopilot  # noqa: E402
+from sitl_stub.autopilot import FORCE_DISARM_MAGIC, LOSS_ACTION_PARAM, Autopilot  # noqa: E402
 from sitl_stub.config import StubScenario  # noqa: E402
 from sitl_stub.estimator import Estimator  # noqa: E402
 from sitl_stub.sensor import BeaconSensor  # noqa: E402
+from sitl_stub.services import (  # noqa: E402
+    ARDUPILOT_PARAMS,
+    PX4_PARAMS,
+    Home,
+    Params,
+    autopilot_version,
+    extended_sys_state,
+    global_position,
+    home_position,
+    mission_ack,
+    mission_count,
+)
 from sitl_stub.vehicle import PointMass, VelocityCommand  # noqa: E402
 from sitl_stub.wire import FrameEncoder  # noqa: E402
 
@@ -38,6 +50,27 @@ UNKNOWN_PERIOD_GRACE_S = 0.005
 #: tick. Long enough that a companion merely paused (by the machine: tens of ms) is waited
 #: for, at a grace per tick, as before
 DISENGAGE_AFTER_S = 0.5
+#: the streams besides the tick's (ATTITUDE, LOCAL_POSITION_NED, set by sim.telemetry_rate_hz
+#: and sim.position_rate_hz), by default rate (Hz) on the companion's link. PX4: its onboard
+#: link (mavlink/mavlink_main.cpp configure_streams_to_default, MAVLINK_MODE_ONBOARD; PX4
+#: SITL's 14540 link is "-m onboard"). ArduCopter: every SRn_ rate defaults to 0
+#: (GCS_MAVLink/GCS_MAVLink_Parameters.cpp), so only HEARTBEAT comes unasked
+SLOW_STREAMS_HZ = {
+    "px4": {"SYS_STATUS": 5.0, "GLOBAL_POSITION_INT": 50.0, "HOME_POSITION": 0.5,
+            "EXTENDED_SYS_STATE": 5.0, "POSITION_TARGET_LOCAL_NED": 10.0},
+    "ardupilot": {"SYS_STATUS": 0.0, "GLOBAL_POSITION_INT": 0.0, "HOME_POSITION": 0.0,
+                  "EXTENDED_SYS_STATE": 0.0, "POSITION_TARGET_LOCAL_NED": 0.0},
+}
+TICK_STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED")
+#: message id -> stream name, for MAV_CMD_SET_MESSAGE_INTERVAL and MAV_CMD_REQUEST_MESSAGE
+STREAM_IDS = {getattr(M, f"MAVLINK_MSG_ID_{name}"): name
+              for name in (*TICK_STREAMS, *SLOW_STREAMS_HZ["px4"])}
+#: ArduPilot's stream groups, the stub's messages in them (GCS_MAVLink/GCS_Common.cpp and
+#: ArduCopter/GCS_MAVLink_Copter.cpp STREAM_ tables: EXTENDED_STATUS has SYS_STATUS,
+#: POSITION has LOCATION and LOCAL_POSITION, EXTRA1 has ATTITUDE)
+DATA_STREAM_GROUPS = {M.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS",),
+                      M.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
+                      M.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",)}
 TRUTH_FIELDS = ("t_s", "north_m", "east_m", "down_m", "yaw_deg", "vn_m_s", "ve_m_s", "vd_m_s",
                 "mode", "armed", "sp_frame", "sp_type_mask", "sp_vx_m_s", "sp_vy_m_s",
                 "sp_vz_m_s", "sp_z_m", "sp_yaw_rate_rad_s", "clearance_m", "heading_deg",
@@ -129,7 +162,11 @@ class Stub:
         self.pos_dt = 1.0 / (sim.position_rate_hz or sim.telemetry_rate_hz)
         self._next_pos_t = self.tel_dt       # the first tick
         self.sens_every = round(sim.physics_rate_hz / sim.sensor_rate_hz)
-        self.echo_every = max(1, round(sim.telemetry_rate_hz / 10.0)) * self.tel_every
+        self.personality = sim.autopilot
+        #: slow streams: name -> [period_s (0: off), next due sim time]
+        self.slow = {name: [1.0 / hz if hz > 0 else 0.0, 0.0]
+                     for name, hz in SLOW_STREAMS_HZ[sim.autopilot].items()}
+        self.home = Home(*sim.home)
         self.hb_every = round(sim.physics_rate_hz)
         start = list(scenario.start_ned_m)
         start[0] += sim.start_offset_ne_m[0]
@@ -181,6 +218,11 @@ class Stub:
         self._missed_s = 0.0                # lockstep grace waited in vain since that answer
         self._gcs_heard = False             # a HEARTBEAT of type GCS came (see flush_text)
         self.streams_off = set(scenario.sim.streams_off)   # until a companion asks for them
+        initial = ({"COM_OF_LOSS_T": sim.offboard_loss_timeout_s,
+                    "COM_OBL_RC_ACT": LOSS_ACTION_PARAM[sim.offboard_loss_action]}
+                   if self.personality == "px4" else {})
+        self.params = Params(PX4_PARAMS if self.personality == "px4" else ARDUPILOT_PARAMS,
+                             self.personality == "px4", self.ap.set_param, initial)
         self._side_seen_t: float | None = None   # last camera reading sent to its own socket
         self.answer_period_ms = 0       # interval between the companion's last two answers
         self._hb_state = (self.ap.mode, self.ap.armed)
@@ -260,8 +302,27 @@ class Stub:
             self.command(msg)
         elif mtype == "HEARTBEAT":
             self._gcs_heard = self._gcs_heard or msg.type == M.MAV_TYPE_GCS
-        elif mtype in ("REQUEST_DATA_STREAM", "PARAM_REQUEST_LIST", "SYSTEM_TIME",
-                       "PING", "MISSION_REQUEST_LIST", "TIMESYNC"):
+        elif mtype in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            if msg.target_system in (0, SYSTEM_ID) and msg.target_component in (0, COMPONENT_ID):
+                for out in self.params.handle(msg):
+                    self.conn.mav.send(out)
+        elif mtype in ("MISSION_REQUEST_LIST", "MISSION_CLEAR_ALL", "MISSION_COUNT"):
+            # an empty mission, fence and rally (mavlink/mavlink_mission.cpp
+            # handle_mission_request_list: MISSION_COUNT 0, the type echoed); a clear or an
+            # upload of nothing is accepted, an upload of items is not (no mission storage)
+            if msg.target_system not in (0, SYSTEM_ID):
+                return
+            if mtype == "MISSION_REQUEST_LIST":
+                self.conn.mav.send(mission_count(msg))
+            elif mtype == "MISSION_CLEAR_ALL" or msg.count == 0:
+                self.conn.mav.send(mission_ack(msg))
+            else:
+                self.conn.mav.send(mission_ack(msg, M.MAV_MISSION_NO_SPACE))
+        elif mtype == "REQUEST_DATA_STREAM":
+            if self.personality == "ardupilot" and msg.target_system in (0, SYSTEM_ID):
+                self.request_data_stream(msg.req_stream_id, msg.req_message_rate,
+                                         msg.start_stop)
+        elif mtype in ("SYSTEM_TIME", "PING", "TIMESYNC", "MISSION_ACK"):
             return
         else:
             self.stats.unknown_messages += 1
@@ -272,7 +333,7 @@ class Stub:
         if msg.get_srcSystem() == SYSTEM_ID and msg.get_srcComponent() == COMPONENT_ID:
             return   # PX4 drops commands that claim to come from itself
         cmd, t, pos = msg.command, self.t_s, self.est_pos
-        said = len(self.ap.messages)
+        target = None
         params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
                   msg.param7]
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -298,26 +359,102 @@ class Stub:
             result = self.ap.land(t, pos)
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self.set_message_interval(params[0], params[1])
+        elif cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            msg_id = (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+                      if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else params[0])
+            result = self.request_message(msg_id)
         else:
             result = M.MAV_RESULT_UNSUPPORTED
-        if result not in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_UNSUPPORTED) and len(
-                self.ap.messages) == said:       # nothing said why: say that much
-            self.ap.say(M.MAV_SEVERITY_WARNING, f"command {cmd} rejected ({result})")
+        if (cmd == M.MAV_CMD_DO_SET_MODE and result != M.MAV_RESULT_ACCEPTED
+                and target is not None and msg.get_srcComponent() == M.MAV_COMP_ID_MISSIONPLANNER):
+            self.ap.reject_text(target)     # PX4: to QGC's component id only (see there)
         self.ack(cmd, result, msg)
 
     def set_message_interval(self, msg_id: float, interval_us: float) -> int:
-        """Switch a stream on (interval > 0, or 0: the default) or off (-1). The stub keeps
-        its own rates (``telemetry_rate_hz``, ``position_rate_hz``): only on/off is honoured."""
-        name = {M.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
-                M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED"}.get(
-                    int(msg_id) if math.isfinite(msg_id) else -1)
-        if name is None or not math.isfinite(interval_us):
-            return M.MAV_RESULT_UNSUPPORTED if name is None else M.MAV_RESULT_DENIED
+        """A stream on at a rate (interval > 0), at its default (0), or off (-1).
+
+        PX4 (mavlink_receiver.cpp set_message_interval): HEARTBEAT and an unknown id are
+        FAILED. ArduPilot (GCS_Common.cpp set_message_interval): an unknown id is DENIED,
+        HEARTBEAT is a message like the others. ATTITUDE stays at the tick
+        (``sim.telemetry_rate_hz``, the stub's clock): only on/off is honoured for it."""
+        px4 = self.personality == "px4"
+        mid = int(msg_id) if math.isfinite(msg_id) else -1
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            if px4 or not math.isfinite(interval_us):
+                return M.MAV_RESULT_FAILED if px4 else M.MAV_RESULT_DENIED
+            self.hb_every = (round(self.sc.sim.physics_rate_hz) if interval_us == 0 else
+                             max(1, round(interval_us * 1e-6 * self.sc.sim.physics_rate_hz))
+                             if interval_us > 0 else 0)
+            return M.MAV_RESULT_ACCEPTED
+        name = STREAM_IDS.get(mid)
+        if name is None or not math.isfinite(interval_us) or (interval_us < 0 and interval_us
+                                                                 != -1):
+            return M.MAV_RESULT_FAILED if px4 else M.MAV_RESULT_DENIED
+        if name in TICK_STREAMS:
+            if interval_us < 0:
+                self.streams_off.add(name)
+            else:
+                self.streams_off.discard(name)
+                if name == "LOCAL_POSITION_NED":
+                    hz = (1e6 / interval_us if interval_us > 0 else
+                          (self.sc.sim.position_rate_hz or self.sc.sim.telemetry_rate_hz))
+                    self.pos_dt = max(self.tel_dt, 1.0 / hz)
+                    self._next_pos_t = self.t_s + self.tel_dt
+            return M.MAV_RESULT_ACCEPTED
+        slot = self.slow[name]
         if interval_us < 0:
-            self.streams_off.add(name)
+            slot[0] = 0.0
         else:
-            self.streams_off.discard(name)
+            hz = 1e6 / interval_us if interval_us > 0 else SLOW_STREAMS_HZ[self.personality][name]
+            slot[0] = max(self.tel_dt, 1.0 / hz) if hz > 0 else 0.0
+            slot[1] = self.t_s + self.tel_dt
         return M.MAV_RESULT_ACCEPTED
+
+    def request_data_stream(self, stream_id: int, rate_hz: int, start_stop: int) -> None:
+        """ArduPilot's REQUEST_DATA_STREAM (GCS_Param.cpp handle_request_data_stream): a
+        stream group's rate, or 0 to stop it (start_stop 0). PX4 ignores the message."""
+        if start_stop not in (0, 1):
+            return
+        names = [n for group, members in DATA_STREAM_GROUPS.items()
+                 if stream_id in (group, M.MAV_DATA_STREAM_ALL) for n in members]
+        interval_us = 1e6 / rate_hz if start_stop == 1 and rate_hz > 0 else -1
+        for name in names:
+            mid = next(k for k, v in STREAM_IDS.items() if v == name)
+            self.set_message_interval(mid, interval_us)
+
+    def request_message(self, msg_id: float) -> int:
+        """MAV_CMD_REQUEST_MESSAGE: the message once, sent before the ACK (PX4
+        mavlink_receiver.cpp handle_request_message_command; ArduPilot GCS_Common.cpp
+        handle_command_request_message). One the stub cannot send: PX4 DENIED, ArduPilot
+        FAILED."""
+        mid = int(msg_id) if math.isfinite(msg_id) else -1
+        out = None
+        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            out = autopilot_version(self.personality)
+        elif mid in STREAM_IDS and STREAM_IDS[mid] not in TICK_STREAMS:
+            out = self.slow_message(STREAM_IDS[mid])
+        if out is None:
+            return M.MAV_RESULT_DENIED if self.personality == "px4" else M.MAV_RESULT_FAILED
+        self.conn.mav.send(out)
+        return M.MAV_RESULT_ACCEPTED
+
+    def slow_message(self, name: str):
+        """The current value of a slow stream, as a pymavlink message (None: none now)."""
+        v, ap = self.vehicle, self.ap
+        if name == "SYS_STATUS":
+            return M.MAVLink_sys_status_message(0, 0, 0, 100, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
+        if name == "GLOBAL_POSITION_INT":
+            return global_position(self.home, self.t_ms, self.est_pos, self.est.velocity(v.vel),
+                                   self.est_yaw, ap.home[2])
+        if name == "HOME_POSITION":
+            return home_position(self.home, ap.home, int(self.t_s * 1e6))
+        if name == "EXTENDED_SYS_STATE":
+            vd = v.vel[2]
+            return extended_sys_state(ap.landed, ap.armed, ap.armed and vd < -0.2,
+                                      ap.armed and vd > 0.2)
+        if name == "POSITION_TARGET_LOCAL_NED":
+            return self.echo_setpoint()
+        return None
 
     def ack(self, cmd: int, result: int, msg) -> None:
         self.conn.mav.command_ack_send(cmd, result, 0, 0, msg.get_srcSystem(),
@@ -330,7 +467,6 @@ class Stub:
         status = M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY
         self.conn.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, ap.AUTOPILOT, base,
                                      ap.mode.custom_mode, status)
-        self.conn.mav.sys_status_send(0, 0, 0, 100, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
 
     @property
     def est_pos(self):
@@ -382,6 +518,18 @@ class Stub:
         if "ATTITUDE" not in off:
             out.write(enc.attitude(t_ms, 0.0, 0.0, self.est_yaw, 0.0, 0.0, v.yaw_rate))
 
+    def slow_streams(self) -> None:
+        """The slow streams due at this tick (on the nearest tick to their period)."""
+        t = self.t_s
+        for name, slot in self.slow.items():
+            period, due = slot
+            if period <= 0.0 or t < due - 0.5 * self.tel_dt:
+                continue
+            slot[1] = due + period if due + period > t else t + period
+            out = self.slow_message(name)
+            if out is not None:
+                self.conn.mav.send(out)
+
     def _send_side(self, readings, frames) -> None:
         """The camera on its own socket (the companion's ``sensor.url``)."""
         sock, addr = self._side
@@ -397,10 +545,11 @@ class Stub:
         except OSError:
             pass           # nobody listening yet: a camera does not care either
 
-    def echo_setpoint(self) -> None:
+    def echo_setpoint(self):
+        """POSITION_TARGET_LOCAL_NED: what the controller flies (None: no setpoint)."""
         sp = self.ap.setpoint
         if sp is None or not self.ap.external:
-            return
+            return None
         cmd = self.ap.command(self.est_pos, self.est_yaw)
         vx, vy, vz = cmd.vel_m_s
         if cmd.body:
@@ -408,7 +557,7 @@ class Stub:
             vx, vy = c * vx - s * vy, s * vx + c * vy
         nan = math.nan
         px, py, pz = (nan if p is None else p for p in sp.pos)
-        self.conn.mav.position_target_local_ned_send(
+        return M.MAVLink_position_target_local_ned_message(
             self.t_ms, M.MAV_FRAME_LOCAL_NED, sp.type_mask, px, py, pz, vx, vy, vz, 0.0, 0.0,
             0.0, nan if sp.yaw is None else sp.yaw, cmd.yaw_rate_rad_s)
 
@@ -465,12 +614,11 @@ class Stub:
                 continue
             self.stats.ticks += 1
             state = (ap.mode, ap.armed)
-            if n % self.hb_every == 0 or state != self._hb_state:
+            if (self.hb_every and n % self.hb_every == 0) or state != self._hb_state:
                 self._hb_state = state      # a mode or arming change is announced at once
                 self.heartbeat()
             self.telemetry()
-            if n % self.echo_every == 0:
-                self.echo_setpoint()
+            self.slow_streams()
             if ap.messages:
                 self.flush_text()
             self.out.flush()      # the tick goes out as one datagram

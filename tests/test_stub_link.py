@@ -100,9 +100,10 @@ def test_offboard_denied_without_stream_then_accepted_with_double_ack(tmp_path, 
     assert c.pump(3.0, lambda: len(_acks(c, M.MAV_CMD_DO_SET_MODE)) >= 2)
     assert _acks(c, M.MAV_CMD_DO_SET_MODE)[:2] == [M.MAV_RESULT_ACCEPTED,
                                                     M.MAV_RESULT_TEMPORARILY_REJECTED]
-    assert c.pump(2.0, lambda: any("OFFBOARD denied" in t for t in c.obs.texts))
-    c.pump(0.5)
+    c.pump(1.0)
     assert c.mode == "LOITER"
+    # PX4 says why only to QGC's component id (190); the client here is an onboard computer
+    assert not any("not available" in t for t in c.obs.texts)
     c.answer = hold_answer
     c.pump(1.5)
     c.obs.acks.clear()
@@ -129,7 +130,7 @@ def test_offboard_loss_failsafe_each_action(tmp_path, stub_factory, mav_client, 
     t_stop = c.t_s
     assert c.pump(10.0, lambda: c.mode == mode)
     assert c.t_s - t_stop == pytest.approx(1.0, abs=0.15)
-    assert c.pump(2.0, lambda: any("failsafe" in t for t in c.obs.texts))
+    assert c.pump(2.0, lambda: any("Failsafe activated" in t for t in c.obs.texts))
 
 
 @pytest.mark.parametrize("resume", [True, False])
@@ -138,9 +139,11 @@ def test_return_to_offboard_when_stream_resumes(tmp_path, stub_factory, mav_clie
     _start(tmp_path, stub_factory, c, {"offboard_resume": resume})
     _into_offboard(c)
     c.answer = None
-    assert c.pump(10.0, lambda: c.mode == "LOITER")
+    assert c.pump(10.0, lambda: c.mode == "RTL")     # PX4 SITL's default: Return (no RC)
     c.answer = hold_answer
-    back = c.pump(3.0, lambda: c.mode == "OFFBOARD")
+    # (armed: PX4 also goes back to the intended OFFBOARD once RTL has landed and disarmed,
+    # UserModeIntention::onDisarm; that is not a resumed flight)
+    back = c.pump(3.0, lambda: c.mode == "OFFBOARD" and c.armed)
     assert back is resume
 
 
@@ -220,8 +223,9 @@ def test_yaw_masked_is_ignored_and_yaw_rate_alone_is_dropped(tmp_path, stub_fact
     # yaw rate only: invalid, dropped, and does not count as proof of life
     only_rate = 0xFFF & ~M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
     c.answer = lambda att: dict(yaw_rate=0.5, type_mask=only_rate)
-    assert c.pump(10.0, lambda: c.mode == "LOITER")
-    assert c.pump(2.0, lambda: any("no finite" in t for t in c.obs.texts))
+    assert c.pump(10.0, lambda: c.mode == "RTL")
+    assert c.pump(2.0, lambda: any("SET_POSITION_TARGET_LOCAL_NED invalid" in t
+                                   for t in c.obs.texts))
 
 
 def test_other_system_setpoints_ignored(tmp_path, stub_factory, mav_client):
@@ -230,7 +234,7 @@ def test_other_system_setpoints_ignored(tmp_path, stub_factory, mav_client):
     _into_offboard(c)
     c.answer = lambda att: dict(vx=1.0, target_system=7)
     p0 = c.obs.last_pos
-    assert c.pump(10.0, lambda: c.mode == "LOITER")   # not proof of life: loss failsafe
+    assert c.pump(10.0, lambda: c.mode == "RTL")   # not proof of life: loss failsafe
     assert abs(c.obs.last_pos.x - p0.x) < 0.05
 
 
@@ -297,9 +301,11 @@ def test_streams_switched_off_start_on_a_set_message_interval(tmp_path, stub_fac
     last = c.obs.last_att.time_boot_ms
     c.pump(0.3)
     assert c.obs.last_att.time_boot_ms == last       # off again
-    c.command(setint, M.MAVLINK_MSG_ID_HIGHRES_IMU, 10000)
-    c.pump(2.0, lambda: len(_acks(c, setint)) == 4)      # (a loaded machine answers late)
-    assert _acks(c, setint) == [M.MAV_RESULT_ACCEPTED] * 3 + [M.MAV_RESULT_UNSUPPORTED]
+    c.command(setint, 4242, 10000)                   # no message has that id
+    c.command(setint, M.MAVLINK_MSG_ID_HEARTBEAT, 500000)
+    c.pump(2.0, lambda: len(_acks(c, setint)) == 5)      # (a loaded machine answers late)
+    # PX4 (mavlink_receiver.cpp set_message_interval): an unknown id and HEARTBEAT fail
+    assert _acks(c, setint) == [M.MAV_RESULT_ACCEPTED] * 3 + [M.MAV_RESULT_FAILED] * 2
 
 
 def test_lockstep_stops_waiting_for_a_companion_that_went_quiet(tmp_path, stub_factory,
