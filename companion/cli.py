@@ -179,7 +179,7 @@ def cmd_simulate(args) -> int:
         pyplot()           # fail before the flight, not after it
     log = _log
     report = simulate(scenario, _companion_factory(scenario, log), args.realtime, args.truth,
-                      log)
+                      log, args.gcs)
     if args.json:
         print(json.dumps(report.to_json()))
     else:
@@ -224,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--truth", metavar="FILE")
     ss.add_argument("--plot", metavar="FILE.png")
     ss.add_argument("--realtime", action="store_true")
+    ss.add_argument("--gcs", metavar="URL",
+                    help="the stub's ground-station link, e.g. udpout:127.0.0.1:14550 for QGC")
     ss.set_defaults(func=cmd_simulate)
     return p
 

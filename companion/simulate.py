@@ -73,7 +73,8 @@ def _read_truth(path: Path) -> list[dict]:
 
 
 def simulate(scenario: Scenario, make_companion, realtime: bool = False,
-             truth_path: str | None = None, log=lambda line: None) -> SimReport:
+             truth_path: str | None = None, log=lambda line: None,
+             gcs_url: str | None = None) -> SimReport:
     """Fly ``scenario`` against ``sitl-stub`` and report.
 
     Parameters
@@ -88,6 +89,8 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
         Run the stub in real time instead of lockstep.
     truth_path : str, optional
         Keep the stub's ground truth CSV there.
+    gcs_url : str, optional
+        The stub's second link, for a ground station (``sitl-stub --gcs``).
     """
     tmpdir = tempfile.TemporaryDirectory()
     truth = Path(truth_path) if truth_path else Path(tmpdir.name) / "truth.csv"
@@ -95,6 +98,8 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
                                      not realtime)
     cmd = [sys.executable, "-m", "sitl_stub", str(scenario.source_path), "--connect",
            f"udpout:127.0.0.1:{link.local_port}", "--truth", str(truth)]
+    if gcs_url:
+        cmd += ["--gcs", gcs_url]
     if not realtime:
         cmd += ["--lockstep", "--lockstep-spin-s", str(LOCKSTEP_SPIN_S),
                 "--speed", str(UNANSWERED_SPEED)]

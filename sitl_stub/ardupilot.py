@@ -16,7 +16,6 @@ from pymavlink.dialects.v20 import common as M
 from sitl_stub.commander import (
     LAND_SPEED_M_S,
     POS_GAIN_1_S,
-    TAKEOFF_SPEED_M_S,
     Commander,
     Setpoint,
     yaw_rate_of,
@@ -83,6 +82,12 @@ class ArduCopter(Commander):
     ACKS_MODE_AT_ONCE = False         # one COMMAND_ACK, with the result
     TEXT_TO_GCS_ONLY = False          # STATUSTEXT to every link
     CONTROL_MODE = CopterMode.GUIDED
+    # MAV_CMD_NAV_TAKEOFF in GUIDED on ArduCopter SITL (two takeoffs to 2.5 m): 1.8 s on the
+    # ground (spool-up), up at 1.2 m/s, slowing over the last 0.8 m; 2.2 m at 4.4 s
+    TAKEOFF_DELAY_S = 1.8
+    TAKEOFF_CLIMB_M_S = 1.25
+    TAKEOFF_APPROACH_1_S = 1.5
+    TAKEOFF_CREEP_M_S = 0.2
     LAND_MODES = (CopterMode.LAND, CopterMode.RTL)   # RTL lands by itself, in RTL
 
     def __init__(self, start_ned_m, airborne: bool, refuse_arming: str | None = None,
@@ -137,8 +142,9 @@ class ArduCopter(Commander):
         return Setpoint(t_s, int(msg.time_boot_ms), frame, tm, pos, vel, yaw, yaw_rate), None
 
     def reject(self, why: str, pos_ned_m) -> None:
-        """A target GUIDED cannot use: ArduCopter stops and holds where it is."""
-        self.say(M.MAV_SEVERITY_WARNING, why)
+        """A target GUIDED cannot use: ArduCopter stops and holds where it is, without a word
+        (GCS_MAVLink_Copter.cpp handle_message_set_position_target_local_ned:
+        ``copter.mode_guided.init(true)``). ``why`` is the stub's own account of it."""
         self.setpoint = None
         self.hold_pos = list(pos_ned_m)
 
@@ -195,6 +201,7 @@ class ArduCopter(Commander):
         if self._pilot_due(t_s, pilot_takeover_s):
             self._transition(Ev.PILOT, CopterMode.LOITER, t_s, "pilot took over", pos_ned_m)
         alt = -pos_ned_m[2]
+        self._takeoff_clock(t_s, self.takeoff_alt_m is not None and self.armed)
         if self.takeoff_alt_m is not None and alt >= self.takeoff_alt_m - 0.05:
             self.takeoff_alt_m = None
             self.say(M.MAV_SEVERITY_INFO, f"takeoff done t={t_s:.2f}")
@@ -213,7 +220,7 @@ class ArduCopter(Commander):
         if self.mode is CopterMode.LAND:
             return self._vertical_velocity(pos_ned_m, LAND_SPEED_M_S)
         if self.takeoff_alt_m is not None:
-            return self._vertical_velocity(pos_ned_m, -TAKEOFF_SPEED_M_S)
+            return self._takeoff_velocity(pos_ned_m, self.takeoff_alt_m)
         if self.landed:
             return VelocityCommand((0.0, 0.0, 0.0), 0.0)   # targets do not lift off
         if self.mode is CopterMode.GUIDED and self.setpoint is not None:

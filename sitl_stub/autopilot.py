@@ -17,7 +17,6 @@ from sitl_stub.commander import (
     LAND_SPEED_M_S,
     POS_GAIN_1_S,
     TAKEOFF_ALT_M,
-    TAKEOFF_SPEED_M_S,
     Commander,
     IllegalModeTransition,
     Setpoint,
@@ -170,6 +169,13 @@ class Autopilot(Commander):
     TEXT_TO_GCS_ONLY = True      # STATUSTEXT goes only to peers whose HEARTBEAT says GCS
     CONTROL_MODE = Mode.OFFBOARD
     LAND_MODES = (Mode.LAND, Mode.RTL)   # RTL lands by itself, in RTL
+    # AUTO.TAKEOFF on PX4 SIH (two takeoffs, MIS_TAKEOFF_ALT 2.5 m): 3 s on the ground after
+    # the command (spool-up, MPC_TKO_RAMP_T), up at 0.8-0.9 m/s, then 0.2-0.3 m/s over the last
+    # half metre; 2.2 m reached 8.5-10 s after the command
+    TAKEOFF_DELAY_S = 3.0
+    TAKEOFF_CLIMB_M_S = 0.9
+    TAKEOFF_APPROACH_1_S = 0.4
+    TAKEOFF_CREEP_M_S = 0.2
 
     def __init__(self, start_ned_m, airborne: bool, loss_timeout_s: float = 1.0,
                  loss_action: str | None = None, resume: bool = True,
@@ -312,6 +318,7 @@ class Autopilot(Commander):
         if self._pilot_due(t_s, pilot_takeover_s):
             self._transition(Ev.PILOT, Mode.POSCTL, t_s, "pilot took over", pos_ned_m)
         alt = -pos_ned_m[2]
+        self._takeoff_clock(t_s, self.mode is Mode.TAKEOFF and self.armed)
         if self.mode is Mode.TAKEOFF and self.armed and alt >= self.takeoff_alt_m - 0.05:
             self.landed = False
             self._transition(Ev.TAKEOFF_DONE, Mode.LOITER, t_s, "takeoff done", pos_ned_m)
@@ -325,7 +332,7 @@ class Autopilot(Commander):
         if self.mode is Mode.OFFBOARD and self.setpoint is not None:
             return self._offboard(pos_ned_m, yaw_rad, self.setpoint)
         if self.mode is Mode.TAKEOFF and self.takeoff_alt_m > -pos_ned_m[2]:
-            return VelocityCommand((0.0, 0.0, -TAKEOFF_SPEED_M_S), 0.0)
+            return self._takeoff_velocity(pos_ned_m, self.takeoff_alt_m)
         if self.mode is Mode.LAND:
             return self._vertical_velocity(pos_ned_m, LAND_SPEED_M_S)
         if self.mode is Mode.RTL:

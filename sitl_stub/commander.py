@@ -16,7 +16,7 @@ from sitl_stub.vehicle import VelocityCommand
 
 GROUND_DISARM_S = 10.0       # PX4 COM_DISARM_PRFLT, ArduCopter DISARM_DELAY (defaults)
 TAKEOFF_ALT_M = 2.5          # PX4 MIS_TAKEOFF_ALT (navigator/mission_params.c)
-TAKEOFF_SPEED_M_S = 1.0
+TAKEOFF_SPEED_M_S = 1.0      # (the stub's climb when a personality names none)
 LAND_SPEED_M_S = 0.7
 RTL_SPEED_M_S = 2.0
 POS_GAIN_1_S = 1.0
@@ -67,6 +67,8 @@ class Commander:
         self.land_disarm_s = 0.0                 # landed after a flight this long: disarm
         self._touchdown_t: float | None = None
         self._rtl_landing = False                # RTL is over home, coming down
+        self._now = 0.0                          # the last supervise's time, s
+        self._climb_t0: float | None = None      # when the takeoff under way could begin
         self.hold_pos = list(start_ned_m)
         self._took_over = False
         self.messages: list[tuple[int, str]] = []   # (severity, text) to send
@@ -116,6 +118,33 @@ class Commander:
 
     def _home_reached(self, pos_ned_m) -> bool:
         return math.hypot(pos_ned_m[0] - self.home[0], pos_ned_m[1] - self.home[1]) < 0.2
+
+    # --- takeoff ----------------------------------------------------------------------------
+    #: a takeoff's profile: on the ground this long after it could begin (spool-up), then up
+    #: at this speed, slowing as it nears the target (this gain, never under the creep).
+    #: Calibrated per personality on real SITL takeoffs (docs/stub-conformance.md)
+    TAKEOFF_DELAY_S = 0.0
+    TAKEOFF_CLIMB_M_S = TAKEOFF_SPEED_M_S
+    TAKEOFF_APPROACH_1_S = math.inf
+    TAKEOFF_CREEP_M_S = TAKEOFF_SPEED_M_S
+
+    def _takeoff_clock(self, t_s: float, climbing: bool) -> None:
+        """Called each step: when the takeoff under way (``climbing``) could begin."""
+        self._now = t_s
+        if not climbing:
+            self._climb_t0 = None
+        elif self._climb_t0 is None:
+            self._climb_t0 = t_s
+
+    def _takeoff_velocity(self, pos_ned_m, target_alt_m: float) -> VelocityCommand:
+        """The takeoff's climb (``TAKEOFF_*``) over the hold point, to ``target_alt_m``."""
+        t0 = self._climb_t0
+        if t0 is None or self._now - t0 < self.TAKEOFF_DELAY_S:
+            return VelocityCommand((0.0, 0.0, 0.0), 0.0)
+        left_m = target_alt_m + pos_ned_m[2] - self.home[2]
+        up = max(self.TAKEOFF_CREEP_M_S, min(self.TAKEOFF_CLIMB_M_S,
+                                             self.TAKEOFF_APPROACH_1_S * left_m))
+        return self._vertical_velocity(pos_ned_m, -up if left_m > 0 else 0.0)
 
     def _ground_checks(self, t_s: float, alt_m: float, timer_paused: bool = False) -> None:
         """Lift-off, touchdown in the land mode (disarm ``land_disarm_s`` later), and the

@@ -62,6 +62,10 @@ SLOW_STREAMS_HZ = {
                   "EXTENDED_SYS_STATE": 0.0, "POSITION_TARGET_LOCAL_NED": 0.0},
 }
 TICK_STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED")
+#: the type_mask of the autopilot's own target in POSITION_TARGET_LOCAL_NED: position and
+#: velocity, no acceleration or yaw
+MASK_OWN_TARGET = (M.POSITION_TARGET_TYPEMASK_AX_IGNORE | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                   | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
 #: message id -> stream name, for MAV_CMD_SET_MESSAGE_INTERVAL and MAV_CMD_REQUEST_MESSAGE
 STREAM_IDS = {getattr(M, f"MAVLINK_MSG_ID_{name}"): name
               for name in (*TICK_STREAMS, *SLOW_STREAMS_HZ["px4"])}
@@ -546,11 +550,17 @@ class Stub:
             pass           # nobody listening yet: a camera does not care either
 
     def echo_setpoint(self):
-        """POSITION_TARGET_LOCAL_NED: what the controller flies (None: no setpoint)."""
+        """POSITION_TARGET_LOCAL_NED: what the controller flies, the companion's setpoint
+        or, in any other mode, the autopilot's own target (PX4 streams its position
+        controller's setpoint in every mode: mavlink/streams/POSITION_TARGET_LOCAL_NED.hpp)."""
         sp = self.ap.setpoint
-        if sp is None or not self.ap.external:
-            return None
         cmd = self.ap.command(self.est_pos, self.est_yaw)
+        if sp is None or not self.ap.external:
+            hn, he, hd = self.ap.hold_pos
+            vx, vy, vz = cmd.vel_m_s
+            return M.MAVLink_position_target_local_ned_message(
+                self.t_ms, M.MAV_FRAME_LOCAL_NED, MASK_OWN_TARGET, hn, he, hd, vx, vy, vz,
+                0.0, 0.0, 0.0, math.nan, cmd.yaw_rate_rad_s)
         vx, vy, vz = cmd.vel_m_s
         if cmd.body:
             c, s = math.cos(self.est_yaw), math.sin(self.est_yaw)

@@ -205,3 +205,22 @@ def test_the_map_shows_the_vehicle_flying_the_scenario(stub_and_qgc):
     north_m = (last.lat - first.lat) / 1e7 * math.pi / 180.0 * 6371000.0
     assert north_m > 1.5                     # flew north, on the map too
     assert last.vx > 50                      # cm/s
+
+
+def test_simulate_sends_the_flight_to_a_ground_station(tmp_path):
+    """``simulate --gcs URL``: the stub's second link (QGC's UDP 14550 in the README)."""
+    gcs_port = free_udp_port()
+    qgc = Qgc(gcs_port)
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "companion", "simulate",
+                                 str(ROOT / "config" / "paper_case1.yaml"), "--json", "--gcs",
+                                 f"udpout:127.0.0.1:{gcs_port}"], cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        seen = set()
+        qgc.recv(60.0, lambda m: seen.add(m.get_type()) or {"HEARTBEAT", "GLOBAL_POSITION_INT",
+                                                              "HOME_POSITION"} <= seen)
+        out, _err = proc.communicate(timeout=120)
+        assert proc.returncode == 0 and '"outcome": "completed"' in out
+        assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "HOME_POSITION"} <= seen
+    finally:
+        qgc.conn.close()

@@ -45,6 +45,7 @@ class Setpoint:
     type_mask: int = MASK_VEL_YAWRATE
     pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    acc_ned_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
     yaw_rate_rad_s: float = 0.0
 
 
@@ -123,10 +124,11 @@ class Probe:
 
     def _send_setpoint(self, sp: Setpoint) -> None:
         (x, y, z), (vx, vy, vz) = sp.pos_ned_m, sp.vel_ned_m_s
+        ax, ay, az = sp.acc_ned_m_s2
         boot_ms = int(self.now() * 1000) & 0xFFFFFFFF
         self.conn.mav.set_position_target_local_ned_send(
             boot_ms, AUTOPILOT_SYSID, AUTOPILOT_COMPID, sp.frame, sp.type_mask, x, y, z, vx, vy,
-            vz, 0.0, 0.0, 0.0, math.nan, sp.yaw_rate_rad_s)
+            vz, ax, ay, az, math.nan, sp.yaw_rate_rad_s)
         self.sent_setpoints.append(self.now())
 
     def setpoint_once(self, sp: Setpoint) -> float:

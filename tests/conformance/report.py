@@ -40,18 +40,36 @@ def table(personality: str, rows: list[Row]) -> str:
     return "\n".join(out)
 
 
+def summary(rows_by: dict[str, list[Row]]) -> str:
+    """One line per scenario, one column per autopilot: how many facts agree, and which
+    differ (deliberately or not)."""
+    names = list(dict.fromkeys(r.scenario for rows in rows_by.values() for r in rows))
+    head = "| scenario | " + " | ".join(NAMES[p] for p in rows_by) + " |"
+    out = [head, "| --- |" + " --- |" * len(rows_by)]
+    for name in names:
+        cells = []
+        for rows in rows_by.values():
+            mine = [r for r in rows if r.scenario == name]
+            agree = sum(1 for r in mine if r.verdict == "agree")
+            other = [f"{r.fact} {'(deliberate)' if r.verdict == 'deliberate' else '**differs**'}"
+                     for r in mine if r.verdict != "agree"]
+            cells.append(f"{agree} of {len(mine)} agree" + (": " + ", ".join(other) if other
+                                                             else ""))
+        out.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tests.conformance.report", description=__doc__)
     p.add_argument("--personality", choices=("px4", "ardupilot"), action="append")
     p.add_argument("scenarios", nargs="*")
     args = p.parse_intermixed_args(argv)
     names = args.scenarios or list(SCENARIOS)
-    failed = False
-    for personality in args.personality or ["px4", "ardupilot"]:
-        rows = rows_for(personality, names)
+    rows_by = {p: rows_for(p, names) for p in args.personality or ["px4", "ardupilot"]}
+    print(summary(rows_by) + "\n")
+    for personality, rows in rows_by.items():
         print(table(personality, rows) + "\n")
-        failed |= any(r.verdict == "differ" for r in rows)
-    return 1 if failed else 0
+    return 1 if any(r.verdict == "differ" for rows in rows_by.values() for r in rows) else 0
 
 
 if __name__ == "__main__":

@@ -45,6 +45,15 @@ def mode_params(personality: str, mode: str) -> tuple[float, float, float]:
 
 
 # --- building blocks -----------------------------------------------------------------------
+def _command(p: Probe, settle_s: float, command: int, *params: float) -> float:
+    """Send a command, wait for its (first) COMMAND_ACK (at most 5 s: a loaded machine
+    answers late), then ``settle_s`` more; returns the time it was sent."""
+    t = p.command(command, *params)
+    p.pump(5.0, lambda m: m.get_type() == "COMMAND_ACK" and m.command == command)
+    p.pump(settle_s)
+    return t
+
+
 def _request_mode(p: Probe, personality: str, mode: str) -> float:
     return p.command(M.MAV_CMD_DO_SET_MODE, *mode_params(personality, mode))
 
@@ -103,8 +112,7 @@ def _airborne(p: Probe, personality: str) -> dict:
         t = _request_mode(p, personality, "GUIDED")
         p.pump(1.0)
         facts["guided_acks"] = _results(p, t, M.MAV_CMD_DO_SET_MODE)
-    t = p.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    p.pump(1.5)
+    t = _command(p, 1.5, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     facts["arm_acks"] = _results(p, t, M.MAV_CMD_COMPONENT_ARM_DISARM)
     home = _pos(p)
     alt = math.nan if personality == "px4" else TAKEOFF_ALT_M   # PX4: MIS_TAKEOFF_ALT
@@ -154,12 +162,10 @@ def mode_with_stream_then_arm(p: Probe, personality: str) -> dict:
     t = _request_mode(p, personality, CONTROL[personality])
     p.pump(2.0)
     facts = {"acks": _results(p, t, M.MAV_CMD_DO_SET_MODE), "modes": _modes(p, t)}
-    t = p.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    p.pump(2.0)
+    t = _command(p, 2.0, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     facts["arm_acks"] = _results(p, t, M.MAV_CMD_COMPONENT_ARM_DISARM)
     facts["armed"] = p.mode_now()[1]
-    t = p.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
-    p.pump(2.0)
+    t = _command(p, 2.0, M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
     facts["disarm_acks"] = _results(p, t, M.MAV_CMD_COMPONENT_ARM_DISARM)
     facts["disarmed"] = not p.mode_now()[1]
     return facts
@@ -174,8 +180,7 @@ def arm_after_stream_stopped(p: Probe, personality: str) -> dict:
     p.stream = None
     p.pump(3.0)
     facts = {"modes": _modes(p, t)}
-    t = p.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    p.pump(2.0)
+    t = _command(p, 2.0, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     facts["arm_acks"] = _results(p, t, M.MAV_CMD_COMPONENT_ARM_DISARM)
     facts["armed"] = p.mode_now()[1]
     facts["warning"] = _warned(p, t)
@@ -229,8 +234,7 @@ def idle_on_ground(p: Probe, personality: str) -> dict:
     if personality == "ardupilot":
         _request_mode(p, personality, "GUIDED")
         p.pump(1.0)
-    t = p.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    p.pump(1.0)
+    t = _command(p, 1.0, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     facts = {"arm_acks": _results(p, t, M.MAV_CMD_COMPONENT_ARM_DISARM)}
     p.pump(25.0, lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
            and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -240,8 +244,8 @@ def idle_on_ground(p: Probe, personality: str) -> dict:
 
 def setpoint_kinds(p: Probe, personality: str) -> dict:
     """Airborne in the control mode: 3 s of each setpoint kind the companion sends, and one
-    it does not (an acceleration alone): is it flown ('followed'), or does the vehicle stop
-    ('held')?"""
+    it does not (an acceleration alone, 0.3 m/s^2 north; a frame neither knows): is it
+    flown ('followed'), does the vehicle stop ('held'), or go elsewhere ('moving')?"""
     _airborne(p, personality)
     _in_control(p, personality)
     facts: dict = {}
@@ -250,7 +254,8 @@ def setpoint_kinds(p: Probe, personality: str) -> dict:
         p.stream = sp
         t = p.now()
         p.pump(3.0)
-        facts[name] = _verdict(p, sp)
+        if name not in UNFLOWN_KINDS:
+            facts[name] = _verdict(p, sp)
         facts[f"{name}_modes"] = _modes(p, t)
         facts[f"{name}_warning"] = _warned(p, t)
         p.stream = _hold_here(p)         # back to a hold between kinds
@@ -260,7 +265,7 @@ def setpoint_kinds(p: Probe, personality: str) -> dict:
 
 def _verdict(p: Probe, sp: Setpoint) -> str:
     """'followed' (a velocity flown within 0.25 m/s, a position reached within 0.3 m),
-    'held' (stopped, under 0.15 m/s, where it was not asked to go), or 'other'."""
+    'held' (stopped, under 0.15 m/s, where it was not asked to go), or 'moving'."""
     pos = _pos(p)
     speed = math.hypot(pos.vx, pos.vy)
     if not sp.type_mask & M.POSITION_TARGET_TYPEMASK_X_IGNORE and sp.frame == M.MAV_FRAME_LOCAL_NED:
@@ -272,9 +277,12 @@ def _verdict(p: Probe, sp: Setpoint) -> str:
             return "followed"
     if speed < 0.15:
         return "held"
-    return f"other ({pos.vx:+.2f}, {pos.vy:+.2f} m/s)"
+    return "moving"           # elsewhere: a failsafe flying home, say (see the modes)
 
 
+#: kinds an autopilot drops: what follows is its failsafe, whose motion depends on where it
+#: is (PX4's RTL climbs first, or not), so only the modes and the warning are facts
+UNFLOWN_KINDS = ("global_frame",)
 #: the setpoint kinds: those the companion sends, and two it does not (built from the
 #: vehicle's LOCAL_POSITION_NED when each begins)
 KINDS = {
@@ -287,7 +295,7 @@ KINDS = {
         type_mask=(MASK_VEL_YAWRATE | M.POSITION_TARGET_TYPEMASK_VX_IGNORE
                    | M.POSITION_TARGET_TYPEMASK_VY_IGNORE | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
         & ~(M.POSITION_TARGET_TYPEMASK_AX_IGNORE | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
-            | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE)),
+            | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE), acc_ned_m_s2=(0.3, 0.0, 0.0)),
     "global_frame": lambda pos: Setpoint(frame=M.MAV_FRAME_GLOBAL_INT, type_mask=MASK_VEL_YAWRATE,
                                          vel_ned_m_s=(0.5, 0.0, 0.0)),
 }
