@@ -56,7 +56,10 @@ class Ev(enum.Enum):
 _ALL = tuple(CopterMode)
 #: (mode, event) -> allowed target modes. The one place that decides every transition.
 TRANSITIONS: dict[tuple[CopterMode, Ev], frozenset[CopterMode]] = {
+    # Copter::set_mode (mode.cpp): any mode, disarmed "ignore_checks"; armed, the stub knows
+    # no mode that would refuse (GUIDED needs a position, which the stub always has)
     **{(m, Ev.REQUEST): frozenset(_ALL) for m in _ALL},
+    # the stub's scripted RC mode switch (sim.pilot_takeover_s): a pilot flips to LOITER
     **{(m, Ev.PILOT): frozenset({CopterMode.LOITER}) for m in _ALL},
 }
 

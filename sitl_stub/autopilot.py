@@ -88,7 +88,10 @@ NAV_STATE_NAMES = {Mode.POSCTL: "Position", Mode.OFFBOARD: "Offboard", Mode.TAKE
 _ALL = tuple(Mode)
 #: (mode, event) -> allowed target modes. The one place that decides every transition.
 TRANSITIONS: dict[tuple[Mode, Ev], frozenset[Mode]] = {
+    # UserModeIntention::change: any mode; Autopilot.request_mode refuses what commander
+    # would (OFFBOARD armed without the offboard signal)
     **{(m, Ev.REQUEST): frozenset(_ALL) for m in _ALL},
+    # the stub's scripted RC mode switch (sim.pilot_takeover_s): a pilot flips to Position
     **{(m, Ev.PILOT): frozenset({Mode.POSCTL}) for m in _ALL},
     # UserModeIntention::onDisarm: the last mode the user asked for that neither prevents
     # arming (RTL, LAND) nor is a takeoff (UserModeIntention::change, _nav_state_after_disarming)
@@ -98,6 +101,7 @@ TRANSITIONS: dict[tuple[Mode, Ev], frozenset[Mode]] = {
     (Mode.OFFBOARD, Ev.OFFBOARD_LOSS): frozenset({Mode.LOITER, Mode.RTL, Mode.LAND}),
     **{(m, Ev.STREAM_RESUMED): frozenset({Mode.OFFBOARD})
        for m in (Mode.LOITER, Mode.RTL, Mode.LAND)},
+    # navigator/takeoff.cpp: at the takeoff altitude, AUTO.LOITER
     (Mode.TAKEOFF, Ev.TAKEOFF_DONE): frozenset({Mode.LOITER}),
 }
 

@@ -14,13 +14,18 @@ from pymavlink.dialects.v20 import common as M
 
 from sitl_stub.vehicle import VelocityCommand
 
-GROUND_DISARM_S = 10.0       # PX4 COM_DISARM_PRFLT, ArduCopter DISARM_DELAY (defaults)
+GROUND_DISARM_S = 10.0       # PX4 COM_DISARM_PRFLT (commander_params.c), ArduCopter
+                             # DISARM_DELAY (Parameters.cpp, AUTO_DISARMING_DELAY): defaults
 TAKEOFF_ALT_M = 2.5          # PX4 MIS_TAKEOFF_ALT (navigator/mission_params.c)
 TAKEOFF_SPEED_M_S = 1.0      # (the stub's climb when a personality names none)
-LAND_SPEED_M_S = 0.7
-RTL_SPEED_M_S = 2.0
-POS_GAIN_1_S = 1.0
-YAW_GAIN_1_S = 2.0
+LAND_SPEED_M_S = 0.7         # PX4 MPC_LAND_SPEED (mc_pos_control/multicopter_takeoff_land_
+                             # params.c); ArduCopter lands at LAND_SPEED 0.5 m/s (config.h)
+                             # below LAND_ALT_LOW: the stub uses PX4's for both
+RTL_SPEED_M_S = 2.0          # the stub's (PX4 returns at MPC_XY_CRUISE, 5 m/s; ArduCopter at
+                             # WPNAV_SPEED): slow, so that a short test sees RTL under way
+POS_GAIN_1_S = 1.0           # the stub's position loop (PX4 MPC_XY_P 0.95; the calibrated
+                             # vehicles of sitl_stub.estimator carry the real response)
+YAW_GAIN_1_S = 2.0           # the stub's yaw loop
 
 
 class IllegalModeTransition(RuntimeError):

@@ -35,11 +35,11 @@ class SimConfig:
     velocity_tau_s: float = 0.0              # > 0: instead of the vehicle model's
     max_yaw_rate_deg_s: float = 120.0
     start_airborne: bool = True
-    offboard_loss_timeout_s: float = 1.0
+    offboard_loss_timeout_s: float = 1.0     # PX4 COM_OF_LOSS_T (commander_params.c)
     #: PX4's COM_OBL_RC_ACT as the stub has it: PX4's default (0, position) falls back to
     #: Return without RC, as on PX4 SITL
     offboard_loss_action: str | None = None
-    offboard_resume: bool = True
+    offboard_resume: bool = True             # PX4: the fallback clears with its condition
     sensor_fov_deg: float | None = None      # default: guidance.fov_deg + 10
     sensor_rate_hz: float = 50.0
     bearing_noise_deg: float = 0.0
