@@ -150,6 +150,16 @@ def _fast_bearing(v, i=_I_LT):
     return _bearing(v[i["type"]], v[i["angle_x"]], v[i["time_usec"]], v[i["target_num"]])
 
 
+def _reset_parser(mav) -> None:
+    """Forget what pymavlink's parser holds of earlier input: a UDP datagram that ended in
+    the start of a frame (or in garbage) must not eat the datagrams after it, as it did
+    (pymavlink's parser is built for byte streams and keeps a partial frame)."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = M.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+
+
 #: message id -> record builder for the frames :mod:`companion.wire` decodes
 _FAST_DECODE = {M.MAVLINK_MSG_ID_ATTITUDE: _fast_attitude,
                 M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _fast_position,
@@ -239,6 +249,8 @@ class MavLink:
             else:
                 rest = (data,)
             for chunk in rest:
+                if self._datagrams:
+                    _reset_parser(mav)   # a datagram is a unit: no state from the last one
                 for msg in mav.parse_buffer(chunk) or ():
                     rec = self._decode(msg)
                     if rec is not None:

@@ -261,6 +261,10 @@ class Stub:
                     data = b""
                 if not data:
                     continue
+                if isinstance(link, mavutil.mavudp):    # a datagram is a unit: forget
+                    mav = link.mav                      # any partial frame of the last one
+                    mav.buf, mav.buf_index, mav.have_prefix_error = bytearray(), 0, False
+                    mav.expected_length = M.HEADER_LEN_V1 + 2
                 try:
                     msgs = link.mav.parse_buffer(data) or []
                 except Exception:

@@ -68,3 +68,39 @@ def test_a_tick_is_read_whether_it_comes_before_in_or_after_the_spin_window():
     finally:
         ap.close()
         link.close()
+
+
+def test_a_datagram_is_a_unit_for_the_parser():
+    """A datagram that ends in the start of a frame (or holds garbage) loses its own bad part
+    and nothing of the next datagram: no parser state crosses datagrams. (A HEARTBEAT cut in
+    half used to stay in pymavlink's buffer and eat the next datagrams.)"""
+    import random
+    import socket
+
+    from companion.link import Heartbeat
+
+    link = MavLink("udpin:127.0.0.1:0", 1, M.MAV_COMP_ID_ONBOARD_COMPUTER)
+    enc = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 0, 3)
+    frame = bytes(hb.pack(enc))
+    rng = random.Random(7)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        got = 0
+        for k in range(50):
+            bad = bytearray(frame)
+            bad[rng.randrange(len(bad))] ^= 1 << rng.randrange(8)           # one bit flipped
+            junk = bytes(bad) + bytes(rng.randrange(256) for _ in range(rng.randrange(40)))
+            cut = frame[: rng.randrange(1, len(frame) - 1)]                 # a frame's start
+            for data in (junk, cut, frame):
+                sock.sendto(data, ("127.0.0.1", link.local_port))
+            end = time.monotonic() + 1.0
+            seen = 0
+            while time.monotonic() < end and not seen:
+                seen = sum(isinstance(r, Heartbeat) for r in link.read(0.05))
+            got += seen >= 1
+            assert k < 3 or got > 0
+        assert got == 50               # every good HEARTBEAT, after every bad datagram
+    finally:
+        sock.close()
+        link.close()

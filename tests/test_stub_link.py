@@ -326,3 +326,17 @@ def test_lockstep_stops_waiting_for_a_companion_that_went_quiet(tmp_path, stub_f
     timeouts = int(summary.rsplit("lockstep waits timed out ", 1)[1].split()[0])
     waits = round(DISENGAGE_AFTER_S / 0.05)          # the default --lockstep-grace-s
     assert waits <= timeouts <= waits + 5, summary
+
+
+def test_a_datagram_is_a_unit_for_the_stub(tmp_path, stub_factory, mav_client):
+    """A datagram ending in the start of a frame does not eat the next one: the command
+    after it is answered."""
+    c = mav_client
+    _start(tmp_path, stub_factory, c)
+    enc = M.MAVLink(None, srcSystem=42, srcComponent=191)
+    cmd = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_USER_1, 0, 0, 0, 0, 0, 0, 0, 0)
+    frame = bytes(cmd.pack(enc))
+    for k in range(5):
+        c.send_raw(frame[: 5 + k])                  # the start of a frame, then nothing
+        c.send_raw(frame)
+    assert c.pump(3.0, lambda: len(_acks(c, M.MAV_CMD_USER_1)) == 5)
