@@ -111,7 +111,8 @@ def _make_source(scenario):
 
         try:
             return MavlinkBearings(MavLink(scenario.sensor.url, scenario.mavlink.system_id,
-                                           scenario.mavlink.component_id))
+                                           scenario.mavlink.component_id,
+                                           lock_first_sender=True))
         except (OSError, ValueError, ImportError) as exc:
             raise ConfigError("sensor.url", f"cannot open: {exc}", scenario.sensor.url) from None
     return MavlinkBearings()
@@ -127,7 +128,9 @@ def _companion_factory(scenario, log):
 
     def make(url, spin_ahead_s: float | None = None, lockstep: bool = False):
         try:
-            link = MavLink(url, scenario.mavlink.system_id, scenario.mavlink.component_id)
+            ml = scenario.mavlink
+            link = MavLink(url, ml.system_id, ml.component_id, ml.autopilot_system_id,
+                           ml.autopilot_component_id)
         except (OSError, ValueError, ImportError) as exc:    # serial errors are OSErrors
             raise ConfigError("--connect", f"cannot open: {exc}", url) from None
         companion = Companion(scenario, link, _make_source(scenario), log,
@@ -150,6 +153,8 @@ def _install_signals(companion) -> None:
 
 
 def cmd_run(args) -> int:
+    from companion.simulate import dropped_counts
+
     scenario = load_scenario(args.config)
     url = args.connect or scenario.mavlink.url
     companion, link = _companion_factory(scenario, _log)(url)
@@ -163,7 +168,9 @@ def cmd_run(args) -> int:
             outcome = "error" if result.outcome == "running" else result.outcome
             print(f"outcome {outcome}{' (' + result.reason + ')' if result.reason else ''}: "
                   f"{len(result.switches)} segment ends, {result.setpoints_sent} setpoints, "
-                  f"{link.bad_crc} corrupt frames dropped")
+                  f"{link.bad_crc} corrupt frames dropped"
+                  + "".join(f", {n} {why}" for why, n in
+                            dropped_counts(link, companion.source).items()))
             latency = result.answer_latency.summary()
             if latency is not None:
                 print(latency.describe())

@@ -91,6 +91,9 @@ class MavlinkConfig:
     spin_ahead_s: float = 0.002
     position_timeout_s: float = 120.0
     stall_timeout_s: float = 1.0
+    #: the autopilot to adopt (None: the first whose HEARTBEAT arrives)
+    autopilot_system_id: int | None = None
+    autopilot_component_id: int | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -262,7 +265,16 @@ def _mavlink(node: Any) -> MavlinkConfig:
                                    lo=0.0, hi=3600.0),
         stall_timeout_s=_number(node, "stall_timeout_s", path, d.stall_timeout_s,
                                 lo=0.05, hi=60.0, lo_open=False),
+        autopilot_system_id=_optional_id(node, "autopilot_system_id", path),
+        autopilot_component_id=_optional_id(node, "autopilot_component_id", path),
     )
+
+
+def _optional_id(node: Mapping[str, Any], key: str, path: str) -> int | None:
+    """A MAVLink system or component id (1-255), or null / absent: none."""
+    if node.get(key) is None:
+        return None
+    return _number(node, key, path, lo=1, hi=255, lo_open=False, hi_open=False, integer=True)
 
 
 def _sensor(node: Any) -> SensorConfig:

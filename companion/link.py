@@ -12,6 +12,7 @@ import select
 import struct
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass
 
 try:
@@ -137,13 +138,36 @@ def _bearing(kind: int, angle_x: float, time_usec: int, target_num: int) -> Bear
     return Bearing(time_usec / 1e6, int(target_num), float(angle_x))
 
 
+#: a yaw rate beyond this is not a multicopter's (rad/s, 20 turns a second): a bad value
+MAX_YAW_RATE_RAD_S = 40 * math.pi
+#: a position or velocity beyond these is not this flight's (m, m/s): a bad value
+MAX_POSITION_M = 1e6
+MAX_SPEED_M_S = 1e3
+
+
+def _attitude(t_ms, yaw, yaw_rate) -> Attitude | None:
+    """An ATTITUDE, or None when a value is not finite or not physical."""
+    if not (math.isfinite(yaw) and abs(yaw) <= 2 * math.pi and math.isfinite(yaw_rate)
+            and abs(yaw_rate) <= MAX_YAW_RATE_RAD_S):
+        return None
+    return Attitude(t_ms / 1e3, yaw, yaw_rate)
+
+
+def _position(t_ms, pos, vel) -> Position | None:
+    """A LOCAL_POSITION_NED, or None when a value is not finite or not physical."""
+    if not (all(math.isfinite(x) and abs(x) <= MAX_POSITION_M for x in pos)
+            and all(math.isfinite(v) and abs(v) <= MAX_SPEED_M_S for v in vel)):
+        return None
+    return Position(t_ms / 1e3, pos, vel)
+
+
 def _fast_attitude(v, i=_I_ATT):
-    return Attitude(v[i["time_boot_ms"]] / 1e3, v[i["yaw"]], v[i["yawspeed"]])
+    return _attitude(v[i["time_boot_ms"]], v[i["yaw"]], v[i["yawspeed"]])
 
 
 def _fast_position(v, i=_I_POS):
-    return Position(v[i["time_boot_ms"]] / 1e3, (v[i["x"]], v[i["y"]], v[i["z"]]),
-                    (v[i["vx"]], v[i["vy"]], v[i["vz"]]))
+    return _position(v[i["time_boot_ms"]], (v[i["x"]], v[i["y"]], v[i["z"]]),
+                     (v[i["vx"]], v[i["vy"]], v[i["vz"]]))
 
 
 def _fast_bearing(v, i=_I_LT):
@@ -175,9 +199,17 @@ class MavLink:
         pymavlink URL, e.g. ``udpin:0.0.0.0:14540`` (PX4 SITL's offboard port).
     system_id, component_id : int
         Our identity (component 191, MAV_COMP_ID_ONBOARD_COMPUTER).
+    autopilot_system_id, autopilot_component_id : int, optional
+        The autopilot to adopt; by default the first that sends a HEARTBEAT. Once adopted
+        (its ids, and on UDP its address), no other is ever listened to or sent to.
+    lock_first_sender : bool
+        UDP: adopt the address of the first datagram (a camera's socket, which sends no
+        HEARTBEAT).
     """
 
-    def __init__(self, url: str, system_id: int = 1, component_id: int = 191):
+    def __init__(self, url: str, system_id: int = 1, component_id: int = 191,
+                 autopilot_system_id: int | None = None,
+                 autopilot_component_id: int | None = None, lock_first_sender: bool = False):
         self.url = url
         self.conn = mavutil.mavlink_connection(url, source_system=system_id,
                                                source_component=component_id, dialect="common")
@@ -186,6 +218,18 @@ class MavLink:
         self.target_component = 1
         self.sent_setpoints = 0
         self.bad_crc = 0
+        #: what was dropped, by reason: foreign_address (UDP: not the adopted autopilot's),
+        #: foreign_ids (a second autopilot, or telemetry under other ids), bad_crc,
+        #: bad_value (not finite, or not physical)
+        self.dropped: Counter = Counter()
+        #: the autopilot's (system, component), once its first HEARTBEAT adopted it
+        self.peer_ids: tuple[int, int] | None = None
+        #: UDP: the adopted autopilot's address; nothing is sent before it is known
+        #: (udpin), and from then on only there
+        self.peer_addr: tuple[str, int] | None = None
+        self._want_ids = (autopilot_system_id, autopilot_component_id)
+        self._lock_first = lock_first_sender
+        self._rx_addr = None
         self._datagrams = isinstance(self.conn, mavutil.mavudp)
         #: kernel arrival stamp (CLOCK_REALTIME ns) of the last datagram read, if known
         self.rx_ns: int | None = None
@@ -228,10 +272,11 @@ class MavLink:
         mav = conn.mav
         while True:
             if self._datagrams:
-                try:
-                    data = conn.recv()
-                except OSError:   # e.g. ICMP port unreachable, reported on a later recv
+                data = self._recv_datagram()
+                if data is None:
                     return out
+                if not data:
+                    continue       # a stranger's: dropped, counted
             else:
                 data = self._recv_stream()
             if not data:
@@ -242,10 +287,16 @@ class MavLink:
             if self._datagrams:
                 frames, rest, bad = wire.split(data, _FAST)
                 self.bad_crc += bad
+                self.dropped["bad_crc"] += bad
                 for f in frames:
+                    if not self._from_autopilot((f.src_system, f.src_component),
+                                                f.msg_id == M.MAVLINK_MSG_ID_LANDING_TARGET):
+                        continue
                     rec = _FAST_DECODE[f.msg_id](f.values)
                     if rec is not None:
                         out.append(rec)
+                    else:
+                        self.dropped["bad_value"] += 1
             else:
                 rest = (data,)
             for chunk in rest:
@@ -257,6 +308,54 @@ class MavLink:
                         out.append(rec)
             if out and isinstance(out[-1], Attitude):
                 return out        # a tick: answer it before reading on
+
+    def _recv_datagram(self) -> bytes | None:
+        """The next datagram: None when none is waiting, b"" when it came from anyone but
+        the adopted autopilot (dropped, counted as foreign_address)."""
+        try:
+            data, addr = self.conn.port.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError:       # e.g. ICMP port unreachable, reported on a later recv
+            return None
+        if self.peer_addr is not None and addr != self.peer_addr:
+            self.dropped["foreign_address"] += 1
+            return b""
+        if self._lock_first and self.peer_addr is None:
+            self.peer_addr = addr
+        self._rx_addr = addr
+        return data
+
+    def _adopt(self, ids: tuple[int, int]) -> bool:
+        """A HEARTBEAT from an autopilot: adopt it (the first, or the one configured), or
+        is it the adopted one? Anything else is a second autopilot: dropped, counted."""
+        if self.peer_ids is None:
+            want_sys, want_comp = self._want_ids
+            if (want_sys is not None and ids[0] != want_sys) or (
+                    want_comp is not None and ids[1] != want_comp):
+                self.dropped["foreign_ids"] += 1
+                return False
+            self.peer_ids = ids
+            self.target_system, self.target_component = ids
+            if self._datagrams and self._rx_addr is not None:
+                self.peer_addr = self._rx_addr
+                if self.conn.udp_server:          # from now on, send there and only there
+                    self.conn.clients = {self.peer_addr}
+                    self.conn.clients_last_alive = {self.peer_addr: math.inf}
+            return True
+        if ids != self.peer_ids:
+            self.dropped["foreign_ids"] += 1
+            return False
+        return True
+
+    def _from_autopilot(self, ids: tuple[int, int], any_component: bool) -> bool:
+        """Telemetry under the adopted autopilot's ids (any component of its system for a
+        camera's LANDING_TARGET)? Before adoption, anything goes: nothing flies on it."""
+        peer = self.peer_ids
+        if peer is None or ids == peer or (any_component and ids[0] == peer[0]):
+            return True
+        self.dropped["foreign_ids"] += 1
+        return False
 
     def _recv_stream(self) -> bytes:
         """Up to ``STREAM_CHUNK`` bytes from a TCP or serial link; b"" when none are waiting.
@@ -281,7 +380,10 @@ class MavLink:
         dropped = 0
         while self.pending():
             try:
-                data = self.conn.recv() if self._datagrams else self._recv_stream()
+                if self._datagrams:
+                    data, _addr = self.conn.port.recvfrom(65535)
+                else:
+                    data = self._recv_stream()
             except OSError:
                 break
             if not data:
@@ -319,17 +421,29 @@ class MavLink:
 
     def _decode(self, msg):
         t = msg.get_type()
-        if t == "ATTITUDE":
-            return Attitude(msg.time_boot_ms / 1e3, msg.yaw, msg.yawspeed)
-        if t == "LANDING_TARGET":
-            return _bearing(msg.type, msg.angle_x, msg.time_usec, msg.target_num)
-        if t == "LOCAL_POSITION_NED":
-            return Position(msg.time_boot_ms / 1e3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+        if t == "BAD_DATA":           # pymavlink's robust parser: a bad CRC or garbage
+            self.dropped["bad_crc"] += 1
+            return None
+        ids = (msg.get_srcSystem(), msg.get_srcComponent())
         if t == "HEARTBEAT":
             if msg.autopilot == M.MAV_AUTOPILOT_INVALID:
                 return None     # another companion or a GCS, not the autopilot
-            self.target_system = msg.get_srcSystem()
-            self.target_component = msg.get_srcComponent()
+            if not self._adopt(ids):
+                return None
+        elif t in ("ATTITUDE", "LOCAL_POSITION_NED", "LANDING_TARGET"):
+            if not self._from_autopilot(ids, t == "LANDING_TARGET"):
+                return None
+            if t == "ATTITUDE":
+                rec = _attitude(msg.time_boot_ms, msg.yaw, msg.yawspeed)
+            elif t == "LOCAL_POSITION_NED":
+                rec = _position(msg.time_boot_ms, (msg.x, msg.y, msg.z),
+                                (msg.vx, msg.vy, msg.vz))
+            else:
+                rec = _bearing(msg.type, msg.angle_x, msg.time_usec, msg.target_num)
+            if rec is None:
+                self.dropped["bad_value"] += 1
+            return rec
+        if t == "HEARTBEAT":
             return Heartbeat(mavutil.mode_string_v10(msg),
                              bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode,
                              msg.autopilot, msg.type)
@@ -339,6 +453,9 @@ class MavLink:
                 return None     # another component's, or a GCS's
             return StatusText(msg.severity, msg.text.rstrip("\0"))
         if t == "COMMAND_ACK":
+            if self.peer_ids is not None and ids != self.peer_ids:
+                self.dropped["foreign_ids"] += 1
+                return None
             mav = self.conn.mav       # an ACK addressed to someone else (a GCS) is not ours
             if msg.target_system not in (0, mav.srcSystem) or msg.target_component not in (
                     0, mav.srcComponent):

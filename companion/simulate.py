@@ -14,7 +14,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.config import Scenario
@@ -45,12 +45,24 @@ class SimReport:
     truth: list[dict]
     guide_start_t_s: float = 0.0
     answer_latency: LatencySummary | None = None    # not in the JSON (its keys are fixed)
+    #: what the companion's links dropped, by reason (companion.link.MavLink.dropped)
+    dropped: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         return {"outcome": self.outcome, "switches": self.switches,
                 "final_clearance_m": self.final_clearance_m,
                 "final_heading_deg": self.final_heading_deg, "sim_time_s": self.sim_time_s,
-                "wall_time_s": self.wall_time_s, "setpoints_sent": self.setpoints_sent}
+                "wall_time_s": self.wall_time_s, "setpoints_sent": self.setpoints_sent,
+                "dropped": dict(self.dropped)}
+
+
+def dropped_counts(link, source) -> dict:
+    """What the autopilot link and a camera's own link dropped, by reason."""
+    counts = dict(link.dropped)
+    camera = getattr(source, "_link", None)
+    for why, n in (camera.dropped.items() if camera is not None else ()):
+        counts[why] = counts.get(why, 0) + n
+    return {why: n for why, n in sorted(counts.items()) if n}
 
 
 class _RowAt:
@@ -151,4 +163,4 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
                      float(end["heading_deg"]) if end else math.nan,
                      float(rows[-1]["t_s"]) if rows else sim_time, wall,
                      result.setpoints_sent, code, reason, rows, t0,
-                     result.answer_latency.summary())
+                     result.answer_latency.summary(), dropped_counts(link, companion.source))

@@ -45,7 +45,8 @@ def test_every_shipped_case_completes_and_matches_closed_form(name):
     r, d = simulate(path)
     assert r.returncode == 0 and d["outcome"] == "completed", r.stderr
     assert set(d) == {"outcome", "switches", "final_clearance_m", "final_heading_deg",
-                      "sim_time_s", "wall_time_s", "setpoints_sent"}
+                      "sim_time_s", "wall_time_s", "setpoints_sent", "dropped"}
+    assert d["dropped"] == {}            # nobody else on the link, nothing broken
     assert len(d["switches"]) == len(plan.segments)
     for sw, seg in zip(d["switches"], plan.segments, strict=True):
         assert sw["from_beacon"] == seg.beacon_id

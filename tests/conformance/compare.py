@@ -19,9 +19,6 @@ RATE_TOLERANCE_FRACTION = 0.25
 
 #: (personality, scenario, fact) -> why the stub differs on purpose. A fact whose scenario
 #: is ``*`` holds in every scenario.
-_PX4_RATE = ("PX4 SIH on this 2-core machine sent 72-75 % of every rate its onboard link is "
-             "configured for; the stub sends the configured rate (mavlink_main.cpp "
-             "configure_streams_to_default, MAVLINK_MODE_ONBOARD)")
 DELIBERATE: dict[tuple[str, str, str], str] = {
     **{(personality, "setpoint_kinds", "acceleration_only"): (
         "the stub does not fly acceleration setpoints (it holds); the companion sends none. "
@@ -32,10 +29,6 @@ DELIBERATE: dict[tuple[str, str, str], str] = {
     ("px4", "default_streams", "local_position_ned_hz"): (
         "LOCAL_POSITION_NED comes every tick unless sim.position_rate_hz says otherwise "
         "(the e2e tests' vehicle); PX4's onboard link: 30 Hz"),
-    ("px4", "default_streams", "global_position_int_hz"): _PX4_RATE,
-    ("px4", "default_streams", "sys_status_hz"): _PX4_RATE,
-    ("px4", "default_streams", "extended_sys_state_hz"): _PX4_RATE,
-    ("px4", "default_streams", "position_target_local_ned_hz"): _PX4_RATE,
 }
 
 

@@ -253,7 +253,7 @@ def setpoint_kinds(p: Probe, personality: str) -> dict:
         sp = make(_pos(p))              # from where the vehicle is now
         p.stream = sp
         t = p.now()
-        p.pump(3.0)
+        p.pump(KIND_S.get(name, 3.0))
         if name not in UNFLOWN_KINDS:
             facts[name] = _verdict(p, sp)
         facts[f"{name}_modes"] = _modes(p, t)
@@ -280,6 +280,9 @@ def _verdict(p: Probe, sp: Setpoint) -> str:
     return "moving"           # elsewhere: a failsafe flying home, say (see the modes)
 
 
+#: how long each kind is flown before it is judged, s (default 3): PX4's jerk-limited
+#: trajectory takes 3-5 s to bring a hovering vehicle 1 m to a position target and stop
+KIND_S = {"position_local": 6.0}
 #: kinds an autopilot drops: what follows is its failsafe, whose motion depends on where it
 #: is (PX4's RTL climbs first, or not), so only the modes and the warning are facts
 UNFLOWN_KINDS = ("global_frame",)

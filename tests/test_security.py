@@ -1,0 +1,172 @@
+"""Links that trust no one (issue: peer lock, a datagram is a unit, values checked at the
+edge). End to end over real UDP on loopback: the companion flies case 1 against the stub in
+real time while a third process writes to the companion's port; the flight must complete
+as the unattacked one does, and the drops be counted under the right reason."""
+
+from __future__ import annotations
+
+import math
+import random
+import socket
+import threading
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as M
+
+from companion.config import load_scenario
+from companion.plan import plan_scenario
+from tests.helpers import case1, companion_and_stub, stop, wait_for_line, write_yaml
+
+PX4_LOITER = 0x03040000          # custom_mode main 4 (AUTO) sub 3 (LOITER)
+PX4_POSCTL = 0x00030000
+
+
+def _frames(sys_id: int, comp_id: int, make) -> bytes:
+    enc = M.MAVLink(None, srcSystem=sys_id, srcComponent=comp_id)
+    return bytes(make().pack(enc))
+
+
+def _heartbeat(custom_mode: int):
+    return lambda: M.MAVLink_heartbeat_message(
+        M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        | M.MAV_MODE_FLAG_SAFETY_ARMED, custom_mode, M.MAV_STATE_ACTIVE, 3)
+
+
+ATTACKS = {
+    # a pilot's mode change, forged under the autopilot's ids from another address
+    "forged_posctl": lambda: _frames(1, 1, _heartbeat(PX4_POSCTL)),
+    # a second autopilot
+    "second_autopilot": lambda: _frames(7, 1, _heartbeat(PX4_LOITER)),
+    # NaN telemetry under the autopilot's ids
+    "nan_telemetry": lambda: _frames(1, 1, lambda: M.MAVLink_local_position_ned_message(
+        0, math.nan, math.inf, 0.0, math.nan, 0.0, 0.0))
+    + _frames(1, 1, lambda: M.MAVLink_attitude_message(0, 0.0, 0.0, math.nan, 0.0, 0.0, math.inf)),
+}
+
+
+def _flood(port: int, make, stop_evt: threading.Event, period_s: float = 0.02) -> None:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rng = random.Random(1)
+    try:
+        while not stop_evt.is_set():
+            data = make()
+            if rng.random() < 0.3:              # and some broken ones
+                data = data[: rng.randrange(1, len(data))]
+            sock.sendto(data, ("127.0.0.1", port))
+            time.sleep(period_s)
+    finally:
+        sock.close()
+
+
+def _port_of(comp) -> int:
+    return int(comp.args[comp.args.index("--connect") + 1].rsplit(":", 1)[1])
+
+
+@pytest.mark.parametrize("attack", list(ATTACKS))
+def test_a_stranger_on_the_companions_port_changes_nothing(tmp_path, attack):
+    doc = case1()
+    comp, stub = companion_and_stub(tmp_path, doc)
+    halt = threading.Event()
+    thread = threading.Thread(target=_flood, args=(_port_of(comp), ATTACKS[attack], halt),
+                              daemon=True)
+    try:
+        # first the companion adopts the autopilot (whoever sends the first autopilot
+        # HEARTBEAT is adopted: that is what signing is for), then the stranger writes
+        wait_for_line(comp, "autopilot: PX4", 30.0)
+        thread.start()
+        out, err = comp.communicate(timeout=180)
+    finally:
+        halt.set()
+        thread.join(timeout=5)
+        stop(comp, stub)
+    assert comp.returncode == 0, err
+    assert "outcome completed" in out, out
+    plan = plan_scenario(load_scenario(write_yaml(tmp_path, doc, "plan.yaml")))
+    n_switch = int(out.split(": ", 1)[1].split(" segment ends")[0])
+    assert n_switch == len(plan.segments)            # every beacon flown
+    reason = "foreign_address"                       # all of it came from another port
+    assert f" {reason}" in out, out
+    assert "Traceback" not in err
+
+
+def test_a_second_autopilot_is_never_adopted_and_the_named_one_is(tmp_path):
+    """``mavlink.autopilot_system_id``: the companion waits for that one; a HEARTBEAT of
+    another autopilot (sys 7, first) is dropped as foreign_ids."""
+    from companion.link import MavLink
+
+    link = MavLink("udpin:127.0.0.1:0", 1, 191, autopilot_system_id=1)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.sendto(_frames(7, 1, _heartbeat(PX4_LOITER)), ("127.0.0.1", link.local_port))
+        sock.sendto(_frames(1, 1, _heartbeat(PX4_LOITER)), ("127.0.0.1", link.local_port))
+        recs = []
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end and link.peer_ids is None:
+            recs += link.read(0.05)
+        assert link.peer_ids == (1, 1) and link.dropped["foreign_ids"] == 1
+        assert link.peer_addr[1] == sock.getsockname()[1]
+        # from now on the same heartbeat from another port is a stranger's
+        other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        other.sendto(_frames(1, 1, _heartbeat(PX4_POSCTL)), ("127.0.0.1", link.local_port))
+        time.sleep(0.1)
+        assert not [r for r in link.read(0.1) if getattr(r, "mode", None) == "POSCTL"]
+        assert link.dropped["foreign_address"] == 1
+        other.close()
+    finally:
+        sock.close()
+        link.close()
+
+
+def test_setpoints_go_to_the_adopted_autopilot_only():
+    """pymavlink's udpin sends to every address it ever heard; the companion only to the
+    autopilot it adopted."""
+    from companion.link import MavLink
+
+    link = MavLink("udpin:127.0.0.1:0", 1, 191)
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    strangers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(20)]
+    try:
+        for s in strangers:                          # heard before the autopilot
+            s.sendto(b"\xfd\x00hello", ("127.0.0.1", link.local_port))
+        ap.sendto(_frames(1, 1, _heartbeat(PX4_LOITER)), ("127.0.0.1", link.local_port))
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end and link.peer_ids is None:
+            link.read(0.05)
+        for s in strangers:                          # and after
+            s.sendto(b"\xfd\x00again", ("127.0.0.1", link.local_port))
+        link.read(0.1)
+        link.setpoint(1000, M.MAV_FRAME_LOCAL_NED, 1479, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.0)
+        ap.settimeout(1.0)
+        assert ap.recv(1000)[0] == M.PROTOCOL_MARKER_V2
+        for s in strangers:
+            s.setblocking(False)
+            with pytest.raises(BlockingIOError):
+                s.recv(1000)
+        assert link.dropped["foreign_address"] == 20
+    finally:
+        for s in (ap, *strangers):
+            s.close()
+        link.close()
+
+
+def test_non_finite_telemetry_is_dropped_and_counted():
+    from companion.link import Attitude, MavLink, Position
+
+    link = MavLink("udpin:127.0.0.1:0", 1, 191)
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        ap.sendto(_frames(1, 1, _heartbeat(PX4_LOITER)), ("127.0.0.1", link.local_port))
+        ap.sendto(ATTACKS["nan_telemetry"](), ("127.0.0.1", link.local_port))
+        ap.sendto(_frames(1, 1, lambda: M.MAVLink_attitude_message(5, 0, 0, 0.5, 0, 0, 0.1)),
+                  ("127.0.0.1", link.local_port))
+        recs = []
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end and not any(isinstance(r, Attitude) for r in recs):
+            recs += link.read(0.05)
+        assert [r.yaw_rad for r in recs if isinstance(r, Attitude)] == [0.5]
+        assert not [r for r in recs if isinstance(r, Position)]
+        assert link.dropped["bad_value"] == 2
+    finally:
+        ap.close()
+        link.close()
