@@ -146,17 +146,20 @@ MAX_SPEED_M_S = 1e3
 
 
 def _attitude(t_ms, yaw, yaw_rate) -> Attitude | None:
-    """An ATTITUDE, or None when a value is not finite or not physical."""
-    if not (math.isfinite(yaw) and abs(yaw) <= 2 * math.pi and math.isfinite(yaw_rate)
-            and abs(yaw_rate) <= MAX_YAW_RATE_RAD_S):
+    """An ATTITUDE, or None when a value is not finite or not physical (a NaN fails every
+    comparison, an infinity the bound: one comparison per value on the hot path)."""
+    if not (abs(yaw) <= 2 * math.pi and abs(yaw_rate) <= MAX_YAW_RATE_RAD_S):
         return None
     return Attitude(t_ms / 1e3, yaw, yaw_rate)
 
 
 def _position(t_ms, pos, vel) -> Position | None:
     """A LOCAL_POSITION_NED, or None when a value is not finite or not physical."""
-    if not (all(math.isfinite(x) and abs(x) <= MAX_POSITION_M for x in pos)
-            and all(math.isfinite(v) and abs(v) <= MAX_SPEED_M_S for v in vel)):
+    x, y, z = pos
+    vx, vy, vz = vel
+    lim, vlim = MAX_POSITION_M, MAX_SPEED_M_S
+    if not (abs(x) <= lim and abs(y) <= lim and abs(z) <= lim and abs(vx) <= vlim
+            and abs(vy) <= vlim and abs(vz) <= vlim):
         return None
     return Position(t_ms / 1e3, pos, vel)
 

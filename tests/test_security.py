@@ -12,6 +12,8 @@ import threading
 import time
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M
 
 from companion.config import load_scenario
@@ -170,3 +172,20 @@ def test_non_finite_telemetry_is_dropped_and_counted():
     finally:
         ap.close()
         link.close()
+
+
+@given(st.integers(0, 2**32 - 1), st.floats(), st.floats())
+def test_the_attitude_decoder_never_passes_a_non_finite_value(t_ms, yaw, rate):
+    from companion.link import _attitude
+
+    rec = _attitude(t_ms, yaw, rate)
+    assert rec is None or (math.isfinite(rec.yaw_rad) and math.isfinite(rec.yaw_rate_rad_s))
+
+
+@given(st.integers(0, 2**32 - 1), st.tuples(st.floats(), st.floats(), st.floats()),
+       st.tuples(st.floats(), st.floats(), st.floats()))
+def test_the_position_decoder_never_passes_a_non_finite_value(t_ms, pos, vel):
+    from companion.link import _position
+
+    rec = _position(t_ms, pos, vel)
+    assert rec is None or all(math.isfinite(v) for v in (*rec.pos_ned_m, *rec.vel_ned_m_s))
