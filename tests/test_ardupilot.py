@@ -110,8 +110,11 @@ def test_stub_takeoff_needs_guided_armed_on_the_ground_and_a_target_ends_it():
     ap.on_setpoint(sp, ground)
     assert ap.command(ground, 0.0).vel_m_s == (0.0, 0.0, 0.0)         # targets do not lift
     assert ap.takeoff(2.0, 0.2, ground) == M.MAV_RESULT_ACCEPTED
+    ap.supervise(0.2, ground, None)
+    assert ap.command(ground, 0.0).vel_m_s == (0.0, 0.0, 0.0)         # spooling up
+    ap.supervise(0.2 + ap.TAKEOFF_DELAY_S + 0.01, ground, None)
     assert ap.command(ground, 0.0).vel_m_s[2] < 0.0                   # climbing
-    ap.supervise(0.3, (0.0, 0.0, -0.5), None)
+    ap.supervise(2.5, (0.0, 0.0, -0.5), None)
     ap.on_setpoint(sp, (0.0, 0.0, -0.5))
     assert ap.takeoff_alt_m is None                                   # cut short
 

@@ -3,6 +3,7 @@ bytes, and the companion's decoder must read what pymavlink reads (or hand it ov
 
 import math
 import os
+from collections import Counter
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -73,6 +74,8 @@ def test_an_all_zero_payload_keeps_one_byte():
 def _records_via_pymavlink(data: bytes) -> list:
     lk = link.MavLink.__new__(link.MavLink)      # only _decode, no socket
     lk.target_system = lk.target_component = 1
+    lk.peer_ids, lk._want_ids, lk._datagrams, lk._rx_addr = None, (None, None), False, None
+    lk.dropped = Counter()
     return [r for r in (lk._decode(m) for m in _pymavlink_decode(data)) if r is not None]
 
 
@@ -96,7 +99,11 @@ def test_a_tick_datagram_decodes_like_pymavlink(t):
     recs, rest, bad = _records_via_wire(data)
     assert rest == [] and bad == 0
     assert recs == _records_via_pymavlink(data)
-    assert len(recs) == len(targets) + 2
+    # both paths drop the same unphysical values (companion.link: 40 pi rad/s, 1000 km, ...)
+    physical = [abs(yaw) <= 2 * math.pi and abs(rate) <= link.MAX_YAW_RATE_RAD_S,
+                max(abs(x), abs(y), abs(z)) <= link.MAX_POSITION_M
+                and abs(vx) <= link.MAX_SPEED_M_S]
+    assert len(recs) == len(targets) + sum(physical)
 
 
 def test_other_messages_are_handed_to_pymavlink_whole():
