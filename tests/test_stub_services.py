@@ -70,7 +70,16 @@ def test_the_projection_keeps_distances_near_home(north_m, east_m):
     central = 2 * math.asin(math.sqrt(hav))             # haversine: exact for small angles
     assert central * 6371000.0 == pytest.approx(math.hypot(north_m, east_m), abs=1e-3)
     assert alt == pytest.approx(home.alt_m + 3.0)
-    assert (lat > home.lat_deg) == (north_m > 0) or abs(north_m) < 1e-6
+
+
+def test_north_is_north_and_east_is_east():
+    home = Home(*HOMES["ardupilot"])
+    lat, lon, _ = home.geodetic(100.0, 0.0, 0.0)
+    assert lat - home.lat_deg == pytest.approx(math.degrees(100.0 / 6371000.0), rel=1e-9)
+    assert lon == pytest.approx(home.lon_deg, abs=1e-12)
+    lat, lon, _ = home.geodetic(0.0, 100.0, 0.0)
+    assert lon - home.lon_deg == pytest.approx(
+        math.degrees(100.0 / 6371000.0 / math.cos(math.radians(home.lat_deg))), rel=1e-6)
 
 
 def test_sim_home_defaults_per_autopilot_and_is_checked(tmp_path):
