@@ -30,10 +30,11 @@ AUTOPILOTS = {"px4": (Px4Sih, "PX4_SITL_BIN", 0.10),
               "ardupilot": (ArduCopterSitl, "ARDUPILOT_SITL_BIN", 0.05)}
 FLIGHTS = 5
 START_TOLERANCE_M = 0.2
-#: "never closer to the line than at the start", less this: the resolution of PX4's
-#: position estimate at rest (0.003 m between samples); guidance begins only when the
-#: vehicle is not nearing the line (docs/real-autopilots.md)
-DIP_TOLERANCE_M = 0.02
+#: "never closer to the line than at the start", less this. Guidance begins only when the
+#: vehicle is not nearing the line, but PX4 SIH's velocity estimate is 0.1-0.25 m/s off the
+#: track in the first half second of a segment while the hold still drifts ~0.02 m/s toward
+#: the wall: dips of 0-0.033 m were seen in 9 flights (docs/real-autopilots.md)
+DIP_TOLERANCE_M = 0.05
 
 
 def _autopilot(name: str):
