@@ -17,8 +17,9 @@ from __future__ import annotations
 import json
 import math
 import socket
+from collections import Counter
 
-from companion.link import Attitude, Bearing, Position, enable_rx_stamps, rx_stamp_ns
+from companion.link import Attitude, Bearing, Position, enable_rx_stamps, resolve, rx_stamp_ns
 
 
 class MavlinkBearings:
@@ -83,17 +84,22 @@ class UdpJsonBearings(MavlinkBearings):
     """JSON datagrams ``{"t_s": ..., "bearings_deg": {"1": 12.5}}`` from a vision process.
 
     The sample is stamped with the autopilot time at which it was received (the vision
-    process's own ``t_s`` is on its clock, not the autopilot's).
+    process's own ``t_s`` is on its clock, not the autopilot's). Only one sender is
+    listened to: ``allow_from`` (HOST, PORT), or else the first that sends; datagrams from
+    anyone else are dropped and counted (``dropped["foreign_address"]``), and so are those
+    that do not parse (``dropped["bad_value"]``).
     """
 
-    def __init__(self, url: str):
+    def __init__(self, url: str, allow_from: tuple[str, int] | None = None):
         super().__init__(None)
         self.separate = True
         _scheme, host, port = url.rsplit(":", 2)      # udp:HOST:PORT
+        self.peer_addr = resolve(allow_from) if allow_from else None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host or "127.0.0.1", int(port)))
         self.sock.setblocking(False)
         self.bad_datagrams = 0
+        self.dropped: Counter = Counter()
         self._stamps = enable_rx_stamps(self.sock.fileno())
 
     def feed(self, rec) -> None:
@@ -108,17 +114,25 @@ class UdpJsonBearings(MavlinkBearings):
     def poll(self, now_s: float) -> None:
         while True:
             try:
-                data = self.sock.recv(65536)
+                data, addr = self.sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
                 return
+            except OSError:       # e.g. ICMP port unreachable, reported on a later recv
+                return
+            if self.peer_addr is None:
+                self.peer_addr = addr
+            elif addr != self.peer_addr:
+                self.dropped["foreign_address"] += 1
+                continue
             try:
                 doc = json.loads(data)
                 bearings = {int(k): math.radians(float(v))
                             for k, v in doc["bearings_deg"].items()}
                 if not all(math.isfinite(b) for b in bearings.values()):
                     raise ValueError("non-finite bearing")
-            except (ValueError, KeyError, TypeError, AttributeError):
+            except (ValueError, KeyError, TypeError, AttributeError, RecursionError):
                 self.bad_datagrams += 1
+                self.dropped["bad_value"] += 1
                 continue
             self._t = self._stamp = now_s
             self._bearings = bearings

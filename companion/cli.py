@@ -13,6 +13,7 @@ import json
 import math
 import sys
 
+from companion import files
 from companion.analysis import MAX_CHAIN_SEGMENTS, ClearanceOutOfRange, design_initial_heading
 from companion.config import load_scenario
 from companion.errors import CompanionError, ConfigError
@@ -100,7 +101,7 @@ def _make_source(scenario):
     src = scenario.sensor.source
     if src == "udp_json":
         try:
-            return UdpJsonBearings(scenario.sensor.url)
+            return UdpJsonBearings(scenario.sensor.url, scenario.sensor.allow_from)
         except (OSError, ValueError) as exc:
             raise ConfigError("sensor.url", f"cannot open: {exc}", scenario.sensor.url) from None
     if src == "virtual":
@@ -112,7 +113,8 @@ def _make_source(scenario):
         try:
             return MavlinkBearings(MavLink(scenario.sensor.url, scenario.mavlink.system_id,
                                            scenario.mavlink.component_id,
-                                           lock_first_sender=True))
+                                           lock_first_sender=True,
+                                           allow_from=scenario.sensor.allow_from))
         except (OSError, ValueError, ImportError) as exc:
             raise ConfigError("sensor.url", f"cannot open: {exc}", scenario.sensor.url) from None
     return MavlinkBearings()
@@ -126,11 +128,17 @@ def _companion_factory(scenario, log):
     from companion.link import MavLink
     from companion.runner import Companion
 
+    key = None
+    if scenario.mavlink.signing_key_file is not None:
+        from companion.signing import load_key
+
+        key = load_key(scenario.signing_key_path, link_id=scenario.mavlink.signing_link_id)
+
     def make(url, spin_ahead_s: float | None = None, lockstep: bool = False):
         try:
             ml = scenario.mavlink
             link = MavLink(url, ml.system_id, ml.component_id, ml.autopilot_system_id,
-                           ml.autopilot_component_id)
+                           ml.autopilot_component_id, signing=key)
         except (OSError, ValueError, ImportError) as exc:    # serial errors are OSErrors
             raise ConfigError("--connect", f"cannot open: {exc}", url) from None
         companion = Companion(scenario, link, _make_source(scenario), log,
@@ -153,8 +161,6 @@ def _install_signals(companion) -> None:
 
 
 def cmd_run(args) -> int:
-    from companion.simulate import dropped_counts
-
     scenario = load_scenario(args.config)
     url = args.connect or scenario.mavlink.url
     companion, link = _companion_factory(scenario, _log)(url)
@@ -170,7 +176,7 @@ def cmd_run(args) -> int:
                   f"{len(result.switches)} segment ends, {result.setpoints_sent} setpoints, "
                   f"{link.bad_crc} corrupt frames dropped"
                   + "".join(f", {n} {why}" for why, n in
-                            dropped_counts(link, companion.source).items()))
+                            companion.dropped().items()))
             latency = result.answer_latency.summary()
             if latency is not None:
                 print(latency.describe())
@@ -184,11 +190,16 @@ def cmd_simulate(args) -> int:
         from companion.plot import pyplot
 
         pyplot()           # fail before the flight, not after it
+    for key, out in (("--truth", args.truth), ("--plot", args.plot)):
+        if out:
+            files.check_writable(out, key)
     log = _log
     report = simulate(scenario, _companion_factory(scenario, log), args.realtime, args.truth,
                       log, args.gcs)
     if args.json:
         print(json.dumps(report.to_json()))
+        if report.exit_code and report.reason:      # why, on stderr (the JSON keys are fixed)
+            print(f"beacon-companion: {report.outcome}: {report.reason}", file=sys.stderr)
     else:
         rows = [[f"{s['t_s']:.3f}", str(s["from_beacon"]), str(s["to_beacon"]),
                  f"{s['clearance_m']:.4f}", f"{s['heading_deg']:.3f}"] for s in report.switches]

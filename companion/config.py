@@ -21,8 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from companion import files
 from companion.analysis import ClearanceOutOfRange, Layout, design_initial_heading
 from companion.errors import ConfigError
 from companion.geometry import WallFrame
@@ -94,6 +93,9 @@ class MavlinkConfig:
     #: the autopilot to adopt (None: the first whose HEARTBEAT arrives)
     autopilot_system_id: int | None = None
     autopilot_component_id: int | None = None
+    #: MAVLink 2 signing: the 32-byte key file (relative: to the scenario's folder), or None
+    signing_key_file: str | None = None
+    signing_link_id: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,6 +106,11 @@ class SensorConfig:
     url: str | None = None
     timeout_s: float = 0.5
     hold_max_s: float = 3.0
+    #: the camera's address on ``url`` (HOST:PORT); None: the first sender is locked
+    allow_from: tuple[str, int] | None = None
+    #: widest difference of a bearing from the one the map and the position estimate
+    #: predict (None: no position check; see companion.gate)
+    gate_rad: float | None = math.radians(25.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,6 +124,14 @@ class Scenario:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     sim: Mapping[str, Any] = field(default_factory=dict)
     source_path: str | None = None
+
+    @property
+    def signing_key_path(self) -> str | None:
+        """``mavlink.signing_key_file``, a relative path taken from the scenario's folder."""
+        key = self.mavlink.signing_key_file
+        if key is None or Path(key).is_absolute() or self.source_path is None:
+            return key
+        return str(Path(self.source_path).parent / key)
 
     @property
     def frame(self) -> WallFrame:
@@ -167,6 +182,8 @@ def _number(node: Mapping[str, Any], key: str, path: str, default: Any = _MISSIN
         raise ConfigError(where, "must be a number", value)
     if integer and not isinstance(value, int):
         raise ConfigError(where, "must be an integer", value)
+    if isinstance(value, int) and abs(value) > 2**53:     # math.isfinite would overflow
+        raise ConfigError(where, "is too large")
     if not math.isfinite(value):
         raise ConfigError(where, "must be finite", value)
     if lo is not None or hi is not None:
@@ -267,6 +284,9 @@ def _mavlink(node: Any) -> MavlinkConfig:
                                 lo=0.05, hi=60.0, lo_open=False),
         autopilot_system_id=_optional_id(node, "autopilot_system_id", path),
         autopilot_component_id=_optional_id(node, "autopilot_component_id", path),
+        signing_key_file=_string(node, "signing_key_file", path, None),
+        signing_link_id=_number(node, "signing_link_id", path, 0, lo=0, hi=255, lo_open=False,
+                                hi_open=False, integer=True),
     )
 
 
@@ -280,7 +300,8 @@ def _optional_id(node: Mapping[str, Any], key: str, path: str) -> int | None:
 def _sensor(node: Any) -> SensorConfig:
     node = _mapping(node, "sensor")
     path = "sensor"
-    _check_keys(node, path, set(SensorConfig.__dataclass_fields__))
+    _check_keys(node, path, {"source", "url", "timeout_s", "hold_max_s", "allow_from",
+                             "gate_deg"})
     d = SensorConfig()
     source = _choice(node, "source", path, ("mavlink", "udp_json", "virtual"), d.source)
     url = _string(node, "url", path, d.url)
@@ -291,7 +312,21 @@ def _sensor(node: Any) -> SensorConfig:
         timeout_s=_number(node, "timeout_s", path, d.timeout_s, lo=0.0, hi=60.0),
         hold_max_s=_number(node, "hold_max_s", path, d.hold_max_s, lo=0.0, hi=600.0,
                            lo_open=False),
+        allow_from=_address(node, "allow_from", path),
+        gate_rad=(None if "gate_deg" in node and node["gate_deg"] is None else math.radians(
+            _number(node, "gate_deg", path, 25.0, lo=0.0, hi=180.0, hi_open=False))),
     )
+
+
+def _address(node: Mapping[str, Any], key: str, path: str) -> tuple[str, int] | None:
+    """HOST:PORT (an IPv4 address or a name, and a port 1-65535), or null / absent."""
+    value = node.get(key)
+    if value is None:
+        return None
+    host, sep, port = str(value).rpartition(":") if isinstance(value, str) else ("", "", "")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"{path}.{key}", "must be HOST:PORT, e.g. 127.0.0.1:14601", value)
+    return host, int(port)
 
 
 def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
@@ -406,15 +441,5 @@ def load_scenario(path: str | Path) -> Scenario:
     ConfigError
         If the file is missing, is not YAML, or breaks the schema.
     """
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(str(path), f"cannot read: {exc.strerror or exc}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or "invalid YAML"
-        raise ConfigError(str(path), f"not valid YAML{where}: {problem}") from None
-    return parse_scenario(doc, str(path))
+    text = files.read_text(path, str(path), files.MAX_SCENARIO_BYTES)
+    return parse_scenario(files.load_yaml(text, str(path)), str(path))

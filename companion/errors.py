@@ -169,3 +169,19 @@ class FlightAborted(CompanionError):
     def __init__(self, reason: str):
         self.reason = reason
         super().__init__(f"flight aborted: {reason}")
+
+
+class BadSetpoint(FlightAborted):
+    """The flight loop computed a setpoint that is not finite: refused by the packer, never
+    sent (a bug, or a value that got past the checks at the edge).
+
+    Parameters
+    ----------
+    pos_ned_m, vel_ned_m_s : tuple of float
+    yaw_rate_rad_s : float
+    """
+
+    def __init__(self, pos_ned_m, vel_ned_m_s, yaw_rate_rad_s):
+        self.pos_ned_m, self.vel_ned_m_s, self.yaw_rate_rad_s = pos_ned_m, vel_ned_m_s, yaw_rate_rad_s
+        super().__init__(f"setpoint not finite (position {pos_ned_m}, velocity {vel_ned_m_s}, "
+                         f"yaw rate {yaw_rate_rad_s}); not sent")

@@ -216,7 +216,8 @@ class SequentialPN:
     __slots__ = ("_frame", "_ids", "_sigma_max", "_yaw_gain", "_timeout", "_tau",
                  "_phase", "_index", "_segment", "_gain", "_alpha_ki", "_theta_ki",
                  "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
-                 "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i")
+                 "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i",
+                 "_index_of", "_seen", "_skipped")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
@@ -247,6 +248,9 @@ class SequentialPN:
         self._prev_course = NAN
         self._rate_ff = 0.0
         self._alpha_1i = initial_alpha_rad
+        self._index_of = {bid: i for i, bid in reversed(list(enumerate(self._ids)))}
+        self._seen: set[int] = set()          # indices ever seen in view
+        self._skipped: list[int] = []         # indices passed over by a switch
 
     @property
     def phase(self) -> Phase:
@@ -257,6 +261,14 @@ class SequentialPN:
     def active_beacon(self) -> int | None:
         """Id of the active beacon, or None."""
         return self._ids[self._index] if self._index >= 0 else None
+
+    @property
+    def skipped(self) -> tuple[tuple[int, bool], ...]:
+        """The beacons a switch passed over, in order, as (id, seen): seen is True when the
+        beacon had been in view (inside the field of view) before it was passed over. The
+        paper's Case 3 (a failed beacon) skips only beacons never seen; a beacon that was
+        seen and still skipped means a bearing went missing or wrong at the switch."""
+        return tuple((self._ids[i], i in self._seen) for i in self._skipped)
 
     def _go(self, trigger: Trigger) -> None:
         new = TRANSITIONS.get((self._phase, trigger))
@@ -275,6 +287,7 @@ class SequentialPN:
             b = bearings.get(self._ids[i])
             if b is not None and abs(self._side * b) < self._sigma_max:
                 theta = self._theta(sample.yaw_rad, b)
+                self._skipped.extend(range(start, i))
                 self._index = i
                 self._segment += 1
                 self._alpha_ki = self._alpha
@@ -315,6 +328,11 @@ class SequentialPN:
         events: list[GuidanceEvent] = []
         phase = self._phase
         look = NAN
+        index_of, sigma_max, side = self._index_of, self._sigma_max, self._side
+        for bid, b in sample.bearings_rad.items():
+            i = index_of.get(bid)
+            if i is not None and i > self._index and abs(side * b) < sigma_max:
+                self._seen.add(i)
         if phase is Phase.READY:
             if self._alpha_1i is not None:
                 self._alpha = self._alpha_1i

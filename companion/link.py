@@ -9,6 +9,7 @@ import errno
 import math
 import os
 import select
+import socket
 import struct
 import sys
 import time
@@ -24,8 +25,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
+from companion import signing as _signing  # noqa: E402
 from companion import wire  # noqa: E402
-from companion.errors import LinkClosed  # noqa: E402
+from companion.errors import BadSetpoint, LinkClosed  # noqa: E402
 
 #: velocity + yaw rate, z position held (DESIGN section 5: 1507)
 MASK_VEL_XY_Z_YAWRATE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
@@ -132,10 +134,73 @@ _I_POS = _FAST[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED].index
 _I_LT = _FAST[M.MAVLINK_MSG_ID_LANDING_TARGET].index
 
 
-def _bearing(kind: int, angle_x: float, time_usec: int, target_num: int) -> Bearing | None:
-    if kind != M.LANDING_TARGET_TYPE_LIGHT_BEACON or not math.isfinite(angle_x):
+def resolve(address: tuple[str, int]) -> tuple[str, int]:
+    """(HOST, PORT) with the host resolved to its IPv4 address, as ``recvfrom`` reports a
+    sender. Raises OSError when it cannot be resolved."""
+    return socket.gethostbyname(address[0]), int(address[1])
+
+
+#: the LANDING_TARGET frames whose angle_x is a bearing in the body frame
+BODY_FRAMES = frozenset((M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_BODY_NED))
+
+
+def _bearing(kind: int, frame: int, angle_x: float, time_usec: int, target_num: int):
+    """A Bearing; ``False`` for a LANDING_TARGET this companion does not understand (not a
+    light beacon, or not in a body frame); None for a bad value (a bearing off the circle,
+    not finite)."""
+    if kind != M.LANDING_TARGET_TYPE_LIGHT_BEACON or frame not in BODY_FRAMES:
+        return False
+    if not abs(angle_x) <= math.pi:
         return None
     return Bearing(time_usec / 1e6, int(target_num), float(angle_x))
+
+
+@dataclass(frozen=True, slots=True)
+class Reboot:
+    """The autopilot's clock restarted: it rebooted (treated as the link lost)."""
+
+    t_s: float          # the new time_boot_ms, s
+    was_s: float        # the time before it, s
+
+
+#: time_boot_ms may run ahead of the arrival clock by at most this between two samples, s
+MAX_TIME_JUMP_S = 1.0
+#: a clock that went back to under this (s) is a candidate reboot...
+REBOOT_MAX_UPTIME_S = 120.0
+#: ...and this many samples on the new clock in a row make it one
+REBOOT_SAMPLES = 5
+
+
+class BootClock:
+    """One stream's ``time_boot_ms``: it must not go backwards, nor jump ahead of the
+    arrival clock by more than ``MAX_TIME_JUMP_S``. A sample that does is dropped (a
+    replayed or corrupt frame); ``REBOOT_SAMPLES`` in a row on a new clock that restarted
+    under ``REBOOT_MAX_UPTIME_S`` are a reboot."""
+
+    __slots__ = ("t_s", "_wall_s", "_new_t_s", "_new_n")
+
+    def __init__(self):
+        self.t_s = -math.inf
+        self._wall_s = 0.0
+        self._new_t_s = math.nan
+        self._new_n = 0
+
+    def check(self, t_s: float, wall_s: float) -> int:
+        """0: good; 1: bad, drop it; 2: a reboot (the clock has moved to ``t_s``)."""
+        dt = t_s - self.t_s
+        if 0.0 <= dt <= wall_s - self._wall_s + MAX_TIME_JUMP_S or self.t_s == -math.inf:
+            self.t_s, self._wall_s, self._new_n = t_s, wall_s, 0
+            return 0
+        if dt < 0.0 and t_s < REBOOT_MAX_UPTIME_S:
+            if self._new_n and 0.0 <= t_s - self._new_t_s <= MAX_TIME_JUMP_S:
+                self._new_n += 1
+            else:
+                self._new_n = 1
+            self._new_t_s = t_s
+            if self._new_n >= REBOOT_SAMPLES:
+                self.t_s, self._wall_s, self._new_n = t_s, wall_s, 0
+                return 2
+        return 1
 
 
 #: a yaw rate beyond this is not a multicopter's (rad/s, 20 turns a second): a bad value
@@ -174,7 +239,8 @@ def _fast_position(v, i=_I_POS):
 
 
 def _fast_bearing(v, i=_I_LT):
-    return _bearing(v[i["type"]], v[i["angle_x"]], v[i["time_usec"]], v[i["target_num"]])
+    return _bearing(v[i["type"]], v[i["frame"]], v[i["angle_x"]], v[i["time_usec"]],
+                    v[i["target_num"]])
 
 
 def _reset_parser(mav) -> None:
@@ -208,11 +274,20 @@ class MavLink:
     lock_first_sender : bool
         UDP: adopt the address of the first datagram (a camera's socket, which sends no
         HEARTBEAT).
+    allow_from : (str, int), optional
+        UDP: listen to this address only, from the start (``sensor.allow_from``).
+    signing : SigningKey, optional
+        MAVLink 2 signing (``mavlink.signing_key_file``): everything sent is signed, and
+        every packet that arrives unsigned (but RADIO_STATUS), signed with another key or
+        replayed is dropped (``dropped["bad_signature"]``). The signing timestamp is kept
+        beside the key (:mod:`companion.signing`).
     """
 
     def __init__(self, url: str, system_id: int = 1, component_id: int = 191,
                  autopilot_system_id: int | None = None,
-                 autopilot_component_id: int | None = None, lock_first_sender: bool = False):
+                 autopilot_component_id: int | None = None, lock_first_sender: bool = False,
+                 allow_from: tuple[str, int] | None = None,
+                 signing: _signing.SigningKey | None = None):
         self.url = url
         self.conn = mavutil.mavlink_connection(url, source_system=system_id,
                                                source_component=component_id, dialect="common")
@@ -223,13 +298,15 @@ class MavLink:
         self.bad_crc = 0
         #: what was dropped, by reason: foreign_address (UDP: not the adopted autopilot's),
         #: foreign_ids (a second autopilot, or telemetry under other ids), bad_crc,
-        #: bad_value (not finite, or not physical)
+        #: bad_signature (signing: unsigned, another key's, or replayed), bad_value (not
+        #: finite, or not physical), bad_time (time_boot_ms back, or ahead of the clock),
+        #: not_understood (a LANDING_TARGET not of a light beacon in a body frame)
         self.dropped: Counter = Counter()
         #: the autopilot's (system, component), once its first HEARTBEAT adopted it
         self.peer_ids: tuple[int, int] | None = None
         #: UDP: the adopted autopilot's address; nothing is sent before it is known
         #: (udpin), and from then on only there
-        self.peer_addr: tuple[str, int] | None = None
+        self.peer_addr: tuple[str, int] | None = resolve(allow_from) if allow_from else None
         self._want_ids = (autopilot_system_id, autopilot_component_id)
         self._lock_first = lock_first_sender
         self._rx_addr = None
@@ -241,8 +318,21 @@ class MavLink:
         self.rx_age_ref_ns = 0
         #: CLOCK_REALTIME ns just after the last setpoint was handed to the kernel
         self.tx_ns = 0
+        #: each telemetry stream's autopilot clock (time_boot_ms), checked on arrival
+        self._clocks = {Attitude: BootClock(), Position: BootClock()}
         self._fd = self.fileno() if self._datagrams else -1
         self._stamps = self._datagrams and enable_rx_stamps(self._fd)
+        self.signing = signing
+        self._check_sig = None
+        self._persisted_wall = -math.inf
+        if signing is not None:
+            mav = self.conn.mav
+            self.conn.setup_signing(signing.secret, sign_outgoing=True,
+                                    allow_unsigned_callback=_signing.allow_unsigned,
+                                    initial_timestamp=_signing.start_timestamp(
+                                        signing, time.time()), link_id=signing.link_id)
+            self._check_sig = lambda f, s, c: mav.check_signature(bytearray(f), s, c)
+            self._persist()
 
     @property
     def local_port(self) -> int:
@@ -252,7 +342,14 @@ class MavLink:
         return self.conn.port.fileno()
 
     def close(self) -> None:
+        if self.signing is not None:
+            self._persist()
         self.conn.close()
+
+    def _persist(self) -> None:
+        """Keep the signing timestamp beside the key (see :mod:`companion.signing`)."""
+        self._persisted_wall = time.monotonic()
+        _signing.persist_timestamp(self.signing, self.conn.mav.signing.timestamp)
 
     # --- receive ------------------------------------------------------------------------
     def read(self, timeout_s: float, wake_fd: int | None = None, spin_in_s: float = 0.0,
@@ -269,10 +366,8 @@ class MavLink:
         caches when the tick comes (see :class:`companion.pacing.TickForecast`).
         """
         out: list = []
-        conn = self.conn
         if not self._wait(timeout_s, wake_fd, spin_in_s, spin_for_s):
             return out
-        mav = conn.mav
         while True:
             if self._datagrams:
                 data = self._recv_datagram()
@@ -288,29 +383,61 @@ class MavLink:
                 self.rx_ns = rx_stamp_ns(self._fd)
             self.rx_age_ref_ns = self.rx_ns if self._stamps and self.rx_ns else time.time_ns()
             if self._datagrams:
-                frames, rest, bad = wire.split(data, _FAST)
+                if self._check_sig is None:
+                    frames, rest, bad = wire.split(data, _FAST)
+                else:           # signed: every frame checked in wire order (replays)
+                    frames, rest, bad = wire.split(data, _FAST, self._check_sig, self.dropped,
+                                                   lambda chunk: self._parse(chunk, out))
                 self.bad_crc += bad
                 self.dropped["bad_crc"] += bad
                 for f in frames:
                     if not self._from_autopilot((f.src_system, f.src_component),
                                                 f.msg_id == M.MAVLINK_MSG_ID_LANDING_TARGET):
                         continue
-                    rec = _FAST_DECODE[f.msg_id](f.values)
+                    rec = self._checked(_FAST_DECODE[f.msg_id](f.values))
                     if rec is not None:
                         out.append(rec)
-                    else:
-                        self.dropped["bad_value"] += 1
             else:
                 rest = (data,)
             for chunk in rest:
-                if self._datagrams:
-                    _reset_parser(mav)   # a datagram is a unit: no state from the last one
-                for msg in mav.parse_buffer(chunk) or ():
-                    rec = self._decode(msg)
-                    if rec is not None:
-                        out.append(rec)
+                self._parse(chunk, out)
             if out and isinstance(out[-1], Attitude):
                 return out        # a tick: answer it before reading on
+
+    def _parse(self, chunk: bytes, out: list) -> None:
+        """Decode ``chunk`` with pymavlink's parser into ``out``."""
+        mav = self.conn.mav
+        if self._datagrams:
+            _reset_parser(mav)   # a datagram is a unit: no state from the last one
+        for msg in mav.parse_buffer(chunk) or ():
+            rec = self._decode(msg)
+            if rec is not None:
+                out.append(rec)
+
+    def _checked(self, rec):
+        """A decoded record, or None (counted) when its values are bad, it is not
+        understood, or its autopilot clock is implausible; a reboot becomes a
+        :class:`Reboot` record."""
+        if rec is None:
+            self.dropped["bad_value"] += 1
+            return None
+        if rec is False:
+            self.dropped["not_understood"] += 1
+            return None
+        clock = self._clocks.get(type(rec))
+        if clock is None:
+            return rec
+        verdict = clock.check(rec.t_s, self.rx_age_ref_ns * 1e-9)
+        if verdict == 0:
+            return rec
+        if verdict == 1:
+            self.dropped["bad_time"] += 1
+            return None
+        return Reboot(rec.t_s, self._last_t(type(rec)))
+
+    def _last_t(self, kind) -> float:
+        """The other streams' newest time (the clock before a reboot), s."""
+        return max((c.t_s for k, c in self._clocks.items() if k is not kind), default=math.nan)
 
     def _recv_datagram(self) -> bytes | None:
         """The next datagram: None when none is waiting, b"" when it came from anyone but
@@ -424,8 +551,9 @@ class MavLink:
 
     def _decode(self, msg):
         t = msg.get_type()
-        if t == "BAD_DATA":           # pymavlink's robust parser: a bad CRC or garbage
-            self.dropped["bad_crc"] += 1
+        if t == "BAD_DATA":           # pymavlink's robust parser: a bad CRC or garbage,
+            reason = getattr(msg, "reason", "")   # or (signing) a bad signature
+            self.dropped["bad_signature" if "signature" in reason else "bad_crc"] += 1
             return None
         ids = (msg.get_srcSystem(), msg.get_srcComponent())
         if t == "HEARTBEAT":
@@ -442,10 +570,8 @@ class MavLink:
                 rec = _position(msg.time_boot_ms, (msg.x, msg.y, msg.z),
                                 (msg.vx, msg.vy, msg.vz))
             else:
-                rec = _bearing(msg.type, msg.angle_x, msg.time_usec, msg.target_num)
-            if rec is None:
-                self.dropped["bad_value"] += 1
-            return rec
+                rec = _bearing(msg.type, msg.frame, msg.angle_x, msg.time_usec, msg.target_num)
+            return self._checked(rec)
         if t == "HEARTBEAT":
             return Heartbeat(mavutil.mode_string_v10(msg),
                              bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode,
@@ -470,21 +596,37 @@ class MavLink:
     def heartbeat(self) -> None:
         self.conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
                                      M.MAV_STATE_ACTIVE)
+        if self.signing is not None and (time.monotonic() - self._persisted_wall
+                                         >= _signing.PERSIST_EVERY_S):
+            self._persist()
 
     def setpoint(self, time_boot_ms: int, frame: int, type_mask: int, pos_ned_m, vel_m_s,
                  yaw_rate_rad_s: float) -> None:
         """SET_POSITION_TARGET_LOCAL_NED (time_boot_ms echoes the sample it answers).
 
         ``pos_ned_m`` and ``vel_m_s`` are (x, y, z); what ``type_mask`` ignores is sent as
-        given (0 by convention). Packed by :func:`companion.wire.frame` (unsigned; this
-        link never signs).
+        given (0 by convention). Packed by :func:`companion.wire.frame`. Raises
+        :class:`BadSetpoint`, sending nothing, when a value is not finite (or so large
+        that their sum is not).
         """
+        x, y, z = pos_ned_m
+        vx, vy, vz = vel_m_s
+        if not math.isfinite(x + y + z + vx + vy + vz + yaw_rate_rad_s):  # one test for all
+            raise BadSetpoint((x, y, z), (vx, vy, vz), yaw_rate_rad_s)
         mav = self.conn.mav
         payload = _SP.unpacker.pack(
             time_boot_ms, pos_ned_m[0], pos_ned_m[1], pos_ned_m[2], vel_m_s[0], vel_m_s[1],
             vel_m_s[2], 0.0, 0.0, 0.0, 0.0, yaw_rate_rad_s, type_mask, self.target_system,
             self.target_component, frame)
-        self.conn.write(wire.frame(_SP, payload, mav.seq, mav.srcSystem, mav.srcComponent))
+        sig = self.signing
+        if sig is None:
+            self.conn.write(wire.frame(_SP, payload, mav.seq, mav.srcSystem, mav.srcComponent))
+        else:
+            state = mav.signing
+            self.conn.write(_signing.sign(wire.frame(_SP, payload, mav.seq, mav.srcSystem,
+                                                     mav.srcComponent, signed=True),
+                                          sig.secret, state.link_id, state.timestamp))
+            state.timestamp += 1
         self.tx_ns = time.time_ns()
         mav.seq = (mav.seq + 1) % 256
         self.sent_setpoints += 1

@@ -16,11 +16,14 @@ from pymavlink.dialects.v20 import common as M
 from companion.autopilot import PX4, Dialect, dialect_for
 from companion.config import Scenario
 from companion.errors import (
+    BadSetpoint,
     FlightAborted,
+    LinkClosed,
     LinkTimeout,
     OffboardLost,
     UnsupportedAutopilot,
 )
+from companion.gate import BearingGate
 from companion.geometry import wrap_pi
 from companion.guidance import BearingSample, EventKind, SequentialPN, velocity_setpoint_ned
 from companion.latency import LatencyLog
@@ -34,6 +37,7 @@ from companion.link import (
     Heartbeat,
     MavLink,
     Position,
+    Reboot,
     StatusText,
 )
 from companion.pacing import AnswerBudget, SetpointClock, TickForecast
@@ -88,6 +92,8 @@ class FlightResult:
     final_alpha_rad: float = math.nan
     exit_code: int = 0
     first_heartbeat_wall_s: float | None = None   # wall clock when the autopilot was found
+    #: beacons a switch passed over, as (id, seen in view before); see SequentialPN.skipped
+    skipped: tuple[tuple[int, bool], ...] = ()
     answer_latency: LatencyLog = field(default_factory=LatencyLog)
 
 
@@ -175,6 +181,23 @@ class Companion:
                               else spin_ahead_s)
         self._samples_seen = 0          # bearing samples forecast so far (separate sources)
         self._streams_requested = False  # MAV_CMD_SET_MESSAGE_INTERVAL sent (see _check_streams)
+        sensor = scenario.sensor
+        # bearings computed from the position estimate need no check against it
+        self.gate = None if sensor.source == "virtual" else BearingGate(
+            {b.id: (b.north_m, b.east_m) for b in scenario.beacons}, sensor.gate_rad,
+            scenario.vehicle.speed_m_s, scenario.guidance.min_clearance_m)
+
+    def dropped(self) -> dict[str, int]:
+        """What was dropped on the way in, by reason: the autopilot link's counts (see
+        :class:`MavLink`), a camera's own link's, and the bearing gate's."""
+        counts: dict[str, int] = {}
+        camera = getattr(self.source, "_link", None)
+        for part in (self.link.dropped, camera.dropped if camera is not None else {},
+                     getattr(self.source, "dropped", {}),
+                     self.gate.dropped if self.gate is not None else {}):
+            for why, n in part.items():
+                counts[why] = counts.get(why, 0) + n
+        return {why: n for why, n in sorted(counts.items()) if n}
 
     # --- helpers --------------------------------------------------------------------
     def _go(self, stage: Stage, t_s: float, detail: str = "") -> None:
@@ -205,19 +228,33 @@ class Companion:
             z = self.pos.pos_ned_m[2] if self.pos else z_m
             vz = Z_GAIN_1_S * (z_m - z)
             frame = M.MAV_FRAME_BODY_NED if body else M.MAV_FRAME_LOCAL_NED
-            self.link.setpoint(ms, frame, MASK_VEL_YAWRATE, (0.0, 0.0, 0.0),
-                               (vel[0], vel[1], vz), yaw_rate)
+            self._emit(t_s, ms, frame, MASK_VEL_YAWRATE, (0.0, 0.0, 0.0), (vel[0], vel[1], vz),
+                       yaw_rate)
         else:
-            self.link.setpoint(ms, M.MAV_FRAME_LOCAL_NED, MASK_VEL_XY_Z_YAWRATE,
-                               (0.0, 0.0, z_m), (vel[0], vel[1], 0.0), yaw_rate)
+            self._emit(t_s, ms, M.MAV_FRAME_LOCAL_NED, MASK_VEL_XY_Z_YAWRATE, (0.0, 0.0, z_m),
+                       (vel[0], vel[1], 0.0), yaw_rate)
+
+    def _emit(self, t_s: float, ms: int, frame: int, mask: int, pos, vel, yaw_rate) -> None:
+        """Hand a setpoint to the link; one that is not finite is refused there: a hold goes
+        out instead, and the flight ends as a fault (exit 5)."""
+        try:
+            self.link.setpoint(ms, frame, mask, pos, vel, yaw_rate)
+        except BadSetpoint as exc:
+            if self.life.stage is Stage.END or self.pos is None:
+                self.life.go(Stage.STOPPED, t_s)
+                raise
+            hold = self.pos.pos_ned_m
+            self.link.setpoint(ms, M.MAV_FRAME_LOCAL_NED, MASK_POS_YAWRATE, hold,
+                               (0.0, 0.0, 0.0), 0.0)
+            self._begin_end(t_s, "fault", exc.one_line(), "hold")
 
     def _send_position(self, t_s: float, pos_ned_m, yaw_rate: float = 0.0) -> None:
         """A position setpoint (hold, climb, transit, align): type_mask 1528, which PX4 and
         ArduCopter both fly as a position target with a yaw rate."""
         if self._stale():
             return
-        self.link.setpoint(self._ms(t_s), M.MAV_FRAME_LOCAL_NED, MASK_POS_YAWRATE,
-                           pos_ned_m, (0.0, 0.0, 0.0), yaw_rate)
+        self._emit(t_s, self._ms(t_s), M.MAV_FRAME_LOCAL_NED, MASK_POS_YAWRATE, pos_ned_m,
+                   (0.0, 0.0, 0.0), yaw_rate)
 
     def _hold_here(self) -> None:
         """Hold where the vehicle is now (or, before any position, where it next shows)."""
@@ -307,6 +344,12 @@ class Companion:
                         self.refusals.acked(rec.command, self.clock())
                     elif isinstance(rec, StatusText):
                         self._on_text(rec)
+                    elif isinstance(rec, Reboot):
+                        self.log(f"{self._stamp()} the autopilot rebooted: its clock restarted "
+                                 f"at {rec.t_s:.3f} s (was {rec.was_s:.3f} s)")
+                        self.life.go(Stage.STOPPED, self.att.t_s if self.att else 0.0)
+                        raise LinkClosed(self.link.url, f"the autopilot rebooted (its clock "
+                                         f"restarted at {rec.t_s:.3f} s)")
                 self.source.poll(self._autopilot_now())    # stamps what arrived
                 if self.refusals.pending and (refused := self.refusals.due(self.clock())):
                     self.life.go(Stage.STOPPED, self.att.t_s if self.att else 0.0)
@@ -328,16 +371,29 @@ class Companion:
                     last_own_hb = now
                 if self.life.stage is Stage.WAIT_HEARTBEAT:
                     if self.hb is None and now - wall0 > mcfg.connect_timeout_s:
-                        raise LinkTimeout("heartbeat", mcfg.connect_timeout_s, self.link.url)
+                        raise LinkTimeout("heartbeat", mcfg.connect_timeout_s, self.link.url,
+                                          self._no_heartbeat_hint())
                     if self.hb is not None:
                         self._check_streams(now - self.result.first_heartbeat_wall_s)
                 elif (self._last_hb_wall is not None
                       and now - self._last_hb_wall > mcfg.heartbeat_timeout_s):
                     self.life.go(Stage.STOPPED, self.att.t_s if self.att else 0.0)
-                    raise LinkTimeout("heartbeat", mcfg.heartbeat_timeout_s, self.link.url)
+                    raise LinkTimeout("heartbeat", mcfg.heartbeat_timeout_s, self.link.url,
+                                      self._no_heartbeat_hint())
         finally:
             self.result.setpoints_sent = self.link.sent_setpoints
         return self.result
+
+    def _no_heartbeat_hint(self) -> str:
+        """What the drop counts say about a silent autopilot (signing, a stranger's ids)."""
+        dropped = self.link.dropped
+        if dropped["bad_signature"]:
+            return (f"{dropped['bad_signature']} packets dropped for a bad or missing signature:"
+                    " does the autopilot sign with the key in mavlink.signing_key_file?")
+        if dropped["foreign_ids"] and self.link.peer_ids is None:
+            return (f"{dropped['foreign_ids']} packets dropped from other system ids than "
+                    "mavlink.autopilot_system_id / autopilot_component_id")
+        return ""
 
     def _stalled(self, now: float) -> bool:
         """Was our own loop stopped for longer than ``mavlink.stall_timeout_s`` (a machine
@@ -772,7 +828,13 @@ class Companion:
             return
         # the yaw at t (a bearing tick comes between ATTITUDEs): extrapolated with its rate
         yaw = wrap_pi(self.att.yaw_rad + self.att.yaw_rate_rad_s * (t - self.att.t_s))
-        cmd = self.core.step(BearingSample(t, yaw, sample[1], self._course(t)))
+        bearings = sample[1]
+        if self.gate is not None:
+            pos = self.pos
+            bearings = self.gate.check(sample[0], bearings, yaw, self.att.yaw_rate_rad_s, None
+                                       if pos is None else (pos.t_s, pos.pos_ned_m[:2],
+                                                            pos.vel_ned_m_s[:2]))
+        cmd = self.core.step(BearingSample(t, yaw, bearings, self._course(t)))
         for ev in cmd.events:
             if ev.kind in (EventKind.SEGMENT_SWITCH, EventKind.COMPLETE):
                 self.result.switches.append(SwitchRecord(t, ev.from_beacon, ev.to_beacon))
@@ -783,7 +845,7 @@ class Companion:
         if cmd.done:
             self._hold_here()
             self._hold(t)
-            self._begin_end(t, "completed", "", self.sc.mavlink.end_action)
+            self._begin_end(t, *self._completion(), self.sc.mavlink.end_action)
             return
         veh = self.sc.vehicle
         pos = self.pos
@@ -800,6 +862,21 @@ class Companion:
                        cmd.yaw_rate_rad_s, body=True)
         else:
             self._send(t, (vn, ve), self._z_hold_m, cmd.yaw_rate_rad_s)
+
+    def _completion(self) -> tuple[str, str]:
+        """The outcome of a flight past its last beacon: completed, naming any beacon
+        skipped that was never seen in view (the paper's Case 3, a failed beacon), or
+        ``beacon_skipped`` when a beacon that had been in view was passed over (its bearing
+        went missing or wrong at the switch: not the flight the layout promises)."""
+        skipped = self.result.skipped = self.core.skipped
+        seen = [str(bid) for bid, was_seen in skipped if was_seen]
+        if seen:
+            return "beacon_skipped", (f"beacon{'s' if len(seen) > 1 else ''} {', '.join(seen)} "
+                                      "passed over at a switch after being in view")
+        if skipped:
+            ids = ", ".join(str(bid) for bid, _ in skipped)
+            return "completed", f"skipped beacon{'s' if len(skipped) > 1 else ''} {ids}, never seen"
+        return "completed", ""
 
     def _course(self, t: float) -> float | None:
         """Measured course over ground (LOCAL_POSITION_NED), or None when the position is

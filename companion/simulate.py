@@ -45,7 +45,7 @@ class SimReport:
     truth: list[dict]
     guide_start_t_s: float = 0.0
     answer_latency: LatencySummary | None = None    # not in the JSON (its keys are fixed)
-    #: what the companion's links dropped, by reason (companion.link.MavLink.dropped)
+    #: what the companion dropped on the way in, by reason (Companion.dropped)
     dropped: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
@@ -54,15 +54,6 @@ class SimReport:
                 "final_heading_deg": self.final_heading_deg, "sim_time_s": self.sim_time_s,
                 "wall_time_s": self.wall_time_s, "setpoints_sent": self.setpoints_sent,
                 "dropped": dict(self.dropped)}
-
-
-def dropped_counts(link, source) -> dict:
-    """What the autopilot link and a camera's own link dropped, by reason."""
-    counts = dict(link.dropped)
-    camera = getattr(source, "_link", None)
-    for why, n in (camera.dropped.items() if camera is not None else ()):
-        counts[why] = counts.get(why, 0) + n
-    return {why: n for why, n in sorted(counts.items()) if n}
 
 
 class _RowAt:
@@ -163,4 +154,4 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
                      float(end["heading_deg"]) if end else math.nan,
                      float(rows[-1]["t_s"]) if rows else sim_time, wall,
                      result.setpoints_sent, code, reason, rows, t0,
-                     result.answer_latency.summary(), dropped_counts(link, companion.source))
+                     result.answer_latency.summary(), companion.dropped())

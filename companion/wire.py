@@ -60,8 +60,21 @@ class Frame:
     values: tuple
 
 
-def split(data: bytes, specs: dict[int, MessageSpec]) -> tuple[list[Frame], list[bytes], int]:
+SIGNATURE_LEN = M.MAVLINK_SIGNATURE_BLOCK_LEN     # 13: link id, timestamp, signature
+_SIGNED = M.MAVLINK_IFLAG_SIGNED
+
+
+def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
+          dropped=None, on_other=None) -> tuple[list[Frame], list[bytes], int]:
     """Split one datagram into hot frames and bytes for pymavlink.
+
+    Without ``check_signature`` a signed frame, and everything after it, goes to pymavlink.
+    With it (the link signs), a hot frame must be signed and ``check_signature(frame,
+    src_system, src_component)`` true, else it is dropped and counted in
+    ``dropped["bad_signature"]``; other frames, signed or not, go to pymavlink whole (which
+    checks them with the same signing state). ``on_other(bytes)``, if given, receives what
+    would go to ``rest`` at once, in wire order: signing's replay check needs the frames of a
+    stream in the order they were signed.
 
     Parameters
     ----------
@@ -82,29 +95,42 @@ def split(data: bytes, specs: dict[int, MessageSpec]) -> tuple[list[Frame], list
     """
     frames: list[Frame] = []
     rest: list[bytes] = []
+    other = rest.append if on_other is None else on_other
     bad = 0
     i, n = 0, len(data)
     while i < n:
         if data[i] != MAGIC_V2 or i + HEADER_LEN > n:
-            rest.append(data[i:])
+            other(data[i:])
             break
         plen, incompat = data[i + 1], data[i + 2]
         end = i + HEADER_LEN + plen + CRC_LEN
-        if incompat != 0 or end > n:      # signed (or unknown flags), or cut off
-            rest.append(data[i:])
+        signed = incompat == _SIGNED and check_signature is not None
+        if signed:
+            end += SIGNATURE_LEN
+        elif incompat != 0:               # signed (not checked here), or unknown flags
+            other(data[i:])
+            break
+        if end > n:                       # cut off
+            other(data[i:])
             break
         msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
         spec = specs.get(msg_id)
         if spec is None:
-            rest.append(data[i:end])
+            other(data[i:end])
             i = end
             continue
-        if _mcrf4xx(data[i + 1:end - CRC_LEN] + spec.crc_extra_byte, 0xFFFF) != _CRC.unpack_from(
-                data, end - CRC_LEN)[0]:
+        crc_end = end - SIGNATURE_LEN if signed else end
+        if _mcrf4xx(data[i + 1:crc_end - CRC_LEN] + spec.crc_extra_byte,
+                    0xFFFF) != _CRC.unpack_from(data, crc_end - CRC_LEN)[0]:
             bad += 1
             i = end
             continue
-        payload = data[i + HEADER_LEN:end - CRC_LEN]
+        if check_signature is not None and not (
+                signed and check_signature(data[i:end], data[i + 5], data[i + 6])):
+            dropped["bad_signature"] += 1       # unsigned, another key's, or replayed
+            i = end
+            continue
+        payload = data[i + HEADER_LEN:crc_end - CRC_LEN]
         size = spec.unpacker.size
         if plen < size:                   # MAVLink 2 truncates trailing zero bytes
             payload = payload + bytes(size - plen)
@@ -116,10 +142,11 @@ def split(data: bytes, specs: dict[int, MessageSpec]) -> tuple[list[Frame], list
 
 
 def frame(spec: MessageSpec, payload: bytes, seq: int, src_system: int,
-          src_component: int) -> bytes:
-    """One unsigned MAVLink 2 frame for ``payload`` (packed in wire order with
-    ``spec.unpacker``), trailing zero bytes truncated as MAVLink 2 requires."""
+          src_component: int, signed: bool = False) -> bytes:
+    """One MAVLink 2 frame for ``payload`` (packed in wire order with ``spec.unpacker``),
+    trailing zero bytes truncated as MAVLink 2 requires. ``signed``: the signed flag is
+    set; the caller appends the signature block (:func:`companion.signing.sign`)."""
     body = payload.rstrip(b"\0") or payload[:1]
-    header = _HEADER.pack(MAGIC_V2, len(body), 0, 0, seq, src_system, src_component,
-                          spec.msg_id & 0xFFFF, spec.msg_id >> 16)
+    header = _HEADER.pack(MAGIC_V2, len(body), _SIGNED if signed else 0, 0, seq, src_system,
+                          src_component, spec.msg_id & 0xFFFF, spec.msg_id >> 16)
     return header + body + _CRC.pack(_mcrf4xx(header[1:] + body + spec.crc_extra_byte, 0xFFFF))

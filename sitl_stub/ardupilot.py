@@ -18,6 +18,7 @@ from sitl_stub.commander import (
     POS_GAIN_1_S,
     Commander,
     Setpoint,
+    limit_velocity,
     yaw_rate_of,
 )
 from sitl_stub.vehicle import VelocityCommand
@@ -239,8 +240,10 @@ class ArduCopter(Commander):
         if sp.vel[0] is not None:
             v = list(sp.vel)
             if sp.pos[0] is not None and not body:        # position + velocity feedforward
-                v = [v[i] + (sp.pos[i] - pos[i]) * POS_GAIN_1_S for i in range(3)]
+                v = [(v[i] or 0.0) + (0.0 if sp.pos[i] is None else
+                                      (sp.pos[i] - pos[i]) * POS_GAIN_1_S) for i in range(3)]
         else:
-            v = [(sp.pos[i] - pos[i]) * POS_GAIN_1_S for i in range(3)]
+            v = [0.0 if sp.pos[i] is None else (sp.pos[i] - pos[i]) * POS_GAIN_1_S
+                 for i in range(3)]
             body = False
-        return VelocityCommand((v[0], v[1], v[2]), yaw_rate_of(sp, yaw), body)
+        return VelocityCommand(limit_velocity(v), yaw_rate_of(sp, yaw), body)

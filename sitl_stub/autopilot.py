@@ -20,6 +20,7 @@ from sitl_stub.commander import (
     Commander,
     IllegalModeTransition,
     Setpoint,
+    limit_velocity,
     yaw_rate_of,
 )
 from sitl_stub.vehicle import VelocityCommand
@@ -359,4 +360,4 @@ class Autopilot(Commander):
                 v.append(0.0)
         if body and sp.pos[2] is not None and sp.vel[2] is None:
             v[2] = (sp.pos[2] - pos[2]) * POS_GAIN_1_S
-        return VelocityCommand((v[0], v[1], v[2]), yaw_rate_of(sp, yaw), body)
+        return VelocityCommand(limit_velocity(v), yaw_rate_of(sp, yaw), body)

@@ -26,6 +26,20 @@ RTL_SPEED_M_S = 2.0          # the stub's (PX4 returns at MPC_XY_CRUISE, 5 m/s; 
 POS_GAIN_1_S = 1.0           # the stub's position loop (PX4 MPC_XY_P 0.95; the calibrated
                              # vehicles of sitl_stub.estimator carry the real response)
 YAW_GAIN_1_S = 2.0           # the stub's yaw loop
+MAX_XY_SPEED_M_S = 12.0      # PX4 MPC_XY_VEL_MAX (mc_pos_control_params.c); ArduCopter's
+                             # WPNAV_SPEED is 10 m/s: a huge setpoint flies at the limit
+MAX_UP_SPEED_M_S = 3.0       # PX4 MPC_Z_VEL_MAX_UP (ArduCopter WPNAV_SPEED_UP 2.5 m/s)
+MAX_DOWN_SPEED_M_S = 1.5     # PX4 MPC_Z_VEL_MAX_DN (ArduCopter WPNAV_SPEED_DN 1.5 m/s)
+
+
+def limit_velocity(v) -> tuple[float, float, float]:
+    """A commanded velocity within the position controller's limits, NED m/s; an axis the
+    setpoint leaves uncontrolled (None: ignored, or not finite) is 0."""
+    vx, vy, vz = (0.0 if a is None else a for a in v)
+    speed = math.hypot(vx, vy)
+    if speed > MAX_XY_SPEED_M_S:
+        vx, vy = vx * MAX_XY_SPEED_M_S / speed, vy * MAX_XY_SPEED_M_S / speed
+    return vx, vy, max(-MAX_UP_SPEED_M_S, min(MAX_DOWN_SPEED_M_S, vz))
 
 
 class IllegalModeTransition(RuntimeError):

@@ -11,7 +11,7 @@ own ``sim`` section; other sections belong to the companion and are ignored here
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +64,9 @@ class SimConfig:
     #: the geodetic origin of the local frame (lat_deg, lon_deg, alt_m AMSL); default per
     #: autopilot, where its SITL starts (HOMES)
     home: tuple[float, float, float] | None = None
+    #: MAVLink 2 signing secret (32 bytes) from ``sim.signing_key_file``, by default the
+    #: companion's ``mavlink.signing_key_file``; None: unsigned
+    signing_key: bytes | None = field(default=None, repr=False)
 
 
 #: where each autopilot's SITL puts home by default: PX4 SIH (SIH_LOC_LAT0 / LON0 / H0 in
@@ -141,11 +144,29 @@ def _text(node: dict, key: str, path: str) -> str | None:
     return value
 
 
-def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
+def _signing_key(path: str, where: str) -> bytes:
+    """A 32-byte signing secret: 32 raw bytes, or 64 hex digits."""
+    try:
+        data = Path(path).read_bytes()[:4096]
+    except OSError as exc:
+        raise StubConfigError(where, f"cannot read: {exc.strerror or exc}", path, True) from None
+    if len(data) == 32:
+        return data
+    try:
+        key = bytes.fromhex(data.strip().decode("ascii"))
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    if len(key) != 32:
+        raise StubConfigError(where, "must hold a 32-byte key (32 raw bytes or 64 hex digits)")
+    return key
+
+
+def _sim(node: Any, fov_deg: float, beacon_ids: set[int], key_path: str | None = None
+         ) -> SimConfig:
     path = "sim"
     if not isinstance(node, dict):
         raise StubConfigError(path, "must be a mapping")
-    allowed = set(SimConfig.__dataclass_fields__)
+    allowed = set(SimConfig.__dataclass_fields__) - {"signing_key"} | {"signing_key_file"}
     for k in node:
         if k not in allowed:
             raise StubConfigError(f"{path}.{k}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
@@ -238,6 +259,7 @@ def _sim(node: Any, fov_deg: float, beacon_ids: set[int]) -> SimConfig:
         vehicle=vehicle,
         start_offset_ne_m=_pair(node, "start_offset_ne_m", path),
         home=home,
+        signing_key=None if key_path is None else _signing_key(key_path, f"{path}.signing_key_file"),
     )
 
 
@@ -282,7 +304,13 @@ def load(path: str | Path) -> StubScenario:
     heading_deg = guidance.get("initial_heading_deg")
     # with desired_clearance_m the start yaw is along the beacon line
     start_yaw = azimuth - side * math.radians(float(heading_deg or 0.0))
-    sim = _sim(doc.get("sim") or {}, fov_deg, {b[0] for b in beacons})
+    sim_node = doc.get("sim") or {}
+    mav_node = doc.get("mavlink") if isinstance(doc.get("mavlink"), dict) else {}
+    key = (sim_node.get("signing_key_file") if isinstance(sim_node, dict)
+           and "signing_key_file" in sim_node else mav_node.get("signing_key_file"))
+    if key is not None:                      # relative: to the scenario's folder
+        key = str(Path(path).parent / str(key))
+    sim = _sim(sim_node, fov_deg, {b[0] for b in beacons}, key)
     return StubScenario(beacons, start_ned, start_yaw, speed, math.radians(fov_deg), sim,
                         azimuth, side, _bearings_to(doc.get("sensor") or {}))
 

@@ -199,6 +199,12 @@ class Stub:
         self.conn = mavutil.mavlink_connection(url, source_system=SYSTEM_ID,
                                                source_component=COMPONENT_ID, dialect="common")
         self.conn.mav.robust_parsing = True
+        if sim.signing_key is not None:
+            # signs all it sends on the companion's link; rejects what arrives unsigned
+            # (but RADIO_STATUS), signed with another key, or replayed (BAD_DATA)
+            self.conn.setup_signing(sim.signing_key, sign_outgoing=True, link_id=0,
+                                    allow_unsigned_callback=lambda _mav, msg_id: (
+                                        msg_id == M.MAVLINK_MSG_ID_RADIO_STATUS))
         self.links = [self.conn]
         if gcs_url:
             gcs = mavutil.mavlink_connection(gcs_url, source_system=SYSTEM_ID,

@@ -6,12 +6,14 @@
 
 from __future__ import annotations
 
+import hashlib
 import struct
 
 from pymavlink.dialects.v20 import common as M
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
+_TS = struct.Struct("<Q")
 #: MAVLink's CRC-16/MCRF4XX (fastcrc's, a pymavlink dependency, else pymavlink's own)
 _mcrf4xx = M.mcrf4xx or (lambda buf, _seed: M.x25crc(buf).crc)
 
@@ -22,8 +24,8 @@ class FrameEncoder:
     Parameters
     ----------
     mav : pymavlink MAVLink
-        Supplies ``srcSystem``, ``srcComponent`` and the shared ``seq`` counter. Signing is
-        not supported here (the stub never signs).
+        Supplies ``srcSystem``, ``srcComponent``, the shared ``seq`` counter and the
+        signing state (pymavlink's ``MAVLinkSigning``).
     """
 
     def __init__(self, mav):
@@ -33,14 +35,24 @@ class FrameEncoder:
         self._lt = M.MAVLink_landing_target_message
 
     def frame(self, cls, payload: bytes) -> bytes:
-        """One frame for ``payload`` (already in wire order) of message class ``cls``."""
+        """One frame for ``payload`` (already in wire order) of message class ``cls``;
+        signed, with the link's signing state, when the link signs (``sim.signing_key_file``)."""
         mav = self.mav
         body = payload.rstrip(b"\0") or payload[:1]     # MAVLink 2 payload truncation
         msg_id = cls.id
-        header = _HEADER.pack(M.PROTOCOL_MARKER_V2, len(body), 0, 0, mav.seq, mav.srcSystem,
-                              mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16)
+        signing = mav.signing
+        signed = signing.sign_outgoing
+        header = _HEADER.pack(M.PROTOCOL_MARKER_V2, len(body),
+                              M.MAVLINK_IFLAG_SIGNED if signed else 0, 0, mav.seq,
+                              mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16)
         mav.seq = (mav.seq + 1) % 256
-        return header + body + _CRC.pack(_mcrf4xx(header[1:] + body + bytes((cls.crc_extra,)), 0xFFFF))
+        out = header + body + _CRC.pack(_mcrf4xx(header[1:] + body + bytes((cls.crc_extra,)),
+                                                 0xFFFF))
+        if signed:      # MAVLink 2 signing: link id, 48-bit timestamp, SHA-256 of it all
+            tail = bytes((signing.link_id,)) + _TS.pack(signing.timestamp)[:6]
+            out += tail + hashlib.sha256(signing.secret_key + out + tail).digest()[:6]
+            signing.timestamp += 1
+        return out
 
     def attitude(self, time_boot_ms: int, roll, pitch, yaw, rollspeed, pitchspeed,
                  yawspeed) -> bytes:

@@ -76,12 +76,14 @@ def _records_via_pymavlink(data: bytes) -> list:
     lk.target_system = lk.target_component = 1
     lk.peer_ids, lk._want_ids, lk._datagrams, lk._rx_addr = None, (None, None), False, None
     lk.dropped = Counter()
+    lk._clocks, lk.rx_age_ref_ns = {}, 0         # no time checks: one datagram, no history
     return [r for r in (lk._decode(m) for m in _pymavlink_decode(data)) if r is not None]
 
 
 def _records_via_wire(data: bytes) -> tuple[list, list, int]:
     frames, rest, bad = wire.split(data, link._FAST)
-    recs = [r for r in (link._FAST_DECODE[f.msg_id](f.values) for f in frames) if r is not None]
+    # None: a bad value, False: not understood; both dropped
+    recs = [r for r in (link._FAST_DECODE[f.msg_id](f.values) for f in frames) if r]
     return recs, rest, bad
 
 
@@ -103,7 +105,7 @@ def test_a_tick_datagram_decodes_like_pymavlink(t):
     physical = [abs(yaw) <= 2 * math.pi and abs(rate) <= link.MAX_YAW_RATE_RAD_S,
                 max(abs(x), abs(y), abs(z)) <= link.MAX_POSITION_M
                 and abs(vx) <= link.MAX_SPEED_M_S]
-    assert len(recs) == len(targets) + sum(physical)
+    assert len(recs) == sum(abs(ax) <= math.pi for _, _, ax in targets) + sum(physical)
 
 
 def test_other_messages_are_handed_to_pymavlink_whole():

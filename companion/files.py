@@ -1,0 +1,134 @@
+# Charter: reading a file a user pointed at (a scenario, a signing key). Whatever is wrong
+# with it, missing, a directory, a FIFO, unreadable, huge, binary, not UTF-8, YAML that
+# nests or expands without end, is one ConfigError naming the file (exit 2), never a hang,
+# a traceback or a machine out of memory.
+"""Careful file reading for user-supplied paths."""
+
+from __future__ import annotations
+
+import os
+import stat
+from pathlib import Path
+
+import yaml
+
+from companion.errors import ConfigError
+
+#: a scenario larger than this is not a scenario (a 1,000-beacon layout is ~60 KB)
+MAX_SCENARIO_BYTES = 4 * 1024 * 1024
+#: a YAML document may expand to at most this many nodes (aliases counted every time they
+#: are used): a "billion laughs" document is refused before it is built
+MAX_YAML_NODES = 200_000
+
+
+def read_bytes(path: str | os.PathLike, key: str, max_bytes: int) -> bytes:
+    """The contents of a regular file of at most ``max_bytes``.
+
+    Parameters
+    ----------
+    path : path-like
+        The file.
+    key : str
+        What pointed at it (``scenario``, ``mavlink.signing_key_file``), for the message.
+    max_bytes : int
+
+    Raises
+    ------
+    ConfigError
+        Missing, not a regular file, unreadable, or too large.
+    """
+    p = Path(path)
+    where = f"{key} {str(p)!r}" if key != str(p) else str(p)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise ConfigError(where, "no such file") from None
+    except OSError as exc:
+        raise ConfigError(where, f"cannot read: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ConfigError(where, "is a directory, not a file")
+    if not stat.S_ISREG(st.st_mode):          # a FIFO or a device would block or never end
+        raise ConfigError(where, "is not a regular file")
+    if st.st_size > max_bytes:
+        raise ConfigError(where, f"is {st.st_size} bytes, more than the {max_bytes} allowed")
+    try:
+        with p.open("rb") as f:
+            data = f.read(max_bytes + 1)
+    except OSError as exc:
+        raise ConfigError(where, f"cannot read: {exc.strerror or exc}") from None
+    if len(data) > max_bytes:                 # it grew while we looked
+        raise ConfigError(where, f"is more than the {max_bytes} bytes allowed")
+    return data
+
+
+def read_text(path: str | os.PathLike, key: str, max_bytes: int) -> str:
+    """The contents of a UTF-8 text file (see :func:`read_bytes`); binary or non-UTF-8
+    content is a ConfigError."""
+    data = read_bytes(path, key, max_bytes)
+    where = f"{key} {str(path)!r}" if key != str(path) else str(path)
+    if b"\0" in data:
+        raise ConfigError(where, "is a binary file, not text")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(where, f"is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
+                          f"{exc.start})") from None
+
+
+def check_writable(path: str | os.PathLike, key: str) -> None:
+    """Can a file be written at ``path`` (an output: --truth, --plot)? Checked before a
+    flight, so that a bad path costs one line, not the flight's record."""
+    p = Path(path)
+    where = f"{key} {str(p)!r}"
+    if p.is_dir():
+        raise ConfigError(where, "is a directory, not a file")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigError(where, f"its folder {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise ConfigError(where, "cannot be written (permission denied)")
+
+
+def _expanded_size(node, memo: dict, limit: int) -> int:
+    """Nodes in ``node`` with every alias expanded (each shared node counted per use)."""
+    key = id(node)
+    if key in memo:
+        return memo[key]
+    memo[key] = limit + 1                     # a cycle (a recursive alias) is too big
+    size = 1
+    if isinstance(node, yaml.SequenceNode):
+        for child in node.value:
+            size += _expanded_size(child, memo, limit)
+            if size > limit:
+                break
+    elif isinstance(node, yaml.MappingNode):
+        for k, v in node.value:
+            size += _expanded_size(k, memo, limit) + _expanded_size(v, memo, limit)
+            if size > limit:
+                break
+    memo[key] = size
+    return size
+
+
+def load_yaml(text: str, where: str):
+    """``yaml.safe_load`` of ``text``, refusing a document that expands past
+    ``MAX_YAML_NODES`` or nests too deeply; a syntax error names its line and column."""
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        size = _expanded_size(node, {}, MAX_YAML_NODES)
+        if size > MAX_YAML_NODES:
+            raise ConfigError(where, f"YAML expands to more than {MAX_YAML_NODES} nodes "
+                              "(aliases of aliases?); write the values out")
+        return loader.construct_document(node)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "invalid YAML"
+        raise ConfigError(where, f"not valid YAML{at}: {problem}") from None
+    except RecursionError:
+        raise ConfigError(where, "YAML nested too deeply") from None
+    finally:
+        loader.dispose()

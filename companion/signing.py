@@ -1,0 +1,149 @@
+# Charter: MAVLink 2 message signing's key and clock. Reads the 32-byte secret (refusing a
+# key file others can read, as ssh refuses a private key), keeps the signing timestamp
+# beside it so it never goes backwards across runs, and signs a frame. The link applies
+# it; pymavlink checks what arrives with the same state (its MAVLinkSigning).
+"""MAVLink 2 signing: key files, the persisted timestamp, and frame signatures.
+
+The MAVLink signing protocol (https://mavlink.io/en/guide/message_signing.html) appends 13
+bytes to a frame whose ``incompat_flags`` has ``MAVLINK_IFLAG_SIGNED``: the link id, a
+48-bit timestamp in 10 us units since 2015-01-01 00:00 UTC, and the first 6 bytes of
+SHA-256(secret key + the frame + link id + timestamp). A receiver accepts a frame only if
+its signature matches and its timestamp is newer than the last from the same (link id,
+system, component).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import stat
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as M
+
+from companion import files
+from companion.errors import ConfigError
+
+KEY_BYTES = 32
+#: 2015-01-01T00:00:00Z, the signing clock's epoch (Unix seconds)
+EPOCH_2015_S = 1420070400
+#: the signing timestamp's unit, s (10 us)
+TICK_S = 1e-5
+#: the persisted timestamp is written this often while flying, s, and on close
+PERSIST_EVERY_S = 10.0
+#: and stored this far ahead (ticks of 10 us): the packets signed between two writes (at most
+#: 1,000 a second for 10 s) cannot be signed again by the next run after a crash. Small on
+#: purpose: a receiver (pymavlink, PX4, ArduPilot) refuses a new stream more than 60 s behind
+#: its own timestamp, and its own follows ours, so ours must stay near the wall clock
+PERSIST_MARGIN_TICKS = 10_000
+_TS = struct.Struct("<Q")
+
+
+def _secret(data: bytes, where: str) -> bytes:
+    """32 raw bytes, or 64 hex digits (with optional whitespace around them)."""
+    if len(data) == KEY_BYTES:
+        return data
+    text = data.strip()
+    if len(text) == 2 * KEY_BYTES:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    raise ConfigError(where, f"must hold a {KEY_BYTES}-byte key: {KEY_BYTES} raw bytes or "
+                      f"{2 * KEY_BYTES} hex digits (it holds {len(data)} bytes)")
+
+
+@dataclass(frozen=True, slots=True)
+class SigningKey:
+    """A signing secret and where it came from. Its ``repr`` never shows the secret."""
+
+    path: str
+    link_id: int
+    secret: bytes = field(repr=False)
+
+    @property
+    def timestamp_path(self) -> Path:
+        """Where the last timestamp is kept: beside the key, ``KEY.timestamp``."""
+        return Path(self.path + ".timestamp")
+
+
+def load_key(path: str, key: str = "mavlink.signing_key_file", link_id: int = 0,
+             check_mode: bool = True) -> SigningKey:
+    """Read a key file: one ConfigError (exit 2) for anything wrong with it.
+
+    Parameters
+    ----------
+    path : str
+    key : str
+        The config key that named it, for the message.
+    link_id : int
+        The MAVLink signing link id (0-255) of this end.
+    check_mode : bool
+        Refuse a file that its group or others may read or write (``chmod 600`` it).
+    """
+    where = f"{key} {path!r}"
+    data = files.read_bytes(path, key, 4096)
+    if check_mode and os.name == "posix":
+        mode = stat.S_IMODE(os.stat(path).st_mode)
+        if mode & 0o077:
+            raise ConfigError(where, f"is accessible by others (mode {mode:04o}); a signing "
+                              "key must be private: chmod 600 it")
+    return SigningKey(str(path), link_id, _secret(data, where))
+
+
+def wall_timestamp(now_s: float) -> int:
+    """The signing clock at Unix time ``now_s``, ticks of 10 us since 2015."""
+    return max(0, int((now_s - EPOCH_2015_S) / TICK_S))
+
+
+def read_timestamp(path: Path) -> int:
+    """The persisted timestamp, or 0 when there is none (or it is unreadable)."""
+    try:
+        text = path.read_text(encoding="ascii").strip()
+        value = int(text)
+    except (OSError, ValueError, UnicodeDecodeError):
+        return 0
+    return value if 0 <= value < 2**48 else 0
+
+
+def start_timestamp(key: SigningKey, now_s: float) -> int:
+    """Where this run's signing clock starts: the wall clock, or past the last run's, which
+    ever is later (a companion computer without a real-time clock may boot in 1970)."""
+    return max(wall_timestamp(now_s), read_timestamp(key.timestamp_path) + 1)
+
+
+def persist_timestamp(key: SigningKey, timestamp: int, margin: int = PERSIST_MARGIN_TICKS
+                      ) -> bool:
+    """Store ``timestamp + margin`` beside the key (atomically); False if it cannot be
+    written (the flight goes on: the wall clock still moves the next run's start on)."""
+    path = key.timestamp_path
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="ascii") as f:
+            f.write(f"{min(timestamp + margin, 2**48 - 1)}\n")
+        os.replace(tmp, path)
+    except OSError:
+        return False
+    return True
+
+
+def sign(frame: bytes, secret: bytes, link_id: int, timestamp: int) -> bytes:
+    """``frame`` (a MAVLink 2 frame built with ``MAVLINK_IFLAG_SIGNED`` set, CRC included)
+    with its 13-byte signature block appended."""
+    tail = bytes((link_id,)) + _TS.pack(timestamp)[:6]
+    return frame + tail + hashlib.sha256(secret + frame + tail).digest()[:6]
+
+
+def allow_unsigned(_mav, msg_id: int) -> bool:
+    """What MAVLink's signing lets through unsigned: RADIO_STATUS (a radio's own report)."""
+    return msg_id == M.MAVLINK_MSG_ID_RADIO_STATUS
+
+
+def is_signed(frame: bytes) -> bool:
+    """A MAVLink 2 frame with the signed flag."""
+    return len(frame) > 2 and frame[0] == M.PROTOCOL_MARKER_V2 and bool(
+        frame[2] & M.MAVLINK_IFLAG_SIGNED)
+

@@ -1,0 +1,151 @@
+"""Values checked at the edge, bearings checked against the map, and the outcome of a flight
+that skipped beacons (issue: links that trust no one, items 3 and 4). Pure: no sockets."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as M
+
+from companion import link
+from companion.errors import BadSetpoint
+from companion.gate import RATE_SLACK_RAD, BearingGate
+from companion.geometry import WallFrame
+from companion.guidance import BearingSample, SequentialPN
+
+BEACONS = {1: (7.0, 0.0), 2: (12.0, 0.0), 3: (17.0, 0.0)}
+
+
+def _bearing(pos_ne, yaw, beacon_ne):
+    los = math.atan2(beacon_ne[1] - pos_ne[1], beacon_ne[0] - pos_ne[0])
+    return (los - yaw + math.pi) % (2 * math.pi) - math.pi
+
+
+coord = st.floats(-30.0, 30.0)
+
+
+@given(coord, st.floats(0.6, 20.0), st.floats(-math.pi, math.pi), st.floats(-3.0, 3.0),
+       st.floats(-0.2, 0.2))
+def test_the_gate_passes_every_bearing_the_map_predicts(n, e, yaw, rate, err):
+    """A bearing within the gate of the one predicted from the position estimate passes,
+    whatever the pose; with the error beyond the gate it is dropped as gated_position."""
+    gate = BearingGate(BEACONS, math.radians(25.0), 2.0, 0.5)
+    pos = (1.0, (n, e), (0.0, 0.0))
+    true = {bid: _bearing((n, e), yaw, b) for bid, b in BEACONS.items()}
+    assert gate.check(1.0, {k: v + err for k, v in true.items()}, yaw, rate, pos).keys() \
+        == true.keys()
+    far = {k: v + math.radians(30.0) for k, v in true.items()}
+    assert gate.check(1.02, far, yaw, rate, pos) == {}
+    assert gate.dropped["gated_position"] == len(BEACONS)
+
+
+def test_the_gate_drops_unknown_ids_and_bearings_that_turn_too_fast():
+    gate = BearingGate(BEACONS, None, 2.0, 0.5)             # no position check
+    assert gate.check(0.0, {1: 0.3, 9: 0.1}, 0.0, 0.0) == {1: 0.3}
+    assert gate.dropped["unknown_beacon"] == 1
+    # 20 ms later: at most 5 deg + (0 + 2 * 2 / 0.5 rad/s) * 0.02 s
+    allowed = RATE_SLACK_RAD + 8.0 * 0.02
+    assert gate.check(0.02, {1: 0.3 + 0.99 * allowed}, 0.0, 0.0) == {1: 0.3 + 0.99 * allowed}
+    assert gate.check(0.04, {1: 0.3 + 0.99 * allowed + 1.01 * allowed}, 0.0, 0.0) == {}
+    assert gate.dropped["gated_rate"] == 1
+    # the vehicle's own yaw rate widens it
+    assert gate.check(0.06, {1: 0.3 + 0.99 * allowed + 1.01 * allowed}, 0.0, 30.0) != {}
+
+
+def test_the_gate_judges_a_sample_once():
+    gate = BearingGate(BEACONS, None, 2.0, 0.5)
+    gate.check(0.0, {9: 0.1}, 0.0, 0.0)
+    gate.check(0.0, {9: 0.1}, 0.0, 0.0)            # the same sample, answered again
+    assert gate.dropped["unknown_beacon"] == 1
+
+
+def test_a_stale_position_skips_the_position_check_only():
+    gate = BearingGate(BEACONS, math.radians(25.0), 2.0, 0.5)
+    old = (0.0, (0.0, 1.0), (0.0, 0.0))            # 1 s old: not the vehicle's position
+    assert gate.check(1.0, {1: 1.5}, 0.0, 0.0, old) == {1: 1.5}
+
+
+# --- the autopilot's clock -----------------------------------------------------------------
+def test_time_boot_ms_may_not_go_back_or_run_ahead():
+    c = link.BootClock()
+    assert c.check(10.0, 100.0) == 0
+    assert c.check(10.02, 100.02) == 0
+    assert c.check(10.02, 100.03) == 0                 # the same time again: allowed
+    assert c.check(9.0, 100.04) == 1                   # backwards (a replayed frame)
+    assert c.check(500.0, 100.05) == 1                 # ahead of the arrival clock by 390 s
+    assert c.check(10.04, 100.06) == 0                 # the real clock goes on
+    assert c.check(12.0, 102.0) == 0                   # a 2 s gap, 2 s of arrival clock
+
+
+def test_a_clock_that_restarts_and_runs_on_is_a_reboot():
+    c = link.BootClock()
+    c.check(300.0, 1000.0)
+    verdicts = [c.check(1.0 + 0.02 * k, 1000.1 + 0.02 * k) for k in range(link.REBOOT_SAMPLES)]
+    assert verdicts == [1] * (link.REBOOT_SAMPLES - 1) + [2]
+    assert c.check(1.0 + 0.02 * link.REBOOT_SAMPLES, 1000.2) == 0     # the new clock
+
+
+def test_scattered_old_times_are_not_a_reboot():
+    c = link.BootClock()
+    c.check(300.0, 1000.0)
+    for k in range(20):                                # replayed frames, out of order
+        assert c.check((7.0 * k) % 50.0, 1000.0 + 0.01 * k) == 1
+        assert c.check(300.0 + 0.01 * (k + 1), 1000.0 + 0.01 * k) == 0
+
+
+@given(st.sampled_from([M.LANDING_TARGET_TYPE_VISION_FIDUCIAL, M.LANDING_TARGET_TYPE_LIGHT_BEACON]),
+       st.sampled_from([M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_BODY_NED, M.MAV_FRAME_LOCAL_NED]),
+       st.floats())
+def test_a_landing_target_is_a_bearing_only_when_understood_and_on_the_circle(kind, frame, ax):
+    rec = link._bearing(kind, frame, ax, 1_000_000, 3)
+    understood = kind == M.LANDING_TARGET_TYPE_LIGHT_BEACON and frame in link.BODY_FRAMES
+    if not understood:
+        assert rec is False
+    elif not abs(ax) <= math.pi:
+        assert rec is None
+    else:
+        assert rec == link.Bearing(1.0, 3, ax)
+
+
+@given(st.sampled_from([math.nan, math.inf, -math.inf, 1e308]), st.integers(0, 6))
+def test_the_packer_refuses_a_non_finite_setpoint(bad, where):
+    lk = link.MavLink("udpin:127.0.0.1:0")
+    try:
+        values = [0.0, 0.0, -2.0, 1.0, 0.5, 0.0, 0.1]
+        values[where] = bad
+        if bad == 1e308:
+            values[(where + 1) % 7] = 1e308              # huge: their sum overflows
+        with pytest.raises(BadSetpoint):
+            lk.setpoint(0, M.MAV_FRAME_LOCAL_NED, link.MASK_VEL_YAWRATE, values[:3],
+                        values[3:6], values[6])
+        assert lk.sent_setpoints == 0
+    finally:
+        lk.close()
+
+
+# --- skipped beacons (the paper's Case 3) -----------------------------------------------------
+def _fly(skip_seen: bool):
+    """A straight flight past three beacons on the line y = 0, the vehicle at y = 1 flying
+    along the wall; beacon 2 is never reported (failed), or reported once, early, and then
+    not at the switch (seen, then skipped)."""
+    frame = WallFrame.from_line((7.0, 0.0), (17.0, 0.0), (0.0, 1.0))
+    core = SequentialPN(frame, [1, 2, 3], math.radians(70.0), initial_alpha_rad=0.0)
+    for k in range(400):
+        t = 0.02 * k
+        pos = (0.05 * k, 1.0)
+        yaw = frame.wall2ned_angle(0.0)
+        bearings = {bid: _bearing(pos, yaw, b) for bid, b in BEACONS.items()
+                    if abs(_bearing(pos, yaw, b)) < math.radians(70.0) + 1e-9}
+        if not skip_seen or k > 2:
+            bearings.pop(2, None)
+        if core.step(BearingSample(t, yaw, bearings)).done:
+            return core
+    raise AssertionError("never completed")
+
+
+def test_a_failed_beacon_is_skipped_unseen_and_a_seen_one_is_named():
+    assert _fly(skip_seen=False).skipped == ((2, False),)
+    assert _fly(skip_seen=True).skipped == ((2, True),)
