@@ -167,22 +167,26 @@ class Reboot:
 MAX_TIME_JUMP_S = 1.0
 #: a clock that went back to under this (s) is a candidate reboot...
 REBOOT_MAX_UPTIME_S = 120.0
-#: ...and this many samples on the new clock in a row make it one
+#: ...that becomes one when it has run on by itself (no sample on the old clock between)
+#: for this long of arrival time, s, and this many samples
+REBOOT_CONFIRM_S = 1.0
 REBOOT_SAMPLES = 5
 
 
 class BootClock:
     """One stream's ``time_boot_ms``: it must not go backwards, nor jump ahead of the
     arrival clock by more than ``MAX_TIME_JUMP_S``. A sample that does is dropped (a
-    replayed or corrupt frame); ``REBOOT_SAMPLES`` in a row on a new clock that restarted
-    under ``REBOOT_MAX_UPTIME_S`` are a reboot."""
+    replayed or corrupt frame). A new clock that restarted under ``REBOOT_MAX_UPTIME_S`` and
+    runs on like a clock, with no sample on the old one between, for ``REBOOT_CONFIRM_S``
+    and ``REBOOT_SAMPLES`` is a reboot: stray old stamps mixed into a live stream never are."""
 
-    __slots__ = ("t_s", "_wall_s", "_new_t_s", "_new_n")
+    __slots__ = ("t_s", "_wall_s", "_new_t_s", "_new_wall0_s", "_new_n")
 
     def __init__(self):
         self.t_s = -math.inf
         self._wall_s = 0.0
         self._new_t_s = math.nan
+        self._new_wall0_s = 0.0
         self._new_n = 0
 
     def check(self, t_s: float, wall_s: float) -> int:
@@ -195,9 +199,10 @@ class BootClock:
             if self._new_n and 0.0 <= t_s - self._new_t_s <= MAX_TIME_JUMP_S:
                 self._new_n += 1
             else:
-                self._new_n = 1
+                self._new_n, self._new_wall0_s = 1, wall_s
             self._new_t_s = t_s
-            if self._new_n >= REBOOT_SAMPLES:
+            if (self._new_n >= REBOOT_SAMPLES
+                    and wall_s - self._new_wall0_s >= REBOOT_CONFIRM_S):
                 self.t_s, self._wall_s, self._new_n = t_s, wall_s, 0
                 return 2
         return 1
@@ -319,7 +324,7 @@ class MavLink:
         #: CLOCK_REALTIME ns just after the last setpoint was handed to the kernel
         self.tx_ns = 0
         #: each telemetry stream's autopilot clock (time_boot_ms), checked on arrival
-        self._clocks = {Attitude: BootClock(), Position: BootClock()}
+        self._clocks = {Attitude: BootClock(), Position: BootClock(), Bearing: BootClock()}
         self._fd = self.fileno() if self._datagrams else -1
         self._stamps = self._datagrams and enable_rx_stamps(self._fd)
         self.signing = signing

@@ -132,11 +132,15 @@ class Relay:
     "mavlink" (LANDING_TARGET on the camera's own clock). ``hold_tick_s`` holds each tick
     back that long after its bearings went out, as a camera ahead of the autopilot would.
     ``drop_attitude_from_s``: from that autopilot time on, ATTITUDE never reaches the
-    companion (the rest of the telemetry does).
+    companion (the rest of the telemetry does). ``inject``: an object whose ``to_companion``,
+    ``to_stub`` and ``to_camera`` each take a datagram about to be forwarded and return
+    datagrams to send just before it, from the same socket (so from the address the
+    receiver has locked on): a fuzzer inside the link.
     """
 
     def __init__(self, bearings_to: int | None = None, bearings_as: str = "json",
-                 hold_tick_s: float = 0.0, drop_attitude_from_s: float | None = None):
+                 hold_tick_s: float = 0.0, drop_attitude_from_s: float | None = None,
+                 inject=None):
         self.stub_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.stub_sock.bind(("127.0.0.1", 0))
         self.comp_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -146,6 +150,7 @@ class Relay:
         self.side_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if bearings_to else None
         self.bearings_to = bearings_to
         self.bearings_as = bearings_as
+        self.inject = inject
         self.hold_tick_s = hold_tick_s
         self.drop_attitude_from_ms = (None if drop_attitude_from_s is None
                                       else round(drop_attitude_from_s * 1000))
@@ -194,6 +199,8 @@ class Relay:
                     if msg_id == sp.id:
                         self.rec.setpoints.append((arrival, payload(packet, sp)[0]))
                 if self._stub_addr is not None:
+                    for junk in self.inject.to_stub(data) if self.inject else ():
+                        self.stub_sock.sendto(junk, self._stub_addr)
                     self.stub_sock.sendto(data, self._stub_addr)
                 for held in self._pending:     # the stub spoke before the companion did
                     self.comp_sock.sendto(held, addr)
@@ -222,6 +229,8 @@ class Relay:
             self.rec.stripped += bool(docs)
             side_ns = None
             for doc in docs:
+                for junk in self.inject.to_camera(doc) if self.inject else ():
+                    self.side_sock.sendto(junk, ("127.0.0.1", self.bearings_to))
                 side_ns = time.time_ns()
                 self.side_sock.sendto(doc, ("127.0.0.1", self.bearings_to))
                 self.rec.side_sent += 1
@@ -243,6 +252,8 @@ class Relay:
             self.rec.ticks.setdefault(tick_ms, (now, bearings))
         if side_ns is not None:
             self.rec.side_then_tick.append((side_ns, now))
+        for junk in self.inject.to_companion(data) if self.inject else ():
+            self.comp_sock.sendto(junk, self._comp_addr)
         self.comp_sock.sendto(data, self._comp_addr)
 
     def _arrival_ns(self, ancdata) -> int:

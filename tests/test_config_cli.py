@@ -82,7 +82,7 @@ def test_malformed_yaml_exit_2(tmp_path, text):
 
 def test_missing_file_and_bad_arguments_exit_2(tmp_path):
     r = run_cli("plan", str(tmp_path / "nope.yaml"))
-    assert r.returncode == 2 and "nope.yaml: cannot read" in r.stderr
+    assert r.returncode == 2 and "nope.yaml: no such file" in r.stderr
     r = run_cli("design", "config/paper_case1.yaml", "--clearance", "abc")
     assert r.returncode == 2 and "Traceback" not in r.stderr
 

@@ -81,11 +81,23 @@ def test_time_boot_ms_may_not_go_back_or_run_ahead():
 
 
 def test_a_clock_that_restarts_and_runs_on_is_a_reboot():
+    """A reboot: the old clock stops, a new one from near zero runs on by itself for a
+    second (at 50 Hz: 50 samples); until then its samples are dropped."""
     c = link.BootClock()
     c.check(300.0, 1000.0)
-    verdicts = [c.check(1.0 + 0.02 * k, 1000.1 + 0.02 * k) for k in range(link.REBOOT_SAMPLES)]
-    assert verdicts == [1] * (link.REBOOT_SAMPLES - 1) + [2]
-    assert c.check(1.0 + 0.02 * link.REBOOT_SAMPLES, 1000.2) == 0     # the new clock
+    verdicts = [c.check(1.0 + 0.02 * k, 1000.1 + 0.02 * k) for k in range(60)]
+    first = verdicts.index(2)
+    assert set(verdicts[:first]) == {1} and first == round(link.REBOOT_CONFIRM_S / 0.02)
+    assert set(verdicts[first + 1:]) == {0}                    # then it is the clock
+
+
+def test_old_stamps_mixed_into_a_live_stream_are_never_a_reboot():
+    c = link.BootClock()
+    c.check(300.0, 1000.0)
+    for k in range(200):                   # a replay of an old, consistent stretch...
+        assert c.check(1.0 + 0.02 * k, 1000.0 + 0.02 * k) == 1
+        if k % 4 == 3:                     # ... between the live stream's samples
+            assert c.check(300.0 + 0.02 * k, 1000.0 + 0.02 * k) == 0
 
 
 def test_scattered_old_times_are_not_a_reboot():

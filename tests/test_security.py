@@ -5,8 +5,10 @@ as the unattacked one does, and the drops be counted under the right reason."""
 
 from __future__ import annotations
 
+import csv
 import math
 import random
+import re
 import socket
 import threading
 import time
@@ -35,6 +37,23 @@ def _heartbeat(custom_mode: int):
         | M.MAV_MODE_FLAG_SAFETY_ARMED, custom_mode, M.MAV_STATE_ACTIVE, 3)
 
 
+def _spoofed_bearings():
+    """LANDING_TARGETs under the stub camera's ids, beacon 5 at the edge of the view."""
+    return b"".join(_frames(1, M.MAV_COMP_ID_CAMERA, lambda n=n, a=a: M.MAVLink_landing_target_message(
+        int(time.time() * 1e6) % 2**40, n, M.MAV_FRAME_BODY_FRD, a, 0.0, 0.0, 0.0, 0.0, 0.0,
+        0.0, 0.0, [1.0, 0.0, 0.0, 0.0], M.LANDING_TARGET_TYPE_LIGHT_BEACON, 0))
+        for n, a in ((1, 1.5), (5, -0.2)))
+
+
+def _garbage():
+    """A real frame with bits flipped, then random bytes: the datagram that once left the
+    parser eating the autopilot's next HEARTBEATs."""
+    rng = random.Random()
+    frame = bytearray(_frames(1, 1, _heartbeat(PX4_LOITER)))
+    frame[rng.randrange(1, len(frame))] ^= 1 << rng.randrange(8)
+    return bytes(frame) + bytes([M.PROTOCOL_MARKER_V2]) + rng.randbytes(rng.randrange(0, 40))
+
+
 ATTACKS = {
     # a pilot's mode change, forged under the autopilot's ids from another address
     "forged_posctl": lambda: _frames(1, 1, _heartbeat(PX4_POSCTL)),
@@ -44,6 +63,10 @@ ATTACKS = {
     "nan_telemetry": lambda: _frames(1, 1, lambda: M.MAVLink_local_position_ned_message(
         0, math.nan, math.inf, 0.0, math.nan, 0.0, 0.0))
     + _frames(1, 1, lambda: M.MAVLink_attitude_message(0, 0.0, 0.0, math.nan, 0.0, 0.0, math.inf)),
+    # a camera's bearings with the wrong angles
+    "spoofed_bearings": _spoofed_bearings,
+    # bit-flipped frames followed by random bytes
+    "garbage": _garbage,
 }
 
 
@@ -65,31 +88,98 @@ def _port_of(comp) -> int:
     return int(comp.args[comp.args.index("--connect") + 1].rsplit(":", 1)[1])
 
 
-@pytest.mark.parametrize("attack", list(ATTACKS))
-def test_a_stranger_on_the_companions_port_changes_nothing(tmp_path, attack):
-    doc = case1()
-    comp, stub = companion_and_stub(tmp_path, doc)
-    halt = threading.Event()
-    thread = threading.Thread(target=_flood, args=(_port_of(comp), ATTACKS[attack], halt),
-                              daemon=True)
+def _fly(tmp_path, doc, name: str, during=None):
+    """Case 1 in real time (`run` and the stub); ``during(port)`` runs once the companion
+    has adopted the autopilot. Returns (returncode, stdout, stderr, final clearance m)."""
+    sub = tmp_path / name
+    sub.mkdir()
+    truth = sub / "truth.csv"
+    comp, stub = companion_and_stub(sub, doc, "--truth", str(truth))
     try:
-        # first the companion adopts the autopilot (whoever sends the first autopilot
-        # HEARTBEAT is adopted: that is what signing is for), then the stranger writes
         wait_for_line(comp, "autopilot: PX4", 30.0)
-        thread.start()
+        stop_during = during(_port_of(comp)) if during else None
         out, err = comp.communicate(timeout=180)
+        if stop_during:
+            stop_during()
     finally:
-        halt.set()
-        thread.join(timeout=5)
         stop(comp, stub)
-    assert comp.returncode == 0, err
+    with open(truth, newline="") as f:
+        last = list(csv.DictReader(f))[-1]
+    return comp.returncode, out, err, float(last["clearance_m"])
+
+
+@pytest.fixture(scope="module")
+def unattacked(tmp_path_factory):
+    """The same flight with nobody else on the port: the reference."""
+    code, out, err, clearance = _fly(tmp_path_factory.mktemp("clean"), case1(), "clean")
+    assert code == 0, err
+    return clearance
+
+
+@pytest.mark.parametrize("attack", list(ATTACKS))
+def test_a_stranger_on_the_companions_port_changes_nothing(tmp_path, attack, unattacked):
+    """Each attack of the issue's table from a third process on the same host: the flight
+    completes with every beacon flown, its final clearance within 2 % of the unattacked
+    flight's, and the drops counted as foreign_address (it all came from another port)."""
+    def during(port):
+        halt = threading.Event()
+        thread = threading.Thread(target=_flood, args=(port, ATTACKS[attack], halt),
+                                  daemon=True)
+        thread.start()
+
+        def end():
+            halt.set()
+            thread.join(timeout=5)
+        return end
+
+    doc = case1()
+    code, out, err, clearance = _fly(tmp_path, doc, attack, during)
+    assert code == 0, err
     assert "outcome completed" in out, out
     plan = plan_scenario(load_scenario(write_yaml(tmp_path, doc, "plan.yaml")))
     n_switch = int(out.split(": ", 1)[1].split(" segment ends")[0])
     assert n_switch == len(plan.segments)            # every beacon flown
-    reason = "foreign_address"                       # all of it came from another port
-    assert f" {reason}" in out, out
+    assert re.search(r"[1-9]\d* foreign_address", out), out
+    assert clearance == pytest.approx(unattacked, rel=0.02)
     assert "Traceback" not in err
+
+
+def test_three_thousand_senders_do_not_slow_the_answer(tmp_path, unattacked):
+    """A small datagram from a new source port every 2.5 ms, from guidance on to the end of
+    the flight (over 3,000 senders): nothing is sent to them, and the answer latency
+    median over the flight stays under 1 ms."""
+    def during(port):
+        halt = threading.Event()
+        sent = [0]
+
+        def flood():
+            time.sleep(1.0)
+            while not halt.is_set():
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                    s.sendto(b"\xfd\x09hello", ("127.0.0.1", port))
+                sent[0] += 1
+                time.sleep(0.0025)
+
+        thread = threading.Thread(target=flood, daemon=True)
+        thread.start()
+
+        def end():
+            halt.set()
+            thread.join(timeout=5)
+            senders.append(sent[0])
+        return end
+
+    senders: list[int] = []
+    code, out, err, clearance = _fly(tmp_path, case1(), "flood", during)
+    assert code == 0, err
+    assert senders[0] >= 3000, senders
+    # each sender's one datagram was read and dropped (the kernel may drop a few itself
+    # when its receive buffer is full)
+    dropped = int(re.search(r"(\d+) foreign_address", out).group(1))
+    assert dropped >= 0.98 * senders[0], (dropped, senders)
+    median_ms = float(re.search(r"answer latency median ([\d.]+) ms", out).group(1))
+    assert median_ms < 1.0, out
+    assert clearance == pytest.approx(unattacked, rel=0.02)
 
 
 def test_a_second_autopilot_is_never_adopted_and_the_named_one_is(tmp_path):

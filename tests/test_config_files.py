@@ -1,0 +1,97 @@
+"""Every file a user can point at is read with one clear line and exit 2 for whatever is
+wrong with it (issue: links that trust no one, item 6): through the real CLI."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from tests.helpers import case1, run_cli, write_yaml
+
+
+def _one_line_exit_2(r, *words):
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def _billion_laughs() -> str:
+    lines = ['a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+    for i in range(1, 9):
+        prev, cur = chr(ord("a") + i - 1), chr(ord("a") + i)
+        lines.append(f"{cur}: &{cur} [{', '.join(['*' + prev] * 9)}]")
+    return "\n".join(lines) + "\n"
+
+
+BAD = {
+    "binary": (b"beacons: []\n\x00\x01\x02", "binary"),
+    "not_utf8": (b"beacons: [caf\xe9]\n", "not UTF-8"),
+    "laughs": (_billion_laughs().encode(), "expands to more than"),
+    "deep": (b"[" * 20000 + b"]" * 20000, "nested too deeply"),
+    "not_yaml": (b"beacons: [1, 2\n", "not valid YAML"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_a_bad_scenario_file_is_one_line_and_exit_2(tmp_path, case):
+    data, words = BAD[case]
+    p = tmp_path / "s.yaml"
+    p.write_bytes(data)
+    _one_line_exit_2(run_cli("plan", str(p), timeout=60), "s.yaml", words)
+
+
+def test_missing_directory_fifo_and_huge_files(tmp_path):
+    _one_line_exit_2(run_cli("plan", str(tmp_path / "none.yaml")), "no such file")
+    _one_line_exit_2(run_cli("plan", str(tmp_path)), "is a directory")
+    fifo = tmp_path / "fifo.yaml"
+    os.mkfifo(fifo)
+    _one_line_exit_2(run_cli("plan", str(fifo), timeout=20), "not a regular file")
+    huge = tmp_path / "huge.yaml"
+    with huge.open("wb") as f:
+        f.truncate(5 * 1024 * 1024)
+    _one_line_exit_2(run_cli("plan", str(huge)), "bytes, more than")
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root reads any file")
+def test_an_unreadable_file(tmp_path):
+    p = write_yaml(tmp_path, case1())
+    p.chmod(0)
+    _one_line_exit_2(run_cli("plan", str(p)), "permission denied")
+
+
+def test_numbers_too_large_for_a_float(tmp_path):
+    doc = case1()
+    doc["vehicle"]["speed_m_s"] = "__INF__"
+    p = write_yaml(tmp_path, doc)
+    text = p.read_text().replace("'__INF__'", "__INF__")
+    # YAML 1.1 reads 1e999 as a string (its exponent needs a sign), 1.0e+999 as inf
+    p.write_text(text.replace("__INF__", "1e999"))
+    _one_line_exit_2(run_cli("plan", str(p)), "vehicle.speed_m_s", "must be a number")
+    p.write_text(text.replace("__INF__", "1.0e+999"))
+    _one_line_exit_2(run_cli("plan", str(p)), "vehicle.speed_m_s", "finite")
+    p.write_text(text.replace("__INF__", "1" + "0" * 400))
+    _one_line_exit_2(run_cli("plan", str(p)), "vehicle.speed_m_s", "too large")
+
+
+def test_signing_key_files(tmp_path):
+    key = tmp_path / "k.key"
+    key.write_text("00" * 32)
+    key.chmod(0o644)
+    doc = case1(mavlink={"signing_key_file": "k.key"})
+    p = write_yaml(tmp_path, doc)
+    _one_line_exit_2(run_cli("simulate", str(p)), "k.key", "chmod 600")
+    key.chmod(0o600)
+    key.write_text("00" * 31)
+    _one_line_exit_2(run_cli("simulate", str(p)), "32-byte key")
+    assert "00" * 31 not in run_cli("simulate", str(p)).stderr
+
+
+def test_outputs_are_checked_before_the_flight(tmp_path):
+    p = write_yaml(tmp_path, case1())
+    _one_line_exit_2(run_cli("simulate", str(p), "--truth", str(tmp_path)), "--truth",
+                     "directory")
+    _one_line_exit_2(run_cli("simulate", str(p), "--truth", str(tmp_path / "no" / "t.csv")),
+                     "does not exist")
