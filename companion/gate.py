@@ -53,25 +53,31 @@ class BearingGate:
         The least range to a beacon the flight allows (``guidance.min_clearance_m``), m.
     """
 
-    __slots__ = ("_map", "_gate", "_max_los_rate", "_last", "_t", "_out", "dropped")
+    __slots__ = ("_map", "_known", "_gate", "_max_los_rate", "_last", "_t", "_out", "dropped")
+
 
     def __init__(self, beacons_ne_m: Mapping[int, tuple[float, float]], gate_rad: float | None,
                  speed_m_s: float, min_range_m: float):
         self._map = dict(beacons_ne_m)
+        self._known = self._map.keys()
         self._gate = gate_rad
         self._max_los_rate = RATE_SPEED_FACTOR * speed_m_s / max(min_range_m, 0.1)
         self._last: dict[int, tuple[float, float]] = {}   # id -> (t_s, bearing_rad) accepted
         self._t = math.nan
-        self._out: dict[int, float] = {}
+        self._out: GatedBearings | None = None
         #: what was dropped, by reason: unknown_beacon, gated_position, gated_rate
         self.dropped: Counter = Counter()
 
     def check(self, t_s: float, bearings_rad: Mapping[int, float], yaw_rad: float,
-              yaw_rate_rad_s: float, position=None) -> dict[int, float]:
-        """The plausible bearings of the sample taken at ``t_s``.
+              yaw_rate_rad_s: float, position=None) -> GatedBearings:
+        """The sample taken at ``t_s``, its bearings checked as they are read.
 
-        A sample is judged once: asked again for the same ``t_s`` (the flight loop answers
-        several ticks from one camera sample) the same result comes back, uncounted.
+        Returns a read-only mapping over the reported ids: ``get(id)`` (or ``[id]``) checks
+        that bearing on first use and gives it, or None (``KeyError``) when it fails, so a
+        tick costs the checks of the bearings guidance reads (the active beacon's, and the
+        candidates' at a switch), not of every beacon in view. Ids the layout does not have
+        are dropped (and counted) at once. Asked again for the same ``t_s`` (the flight loop
+        answers several ticks from one camera sample), the same view comes back.
 
         Parameters
         ----------
@@ -86,33 +92,98 @@ class BearingGate:
         """
         if t_s == self._t:
             return self._out
-        pred_n = pred_e = math.nan
-        if self._gate is not None and position is not None:
-            pt, (n, e), (vn, ve) = position
-            age = t_s - pt
-            if -MAX_EXTRAPOLATION_S <= age <= MAX_POSITION_AGE_S:
-                dt = min(max(age, 0.0), MAX_EXTRAPOLATION_S)
-                pred_n, pred_e = n + vn * dt, e + ve * dt
-        out: dict[int, float] = {}
-        turn_rate = abs(yaw_rate_rad_s) + self._max_los_rate
-        for bid, b in bearings_rad.items():
-            where = self._map.get(bid)
-            if where is None:
-                self.dropped["unknown_beacon"] += 1
-                continue
-            if pred_n == pred_n:         # a position to predict from
-                los = math.atan2(where[1] - pred_e, where[0] - pred_n)
-                err = (b - (los - yaw_rad) + math.pi) % _TWO_PI - math.pi
-                if not abs(err) <= self._gate:
-                    self.dropped["gated_position"] += 1
-                    continue
-            last = self._last.get(bid)
-            if last is not None:
-                turned = abs((b - last[1] + math.pi) % _TWO_PI - math.pi)
-                if not turned <= RATE_SLACK_RAD + turn_rate * max(t_s - last[0], 0.0):
-                    self.dropped["gated_rate"] += 1
-                    continue
-            self._last[bid] = (t_s, b)
-            out[bid] = b
-        self._t, self._out = t_s, out
-        return out
+        if not self._known >= bearings_rad.keys():       # one set comparison, in C
+            unknown = bearings_rad.keys() - self._known
+            self.dropped["unknown_beacon"] += len(unknown)
+            bearings_rad = {k: v for k, v in bearings_rad.items() if k not in unknown}
+        view = GatedBearings(self, bearings_rad, t_s, yaw_rad,
+                             abs(yaw_rate_rad_s) + self._max_los_rate, position)
+        self._t, self._out = t_s, view
+        return view
+
+    def _predicted(self, t_s: float, position) -> tuple[float, float]:
+        """The position (n, e) at ``t_s`` from the estimate, or (nan, nan): none to use."""
+        if self._gate is None or position is None:
+            return math.nan, math.nan
+        pt, (n, e), (vn, ve) = position
+        age = t_s - pt
+        if not -MAX_EXTRAPOLATION_S <= age <= MAX_POSITION_AGE_S:
+            return math.nan, math.nan
+        dt = min(max(age, 0.0), MAX_EXTRAPOLATION_S)
+        return n + vn * dt, e + ve * dt
+
+    def _judge(self, bid: int, b: float, t_s: float, yaw_rad: float, turn_rate: float,
+               pred_n: float, pred_e: float) -> bool:
+        """Is bearing ``b`` of beacon ``bid`` plausible? (Counts what is not.)"""
+        if pred_n == pred_n:             # a position to predict from
+            where = self._map[bid]
+            los = math.atan2(where[1] - pred_e, where[0] - pred_n)
+            err = (b - (los - yaw_rad) + math.pi) % _TWO_PI - math.pi
+            if not abs(err) <= self._gate:
+                self.dropped["gated_position"] += 1
+                return False
+        last = self._last.get(bid)
+        if last is not None:
+            turned = abs((b - last[1] + math.pi) % _TWO_PI - math.pi)
+            if not turned <= RATE_SLACK_RAD + turn_rate * max(t_s - last[0], 0.0):
+                self.dropped["gated_rate"] += 1
+                return False
+        self._last[bid] = (t_s, b)
+        return True
+
+
+class GatedBearings(Mapping):
+    """One sample's bearings, each checked by its :class:`BearingGate` when first read.
+
+    A bearing that fails its check reads as absent: ``get`` gives None, ``[]`` raises
+    KeyError, ``in`` is False, and ``keys``, ``items`` and ``values`` leave it out. Plain
+    iteration (``for bid in view``) gives every reported id of the layout without checking
+    any: what a caller reads through ``get`` is what costs.
+    """
+
+    __slots__ = ("_gate", "_raw", "_t", "_yaw", "_turn", "_position", "_pred", "_seen")
+
+    def __init__(self, gate: BearingGate, raw: Mapping[int, float], t_s: float, yaw_rad: float,
+                 turn_rate: float, position):
+        self._gate, self._raw, self._t, self._yaw = gate, raw, t_s, yaw_rad
+        self._turn, self._position, self._pred = turn_rate, position, None
+        self._seen: dict[int, float | None] = {}
+
+    def get(self, bid, default=None):
+        seen = self._seen
+        if bid in seen:
+            b = seen[bid]
+            return default if b is None else b
+        b = self._raw.get(bid)
+        if b is not None:
+            gate = self._gate
+            if self._pred is None:            # the position at t: once per sample
+                self._pred = gate._predicted(self._t, self._position)
+            if not gate._judge(bid, b, self._t, self._yaw, self._turn, *self._pred):
+                b = None
+        seen[bid] = b
+        return default if b is None else b
+
+    def __getitem__(self, bid):
+        b = self.get(bid)
+        if b is None:
+            raise KeyError(bid)
+        return b
+
+    def __contains__(self, bid) -> bool:
+        return self.get(bid) is not None
+
+    def __iter__(self):
+        return iter(self._raw)
+
+    def items(self) -> list[tuple[int, float]]:
+        return [(k, b) for k in self._raw if (b := self.get(k)) is not None]
+
+    def keys(self) -> list[int]:
+        return [k for k, _b in self.items()]
+
+    def values(self) -> list[float]:
+        return [b for _k, b in self.items()]
+
+    def __len__(self) -> int:
+        return len(self._raw)

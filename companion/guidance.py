@@ -328,11 +328,13 @@ class SequentialPN:
         events: list[GuidanceEvent] = []
         phase = self._phase
         look = NAN
-        index_of, sigma_max, side = self._index_of, self._sigma_max, self._side
-        for bid, b in sample.bearings_rad.items():
+        bearings, index_of, seen = sample.bearings_rad, self._index_of, self._seen
+        for bid in bearings:                # ids reported; a beacon is read once seen
             i = index_of.get(bid)
-            if i is not None and i > self._index and abs(side * b) < sigma_max:
-                self._seen.add(i)
+            if i is not None and i > self._index and i not in seen:
+                b = bearings.get(bid)
+                if b is not None and abs(self._side * b) < self._sigma_max:
+                    seen.add(i)
         if phase is Phase.READY:
             if self._alpha_1i is not None:
                 self._alpha = self._alpha_1i

@@ -132,6 +132,7 @@ _SP = wire.MessageSpec.of(M.MAVLink_set_position_target_local_ned_message)
 _I_ATT = _FAST[M.MAVLINK_MSG_ID_ATTITUDE].index
 _I_POS = _FAST[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED].index
 _I_LT = _FAST[M.MAVLINK_MSG_ID_LANDING_TARGET].index
+_LT_ID = M.MAVLINK_MSG_ID_LANDING_TARGET
 
 
 def resolve(address: tuple[str, int]) -> tuple[str, int]:
@@ -393,21 +394,38 @@ class MavLink:
                 else:           # signed: every frame checked in wire order (replays)
                     frames, rest, bad = wire.split(data, _FAST, self._check_sig, self.dropped,
                                                    lambda chunk: self._parse(chunk, out))
-                self.bad_crc += bad
-                self.dropped["bad_crc"] += bad
-                for f in frames:
-                    if not self._from_autopilot((f.src_system, f.src_component),
-                                                f.msg_id == M.MAVLINK_MSG_ID_LANDING_TARGET):
-                        continue
-                    rec = self._checked(_FAST_DECODE[f.msg_id](f.values))
-                    if rec is not None:
-                        out.append(rec)
+                if bad:
+                    self.bad_crc += bad
+                    self.dropped["bad_crc"] += bad
+                self._take(frames, out)
             else:
                 rest = (data,)
             for chunk in rest:
                 self._parse(chunk, out)
             if out and isinstance(out[-1], Attitude):
                 return out        # a tick: answer it before reading on
+
+    def _take(self, frames, out: list) -> None:
+        """The hot frames of one datagram into ``out``: from the adopted autopilot's ids
+        (any component for a LANDING_TARGET), with good values, on a plausible clock."""
+        peer, clocks = self.peer_ids, self._clocks
+        wall_s = self.rx_age_ref_ns * 1e-9
+        for f in frames:       # the hot path: the checks inline, one test each
+            if peer is not None and (f.src_system != peer[0] or (
+                    f.src_component != peer[1] and f.msg_id != _LT_ID)):
+                self.dropped["foreign_ids"] += 1
+                continue
+            rec = _FAST_DECODE[f.msg_id](f.values)
+            if not rec:
+                self._checked(rec)          # a bad value, or not understood: counted
+                continue
+            clock = clocks[rec.__class__]
+            if rec.t_s == clock.t_s:
+                out.append(rec)
+                continue
+            verdict = clock.check(rec.t_s, wall_s)
+            if verdict == 0 or (rec := self._off_clock(rec, verdict)) is not None:
+                out.append(rec)
 
     def _parse(self, chunk: bytes, out: list) -> None:
         """Decode ``chunk`` with pymavlink's parser into ``out``."""
@@ -433,8 +451,10 @@ class MavLink:
         if clock is None:
             return rec
         verdict = clock.check(rec.t_s, self.rx_age_ref_ns * 1e-9)
-        if verdict == 0:
-            return rec
+        return rec if verdict == 0 else self._off_clock(rec, verdict)
+
+    def _off_clock(self, rec, verdict: int):
+        """A record whose clock check failed (1: dropped, counted) or saw a reboot (2)."""
         if verdict == 1:
             self.dropped["bad_time"] += 1
             return None

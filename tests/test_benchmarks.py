@@ -40,3 +40,12 @@ def test_direct_latency_benchmark_reads_the_companions_own_figure_and_cpu_time()
 def test_platform_pause_meter_reports():
     line = bench_latency.platform_pauses(0.2)
     assert "gaps/s over 0.5 ms" in line and "% of the time lost" in line
+
+
+def test_security_benchmark_measures_the_checks_the_gate_and_signing():
+    from tests.benchmarks import bench_security
+
+    c = bench_security.bench_checks(n=500)
+    assert c["checked_us"] > 0.0 and c["bare_us"] > 0.0 and 0.0 < c["gate_us"] <= c["gate_all_us"]
+    s = bench_security.bench_signing(n=500)
+    assert s["signed_setpoint_us"] > 0.0 and s["bad_signature"] == 0   # every frame checked good

@@ -35,8 +35,8 @@ def test_the_gate_passes_every_bearing_the_map_predicts(n, e, yaw, rate, err):
     gate = BearingGate(BEACONS, math.radians(25.0), 2.0, 0.5)
     pos = (1.0, (n, e), (0.0, 0.0))
     true = {bid: _bearing((n, e), yaw, b) for bid, b in BEACONS.items()}
-    assert gate.check(1.0, {k: v + err for k, v in true.items()}, yaw, rate, pos).keys() \
-        == true.keys()
+    assert set(gate.check(1.0, {k: v + err for k, v in true.items()}, yaw, rate, pos).keys()) \
+        == set(true)
     far = {k: v + math.radians(30.0) for k, v in true.items()}
     assert gate.check(1.02, far, yaw, rate, pos) == {}
     assert gate.dropped["gated_position"] == len(BEACONS)
@@ -46,6 +46,7 @@ def test_the_gate_drops_unknown_ids_and_bearings_that_turn_too_fast():
     gate = BearingGate(BEACONS, None, 2.0, 0.5)             # no position check
     assert gate.check(0.0, {1: 0.3, 9: 0.1}, 0.0, 0.0) == {1: 0.3}
     assert gate.dropped["unknown_beacon"] == 1
+    assert list(gate.check(0.01, {1: 0.3, 9: 0.1}, 0.0, 0.0)) == [1]     # never passed on
     # 20 ms later: at most 5 deg + (0 + 2 * 2 / 0.5 rad/s) * 0.02 s
     allowed = RATE_SLACK_RAD + 8.0 * 0.02
     assert gate.check(0.02, {1: 0.3 + 0.99 * allowed}, 0.0, 0.0) == {1: 0.3 + 0.99 * allowed}
@@ -53,6 +54,16 @@ def test_the_gate_drops_unknown_ids_and_bearings_that_turn_too_fast():
     assert gate.dropped["gated_rate"] == 1
     # the vehicle's own yaw rate widens it
     assert gate.check(0.06, {1: 0.3 + 0.99 * allowed + 1.01 * allowed}, 0.0, 30.0) != {}
+
+
+def test_a_bearing_is_checked_only_when_read():
+    gate = BearingGate(BEACONS, math.radians(25.0), 2.0, 0.5)
+    view = gate.check(1.0, {1: 2.0, 2: 0.0}, 0.0, 0.0, (1.0, (0.0, 1.0), (0.0, 0.0)))
+    assert sorted(view) == [1, 2] and not gate.dropped        # nothing read, nothing judged
+    assert view.get(1) is None and 1 not in view and gate.dropped["gated_position"] == 1
+    with pytest.raises(KeyError):
+        view[1]
+    assert view.get(1) is None and gate.dropped["gated_position"] == 1   # judged once
 
 
 def test_the_gate_judges_a_sample_once():

@@ -68,16 +68,17 @@ def bench_checks(n: int = 20_000) -> dict:
     lk = _link()
     grams = [_tick_datagram(20 * k) for k in range(n)]
 
-    def checked(i):
+    out: list = []
+
+    def checked(i):         # what MavLink.read does with a datagram's hot frames
         frames, _rest, _bad = wire.split(grams[i], L._FAST)
-        for f in frames:
-            if lk._from_autopilot((f.src_system, f.src_component),
-                                  f.msg_id == M.MAVLINK_MSG_ID_LANDING_TARGET):
-                lk._checked(L._FAST_DECODE[f.msg_id](f.values))
+        lk._take(frames, out)
+        out.clear()
 
     def bare(i):            # the same decoding with no lock, no clock, no value bounds
         frames, _rest, _bad = wire.split(grams[i], L._FAST)
         for f in frames:
+            out.append(f)
             v = f.values
             if f.msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
                 L.Attitude(v[0] / 1e3, v[3], v[6])
@@ -85,16 +86,26 @@ def bench_checks(n: int = 20_000) -> dict:
                 L.Position(v[0] / 1e3, v[1:4], v[4:7])
             else:
                 L.Bearing(v[0] / 1e6, v[7], v[1])
+        out.clear()
 
     gate = BearingGate(BEACONS, math.radians(25.0), 2.0, 0.5)
     samples = [{bid: math.atan2(e + 1.0, n - 0.04 * k) - 0.35 for bid, (n, e) in
                 BEACONS.items()} for k in range(n)]
 
-    def gated(i):
-        gate.check(0.02 * i, samples[i], 0.35, 0.0, (0.02 * i, (0.04 * i, -1.0), (2.0, 0.0)))
+    def gated(i):           # as guidance reads it: the active beacon's bearing
+        gate.check(0.02 * i, samples[i], 0.35, 0.0, (0.02 * i, (0.04 * i, -1.0), (2.0, 0.0))
+                   ).get(1)
+
+    def gated_all(i):       # every bearing read (at a switch, or a check of them all)
+        view = gate_all.check(0.02 * i, samples[i], 0.35, 0.0,
+                              (0.02 * i, (0.04 * i, -1.0), (2.0, 0.0)))
+        for bid in BEACONS:
+            view.get(bid)
+
+    gate_all = BearingGate(BEACONS, math.radians(25.0), 2.0, 0.5)
 
     return {"checked_us": _median_us(checked, n), "bare_us": _median_us(bare, n),
-            "gate_us": _median_us(gated, n), "n": n}
+            "gate_us": _median_us(gated, n), "gate_all_us": _median_us(gated_all, n), "n": n}
 
 
 def bench_signing(n: int = 20_000) -> dict:
@@ -141,7 +152,8 @@ def main() -> None:
     print(f"tick decode (5 bearings, position, attitude): {c['checked_us']:.2f} us with the "
           f"peer lock, value and clock checks, {c['bare_us']:.2f} us without: "
           f"{extra:.2f} us of checks")
-    print(f"bearing gate, 5 bearings: {c['gate_us']:.2f} us; checks + gate "
+    print(f"bearing gate: {c['gate_us']:.2f} us a tick (the active beacon's bearing read), "
+          f"{c['gate_all_us']:.2f} us with all 5 read; checks + gate "
           f"{extra + c['gate_us']:.2f} us a tick (target: under 2 us)")
     s = bench_signing()
     print(f"setpoint packed and sent: {s['unsigned_setpoint_us']:.2f} us unsigned, "
