@@ -55,6 +55,17 @@ def test_every_shipped_case_completes_and_matches_closed_form(name):
     assert d["switches"][-1]["to_beacon"] is None
     if name == "paper_case3.yaml":
         assert [(s["from_beacon"], s["to_beacon"]) for s in d["switches"]][1] == (2, 4)
+        assert "end: completed (skipped beacon 3, never seen)" in r.stderr
+
+
+def test_a_beacon_seen_then_skipped_is_not_a_completed_flight(tmp_path):
+    """Beacon 3 fails at 4 s, after it was in view and before its segment: the law goes from
+    2 to 4 as in Case 3, but the flight is not the one the layout promised (exit 5)."""
+    path = write_yaml(tmp_path, case1(sim={"beacon_failures": [{"id": 3, "t_s": 4.0}]}))
+    r, d = simulate(path)
+    assert r.returncode == 5 and d["outcome"] == "beacon_skipped", r.stderr
+    assert [(s["from_beacon"], s["to_beacon"]) for s in d["switches"]][1] == (2, 4)
+    assert "beacon 3 passed over at a switch after being in view" in r.stderr
 
 
 @pytest.mark.parametrize(("name", "mode"), [("px4_sih.yaml", "OFFBOARD"),
