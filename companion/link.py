@@ -317,6 +317,7 @@ class MavLink:
         self._lock_first = lock_first_sender
         self._rx_addr = None
         self._datagrams = isinstance(self.conn, mavutil.mavudp)
+        self._framer = wire.StreamFramer()        # stream links (TCP, serial) only
         #: kernel arrival stamp (CLOCK_REALTIME ns) of the last datagram read, if known
         self.rx_ns: int | None = None
         #: when the last datagram (or stream chunk) arrived, CLOCK_REALTIME ns: the kernel's
@@ -388,18 +389,21 @@ class MavLink:
             if self._stamps:
                 self.rx_ns = rx_stamp_ns(self._fd)
             self.rx_age_ref_ns = self.rx_ns if self._stamps and self.rx_ns else time.time_ns()
-            if self._datagrams:
-                if self._check_sig is None:
-                    frames, rest, bad = wire.split(data, _FAST)
-                else:           # signed: every frame checked in wire order (replays)
-                    frames, rest, bad = wire.split(data, _FAST, self._check_sig, self.dropped,
-                                                   lambda chunk: self._parse(chunk, out))
-                if bad:
-                    self.bad_crc += bad
-                    self.dropped["bad_crc"] += bad
-                self._take(frames, out)
-            else:
-                rest = (data,)
+            if not self._datagrams:            # a stream: whole good frames, as a unit
+                bad_before = self._framer.bad
+                data = self._framer.feed(data)
+                if self._framer.bad != bad_before:
+                    self.bad_crc += self._framer.bad - bad_before
+                    self.dropped["bad_crc"] += self._framer.bad - bad_before
+            if self._check_sig is None:
+                frames, rest, bad = wire.split(data, _FAST)
+            else:           # signed: every frame checked in wire order (replays)
+                frames, rest, bad = wire.split(data, _FAST, self._check_sig, self.dropped,
+                                               lambda chunk: self._parse(chunk, out))
+            if bad:
+                self.bad_crc += bad
+                self.dropped["bad_crc"] += bad
+            self._take(frames, out)
             for chunk in rest:
                 self._parse(chunk, out)
             if out and isinstance(out[-1], Attitude):
@@ -430,8 +434,7 @@ class MavLink:
     def _parse(self, chunk: bytes, out: list) -> None:
         """Decode ``chunk`` with pymavlink's parser into ``out``."""
         mav = self.conn.mav
-        if self._datagrams:
-            _reset_parser(mav)   # a datagram is a unit: no state from the last one
+        _reset_parser(mav)       # a datagram (or a stream's whole frames) is a unit
         for msg in mav.parse_buffer(chunk) or ():
             rec = self._decode(msg)
             if rec is not None:

@@ -150,3 +150,73 @@ def frame(spec: MessageSpec, payload: bytes, seq: int, src_system: int,
     header = _HEADER.pack(MAGIC_V2, len(body), _SIGNED if signed else 0, 0, seq, src_system,
                           src_component, spec.msg_id & 0xFFFF, spec.msg_id >> 16)
     return header + body + _CRC.pack(_mcrf4xx(header[1:] + body + spec.crc_extra_byte, 0xFFFF))
+
+
+#: MAVLink 1's start byte and header length (magic .. msgid)
+MAGIC_V1 = M.PROTOCOL_MARKER_V1
+HEADER_LEN_V1 = 6
+#: a frame claimed longer than this is not waited for (the longest MAVLink 2 frame)
+MAX_FRAME_LEN = HEADER_LEN + 255 + CRC_LEN + SIGNATURE_LEN
+
+
+class StreamFramer:
+    """Whole, CRC-checked MAVLink frames from a byte stream (TCP, serial).
+
+    pymavlink's robust parser, after a bad CRC, skips the length the bad frame claimed: a
+    bit flipped in a length byte, or a stray start byte in garbage, swallows the good frames
+    after it. Here a frame that fails its CRC (or names a message this dialect does not
+    know, so no CRC can be checked) costs one byte: the search for the next start byte
+    resumes just after the bad frame's start, so only the bad frame is lost.
+    """
+
+    __slots__ = ("_buf", "bad")
+
+    def __init__(self):
+        self._buf = bytearray()
+        #: frames dropped for a bad CRC, and bytes of garbage skipped (each run counted once)
+        self.bad = 0
+
+    def feed(self, data: bytes) -> bytes:
+        """Append ``data``; return every complete good frame now available, concatenated
+        (a unit, like a datagram: no partial frame in it)."""
+        buf = self._buf
+        buf += data
+        out = bytearray()
+        i, n = 0, len(buf)
+        mavlink_map = M.mavlink_map
+        while i < n:
+            c = buf[i]
+            if c != MAGIC_V2 and c != MAGIC_V1:
+                j = i + 1                       # garbage: to the next start byte
+                while j < n and buf[j] != MAGIC_V2 and buf[j] != MAGIC_V1:
+                    j += 1
+                self.bad += 1
+                i = j
+                continue
+            v2 = c == MAGIC_V2
+            head = HEADER_LEN if v2 else HEADER_LEN_V1
+            if i + 3 > n:
+                break                            # wait for the header
+            end = i + head + buf[i + 1] + CRC_LEN
+            if v2 and buf[i + 2] & _SIGNED:
+                end += SIGNATURE_LEN
+            if v2 and buf[i + 2] & ~_SIGNED:
+                self.bad += 1                    # unknown incompat flags: not a frame
+                i += 1
+                continue
+            if end > n:
+                break                            # wait for the rest of it
+            msg_id = (buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16) if v2 else buf[i + 5]
+            cls = mavlink_map.get(msg_id)
+            crc_end = end - (SIGNATURE_LEN if v2 and buf[i + 2] & _SIGNED else 0)
+            if cls is None or _mcrf4xx(bytes(buf[i + 1:crc_end - CRC_LEN]) + bytes(
+                    (cls.crc_extra,)), 0xFFFF) != _CRC.unpack_from(buf, crc_end - CRC_LEN)[0]:
+                self.bad += 1
+                i += 1                           # resynchronise just after its start
+                continue
+            out += buf[i:end]
+            i = end
+        if len(buf) - i > MAX_FRAME_LEN:         # cannot be one frame still to come
+            i = len(buf) - MAX_FRAME_LEN
+        del buf[:i]
+        return bytes(out)

@@ -104,3 +104,51 @@ def test_a_datagram_is_a_unit_for_the_parser():
     finally:
         sock.close()
         link.close()
+
+
+def test_a_stream_link_resynchronises_after_a_bad_frame_and_loses_only_it():
+    """TCP (and serial): a frame with a bad CRC, or garbage, costs that frame only; the parser
+    finds the next frame start, whatever the chunks the bytes arrive in."""
+    import random
+    import socket
+    import struct
+
+    from companion.link import Attitude, Heartbeat
+
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    link = MavLink(f"tcp:127.0.0.1:{server.getsockname()[1]}", 1, 191)
+    peer, _ = server.accept()
+    enc = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    rng = random.Random(3)
+    stream, want = b"", []
+    for k in range(40):
+        hb = bytes(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0,
+                                               0, 4, 3).pack(enc))
+        att = bytes(M.MAVLink_attitude_message(100 + 20 * k, 0, 0, 0.01 * k, 0, 0, 0).pack(enc))
+        bad = bytearray(bytes(M.MAVLink_attitude_message(100 + 20 * k, 0, 0, 3.0, 0, 0, 0
+                                                         ).pack(enc)))
+        bad[rng.randrange(1, len(bad))] ^= 1 << rng.randrange(8)
+        junk = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 30)))
+        stream += hb + bytes(bad) + junk + att
+        want.append(0.01 * k)
+    try:
+        i = 0
+        while i < len(stream):                     # in chunks cut anywhere
+            n = rng.randrange(1, 200)
+            peer.sendall(stream[i:i + n])
+            i += n
+        recs = []
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and sum(isinstance(r, Attitude) for r in recs) < 40:
+            recs += link.read(0.05)
+        yaws = [r.yaw_rad for r in recs if isinstance(r, Attitude)]
+        f32 = struct.Struct("<f")
+        assert yaws == [f32.unpack(f32.pack(y))[0] for y in want]   # every good one, in order
+        assert sum(isinstance(r, Heartbeat) for r in recs) == 40
+        assert link.dropped["bad_crc"] >= 40 - 2    # a flipped length byte may read as garbage
+    finally:
+        peer.close()
+        server.close()
+        link.close()

@@ -157,3 +157,35 @@ def test_setpoint_frames_are_byte_identical_to_pymavlink(t, z, vx, vy, r, mask, 
     payload = spec.unpacker.pack(t, 0.0, 0.0, z, vx, vy, 0.0, 0.0, 0.0, 0.0, 0.0, r, mask, ts,
                                  tc, fr)
     assert wire.frame(spec, payload, seq, 1, 191) == sink.data
+
+
+@given(st.lists(st.tuples(st.integers(0, 3), st.binary(max_size=40)), min_size=1, max_size=12),
+       st.lists(st.integers(1, 120), min_size=1, max_size=30))
+def test_the_stream_framer_loses_only_bad_frames_whatever_the_chunks(items, cuts):
+    """Good frames (MAVLink 2, MAVLink 1, signed) between bad ones (a bit flipped anywhere,
+    the length byte too) and garbage, cut into chunks anywhere: every good frame comes out,
+    whole, in order, and nothing else."""
+    mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    signer = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    signer.signing.secret_key, signer.signing.sign_outgoing = bytes(32), True
+    stream, good = b"", []
+    for k, (kind, junk) in enumerate(items):
+        msg = M.MAVLink_attitude_message(k, 0.0, 0.0, 0.1 * k, 0.0, 0.0, 0.0)
+        frame = bytes(msg.pack(signer if kind == 2 else mav, force_mavlink1=kind == 1))
+        if kind == 3:                                   # a bad one: one bit flipped
+            bad = bytearray(frame)
+            bit = (7 * k + len(junk)) % (8 * (len(bad) - 1)) + 8
+            bad[bit // 8] ^= 1 << (bit % 8)
+            frame = bytes(bad)
+        else:
+            good.append(frame)
+        stream += frame + junk.replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x00")
+    stream += bytes(wire.MAX_FRAME_LEN)       # what a live link sends next pushes it through
+    framer, out, i = wire.StreamFramer(), b"", 0
+    for n in cuts * (len(stream) // max(1, sum(cuts)) + 1):
+        out += framer.feed(stream[i:i + n])
+        i += n
+        if i >= len(stream):
+            break
+    out += framer.feed(stream[i:])
+    assert out == b"".join(good)
