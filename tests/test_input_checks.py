@@ -172,3 +172,103 @@ def _fly(skip_seen: bool):
 def test_a_failed_beacon_is_skipped_unseen_and_a_seen_one_is_named():
     assert _fly(skip_seen=False).skipped == ((2, False),)
     assert _fly(skip_seen=True).skipped == ((2, True),)
+
+
+# --- the flight loop's answer to a non-finite setpoint ------------------------------------------
+def test_a_non_finite_setpoint_becomes_a_hold_and_a_fault(tmp_path):
+    """The packer refuses it; the loop sends a hold at the estimated position instead, and
+    the flight ends as a fault (exit 5), over a real loopback socket."""
+    import socket
+
+    from companion.bearings import MavlinkBearings
+    from companion.config import load_scenario
+    from companion.lifecycle import Stage
+    from companion.runner import Companion
+    from tests.helpers import case1, write_yaml
+
+    sc = load_scenario(write_yaml(tmp_path, case1()))
+    lk = link.MavLink("udpin:127.0.0.1:0", 1, 191)
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    lines: list[str] = []
+    try:
+        enc = M.MAVLink(None, srcSystem=1, srcComponent=1)
+        ap.sendto(bytes(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
+                                                    0, 0, 4, 3).pack(enc)),
+                  ("127.0.0.1", lk.local_port))
+        for _ in range(40):
+            lk.read(0.05)
+            if lk.peer_addr:
+                break
+        comp = Companion(sc, lk, MavlinkBearings(), lines.append)
+        comp.life.stage = Stage.GUIDE                  # mid-flight
+        comp.pos = link.Position(1.0, (0.5, -1.0, -2.0), (2.0, 0.0, 0.0))
+        comp.att = link.Attitude(1.0, 0.3, 0.0)
+        comp._send(1.0, (math.nan, 1.0), -2.0, 0.0)
+        ap.settimeout(1.0)
+        data = ap.recv(1000)
+        msg = M.MAVLink(None).parse_char(bytearray(data))
+        assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+        assert msg.type_mask == link.MASK_POS_YAWRATE and (msg.x, msg.y) == (0.5, -1.0)
+        assert comp.life.stage is Stage.END and comp._end_reason[0] == "fault"
+        assert "setpoint not finite" in comp._end_reason[1] and "fault" in lines[-1]
+    finally:
+        ap.close()
+        lk.close()
+
+
+def test_sensor_allow_from_names_the_camera_and_drops_the_rest():
+    import select
+    import socket
+
+    from companion.bearings import UdpJsonBearings
+    from tests.helpers import free_udp_port
+
+    cam, other = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    cam.bind(("127.0.0.1", 0))
+    src = UdpJsonBearings(f"udp:127.0.0.1:{free_udp_port()}", ("localhost", cam.getsockname()[1]))
+    try:
+        doc = b'{"t_s": 1.0, "bearings_deg": {"1": 12.5}}'
+        other.sendto(doc, src.sock.getsockname())     # first, but not the one named
+        cam.sendto(doc, src.sock.getsockname())
+        for _ in range(20):
+            select.select([src.sock], [], [], 0.2)
+            src.poll(2.0)
+            if src.samples:
+                break
+        assert src.samples == 1 and src.dropped["foreign_address"] == 1
+        assert src.sample(2.0, 1.0)[1] == {1: math.radians(12.5)}
+    finally:
+        for s in (cam, other):
+            s.close()
+        src.close()
+
+
+def test_a_reboot_reaches_the_flight_loop_as_a_record():
+    """Over UDP: the autopilot's clock at 300 s, then restarted from 0.5 s and running on for
+    over a second of arrival time: one Reboot record, the restarted stamps dropped till then."""
+    import socket
+    import time
+
+    lk = link.MavLink("udpin:127.0.0.1:0", 1, 191)
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    enc = M.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def att(ms):
+        return bytes(M.MAVLink_attitude_message(ms, 0, 0, 0.1, 0, 0, 0).pack(enc))
+
+    recs = []
+    try:
+        to = ("127.0.0.1", lk.local_port)
+        for ms in (300_000, 300_020):
+            ap.sendto(att(ms), to)
+        for k in range(70):                          # 1.4 s on the new clock
+            ap.sendto(att(500 + 20 * k), to)
+            time.sleep(0.02)
+            recs += lk.read(0.0)
+        recs += lk.read(0.1)
+        reboots = [r for r in recs if isinstance(r, link.Reboot)]
+        assert len(reboots) == 1 and reboots[0].t_s < 2.0
+        assert lk.dropped["bad_time"] >= 40
+    finally:
+        ap.close()
+        lk.close()
