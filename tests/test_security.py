@@ -178,6 +178,8 @@ def test_three_thousand_senders_do_not_slow_the_answer(tmp_path, unattacked):
     dropped = int(re.search(r"(\d+) foreign_address", out).group(1))
     assert dropped >= 0.98 * senders[0], (dropped, senders)
     median_ms = float(re.search(r"answer latency median ([\d.]+) ms", out).group(1))
+    print(f"FLOOD {senders[0]} senders, {dropped} dropped as foreign_address; "
+          + out.splitlines()[-1])
     assert median_ms < 1.0, out
     assert clearance == pytest.approx(unattacked, rel=0.02)
 
