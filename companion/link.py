@@ -169,44 +169,67 @@ MAX_TIME_JUMP_S = 1.0
 #: a clock that went back to under this (s) is a candidate reboot...
 REBOOT_MAX_UPTIME_S = 120.0
 #: ...that becomes one when it has run on by itself (no sample on the old clock between)
-#: for this long of arrival time, s, and this many samples
+#: for this long of arrival time, s
 REBOOT_CONFIRM_S = 1.0
-REBOOT_SAMPLES = 5
+#: samples (of distinct times) a new timeline needs, in a row, before the clock follows it
+TIMELINE_SAMPLES = 5
 
 
 class BootClock:
-    """One stream's ``time_boot_ms``: it must not go backwards, nor jump ahead of the
-    arrival clock by more than ``MAX_TIME_JUMP_S``. A sample that does is dropped (a
-    replayed or corrupt frame). A new clock that restarted under ``REBOOT_MAX_UPTIME_S`` and
-    runs on like a clock, with no sample on the old one between, for ``REBOOT_CONFIRM_S``
-    and ``REBOOT_SAMPLES`` is a reboot: stray old stamps mixed into a live stream never are."""
+    """One stream's autopilot clock (``time_boot_ms``, or a bearing's ``time_usec``).
 
-    __slots__ = ("t_s", "_wall_s", "_new_t_s", "_new_wall0_s", "_new_n")
+    A sample must not go backwards, nor run ahead of the arrival clock by more than
+    ``MAX_TIME_JUMP_S`` since the last good one: else it is dropped (a replayed or corrupt
+    frame). The clock follows a new timeline only when ``TIMELINE_SAMPLES`` samples in a row
+    agree with it and none came on the old one between: a stream that resumes after a gap
+    in a simulation faster than real time (forward), or an autopilot that rebooted
+    (backward, to under ``REBOOT_MAX_UPTIME_S``, running on for ``REBOOT_CONFIRM_S``).
+    Stray stamps mixed into a live stream never move it. The first sample is taken; while
+    the timeline holds only that one, two samples that agree with each other replace it
+    (a stray stamp that came first).
+    """
+
+    __slots__ = ("t_s", "_wall_s", "_good", "_new_t_s", "_new_wall0_s", "_new_wall_s",
+                 "_new_n")
 
     def __init__(self):
         self.t_s = -math.inf
         self._wall_s = 0.0
-        self._new_t_s = math.nan
-        self._new_wall0_s = 0.0
-        self._new_n = 0
+        self._good = 0                # samples accepted on this timeline (counted to 2)
+        self._new_t_s = math.nan      # the candidate timeline's last sample, s
+        self._new_wall0_s = 0.0       # its first sample's arrival, s
+        self._new_wall_s = 0.0        # its last sample's arrival, s
+        self._new_n = 0               # its samples of distinct times, in a row
 
     def check(self, t_s: float, wall_s: float) -> int:
         """0: good; 1: bad, drop it; 2: a reboot (the clock has moved to ``t_s``)."""
         dt = t_s - self.t_s
-        if 0.0 <= dt <= wall_s - self._wall_s + MAX_TIME_JUMP_S or self.t_s == -math.inf:
+        if 0.0 <= dt <= wall_s - self._wall_s + MAX_TIME_JUMP_S or not self._good:
             self.t_s, self._wall_s, self._new_n = t_s, wall_s, 0
+            if self._good < 2:
+                self._good += 1
             return 0
-        if dt < 0.0 and t_s < REBOOT_MAX_UPTIME_S:
-            if self._new_n and 0.0 <= t_s - self._new_t_s <= MAX_TIME_JUMP_S:
-                self._new_n += 1
+        n = self._new_n
+        if n:
+            step = t_s - self._new_t_s
+            if 0.0 <= step <= wall_s - self._new_wall_s + MAX_TIME_JUMP_S:
+                if step > 0.0:
+                    n += 1
             else:
-                self._new_n, self._new_wall0_s = 1, wall_s
-            self._new_t_s = t_s
-            if (self._new_n >= REBOOT_SAMPLES
-                    and wall_s - self._new_wall0_s >= REBOOT_CONFIRM_S):
-                self.t_s, self._wall_s, self._new_n = t_s, wall_s, 0
-                return 2
-        return 1
+                n = 0
+        if not n:
+            n, self._new_wall0_s = 1, wall_s
+        self._new_n, self._new_t_s, self._new_wall_s = n, t_s, wall_s
+        unconfirmed = self._good < 2
+        if n < (2 if unconfirmed else TIMELINE_SAMPLES):
+            return 1
+        verdict = 0
+        if dt < 0.0 and t_s < REBOOT_MAX_UPTIME_S and not unconfirmed:
+            if wall_s - self._new_wall0_s < REBOOT_CONFIRM_S:
+                return 1
+            verdict = 2
+        self.t_s, self._wall_s, self._new_n, self._good = t_s, wall_s, 0, 1
+        return verdict
 
 
 #: a yaw rate beyond this is not a multicopter's (rad/s, 20 turns a second): a bad value

@@ -80,9 +80,16 @@ def test_a_stale_position_skips_the_position_check_only():
 
 
 # --- the autopilot's clock -----------------------------------------------------------------
-def test_time_boot_ms_may_not_go_back_or_run_ahead():
+def _clock_at(t_s: float, wall_s: float) -> link.BootClock:
+    """A clock on a confirmed timeline: two samples that agreed."""
     c = link.BootClock()
-    assert c.check(10.0, 100.0) == 0
+    assert c.check(t_s - 0.02, wall_s - 0.02) == 0
+    assert c.check(t_s, wall_s) == 0
+    return c
+
+
+def test_time_boot_ms_may_not_go_back_or_run_ahead():
+    c = _clock_at(10.0, 100.0)
     assert c.check(10.02, 100.02) == 0
     assert c.check(10.02, 100.03) == 0                 # the same time again: allowed
     assert c.check(9.0, 100.04) == 1                   # backwards (a replayed frame)
@@ -91,11 +98,28 @@ def test_time_boot_ms_may_not_go_back_or_run_ahead():
     assert c.check(12.0, 102.0) == 0                   # a 2 s gap, 2 s of arrival clock
 
 
+def test_a_stray_first_stamp_is_replaced_by_two_that_agree():
+    c = link.BootClock()
+    assert c.check(9999.0, 1.0) == 0                   # a stray stamp first: taken
+    assert c.check(5.00, 1.01) == 1                    # does not agree with it
+    assert c.check(5.02, 1.03) == 0                    # but agrees with the one before
+    assert c.check(5.04, 1.05) == 0 and c.t_s == 5.04
+    assert c.check(9999.0, 1.06) == 1                  # now it is confirmed
+
+
+def test_a_stream_that_resumes_ahead_is_followed_after_a_few_samples():
+    """Lockstep runs the autopilot's clock faster than the wall: a stream back from a 1 s
+    gap is 1 s ahead after 20 ms of arrival time. Its first samples are dropped, then the
+    clock follows it."""
+    c = _clock_at(5.0, 100.0)
+    verdicts = [c.check(6.5 + 0.02 * k, 100.02 + 0.0005 * k) for k in range(8)]
+    assert verdicts == [1] * (link.TIMELINE_SAMPLES - 1) + [0] * (9 - link.TIMELINE_SAMPLES)
+
+
 def test_a_clock_that_restarts_and_runs_on_is_a_reboot():
     """A reboot: the old clock stops, a new one from near zero runs on by itself for a
     second (at 50 Hz: 50 samples); until then its samples are dropped."""
-    c = link.BootClock()
-    c.check(300.0, 1000.0)
+    c = _clock_at(300.0, 1000.0)
     verdicts = [c.check(1.0 + 0.02 * k, 1000.1 + 0.02 * k) for k in range(60)]
     first = verdicts.index(2)
     assert set(verdicts[:first]) == {1} and first == round(link.REBOOT_CONFIRM_S / 0.02)
@@ -103,19 +127,18 @@ def test_a_clock_that_restarts_and_runs_on_is_a_reboot():
 
 
 def test_old_stamps_mixed_into_a_live_stream_are_never_a_reboot():
-    c = link.BootClock()
-    c.check(300.0, 1000.0)
+    c = _clock_at(300.0, 1000.0)
     for k in range(200):                   # a replay of an old, consistent stretch...
         assert c.check(1.0 + 0.02 * k, 1000.0 + 0.02 * k) == 1
         if k % 4 == 3:                     # ... between the live stream's samples
             assert c.check(300.0 + 0.02 * k, 1000.0 + 0.02 * k) == 0
 
 
-def test_scattered_old_times_are_not_a_reboot():
-    c = link.BootClock()
-    c.check(300.0, 1000.0)
-    for k in range(20):                                # replayed frames, out of order
+def test_scattered_stamps_never_move_the_clock():
+    c = _clock_at(300.0, 1000.0)
+    for k in range(20):                    # replayed and future frames, between live ones
         assert c.check((7.0 * k) % 50.0, 1000.0 + 0.01 * k) == 1
+        assert c.check(300.0 + 1e4 * (k + 1), 1000.0 + 0.01 * k) == 1
         assert c.check(300.0 + 0.01 * (k + 1), 1000.0 + 0.01 * k) == 0
 
 
