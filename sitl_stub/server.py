@@ -84,6 +84,29 @@ TRUTH_FIELDS = ("t_s", "north_m", "east_m", "down_m", "yaw_deg", "vn_m_s", "ve_m
                 "ap_vn_m_s", "ap_ve_m_s")
 
 
+def parse_stream(mav, data: bytes) -> list:
+    """pymavlink's parser on a byte stream (TCP, serial), resynchronised after a bad frame.
+
+    pymavlink, robust or not, skips the length a frame claims when its CRC (or its length,
+    or its flags) is bad: a flipped length byte or a stray start byte swallows the good
+    frames after it. Here such a frame gives back all its bytes but the first, so the search
+    for the next start byte resumes just after it and only the bad frame is lost (one
+    BAD_DATA for it; garbage between frames is one "Bad prefix" BAD_DATA, as before).
+    """
+    out = []
+    m = mav.parse_char(data)
+    while m is not None:
+        out.append(m)
+        if m.get_type() == "BAD_DATA" and not m.reason.startswith("Bad prefix") and (
+                "signature" not in m.reason):         # a bad signature: the length was good
+            bad = bytes(m.data)
+            mav.buf = bytearray(bad[1:]) + mav.buf[mav.buf_index:]
+            mav.buf_index = 0
+            mav.expected_length = M.HEADER_LEN_V1 + 2
+        m = mav.parse_char(b"")
+    return out
+
+
 class _Datagram:
     """pymavlink's output file: collects packets and sends them as one UDP datagram.
 
@@ -272,7 +295,8 @@ class Stub:
                     mav.buf, mav.buf_index, mav.have_prefix_error = bytearray(), 0, False
                     mav.expected_length = M.HEADER_LEN_V1 + 2
                 try:
-                    msgs = link.mav.parse_buffer(data) or []
+                    msgs = (link.mav.parse_buffer(data) or [] if isinstance(link, mavutil.mavudp)
+                            else parse_stream(link.mav, data))
                 except Exception:
                     self.stats.bad_packets += 1
                     msgs = []

@@ -4,6 +4,8 @@ import math
 import statistics
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from sitl_stub.autopilot import TRANSITIONS, Autopilot, Ev, IllegalModeTransition, Mode
 from sitl_stub.sensor import BeaconSensor
@@ -98,3 +100,35 @@ def test_mode_table_rejects_what_it_does_not_list():
     assert (Mode.LOITER, Ev.OFFBOARD_LOSS) not in TRANSITIONS
     with pytest.raises(IllegalModeTransition):
         ap._transition(Ev.OFFBOARD_LOSS, Mode.LOITER, 0.0, "test")
+
+
+@given(st.lists(st.tuples(st.booleans(), st.binary(max_size=30)), min_size=1, max_size=12),
+       st.lists(st.integers(1, 90), min_size=1, max_size=20))
+def test_the_stubs_stream_parser_loses_only_bad_frames(items, cuts):
+    """The stub on a TCP or serial link: a frame with a bit flipped anywhere (its length byte
+    too) costs that frame only, whatever the chunks the stream arrives in."""
+    from pymavlink.dialects.v20 import common as M
+
+    from sitl_stub.server import parse_stream
+
+    enc = M.MAVLink(None, srcSystem=42, srcComponent=191)
+    stream, want = b"", []
+    for k, (bad, junk) in enumerate(items):
+        frame = bytearray(M.MAVLink_command_long_message(1, 1, 512, 0, k, 0, 0, 0, 0, 0, 0
+                                                         ).pack(enc))
+        if bad:
+            bit = (11 * k + len(junk)) % (8 * (len(frame) - 1)) + 8
+            frame[bit // 8] ^= 1 << (bit % 8)
+        else:
+            want.append(k)
+        stream += bytes(frame) + junk.replace(b"\xfd", b"\0").replace(b"\xfe", b"\0")
+    stream += bytes(300)
+    rx = M.MAVLink(None)
+    rx.robust_parsing = True
+    got, i = [], 0
+    for n in cuts * (len(stream) // sum(cuts) + 1):
+        got += parse_stream(rx, stream[i:i + n])
+        i += n
+        if i >= len(stream):
+            break
+    assert [int(m.param1) for m in got if m.get_type() == "COMMAND_LONG"] == want
