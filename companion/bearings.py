@@ -98,7 +98,6 @@ class UdpJsonBearings(MavlinkBearings):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host or "127.0.0.1", int(port)))
         self.sock.setblocking(False)
-        self.bad_datagrams = 0
         self.dropped: Counter = Counter()
         self._stamps = enable_rx_stamps(self.sock.fileno())
 
@@ -131,7 +130,6 @@ class UdpJsonBearings(MavlinkBearings):
                 if not all(math.isfinite(b) for b in bearings.values()):
                     raise ValueError("non-finite bearing")
             except (ValueError, KeyError, TypeError, AttributeError, RecursionError):
-                self.bad_datagrams += 1
                 self.dropped["bad_value"] += 1
                 continue
             self._t = self._stamp = now_s

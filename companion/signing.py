@@ -69,8 +69,8 @@ class SigningKey:
         return Path(self.path + ".timestamp")
 
 
-def load_key(path: str, key: str = "mavlink.signing_key_file", link_id: int = 0,
-             check_mode: bool = True) -> SigningKey:
+def load_key(path: str, key: str = "mavlink.signing_key_file", link_id: int = 0
+             ) -> SigningKey:
     """Read a key file: one ConfigError (exit 2) for anything wrong with it.
 
     Parameters
@@ -80,12 +80,10 @@ def load_key(path: str, key: str = "mavlink.signing_key_file", link_id: int = 0,
         The config key that named it, for the message.
     link_id : int
         The MAVLink signing link id (0-255) of this end.
-    check_mode : bool
-        Refuse a file that its group or others may read or write (``chmod 600`` it).
     """
     where = f"{key} {path!r}"
     data = files.read_bytes(path, key, 4096)
-    if check_mode and os.name == "posix":
+    if os.name == "posix":            # refuse a key others may read, as ssh does
         mode = stat.S_IMODE(os.stat(path).st_mode)
         if mode & 0o077:
             raise ConfigError(where, f"is accessible by others (mode {mode:04o}); a signing "
