@@ -44,6 +44,12 @@ class Dialect:
         hertz or none on a companion's port) rather than only when one is missing.
     position_wait : str
         What a missing LOCAL_POSITION_NED means on this autopilot, for the waiting line.
+    mode_report : bool
+        Ask for CURRENT_MODE at the setpoint rate: PX4 sends each link a HEARTBEAT at a
+        fixed 1 Hz, and refuses a faster one, but sends CURRENT_MODE within one stream
+        interval of a mode change (CURRENT_MODE.hpp: on every vehicle_status update, which
+        Commander publishes at once when the mode changes). ArduCopter sends a HEARTBEAT on
+        every mode change (ArduCopter/mode.cpp) and has no CURRENT_MODE.
     """
 
     name: str
@@ -55,7 +61,14 @@ class Dialect:
     prestream_s: float
     request_streams: bool
     position_wait: str
+    mode_report: bool
     _modes: dict[str, tuple[int, int, int]]     # name -> MAV_CMD_DO_SET_MODE params 1-3
+
+    def mode_name(self, custom_mode: int) -> str:
+        """The mode name (as pymavlink names it from a HEARTBEAT) of a ``custom_mode``."""
+        if self is PX4:
+            return mavutil.interpret_px4_mode(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
+        return mavutil.mode_mapping_acm.get(custom_mode, f"Mode({custom_mode})")
 
     def set_mode_params(self, mode: str) -> tuple[float, float, float]:
         """MAV_CMD_DO_SET_MODE params 1-3 (base mode, then custom mode) for a mode name."""
@@ -76,10 +89,12 @@ def _copter_modes(*names: str) -> dict[str, tuple[int, int, int]]:
 PX4 = Dialect("PX4", "OFFBOARD", "LOITER", "LAND", takeoff_by_command=False,
               altitude_by_velocity=False, prestream_s=1.0, request_streams=False,
               position_wait="PX4 sends it once it has a local position estimate",
+              mode_report=True,
               _modes=_px4_modes("OFFBOARD", "LOITER", "LAND"))
 ARDUCOPTER = Dialect("ArduPilot Copter", "GUIDED", "BRAKE", "LAND", takeoff_by_command=True,
                      altitude_by_velocity=True, prestream_s=0.0, request_streams=True,
                      position_wait="ArduPilot sends it once its EKF uses GPS",
+                     mode_report=False,
                      _modes=_copter_modes("GUIDED", "BRAKE", "LAND"))
 
 

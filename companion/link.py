@@ -24,6 +24,7 @@ except ImportError:         # not a POSIX system: no arrival stamps
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
+from pymavlink.dialects.v20 import development as _DEV  # noqa: E402  (CURRENT_MODE)
 
 from companion import signing as _signing  # noqa: E402
 from companion import wire  # noqa: E402
@@ -55,6 +56,15 @@ class Heartbeat:
     custom_mode: int
     autopilot: int = M.MAV_AUTOPILOT_PX4     # MAV_AUTOPILOT_*
     mav_type: int = M.MAV_TYPE_QUADROTOR     # MAV_TYPE_*
+
+
+@dataclass(frozen=True, slots=True)
+class ModeReport:
+    """CURRENT_MODE: the mode the autopilot flies now. PX4 sends it within one stream
+    interval of a change (its HEARTBEAT is a fixed 1 Hz per link), so the companion asks for
+    it at the setpoint rate and learns a GCS's mode change within a setpoint period."""
+
+    custom_mode: int   # as HEARTBEAT.custom_mode
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,12 +137,15 @@ def rx_stamp_ns(fd: int) -> int | None:
 
 _FAST = {cls.id: wire.MessageSpec.of(cls) for cls in (
     M.MAVLink_attitude_message, M.MAVLink_local_position_ned_message,
-    M.MAVLink_landing_target_message)}
+    M.MAVLink_landing_target_message, _DEV.MAVLink_current_mode_message)}
 _SP = wire.MessageSpec.of(M.MAVLink_set_position_target_local_ned_message)
 _I_ATT = _FAST[M.MAVLINK_MSG_ID_ATTITUDE].index
 _I_POS = _FAST[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED].index
 _I_LT = _FAST[M.MAVLINK_MSG_ID_LANDING_TARGET].index
 _LT_ID = M.MAVLINK_MSG_ID_LANDING_TARGET
+_I_CM = _FAST[_DEV.MAVLINK_MSG_ID_CURRENT_MODE].index
+#: CURRENT_MODE's id (in MAVLink's development dialect, which pymavlink's common lacks)
+CURRENT_MODE_ID = _DEV.MAVLINK_MSG_ID_CURRENT_MODE
 
 
 def resolve(address: tuple[str, int]) -> tuple[str, int]:
@@ -282,10 +295,15 @@ def _reset_parser(mav) -> None:
     mav.have_prefix_error = False
 
 
+def _fast_mode(v, i=_I_CM):
+    return ModeReport(v[i["custom_mode"]])
+
+
 #: message id -> record builder for the frames :mod:`companion.wire` decodes
 _FAST_DECODE = {M.MAVLINK_MSG_ID_ATTITUDE: _fast_attitude,
                 M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _fast_position,
-                M.MAVLINK_MSG_ID_LANDING_TARGET: _fast_bearing}
+                M.MAVLINK_MSG_ID_LANDING_TARGET: _fast_bearing,
+                CURRENT_MODE_ID: _fast_mode}
 
 
 class MavLink:
@@ -349,7 +367,8 @@ class MavLink:
         #: CLOCK_REALTIME ns just after the last setpoint was handed to the kernel
         self.tx_ns = 0
         #: each telemetry stream's autopilot clock (time_boot_ms), checked on arrival
-        self._clocks = {Attitude: BootClock(), Position: BootClock(), Bearing: BootClock()}
+        self._clocks = {Attitude: BootClock(), Position: BootClock(), Bearing: BootClock(),
+                        ModeReport: None}     # no time field: nothing to check
         self._fd = self.fileno() if self._datagrams else -1
         self._stamps = self._datagrams and enable_rx_stamps(self._fd)
         self.signing = signing
@@ -447,6 +466,9 @@ class MavLink:
                 self._checked(rec)          # a bad value, or not understood: counted
                 continue
             clock = clocks[rec.__class__]
+            if clock is None:
+                out.append(rec)
+                continue
             if rec.t_s == clock.t_s:
                 out.append(rec)
                 continue
@@ -488,7 +510,8 @@ class MavLink:
 
     def _last_t(self, kind) -> float:
         """The other streams' newest time (the clock before a reboot), s."""
-        return max((c.t_s for k, c in self._clocks.items() if k is not kind), default=math.nan)
+        return max((c.t_s for k, c in self._clocks.items() if k is not kind and c is not None),
+                   default=math.nan)
 
     def _recv_datagram(self) -> bytes | None:
         """The next datagram: None when none is waiting, b"" when it came from anyone but

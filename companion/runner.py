@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from pymavlink.dialects.v20 import common as M
 
@@ -29,6 +29,7 @@ from companion.guidance import BearingSample, EventKind, SequentialPN, velocity_
 from companion.latency import LatencyLog
 from companion.lifecycle import CONTROL_STAGES, STALL_STAGES, Lifecycle, Stage
 from companion.link import (
+    CURRENT_MODE_ID,
     MASK_POS_YAWRATE,
     MASK_VEL_XY_Z_YAWRATE,
     MASK_VEL_YAWRATE,
@@ -36,6 +37,7 @@ from companion.link import (
     Attitude,
     Heartbeat,
     MavLink,
+    ModeReport,
     Position,
     Reboot,
     StatusText,
@@ -339,6 +341,8 @@ class Companion:
                             self.result.first_heartbeat_wall_s = self._last_hb_wall
                             self._check_autopilot(rec)
                         self._supervise_mode()
+                    elif isinstance(rec, ModeReport):
+                        self._on_mode_report(rec)
                     elif isinstance(rec, Ack):
                         self.acks.append(rec)
                         self.refusals.acked(rec.command, self.clock())
@@ -557,6 +561,21 @@ class Companion:
         if self.ap.request_streams:
             self._request_streams(self._needed_streams(),
                                   "{name}: ArduPilot streams at the port's SRn_ rates")
+        if self.ap.mode_report:
+            hz = self.sc.mavlink.setpoint_rate_hz
+            self.link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, CURRENT_MODE_ID, 1e6 / hz)
+            self.log(f"{self._stamp()} CURRENT_MODE asked for at {hz:g} Hz: {self.ap.name}'s "
+                     "HEARTBEAT comes at 1 Hz, a mode change is seen sooner in it")
+
+    def _on_mode_report(self, rec: ModeReport) -> None:
+        """A CURRENT_MODE from the adopted autopilot: its mode, sooner than its HEARTBEAT.
+        Before the first HEARTBEAT (which picks the dialect) it means nothing yet."""
+        if self.hb is None:
+            return
+        mode = self.ap.mode_name(rec.custom_mode)
+        if mode != self.hb.mode:
+            self.hb = replace(self.hb, mode=mode, custom_mode=rec.custom_mode)
+            self._supervise_mode()
 
     def _on_signal(self) -> None:
         stage = self.life.stage

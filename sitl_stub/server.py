@@ -18,6 +18,7 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
+from pymavlink.dialects.v20 import development as DEV  # noqa: E402  (CURRENT_MODE)
 
 from sitl_stub.ardupilot import ArduCopter  # noqa: E402
 from sitl_stub.autopilot import FORCE_DISARM_MAGIC, LOSS_ACTION_PARAM, Autopilot  # noqa: E402
@@ -57,17 +58,24 @@ DISENGAGE_AFTER_S = 0.5
 #: (GCS_MAVLink/GCS_MAVLink_Parameters.cpp), so only HEARTBEAT comes unasked
 SLOW_STREAMS_HZ = {
     "px4": {"SYS_STATUS": 5.0, "GLOBAL_POSITION_INT": 50.0, "HOME_POSITION": 0.5,
-            "EXTENDED_SYS_STATE": 5.0, "POSITION_TARGET_LOCAL_NED": 10.0},
+            "EXTENDED_SYS_STATE": 5.0, "POSITION_TARGET_LOCAL_NED": 10.0,
+            "CURRENT_MODE": 0.5},
     "ardupilot": {"SYS_STATUS": 0.0, "GLOBAL_POSITION_INT": 0.0, "HOME_POSITION": 0.0,
-                  "EXTENDED_SYS_STATE": 0.0, "POSITION_TARGET_LOCAL_NED": 0.0},
+                  "EXTENDED_SYS_STATE": 0.0, "POSITION_TARGET_LOCAL_NED": 0.0,
+                  "CURRENT_MODE": 0.5},
 }
+#: ArduPilot does not know CURRENT_MODE (SET_MESSAGE_INTERVAL for it: DENIED)
+PX4_ONLY_STREAMS = ("CURRENT_MODE",)
+#: PX4's vehicle_status, which CURRENT_MODE reports, is published at 2 Hz and at once on a
+#: mode change (Commander.cpp); the stream sends only when it was (CURRENT_MODE.hpp)
+STATUS_PERIOD_S = 0.5
 TICK_STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED")
 #: the type_mask of the autopilot's own target in POSITION_TARGET_LOCAL_NED: position and
 #: velocity, no acceleration or yaw
 MASK_OWN_TARGET = (M.POSITION_TARGET_TYPEMASK_AX_IGNORE | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
                    | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
 #: message id -> stream name, for MAV_CMD_SET_MESSAGE_INTERVAL and MAV_CMD_REQUEST_MESSAGE
-STREAM_IDS = {getattr(M, f"MAVLINK_MSG_ID_{name}"): name
+STREAM_IDS = {getattr(DEV, f"MAVLINK_MSG_ID_{name}"): name
               for name in (*TICK_STREAMS, *SLOW_STREAMS_HZ["px4"])}
 #: ArduPilot's stream groups, the stub's messages in them (GCS_MAVLink/GCS_Common.cpp and
 #: ArduCopter/GCS_MAVLink_Copter.cpp STREAM_ tables: EXTENDED_STATUS has SYS_STATUS,
@@ -259,6 +267,10 @@ class Stub:
         self._side_seen_t: float | None = None   # last camera reading sent to its own socket
         self.answer_period_ms = 0       # interval between the companion's last two answers
         self._hb_state = (self.ap.mode, self.ap.armed)
+        #: ArduCopter sends a HEARTBEAT at once on a mode change (ArduCopter/mode.cpp); PX4
+        #: sends each link one at a fixed 1 Hz, and CURRENT_MODE on a change if asked
+        self._hb_on_change = self.personality != "px4"
+        self._mode_sent = (-math.inf, -1)     # CURRENT_MODE: (sim time, custom_mode) sent
         self.running = True
         self._truth_file = open(truth_path, "w", newline="") if truth_path else None  # noqa: SIM115
         self._truth = csv.writer(self._truth_file) if self._truth_file else None
@@ -425,6 +437,8 @@ class Stub:
                              if interval_us > 0 else 0)
             return M.MAV_RESULT_ACCEPTED
         name = STREAM_IDS.get(mid)
+        if name in PX4_ONLY_STREAMS and not px4:
+            name = None
         if name is None or not math.isfinite(interval_us) or (interval_us < 0 and interval_us
                                                                  != -1):
             return M.MAV_RESULT_FAILED if px4 else M.MAV_RESULT_DENIED
@@ -492,6 +506,12 @@ class Stub:
                                       ap.armed and vd > 0.2)
         if name == "POSITION_TARGET_LOCAL_NED":
             return self.echo_setpoint()
+        if name == "CURRENT_MODE":
+            mode, (t_last, mode_last) = ap.mode.custom_mode, self._mode_sent
+            if mode == mode_last and self.t_s - t_last < STATUS_PERIOD_S - 0.5 * self.tel_dt:
+                return None            # no vehicle_status since the last one
+            self._mode_sent = (self.t_s, mode)
+            return DEV.MAVLink_current_mode_message(0, mode, mode)
         return None
 
     def ack(self, cmd: int, result: int, msg) -> None:
@@ -658,8 +678,9 @@ class Stub:
                 continue
             self.stats.ticks += 1
             state = (ap.mode, ap.armed)
-            if (self.hb_every and n % self.hb_every == 0) or state != self._hb_state:
-                self._hb_state = state      # a mode or arming change is announced at once
+            if (self.hb_every and n % self.hb_every == 0) or (
+                    state != self._hb_state and self._hb_on_change):
+                self._hb_state = state      # ArduCopter: a change is announced at once
                 self.heartbeat()
             self.telemetry()
             self.slow_streams()

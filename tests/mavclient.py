@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
+from pymavlink.dialects.v20 import development as DEV  # noqa: E402  (CURRENT_MODE)
 
 from tests.helpers import ROOT  # noqa: E402
 
@@ -22,8 +23,9 @@ VEL_YAWRATE = 1479          # velocity + yaw rate (DESIGN section 5)
 VEL_Z_YAWRATE = 1507        # horizontal velocity + z position + yaw rate
 
 
-def px4_mode_name(hb) -> str:
-    return mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode)
+def px4_mode_name(msg) -> str:
+    """A HEARTBEAT's or CURRENT_MODE's PX4 mode name."""
+    return mavutil.interpret_px4_mode(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, msg.custom_mode)
 
 
 @dataclass
@@ -34,6 +36,7 @@ class Observed:
     targets: list = field(default_factory=list)
     landing: list = field(default_factory=list)
     last_hb = None
+    mode: str | None = None     # from the last HEARTBEAT or CURRENT_MODE
     last_att = None
     last_pos = None
     last_echo = None
@@ -44,7 +47,7 @@ class Client:
 
     def __init__(self, sysid: int = 42, compid: int = M.MAV_COMP_ID_ONBOARD_COMPUTER):
         self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=sysid,
-                                               source_component=compid, dialect="common")
+                                               source_component=compid, dialect="development")
         self.conn.mav.robust_parsing = True
         self.port = self.conn.port.getsockname()[1]
         self.obs = Observed()
@@ -72,6 +75,10 @@ class Client:
         self.command(M.MAV_CMD_DO_SET_MODE, float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | base),
                      float(main), float(sub))
 
+    def fast_modes(self, hz: float = 50.0):
+        """Ask for CURRENT_MODE at ``hz``, as the companion does: PX4's HEARTBEAT is 1 Hz."""
+        self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, DEV.MAVLINK_MSG_ID_CURRENT_MODE, 1e6 / hz)
+
     def pump(self, seconds: float, until=None) -> bool:
         """Handle messages for up to ``seconds`` (wall); stop early when ``until()`` holds."""
         end = time.monotonic() + seconds
@@ -86,9 +93,10 @@ class Client:
     def _on(self, msg):
         t = msg.get_type()
         o = self.obs
-        if t == "HEARTBEAT":
-            o.last_hb = msg
-            name = px4_mode_name(msg)
+        if t in ("HEARTBEAT", "CURRENT_MODE"):
+            if t == "HEARTBEAT":
+                o.last_hb = msg
+            o.mode = name = px4_mode_name(msg)
             if not o.modes or o.modes[-1][1] != name:
                 o.modes.append((o.last_att.time_boot_ms / 1e3 if o.last_att else 0.0, name))
         elif t == "ATTITUDE":
@@ -110,7 +118,7 @@ class Client:
 
     @property
     def mode(self) -> str | None:
-        return px4_mode_name(self.obs.last_hb) if self.obs.last_hb else None
+        return self.obs.mode
 
     @property
     def armed(self) -> bool:

@@ -13,7 +13,7 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from companion.config import load_scenario
-from companion.link import MASK_POS_YAWRATE
+from companion.link import CURRENT_MODE_ID, MASK_POS_YAWRATE
 from companion.plan import plan_scenario
 from tests.helpers import (
     ROOT,
@@ -167,10 +167,12 @@ def test_pilot_takeover_stops_and_exits_4(tmp_path):
     assert "stopped: autopilot switched to POSCTL" in r.stderr
     rows = truth.read_text().splitlines()
     assert any(",POSCTL," in row for row in rows)
-    # One setpoint per tick from the first tick (t = 0.02 s) up to the last tick that
-    # still showed OFFBOARD (t = takeover_s); the HEARTBEAT announcing POSCTL comes with
-    # the next tick, which is not answered: the companion stopped within one period.
-    assert d["setpoints_sent"] == round(takeover_s / tick_s)
+    # One setpoint per tick from the first tick (t = 0.02 s, or 0.04 s when the companion
+    # starts a little late) up to the last tick that still showed OFFBOARD (t = takeover_s);
+    # the CURRENT_MODE announcing POSCTL comes with the next tick (the companion asks for it
+    # at the setpoint rate; PX4's HEARTBEAT is 1 Hz), which is not answered: the companion
+    # stopped within one period.
+    assert d["setpoints_sent"] in (round(takeover_s / tick_s) - 1, round(takeover_s / tick_s))
     stop_t = float(r.stderr.split("stopped: autopilot")[0].rsplit("[t=", 1)[1].split(" s]")[0])
     assert takeover_s < stop_t <= takeover_s + tick_s + 1e-9
 
@@ -315,6 +317,7 @@ def test_no_local_position_exits_3_with_a_hint(tmp_path):
         M.MAV_AUTOPILOT_PX4, 0, timeout_s=16.0)
     assert comp.returncode == 3, err
     assert [(m.command, int(m.param1)) for m in sent if m.get_type() == "COMMAND_LONG"] == [
+        (M.MAV_CMD_SET_MESSAGE_INTERVAL, CURRENT_MODE_ID),     # PX4: asked for at once
         (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]
     assert err.count("waiting for a position estimate (PX4 sends it once it has a local") == 1
     assert err.count("still no position estimate after") == 2      # at 5 and 10 s

@@ -137,7 +137,8 @@ def _disarms_after_s(v: Vehicle) -> float:
 
 def test_px4_parameters_read_set_and_change_what_it_does(vehicle):
     """COM_DISARM_PRFLT 2 s: armed on the ground, PX4 disarms after COM_SPOOLUP_TIME (1 s)
-    plus that, not the default 11 s."""
+    plus that, not the default 11 s. MAVSDK sees it in the next HEARTBEAT, which PX4 sends
+    at a fixed 1 Hz: up to a second later."""
     v = vehicle("px4", start_airborne=False)
     assert v.param.get_param_float("COM_OF_LOSS_T") == pytest.approx(1.0)
     assert v.param.get_param_int("COM_OBL_RC_ACT") == 0           # PX4's default
@@ -147,7 +148,7 @@ def test_px4_parameters_read_set_and_change_what_it_does(vehicle):
     v.param.set_param_int("COM_OBL_RC_ACT", 5)
     assert v.param.get_param_int("COM_OBL_RC_ACT") == 5
     v.param.set_param_float("COM_DISARM_PRFLT", 2.0)
-    assert _disarms_after_s(v) == pytest.approx(3.0, abs=0.6)
+    assert 2.4 < _disarms_after_s(v) < 3.0 + 1.0 + 0.3
 
 
 def test_ardupilot_parameters_read_set_and_change_what_it_does(vehicle):

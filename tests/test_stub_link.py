@@ -7,7 +7,7 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from tests.helpers import case1, write_yaml
-from tests.mavclient import VEL_YAWRATE, hold_answer
+from tests.mavclient import VEL_YAWRATE, hold_answer, px4_mode_name
 
 ARM = M.MAV_CMD_COMPONENT_ARM_DISARM
 
@@ -16,6 +16,7 @@ def _start(tmp_path, stub_factory, client, sim=None, extra=("--lockstep", "--spe
     path = write_yaml(tmp_path, case1(sim=sim or {}))
     proc = stub_factory(path, *extra)
     assert client.pump(10.0, lambda: client.obs.last_hb is not None), proc.stop()
+    client.fast_modes()      # PX4's HEARTBEAT is 1 Hz: a mode change is seen in CURRENT_MODE
     # a GCS's heartbeat on the link: PX4 sends STATUSTEXT only to GCS peers
     client.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
     return proc
@@ -140,10 +141,12 @@ def test_return_to_offboard_when_stream_resumes(tmp_path, stub_factory, mav_clie
     _into_offboard(c)
     c.answer = None
     assert c.pump(10.0, lambda: c.mode == "RTL")     # PX4 SITL's default: Return (no RC)
+    assert c.pump(1.5, lambda: px4_mode_name(c.obs.last_hb) == "RTL")   # its 1 Hz HEARTBEAT
     c.answer = hold_answer
     # (armed: PX4 also goes back to the intended OFFBOARD once RTL has landed and disarmed,
     # UserModeIntention::onDisarm; that is not a resumed flight)
-    back = c.pump(3.0, lambda: c.mode == "OFFBOARD" and c.armed)
+    # (both from one HEARTBEAT: CURRENT_MODE, which has no arming, comes sooner)
+    back = c.pump(3.0, lambda: px4_mode_name(c.obs.last_hb) == "OFFBOARD" and c.armed)
     assert back is resume
 
 
@@ -303,9 +306,10 @@ def test_streams_switched_off_start_on_a_set_message_interval(tmp_path, stub_fac
     assert c.obs.last_att.time_boot_ms == last       # off again
     c.command(setint, 4242, 10000)                   # no message has that id
     c.command(setint, M.MAVLINK_MSG_ID_HEARTBEAT, 500000)
-    c.pump(2.0, lambda: len(_acks(c, setint)) == 5)      # (a loaded machine answers late)
+    c.pump(2.0, lambda: len(_acks(c, setint)) == 6)      # (a loaded machine answers late)
     # PX4 (mavlink_receiver.cpp set_message_interval): an unknown id and HEARTBEAT fail
-    assert _acks(c, setint) == [M.MAV_RESULT_ACCEPTED] * 3 + [M.MAV_RESULT_FAILED] * 2
+    # (the first is _start's CURRENT_MODE)
+    assert _acks(c, setint) == [M.MAV_RESULT_ACCEPTED] * 4 + [M.MAV_RESULT_FAILED] * 2
 
 
 def test_lockstep_stops_waiting_for_a_companion_that_went_quiet(tmp_path, stub_factory,

@@ -27,8 +27,11 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
+from pymavlink.dialects.v20 import development as DEV  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
+#: PX4 sends CURRENT_MODE on a mode change (its HEARTBEAT is 1 Hz); ArduPilot has none
+CURRENT_MODE_ID = DEV.MAVLINK_MSG_ID_CURRENT_MODE
 
 
 @dataclass
@@ -40,6 +43,7 @@ class Recording:
     modes: list[tuple[float, str]] = field(default_factory=list)   # (wall_s, mode) changes
     texts: list[tuple[float, int, str]] = field(default_factory=list)
     acks: list[tuple[float, int, int]] = field(default_factory=list)
+    mode_asked: list[float] = field(default_factory=list)    # wall_s of our DO_SET_MODEs
 
     def at(self, boot_s: float):
         """The LOCAL_POSITION_NED row nearest to autopilot time ``boot_s``."""
@@ -83,7 +87,8 @@ class Recorder(threading.Thread):
         while self.conn is None and not self._halt.is_set() and time.monotonic() < end:
             try:
                 self.conn = mavutil.mavlink_connection(self.url, source_system=255,
-                                                       source_component=190, dialect="common")
+                                                       source_component=190,
+                                                       dialect="development")
             except OSError:
                 time.sleep(0.5)
         if self.conn is None:
@@ -98,15 +103,17 @@ class Recorder(threading.Thread):
                                              M.MAV_STATE_ACTIVE)
                 last_hb = now
             if now - asked >= 5.0:      # ArduPilot's SERIAL1 streams nothing until asked
-                self.conn.mav.command_long_send(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                                M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50000,
-                                                0, 0, 0, 0, 0)
-                asked = now
+                for msg_id in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, CURRENT_MODE_ID):
+                    self.conn.mav.command_long_send(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                    msg_id, 20000 if msg_id == CURRENT_MODE_ID
+                                                    else 50000, 0, 0, 0, 0, 0)
+                asked = now      # (CURRENT_MODE: PX4's mode at once; ArduPilot has none)
             with self._lock:
                 out, self._outbox = self._outbox, []
             for _kind, params in out:
                 self.conn.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, *params,
                                                 0, 0, 0, 0)
+                self.rec.mode_asked.append(time.time())
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=0.05)
             except (OSError, ConnectionError):
@@ -117,8 +124,11 @@ class Recorder(threading.Thread):
             if t == "LOCAL_POSITION_NED":
                 self.rec.lpn.append((time.time(), msg.time_boot_ms / 1e3, msg.x, msg.y, msg.z,
                                      msg.vx, msg.vy))
-            elif t == "HEARTBEAT" and msg.autopilot != M.MAV_AUTOPILOT_INVALID:
-                name = mavutil.mode_string_v10(msg)
+            elif (t == "HEARTBEAT" and msg.autopilot != M.MAV_AUTOPILOT_INVALID) or (
+                    t == "CURRENT_MODE"):
+                name = (mavutil.mode_string_v10(msg) if t == "HEARTBEAT" else
+                        mavutil.interpret_px4_mode(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                   msg.custom_mode))
                 if name != mode:
                     self.rec.modes.append((time.time(), name))
                     mode = name

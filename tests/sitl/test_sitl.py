@@ -104,11 +104,12 @@ def test_the_shipped_scenario_holds_the_plan(name, k, tmp_path):
 @pytest.mark.parametrize("name", ["px4", "ardupilot"])
 def test_a_gcs_mode_change_ends_the_flight_within_one_setpoint_period(name, tmp_path):
     """Two seconds after the first switch the GCS asks for the hold mode (PX4 LOITER,
-    ArduCopter BRAKE); the companion stops, exit 4. It learns the mode from the HEARTBEAT on
-    its own link, which PX4 sends at 1 Hz on each link, unsynchronised, and will not send
-    faster (MAV_CMD_SET_MESSAGE_INTERVAL for HEARTBEAT: MAV_RESULT_FAILED): so within one
-    heartbeat interval plus one setpoint period of the GCS's HEARTBEAT (ArduCopter: 0.4 ms
-    after it, measured). Meanwhile PX4, out of OFFBOARD, flies none of its setpoints."""
+    ArduCopter BRAKE); the companion stops, exit 4, within one setpoint period of the GCS
+    seeing the change. PX4 sends each link a HEARTBEAT at 1 Hz, unsynchronised, and will not
+    send it faster (MAV_CMD_SET_MESSAGE_INTERVAL for HEARTBEAT: MAV_RESULT_FAILED); both the
+    companion and this GCS ask for CURRENT_MODE at 50 Hz, which PX4 sends within a stream
+    interval of a change. ArduCopter sends a HEARTBEAT on every link at a mode change.
+    Meanwhile PX4, out of OFFBOARD, flies none of its setpoints."""
     ap, _ = _autopilot(name)
     path = _scenario(ap, tmp_path)
 
@@ -125,10 +126,13 @@ def test_a_gcs_mode_change_ends_the_flight_within_one_setpoint_period(name, tmp_
     stopped = flight.wall_time(f"stopped: autopilot switched to {ap.hold_mode}")
     took = next(w for w, mode in rec.modes if mode == ap.control_mode)
     seen = next(w for w, mode in rec.modes if mode == ap.hold_mode and w > took)
+    asked = rec.mode_asked[-1]
     period_s = 1.0 / 50.0
-    print(f"\nSITL {name} mode change: companion stopped {1e3 * (stopped - seen):.1f} ms after "
-          "the recorder saw the HEARTBEAT")
-    assert stopped - seen < 1.0 + period_s, (stopped, seen)
+    print(f"\nSITL {name} mode change: companion stopped {1e3 * (stopped - asked):.1f} ms "
+          f"after the GCS asked, {1e3 * (stopped - seen):.1f} ms after the GCS saw it")
+    # the mode changed between the GCS's asking and its seeing it (PX4: in CURRENT_MODE,
+    # at 50 Hz on each link; ArduCopter: a HEARTBEAT on every link at once)
+    assert asked < seen and stopped - seen < period_s, (asked, seen, stopped)
 
 
 @pytest.mark.parametrize("name", ["px4", "ardupilot"])
