@@ -43,6 +43,9 @@ class MavlinkBearings:
         self._t = -math.inf          # the current sample's own time (groups one frame)
         self._stamp = -math.inf      # its autopilot time
         self._bearings: dict[int, float] = {}
+        #: the place (in the beacon sequence) guidance flies on, set by the flight loop:
+        #: a virtual sensor looks only from there (a real one reports what it sees)
+        self.anchor = 0
 
     def _add(self, rec: Bearing, stamp_s: float) -> None:
         if rec.t_s > self._t + 1e-9:
@@ -153,17 +156,21 @@ class VirtualBearings(MavlinkBearings):
     ``MAX_POSITION_EXTRAPOLATION_S``; a position older than ``MAX_POSITION_AGE_S`` gives
     no sample at all.
 
+    Like a real sensor it sees no farther than the index's ``range_m``, and it reports ids;
+    it looks only at the beacons that can be in view from the active one (``anchor`` to
+    its reach), so its cost does not grow with the layout.
+
     Parameters
     ----------
-    beacons_ned_m : dict
-        id -> (north, east) metres.
+    index : BeaconIndex
+        The layout: ids, positions (north, east, m), range.
     half_fov_rad : float
         The virtual camera's half-angle (guidance fov + 10 deg, like the stub's camera).
     """
 
-    def __init__(self, beacons_ned_m: dict[int, tuple[float, float]], half_fov_rad: float):
+    def __init__(self, index, half_fov_rad: float):
         super().__init__()
-        self.beacons = dict(beacons_ned_m)
+        self.index = index
         self.half_fov = half_fov_rad
         self._pos: Position | None = None
 
@@ -178,10 +185,14 @@ class VirtualBearings(MavlinkBearings):
             n = p.pos_ned_m[0] + p.vel_ned_m_s[0] * dt
             e = p.pos_ned_m[1] + p.vel_ned_m_s[1] * dt
             out = {}
-            for bid, (bn, be) in self.beacons.items():
+            index, range_m = self.index, self.index.range_m
+            for i in range(self.anchor, index.reach(self.anchor) + 1):
+                bn, be = index.ne_m[i]
+                if math.hypot(bn - n, be - e) > range_m:
+                    continue
                 b = (math.atan2(be - e, bn - n) - rec.yaw_rad + math.pi) % (2 * math.pi) - math.pi
                 if abs(b) < self.half_fov:
-                    out[bid] = b
+                    out[index.ids[i]] = b
             self._t = self._stamp = rec.t_s
             self._bearings = out
             self.samples += 1

@@ -18,6 +18,11 @@ from companion.analysis import MAX_CHAIN_SEGMENTS, ClearanceOutOfRange, design_i
 from companion.config import load_scenario
 from companion.errors import CompanionError, ConfigError
 
+#: `plan` prints every segment up to this many, then a summary (--all: every one)
+PLAN_FULL_TABLE = 20
+#: truth rows kept for `simulate --plot` (evenly thinned: a 1 km flight has 10,000)
+PLOT_ROWS = 20_000
+
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line and exit 2, like every other bad input
@@ -46,12 +51,18 @@ def cmd_plan(args) -> int:
            else "configured")
     print(f"scenario {args.config}: {len(scenario.beacons)} beacons, fov "
           f"{math.degrees(g.fov_rad):g} deg, alpha_1i {plan.alpha1_deg:.3f} deg ({src})")
+    n = len(plan.segments)
+    shown = [s for s in plan.segments
+             if args.all or n <= PLAN_FULL_TABLE or s.k in (1, n) or s.k % 10 == 0]
     rows = [[str(s.k), str(s.beacon_id), f"{s.gain:.4f}", f"{s.alpha_i_deg:.3f}",
              f"{s.theta_i_deg:.3f}", f"{s.range_i_m:.3f}", f"{s.alpha_f_deg:.3f}",
              f"{s.theta_f_deg:.3f}", f"{s.range_f_m:.3f}", f"{s.beta:.4f}",
-             f"{s.clearance_m:.4f}"] for s in plan.segments]
+             f"{s.clearance_m:.4f}"] for s in shown]
     print(_table(["k", "beacon", "N_k", "alpha_i deg", "theta_i deg", "R_i m", "alpha_f deg",
                   "theta_f deg", "R_f m", "beta", "clearance m"], rows))
+    if len(shown) < n:
+        print(f"({len(shown)} of {n} segments: the first, the last and every tenth; --all "
+              "for all)")
     print(f"n_min (eq. 42): {plan.n_min}   final clearance: {plan.final_clearance_m:.4f} m")
     print(_convergence_line(plan, len(plan.segments), g.final_heading_fraction))
     return 0
@@ -105,7 +116,7 @@ def _make_source(scenario):
         except (OSError, ValueError) as exc:
             raise ConfigError("sensor.url", f"cannot open: {exc}", scenario.sensor.url) from None
     if src == "virtual":
-        return VirtualBearings({b.id: (b.north_m, b.east_m) for b in scenario.beacons},
+        return VirtualBearings(scenario.beacon_index(),
                                scenario.guidance.fov_rad + math.radians(10.0))
     if scenario.sensor.url:
         from companion.link import MavLink
@@ -195,7 +206,7 @@ def cmd_simulate(args) -> int:
             files.check_writable(out, key)
     log = _log
     report = simulate(scenario, _companion_factory(scenario, log), args.realtime, args.truth,
-                      log, args.gcs)
+                      log, args.gcs, keep_rows=PLOT_ROWS if args.plot else 0)
     if args.json:
         print(json.dumps(report.to_json()))
         if report.exit_code and report.reason:      # why, on stderr (the JSON keys are fixed)
@@ -226,6 +237,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("plan", help="closed-form prediction of every segment")
     sp.add_argument("config")
     sp.add_argument("--json", action="store_true")
+    sp.add_argument("--all", action="store_true",
+                    help=f"every segment in the table (over {PLAN_FULL_TABLE} segments it shows "
+                         "the first, the last and every tenth)")
     sp.set_defaults(func=cmd_plan)
     sd = sub.add_parser("design", help="Algorithm 1: initial heading for a clearance")
     sd.add_argument("config")

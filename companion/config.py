@@ -23,6 +23,7 @@ from typing import Any
 
 from companion import files
 from companion.analysis import ClearanceOutOfRange, Layout, design_initial_heading
+from companion.beacon_index import BeaconIndex
 from companion.errors import ConfigError
 from companion.geometry import WallFrame
 
@@ -31,7 +32,9 @@ COLLINEAR_TOLERANCE = 1e-3  # lateral beacon offset allowed, as a fraction of li
 
 @dataclass(frozen=True, slots=True)
 class Beacon:
-    """One beacon: id (LANDING_TARGET.target_num, 0..255) and NED position, metres."""
+    """One beacon: the id its sensor reports (LANDING_TARGET.target_num, 0..255, for
+    ``sensor.source: mavlink``; ids may repeat along the path, see :func:`_check_ids`) and
+    its NED position, metres. A beacon *is* its place in the sequence."""
 
     id: int
     north_m: float
@@ -111,6 +114,9 @@ class SensorConfig:
     #: widest difference of a bearing from the one the map and the position estimate
     #: predict (None: no position check; see companion.gate)
     gate_rad: float | None = math.radians(25.0)
+    #: the sensor's greatest range, m: no beacon farther is seen (and the stub's sensor,
+    #: ``sim.sensor_range_m``, reports none by default)
+    range_m: float = 30.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,6 +145,11 @@ class Scenario:
         b0, bn = self.beacons[0], self.beacons[-1]
         return WallFrame.from_line((b0.north_m, b0.east_m), (bn.north_m, bn.east_m),
                                    (self.vehicle.start_north_m, self.vehicle.start_east_m))
+
+    def beacon_index(self) -> BeaconIndex:
+        """Reported ids to places in the sequence, with the sensor's range."""
+        return BeaconIndex([b.id for b in self.beacons],
+                           [(b.north_m, b.east_m) for b in self.beacons], self.sensor.range_m)
 
     @property
     def layout(self) -> Layout:
@@ -227,17 +238,48 @@ def _beacons(node: Any) -> tuple[Beacon, ...]:
     if len(node) < 2:
         raise ConfigError("beacons", "needs at least 2 beacons", len(node))
     out: list[Beacon] = []
-    seen: set[int] = set()
     for i, item in enumerate(node):
         path = f"beacons[{i}]"
         item = _mapping(item, path)
         _check_keys(item, path, {"id", "north_m", "east_m"})
-        bid = _number(item, "id", path, lo=0, hi=255, lo_open=False, hi_open=False, integer=True)
-        if bid in seen:
-            raise ConfigError(f"{path}.id", "duplicate beacon id", bid)
-        seen.add(bid)
+        bid = _number(item, "id", path, integer=True)
         out.append(Beacon(bid, _number(item, "north_m", path), _number(item, "east_m", path)))
     return tuple(out)
+
+
+#: the ids each bearing source can report (None: any integer)
+ID_RANGE = {"mavlink": (0, 255, "LANDING_TARGET.target_num is one byte"),
+            "udp_json": None, "virtual": None}
+
+
+def _check_ids(beacons, sensor: SensorConfig) -> None:
+    """Ids within what ``sensor.source`` reports, and a repeated id at least ``2 *
+    sensor.range_m`` from every other beacon with it and never on the next beacon: then the
+    sensor, which sees no farther than ``range_m``, never sees two of them from one place,
+    and a reported id names one beacon (the nearest ahead with it,
+    :class:`companion.beacon_index.BeaconIndex`)."""
+    bounds = ID_RANGE[sensor.source]
+    by_id: dict[int, list[int]] = {}
+    for i, b in enumerate(beacons):
+        if bounds is not None and not bounds[0] <= b.id <= bounds[1]:
+            raise ConfigError(f"beacons[{i}].id", f"must be in [{bounds[0]}, {bounds[1]}] with "
+                              f"sensor.source {sensor.source} ({bounds[2]})", b.id)
+        by_id.setdefault(b.id, []).append(i)
+    least_m = 2.0 * sensor.range_m
+    for bid, where in by_id.items():
+        for k, j in enumerate(where[1:], 1):
+            if where[k - 1] == j - 1:
+                raise ConfigError(f"beacons[{j}].id", f"repeats the id of beacons[{j - 1}], the "
+                                  "beacon before it: the sensor's id could not say which it "
+                                  "sees at the switch", bid)
+            bj = beacons[j]
+            for i in where[:k]:
+                d = math.hypot(bj.north_m - beacons[i].north_m, bj.east_m - beacons[i].east_m)
+                if d < least_m:
+                    raise ConfigError(f"beacons[{j}].id", f"repeats the id of beacons[{i}] "
+                                      f"only {d:.2f} m from it; beacons sharing an id must be "
+                                      f"at least 2 * sensor.range_m = {least_m:g} m apart",
+                                      bid)
 
 
 def _vehicle(node: Any) -> VehicleConfig:
@@ -301,7 +343,7 @@ def _sensor(node: Any) -> SensorConfig:
     node = _mapping(node, "sensor")
     path = "sensor"
     _check_keys(node, path, {"source", "url", "timeout_s", "hold_max_s", "allow_from",
-                             "gate_deg"})
+                             "gate_deg", "range_m"})
     d = SensorConfig()
     source = _choice(node, "source", path, ("mavlink", "udp_json", "virtual"), d.source)
     url = _string(node, "url", path, d.url)
@@ -315,6 +357,7 @@ def _sensor(node: Any) -> SensorConfig:
         allow_from=_address(node, "allow_from", path),
         gate_rad=(None if "gate_deg" in node and node["gate_deg"] is None else math.radians(
             _number(node, "gate_deg", path, 25.0, lo=0.0, hi=180.0, hi_open=False))),
+        range_m=_number(node, "range_m", path, d.range_m, lo=0.0, hi=10000.0),
     )
 
 
@@ -424,6 +467,7 @@ def parse_scenario(doc: Any, source_path: str | None = None) -> Scenario:
     guidance = _guidance(doc["guidance"], beacons, vehicle)
     mav = _mavlink(doc.get("mavlink") or {})
     sensor = _sensor(doc.get("sensor") or {})
+    _check_ids(beacons, sensor)
     sim = dict(_mapping(doc.get("sim") or {}, "sim"))
     return Scenario(beacons, vehicle, guidance, mav, sensor, sim, source_path)
 

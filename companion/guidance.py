@@ -188,7 +188,7 @@ class SequentialPN:
     frame : WallFrame
         Wall frame of the beacon line.
     beacon_ids : sequence of int
-        Beacons in flight order.
+        Beacons in flight order, unique (the flight loop gives places, 0..n-1).
     sigma_max_rad : float
         Field-of-view half-angle that ends a segment, radians.
     yaw_gain_1_s : float
@@ -217,7 +217,7 @@ class SequentialPN:
                  "_phase", "_index", "_segment", "_gain", "_alpha_ki", "_theta_ki",
                  "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
                  "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i",
-                 "_index_of", "_seen", "_skipped")
+                 "_index_of", "_seen", "_skipped", "_next_seen_s")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
@@ -229,6 +229,9 @@ class SequentialPN:
         self._side = frame.side
         self._azimuth = frame.azimuth_rad
         self._ids = tuple(beacon_ids)
+        if len(set(self._ids)) != len(self._ids):
+            raise ValueError("beacon ids must be unique: give places in the sequence "
+                             "(companion.beacon_index maps a sensor's repeated ids to them)")
         self._sigma_max = sigma_max_rad
         self._yaw_gain = yaw_gain_1_s
         self._timeout = beacon_timeout_s
@@ -251,6 +254,7 @@ class SequentialPN:
         self._index_of = {bid: i for i, bid in reversed(list(enumerate(self._ids)))}
         self._seen: set[int] = set()          # indices ever seen in view
         self._skipped: list[int] = []         # indices passed over by a switch
+        self._next_seen_s = NAN               # the next beacon last in view (time)
 
     @property
     def phase(self) -> Phase:
@@ -281,11 +285,21 @@ class SequentialPN:
         return wrap_pi(self._side * (self._azimuth - yaw_rad - bearing_rad))
 
     def _acquire(self, start: int, sample: BearingSample) -> bool:
-        """Make the first beacon at or after ``start`` that is in view active."""
-        bearings = sample.bearings_rad
-        for i in range(start, len(self._ids)):
+        """Make the first beacon at or after ``start`` that is in view active. Only the
+        reported ids are looked at, in sequence order: the cost is the sample's, not the
+        layout's. The next beacon, if it was in view within ``beacon_timeout_s``, is waited
+        for rather than passed over: one sample without it (a dropout, a misread marker)
+        must not skip it. One not seen lately (the paper's Case 3, a failed beacon) is
+        skipped at once."""
+        bearings, index_of = sample.bearings_rad, self._index_of
+        wait = (start == self._index + 1
+                and sample.t_s - self._next_seen_s <= self._timeout)     # nan: False
+        for i in sorted(i for bid in bearings
+                        if (i := index_of.get(bid)) is not None and i >= start):
             b = bearings.get(self._ids[i])
             if b is not None and abs(self._side * b) < self._sigma_max:
+                if wait and i > start:
+                    return False
                 theta = self._theta(sample.yaw_rad, b)
                 self._skipped.extend(range(start, i))
                 self._index = i
@@ -294,6 +308,7 @@ class SequentialPN:
                 self._theta_ki = theta
                 self._gain = -self._alpha / (-HALF_PI - theta)        # eq. 9
                 self._last_seen_s = sample.t_s
+                self._next_seen_s = NAN
                 self._go(Trigger.ACQUIRED)
                 return True
         return False
@@ -329,12 +344,15 @@ class SequentialPN:
         phase = self._phase
         look = NAN
         bearings, index_of, seen = sample.bearings_rad, self._index_of, self._seen
-        for bid in bearings:                # ids reported; a beacon is read once seen
-            i = index_of.get(bid)
-            if i is not None and i > self._index and i not in seen:
+        nxt = self._index + 1
+        for bid in bearings:                # ids reported; a beacon is read once seen, but
+            i = index_of.get(bid)           # the next one at every sample
+            if i is not None and i > self._index and (i not in seen or i == nxt):
                 b = bearings.get(bid)
                 if b is not None and abs(self._side * b) < self._sigma_max:
                     seen.add(i)
+                    if i == nxt:
+                        self._next_seen_s = sample.t_s
         if phase is Phase.READY:
             if self._alpha_1i is not None:
                 self._alpha = self._alpha_1i

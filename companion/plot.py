@@ -1,9 +1,11 @@
 # Charter: the `--plot` adapter: draw a simulated flight (trajectory with beacons, segments
-# coloured; heading, clearance and look angle against time) to a PNG. Needs the `plot` extra.
+# coloured; heading, clearance and look angle against time, or against distance for a long
+# flight) to a PNG. Needs the `plot` extra.
 """Plot a simulated flight with matplotlib (``pip install -e '.[plot]'``)."""
 
 from __future__ import annotations
 
+import bisect
 import math
 
 from companion.errors import ConfigError
@@ -22,8 +24,30 @@ def pyplot():
     return plt
 
 
+#: a flight longer than this along the wall is drawn against distance, not time, m
+LONG_FLIGHT_M = 100.0
+#: at most this many segments get a legend entry
+MAX_LEGEND = 12
+
+
+def _places(scenario, switches) -> list[int]:
+    """The place in the sequence of each segment's beacon (``from_beacon`` is the id the
+    sensor reports, which may repeat): the nearest ahead with that id, as in flight."""
+    ids = [b.id for b in scenario.beacons]
+    out, at = [], 0
+    for s in switches:
+        bid = s["from_beacon"]
+        while at < len(ids) and ids[at] != bid:
+            at += 1
+        out.append(min(at, len(ids) - 1))
+    return out
+
+
 def plot_flight(scenario, report, path: str) -> None:
-    """Write a 2x2 figure of the flight in ``report`` (truth rows from the stub) to ``path``."""
+    """Write a 2x2 figure of the flight in ``report`` (truth rows from the stub, thinned) to
+    ``path``: the trajectory with the beacons, heading and clearance, and the look angle to
+    the active beacon. A flight over ``LONG_FLIGHT_M`` along the wall (a tunnel, a bridge)
+    is drawn against the distance along it, its trajectory's clearance axis stretched."""
     plt = pyplot()
     frame = scenario.frame
     rows = [r for r in report.truth if r["mode"] == "OFFBOARD"]
@@ -37,32 +61,43 @@ def plot_flight(scenario, report, path: str) -> None:
         xs.append(x)
         ys.append(y)
         head.append(float(r["heading_deg"]))
-        seg.append(sum(1 for s in sw_t if t >= s))
-    active = [s["from_beacon"] for s in report.switches]
-    fig, ax = plt.subplots(2, 2, figsize=(11, 7))
-    for k in sorted(set(seg)):
-        idx = [i for i, s in enumerate(seg) if s == k]
-        label = (f"segment {k + 1} (beacon {active[k]})" if k < len(active)
-                 else "after the last switch")
-        ax[0][0].plot([xs[i] for i in idx], [ys[i] for i in idx], label=label)
-        ax[0][1].plot([ts[i] for i in idx], [head[i] for i in idx])
-        ax[1][0].plot([ts[i] for i in idx], [ys[i] for i in idx])
+        seg.append(bisect.bisect_right(sw_t, t))
     bx = [frame.ned2wall(b.north_m, b.east_m)[0] for b in scenario.beacons]
-    ax[0][0].plot(bx, [0.0] * len(bx), "k^", label="beacons")
-    ax[0][0].set(xlabel="x along wall, m", ylabel="y clearance, m", title="trajectory")
-    ax[0][0].legend(fontsize=7)
-    ax[0][1].set(xlabel="t, s", ylabel="heading alpha, deg")
-    ax[1][0].set(xlabel="t, s", ylabel="clearance d, m")
+    active = _places(scenario, report.switches)
+    long = bool(xs) and max(xs) - min(xs) > LONG_FLIGHT_M
+    along, along_label = (xs, "x along wall, m") if long else (ts, "t, s")
+    fig, ax = plt.subplots(2, 2, figsize=(14 if long else 11, 7))
+    runs = []                                # (segment, first row, end row): contiguous
+    for i, k in enumerate(seg):
+        if runs and runs[-1][0] == k:
+            runs[-1][2] = i + 1
+        else:
+            runs.append([k, i, i + 1])
+    legend = len(runs) <= MAX_LEGEND
+    for k, a, b in runs:
+        label = None
+        if legend:
+            label = (f"segment {k + 1} (beacon {report.switches[k]['from_beacon']})"
+                     if k < len(active) else "after the last switch")
+        ax[0][0].plot(xs[a:b], ys[a:b], label=label)
+        ax[0][1].plot(along[a:b], head[a:b])
+        ax[1][0].plot(along[a:b], ys[a:b])
+    ax[0][0].plot(bx, [0.0] * len(bx), "k^", ms=3 if long else 6, label="beacons")
+    ax[0][0].set(xlabel="x along wall, m", ylabel="y clearance, m",
+                 title="trajectory" + (" (clearance axis stretched)" if long else ""))
+    if legend:
+        ax[0][0].legend(fontsize=7)
+    ax[0][1].set(xlabel=along_label, ylabel="heading alpha, deg")
+    ax[1][0].set(xlabel=along_label, ylabel="clearance d, m")
     # look angle to the active beacon of each segment, from the truth
-    bx_by_id = {b.id: x for b, x in zip(scenario.beacons, bx, strict=True)}
     lt, look = [], []
-    for t, x, y, h, k in zip(ts, xs, ys, head, seg, strict=True):
+    for u, x, y, h, k in zip(along, xs, ys, head, seg, strict=True):
         if k < len(active):
-            lt.append(t)
-            look.append(h - math.degrees(math.atan2(-y, bx_by_id[active[k]] - x)))
-    ax[1][1].plot(lt, look)
+            lt.append(u)
+            look.append(h - math.degrees(math.atan2(-y, bx[active[k]] - x)))
+    ax[1][1].plot(lt, look, lw=0.8 if long else 1.5)
     ax[1][1].axhline(math.degrees(scenario.guidance.fov_rad), color="r", ls="--")
-    ax[1][1].set(xlabel="t, s", ylabel="look angle to active beacon, deg")
+    ax[1][1].set(xlabel=along_label, ylabel="look angle to active beacon, deg")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -184,9 +184,12 @@ class Companion:
         self._samples_seen = 0          # bearing samples forecast so far (separate sources)
         self._streams_requested = False  # MAV_CMD_SET_MESSAGE_INTERVAL sent (see _check_streams)
         sensor = scenario.sensor
+        #: reported ids -> places in the sequence (the core, the gate and the logs' "beacon
+        #: N" work in places; ids may repeat along a long path)
+        self.index = scenario.beacon_index()
         # bearings computed from the position estimate need no check against it
         self.gate = None if sensor.source == "virtual" else BearingGate(
-            {b.id: (b.north_m, b.east_m) for b in scenario.beacons}, sensor.gate_rad,
+            dict(enumerate(self.index.ne_m)), sensor.gate_rad,
             scenario.vehicle.speed_m_s, scenario.guidance.min_clearance_m)
 
     def dropped(self) -> dict[str, int]:
@@ -195,7 +198,7 @@ class Companion:
         counts: dict[str, int] = {}
         camera = getattr(self.source, "_link", None)
         for part in (self.link.dropped, camera.dropped if camera is not None else {},
-                     getattr(self.source, "dropped", {}),
+                     getattr(self.source, "dropped", {}), self.index.dropped,
                      self.gate.dropped if self.gate is not None else {}):
             for why, n in part.items():
                 counts[why] = counts.get(why, 0) + n
@@ -809,7 +812,7 @@ class Companion:
 
     def _start_guide(self, t: float, off_m: float) -> None:
         g = self.sc.guidance
-        self.core = SequentialPN(self.frame, [b.id for b in self.sc.beacons], g.fov_rad,
+        self.core = SequentialPN(self.frame, range(len(self.index)), g.fov_rad,
                                  yaw_gain_1_s=g.yaw_gain_1_s, beacon_timeout_s=g.beacon_timeout_s,
                                  course_ki_1_s=g.course_ki_1_s,
                                  initial_alpha_rad=g.initial_heading_rad)   # from rest
@@ -847,19 +850,22 @@ class Companion:
             return
         # the yaw at t (a bearing tick comes between ATTITUDEs): extrapolated with its rate
         yaw = wrap_pi(self.att.yaw_rad + self.att.yaw_rate_rad_s * (t - self.att.t_s))
-        bearings = sample[1]
+        anchor = self.core.active_beacon or 0
+        bearings = self.index.places(sample[1], anchor)
         if self.gate is not None:
             pos = self.pos
             bearings = self.gate.check(sample[0], bearings, yaw, self.att.yaw_rate_rad_s, None
                                        if pos is None else (pos.t_s, pos.pos_ned_m[:2],
                                                             pos.vel_ned_m_s[:2]))
         cmd = self.core.step(BearingSample(t, yaw, bearings, self._course(t)))
+        if cmd.events:
+            self.source.anchor = self.core.active_beacon or 0
         for ev in cmd.events:
+            was, now = self._id(ev.from_beacon), self._id(ev.to_beacon)
             if ev.kind in (EventKind.SEGMENT_SWITCH, EventKind.COMPLETE):
-                self.result.switches.append(SwitchRecord(t, ev.from_beacon, ev.to_beacon))
-            self.log(f"[t={t:9.3f} s] {ev.kind.value}: beacon {ev.from_beacon} -> "
-                     f"{ev.to_beacon}, segment {ev.segment}, N={cmd.gain:.4f}, "
-                     f"alpha {math.degrees(cmd.alpha_rad):.3f} deg")
+                self.result.switches.append(SwitchRecord(t, was, now))
+            self.log(f"[t={t:9.3f} s] {ev.kind.value}: beacon {was} -> {now}, segment "
+                     f"{ev.segment}, N={cmd.gain:.4f}, alpha {math.degrees(cmd.alpha_rad):.3f} deg")
         self.result.final_alpha_rad = cmd.alpha_rad
         if cmd.done:
             self._hold_here()
@@ -882,12 +888,17 @@ class Companion:
         else:
             self._send(t, (vn, ve), self._z_hold_m, cmd.yaw_rate_rad_s)
 
+    def _id(self, place: int | None) -> int | None:
+        """The id the sensor reports for the beacon at ``place`` (None for None)."""
+        return None if place is None else self.index.ids[place]
+
     def _completion(self) -> tuple[str, str]:
         """The outcome of a flight past its last beacon: completed, naming any beacon
         skipped that was never seen in view (the paper's Case 3, a failed beacon), or
         ``beacon_skipped`` when a beacon that had been in view was passed over (its bearing
         went missing or wrong at the switch: not the flight the layout promises)."""
-        skipped = self.result.skipped = self.core.skipped
+        skipped = self.result.skipped = tuple((self._id(i), seen)
+                                              for i, seen in self.core.skipped)
         seen = [str(bid) for bid, was_seen in skipped if was_seen]
         if seen:
             return "beacon_skipped", (f"beacon{'s' if len(seen) > 1 else ''} {', '.join(seen)} "

@@ -5,7 +5,6 @@
 
 from __future__ import annotations
 
-import bisect
 import csv
 import math
 import os
@@ -31,7 +30,7 @@ UNANSWERED_SPEED = 10.0
 
 @dataclass(frozen=True, slots=True)
 class SimReport:
-    """What `simulate --json` prints (plus the truth rows for plotting)."""
+    """What `simulate --json` prints (plus truth rows, thinned, for plotting)."""
 
     outcome: str
     switches: list[dict]
@@ -56,28 +55,47 @@ class SimReport:
                 "dropped": dict(self.dropped)}
 
 
-class _RowAt:
-    """The truth row of the last tick at or before an autopilot time. A camera sample on
-    its own socket is answered at an extrapolated time a little after its tick (the
-    reading belongs to that tick); None before the first row."""
-
-    def __init__(self, rows: list[dict]):
-        self._rows = rows
-        self._t = [float(r["t_s"]) for r in rows]
-
-    def __call__(self, t_s: float) -> dict | None:
-        i = bisect.bisect_right(self._t, t_s + 1e-6) - 1
-        return self._rows[i] if i >= 0 else None
-
-
-def _read_truth(path: Path) -> list[dict]:
+def _scan_truth(path: Path, times_s, keep_rows: int) -> tuple[list, dict | None, list[dict]]:
+    """One pass over the stub's truth CSV, keeping what the report needs and no more (an
+    hour of flight is 180,000 rows): the row of the last tick at or before each of
+    ``times_s`` (None before the first row; a camera sample on its own socket is answered a
+    little after its tick, and belongs to it), the last row, and at most about ``keep_rows``
+    rows, evenly thinned, for a plot."""
+    if not path.exists():
+        return [None] * len(times_s), None, []
+    with path.open("rb") as f:
+        n_rows = max(0, sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 20), b""))
+                     - 1)
+    stride = max(1, -(-n_rows // keep_rows)) if keep_rows else 0
+    order = sorted(range(len(times_s)), key=lambda k: times_s[k])
+    at: list = [None] * len(times_s)
+    kept: list[dict] = []
+    q, prev, last = 0, None, None
     with path.open(newline="") as f:
-        return list(csv.DictReader(f))
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None:
+            return at, None, kept
+        ti = header.index("t_s")
+        for k, row in enumerate(reader):
+            t = float(row[ti])
+            while q < len(order) and t > times_s[order[q]] + 1e-6:
+                at[order[q]] = prev
+                q += 1
+            prev = last = row
+            if stride and k % stride == 0:
+                kept.append(dict(zip(header, row, strict=True)))
+    for k in order[q:]:
+        at[k] = last
+    def as_dict(row):
+        return None if row is None else dict(zip(header, row, strict=True))
+
+    return [as_dict(r) for r in at], as_dict(last), kept
 
 
 def simulate(scenario: Scenario, make_companion, realtime: bool = False,
              truth_path: str | None = None, log=lambda line: None,
-             gcs_url: str | None = None) -> SimReport:
+             gcs_url: str | None = None, keep_rows: int = 0) -> SimReport:
     """Fly ``scenario`` against ``sitl-stub`` and report.
 
     Parameters
@@ -94,6 +112,9 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
         Keep the stub's ground truth CSV there.
     gcs_url : str, optional
         The stub's second link, for a ground station (``sitl-stub --gcs``).
+    keep_rows : int
+        Keep about this many truth rows, evenly thinned, in the report (for a plot); 0:
+        none. Nothing else of the truth is held in memory.
     """
     tmpdir = tempfile.TemporaryDirectory()
     truth = Path(truth_path) if truth_path else Path(tmpdir.name) / "truth.csv"
@@ -131,17 +152,16 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
     if stub.returncode not in (0, -signal.SIGTERM):
         tmpdir.cleanup()
         raise CompanionError(f"sitl-stub failed: {stub_err.strip().splitlines()[-1:] or '?'}")
-    rows = _read_truth(truth) if truth.exists() else []
-    row_at = _RowAt(rows)
+    at, last, rows = _scan_truth(truth, [s.t_s for s in result.switches] + [result.end_t_s],
+                                 keep_rows)
     t0 = result.guide_start_t_s or 0.0
     switches = []
-    for s in result.switches:
-        r = row_at(s.t_s)
+    for s, r in zip(result.switches, at, strict=False):
         switches.append({"t_s": s.t_s - t0, "from_beacon": s.from_beacon,
                          "to_beacon": s.to_beacon,
                          "clearance_m": float(r["clearance_m"]) if r else math.nan,
                          "heading_deg": float(r["heading_deg"]) if r else math.nan})
-    end = row_at(result.end_t_s) or (rows[-1] if rows else None)
+    end = at[-1] or last
     tmpdir.cleanup()
     if error is not None:
         outcome, code, reason = (result.outcome if result.outcome != "running" else "error",
@@ -152,6 +172,6 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
     return SimReport(outcome, switches,
                      float(end["clearance_m"]) if end else math.nan,
                      float(end["heading_deg"]) if end else math.nan,
-                     float(rows[-1]["t_s"]) if rows else sim_time, wall,
+                     float(last["t_s"]) if last else sim_time, wall,
                      result.setpoints_sent, code, reason, rows, t0,
                      result.answer_latency.summary(), companion.dropped())

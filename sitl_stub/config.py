@@ -42,8 +42,17 @@ class SimConfig:
     offboard_resume: bool = True             # PX4: the fallback clears with its condition
     sensor_fov_deg: float | None = None      # default: guidance.fov_deg + 10
     sensor_rate_hz: float = 50.0
+    #: the camera's range, m (default: the companion's sensor.range_m, else 30): a beacon
+    #: farther is not seen
+    sensor_range_m: float = 30.0
+    #: at most this many beacons reported a sample, the nearest in view: 16 LANDING_TARGETs
+    #: (72 bytes each) at 50 Hz are 58 KB/s, inside a 921,600-baud link's 92 KB/s with the
+    #: telemetry, for any layout
+    sensor_max_targets: int = 16
     bearing_noise_deg: float = 0.0
     dropout: float = 0.0
+    #: probability that a detection reports another id of the layout (a misread marker)
+    misread_probability: float = 0.0
     failed_beacons: tuple[int, ...] = ()
     beacon_failures: tuple[tuple[int, float], ...] = ()   # (id, t_s)
     sensor_latency_ms: float = 0.0
@@ -161,8 +170,8 @@ def _signing_key(path: str, where: str) -> bytes:
     return key
 
 
-def _sim(node: Any, fov_deg: float, beacon_ids: set[int], key_path: str | None = None
-         ) -> SimConfig:
+def _sim(node: Any, fov_deg: float, beacon_ids: set[int], key_path: str | None = None,
+         range_m: float = 30.0) -> SimConfig:
     path = "sim"
     if not isinstance(node, dict):
         raise StubConfigError(path, "must be a mapping")
@@ -244,8 +253,13 @@ def _sim(node: Any, fov_deg: float, beacon_ids: set[int], key_path: str | None =
         offboard_resume=node.get("offboard_resume", d.offboard_resume),
         sensor_fov_deg=float(sensor_fov),
         sensor_rate_hz=sens,
+        sensor_range_m=float(_num(node, "sensor_range_m", path, range_m, 0, 10000)),
+        sensor_max_targets=int(_num(node, "sensor_max_targets", path, d.sensor_max_targets, 0,
+                                    1000, integer=True)),
         bearing_noise_deg=float(_num(node, "bearing_noise_deg", path, 0.0, 0, 90, lo_closed=True)),
         dropout=float(_num(node, "dropout", path, 0.0, 0, 1, lo_closed=True)),
+        misread_probability=float(_num(node, "misread_probability", path, 0.0, 0, 1,
+                                       lo_closed=True)),
         failed_beacons=tuple(int(f) for f in failed),
         beacon_failures=tuple(failures),
         sensor_latency_ms=float(_num(node, "sensor_latency_ms", path, 0.0, 0, 5000,
@@ -272,7 +286,8 @@ def load(path: str | Path) -> StubScenario:
         With the key path, on any problem.
     """
     try:
-        doc = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+        doc = yaml.load(Path(path).read_text(encoding="utf-8"),      # libyaml's, if built
+                        Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     except OSError as exc:
         raise StubConfigError(str(path), f"cannot read: {exc.strerror or exc}") from None
     except yaml.YAMLError as exc:
@@ -310,7 +325,13 @@ def load(path: str | Path) -> StubScenario:
            and "signing_key_file" in sim_node else mav_node.get("signing_key_file"))
     if key is not None:                      # relative: to the scenario's folder
         key = str(Path(path).parent / str(key))
-    sim = _sim(sim_node, fov_deg, {b[0] for b in beacons}, key)
+    sensor_node = doc.get("sensor") if isinstance(doc.get("sensor"), dict) else {}
+    try:
+        range_m = float(sensor_node.get("range_m", SimConfig().sensor_range_m))
+    except (TypeError, ValueError):
+        raise StubConfigError("sensor.range_m", "must be a number", sensor_node.get("range_m"),
+                              True) from None
+    sim = _sim(sim_node, fov_deg, {b[0] for b in beacons}, key, range_m)
     return StubScenario(beacons, start_ned, start_yaw, speed, math.radians(fov_deg), sim,
                         azimuth, side, _bearings_to(doc.get("sensor") or {}))
 

@@ -41,11 +41,31 @@ class BeaconSensor:
     blackout : iterable of (start_s, end_s)
         Windows in which nothing is reported.
     seed : int
+    range_m : float
+        Greatest range, m: a beacon farther is not seen.
+    max_targets : int
+        At most this many detections a sample: the nearest in view.
+    misread : float
+        Probability that a detection reports another of the layout's ids.
+
+    The beacons are kept in a grid of ``range_m`` cells, and a sample looks only at the
+    nine cells around the vehicle: its cost grows with the beacons within range, not with
+    the layout.
     """
 
     def __init__(self, beacons, fov_rad, noise_rad=0.0, dropout=0.0, failed=(), failures=(),
-                 latency_s=0.0, blackout=(), seed=0):
+                 latency_s=0.0, blackout=(), seed=0, range_m=30.0, max_targets=16,
+                 misread=0.0):
         self.beacons = tuple(beacons)
+        self.misread = misread
+        self._ids = sorted({b[0] for b in self.beacons})
+        self.range_m = range_m
+        self.max_targets = max_targets
+        self._cell_m = max(range_m, 1e-3)
+        self._grid: dict[tuple[int, int], list] = {}
+        for place, (bid, bn, be) in enumerate(self.beacons):
+            key = (math.floor(bn / self._cell_m), math.floor(be / self._cell_m))
+            self._grid.setdefault(key, []).append((place, bid, bn, be))
         self.fov_rad = fov_rad
         self.noise_rad = noise_rad
         self.dropout = dropout
@@ -60,21 +80,32 @@ class BeaconSensor:
         """Take a sample now; it becomes deliverable at ``t_s + latency_s``."""
         if any(a <= t_s < b for a, b in self.blackout):
             return
-        out = []
         n, e, d = pos_ned_m
         height = max(0.0, -d)
-        for bid, bn, be in self.beacons:
-            if bid in self.failed or (bid in self.failures and t_s >= self.failures[bid]):
-                continue
-            dn, de = bn - n, be - e
-            b = (math.atan2(de, dn) - yaw_rad + math.pi) % (2.0 * math.pi) - math.pi
-            if abs(b) >= self.fov_rad:
-                continue
+        ci, cj = math.floor(n / self._cell_m), math.floor(e / self._cell_m)
+        in_view = []
+        r2_max, grid, failed, failures = self.range_m ** 2, self._grid, self.failed, self.failures
+        for a in (-1, 0, 1):
+            for c in (-1, 0, 1):
+                for place, bid, bn, be in grid.get((ci + a, cj + c), ()):
+                    dn, de = bn - n, be - e
+                    r2 = dn * dn + de * de
+                    if r2 > r2_max or bid in failed or (bid in failures
+                                                        and t_s >= failures[bid]):
+                        continue
+                    b = (math.atan2(de, dn) - yaw_rad + math.pi) % (2.0 * math.pi) - math.pi
+                    if abs(b) < self.fov_rad:
+                        in_view.append((math.sqrt(r2), place, bid, b))
+        in_view.sort()                        # nearest first; the cap keeps the nearest
+        out = []
+        for r, _place, bid, b in in_view[:self.max_targets]:
             if self.dropout and self._rng.random() < self.dropout:
                 continue
             if self.noise_rad:
                 b += self._rng.gauss(0.0, self.noise_rad)
-            out.append(BeaconReading(bid, b, math.atan2(height, math.hypot(dn, de)), t_s))
+            if self.misread and self._rng.random() < self.misread and len(self._ids) > 1:
+                bid = self._rng.choice([i for i in self._ids if i != bid])
+            out.append(BeaconReading(bid, b, math.atan2(height, r), t_s))
         self._queue.append((t_s + self.latency_s, out))
 
     def due(self, t_s: float) -> list[BeaconReading]:

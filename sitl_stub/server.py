@@ -226,7 +226,9 @@ class Stub:
         self.sensor = BeaconSensor(scenario.beacons, math.radians(sim.sensor_fov_deg),
                                    math.radians(sim.bearing_noise_deg), sim.dropout,
                                    sim.failed_beacons, sim.beacon_failures,
-                                   sim.sensor_latency_ms / 1000.0, sim.sensor_blackout, sim.seed)
+                                   sim.sensor_latency_ms / 1000.0, sim.sensor_blackout, sim.seed,
+                                   sim.sensor_range_m, sim.sensor_max_targets,
+                                   sim.misread_probability)
         self.conn = mavutil.mavlink_connection(url, source_system=SYSTEM_ID,
                                                source_component=COMPONENT_ID, dialect="common")
         self.conn.mav.robust_parsing = True
@@ -557,9 +559,12 @@ class Stub:
         if readings:
             mav = self.conn.mav
             mav.srcComponent = SENSOR_COMPONENT_ID
+            # LANDING_TARGET.target_num is one byte: a camera on MAVLink cannot report a
+            # beacon with a larger id (a layout for udp_json or virtual bearings)
             frames = [enc.landing_target_beacon(int(round(r.t_s * 1e6)), r.beacon_id,
                                                 r.bearing_rad, r.elevation_rad)
-                      for r in readings] if self._side_kind != "json" else []
+                      for r in readings if 0 <= r.beacon_id <= 255
+                      ] if self._side_kind != "json" else []
             mav.srcComponent = COMPONENT_ID
             if self._side is None:
                 for f in frames:

@@ -31,6 +31,16 @@ def case1(**sections) -> dict:
     return doc
 
 
+def long_case(n: int, id_cycle: int | None = None, speed_m_s: float = 5.0, **sections) -> dict:
+    """Case 1's geometry extended to ``n`` beacons 5 m apart (a long tunnel or bridge), at
+    ``speed_m_s``; with ``id_cycle`` the ids repeat 0..id_cycle-1 along the path."""
+    doc = case1(**sections)
+    doc["beacons"] = [{"id": (i % id_cycle) if id_cycle else i + 1, "north_m": 7.0 + 5.0 * i,
+                       "east_m": 0.0} for i in range(n)]
+    doc["vehicle"]["speed_m_s"] = speed_m_s
+    return doc
+
+
 def write_yaml(tmp_path: Path, doc, name: str = "scenario.yaml") -> Path:
     path = tmp_path / name
     path.write_text(doc if isinstance(doc, str) else yaml.safe_dump(doc, sort_keys=False))

@@ -30,7 +30,7 @@ BAD = {
     "binary": (b"beacons: []\n\x00\x01\x02", "binary"),
     "not_utf8": (b"beacons: [caf\xe9]\n", "not UTF-8"),
     "laughs": (_billion_laughs().encode(), "expands to more than"),
-    "deep": (b"[" * 20000 + b"]" * 20000, "nested too deeply"),
+    "deep": (b"[" * 20000 + b"]" * 20000, "nest"),  # libyaml: "nesting depth"
     "not_yaml": (b"beacons: [1, 2\n", "not valid YAML"),
 }
 

@@ -13,17 +13,37 @@ from companion.latency import LatencyLog
 from companion.link import enable_rx_stamps, rx_stamp_ns
 
 
-@given(st.lists(st.integers(0, 10**9), min_size=1, max_size=300))
+def _resolution_s(x: float) -> float:
+    """Half a bin of the histogram at ``x`` (1 us bins to 0.1 s, then 100 us to 10 s)."""
+    return 0.5e-6 + 1e-12 if x < 0.1 else 0.5e-4 + 1e-12
+
+
+@given(st.lists(st.one_of(st.integers(0, 10**6), st.integers(0, 2 * 10**10)), min_size=1,
+                max_size=300))
 def test_summary_is_the_median_nearest_rank_p99_and_max(latencies_ns):
+    """To the histogram's resolution (the run summary prints microseconds); the maximum is
+    exact, also past the last bin (10 s)."""
     log = LatencyLog()
     for ns in latencies_ns:
         log.add_ns(1_000, 1_000 + ns)
     s = log.summary()
-    x = np.array(latencies_ns) / 1e9
-    assert s.n == len(latencies_ns) == len(log)
-    assert s.median_s == pytest.approx(np.median(x), abs=1e-12)
-    assert s.p99_s == pytest.approx(np.percentile(x, 99, method="inverted_cdf"), abs=1e-12)
+    x = np.sort(np.array(latencies_ns) / 1e9)
+    n = len(x)
+    assert s.n == n == len(log)
+    lo, hi = x[(n - 1) // 2], x[n // 2]            # the median's two middle values
+    assert s.median_s == pytest.approx(0.5 * (lo + hi), abs=_resolution_s(hi))
+    p99 = np.percentile(x, 99, method="inverted_cdf")
+    if p99 < 10.0:
+        assert s.p99_s == pytest.approx(p99, abs=_resolution_s(p99))
     assert s.max_s == pytest.approx(x.max(), abs=1e-12)
+
+
+def test_its_size_does_not_grow_with_the_flight():
+    log = LatencyLog()
+    size = log._counts.buffer_info()[1]
+    for k in range(200_000):                       # over an hour at 50 Hz
+        log.add_ns(0, 300_000 + k % 1000)
+    assert log._counts.buffer_info()[1] == size and log.summary().n == 200_000
 
 
 def test_no_answers_no_summary():

@@ -6,10 +6,13 @@ import math
 from hypothesis import given
 from hypothesis import strategies as st
 
+from companion.beacon_index import BeaconIndex
 from companion.bearings import MAX_POSITION_AGE_S, MAX_POSITION_EXTRAPOLATION_S, VirtualBearings
 from companion.link import Attitude, Position
 
 BEACONS = {1: (7.0, 0.0), 2: (12.0, 0.0), 3: (17.0, 0.0), 4: (2.0, 8.0)}
+#: the layout as the virtual camera knows it: within range of everything here
+INDEX = BeaconIndex(list(BEACONS), list(BEACONS.values()), range_m=100.0)
 
 
 def _expected(n, e, yaw, half_fov):
@@ -30,7 +33,7 @@ def test_bearings_from_the_position_carried_to_the_attitude_time(n, e, vn, ve, y
                                                                   half_fov):
     """A LOCAL_POSITION_NED ``age_s`` older than the ATTITUDE: the bearings are those seen
     from the position moved on with its velocity for that age (at most 0.1 s)."""
-    src = VirtualBearings(BEACONS, half_fov)
+    src = VirtualBearings(INDEX, half_fov)
     src.feed(Position(10.0, (n, e, -2.0), (vn, ve, 0.0)))
     src.feed(Attitude(10.0 + age_s, yaw, 0.0))
     dt = min(age_s, MAX_POSITION_EXTRAPOLATION_S)
@@ -44,7 +47,7 @@ def test_bearings_from_the_position_carried_to_the_attitude_time(n, e, vn, ve, y
 
 
 def test_no_position_no_bearings():
-    src = VirtualBearings(BEACONS, 1.0)
+    src = VirtualBearings(INDEX, 1.0)
     src.feed(Attitude(1.0, 0.0, 0.0))
     assert src.samples == 0 and src.sample(1.0, 0.5) is None
 
@@ -52,7 +55,7 @@ def test_no_position_no_bearings():
 def test_a_stale_position_gives_no_bearings():
     """LOCAL_POSITION_NED stopped (the estimate failed): after MAX_POSITION_AGE_S no new
     sample, so the newest one ages and the companion's stale-bearing hold takes over."""
-    src = VirtualBearings(BEACONS, 1.2)
+    src = VirtualBearings(INDEX, 1.2)
     src.feed(Position(1.0, (0.0, -1.0, -2.0), (2.0, 0.0, 0.0)))
     for k in range(30):                          # ages 0.01, 0.03, ... 0.59 s
         src.feed(Attitude(1.01 + 0.02 * k, 0.3, 0.0))

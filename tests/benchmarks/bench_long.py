@@ -1,0 +1,109 @@
+"""Long paths (issue 14): the cost per tick against the layout's length, `simulate` of 200
+beacons, and the LANDING_TARGET traffic of the stub's camera.
+
+Targets: the same flight with 5 and with 500 beacons ahead costs the same per tick within
+20 %, the companion's and the stub's; `simulate` of 200 beacons >= 100 x real time; the
+camera's LANDING_TARGETs at 50 Hz within a 921,600-baud link (about 92 KB/s), any layout.
+Run: ``.venv/bin/python -m tests.benchmarks.bench_long [RUNS]``
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+from pymavlink.dialects.v20 import common as M
+
+from companion.config import parse_scenario
+from companion.gate import BearingGate
+from companion.guidance import BearingSample, SequentialPN
+from sitl_stub.sensor import BeaconSensor
+from sitl_stub.wire import FrameEncoder
+from tests.benchmarks import bench_simulate
+from tests.helpers import long_case
+
+#: what a 921,600-baud serial link carries: 10 bits a byte on the wire
+LINK_BYTES_S = 921_600 / 10
+
+
+def _ticks(n_beacons: int, ticks: int):
+    """The companion's and the stub's bearing work over the first ``ticks`` of case 1's
+    geometry with ``n_beacons`` (the first 5 are the same in every layout): per tick, the
+    stub's camera sample and the companion's id placing, gate and guidance step, in ns."""
+    sc = parse_scenario(long_case(n_beacons, id_cycle=50))
+    index = sc.beacon_index()
+    gate = BearingGate(dict(enumerate(index.ne_m)), sc.sensor.gate_rad, sc.vehicle.speed_m_s,
+                       sc.guidance.min_clearance_m)
+    core = SequentialPN(sc.frame, range(len(index)), sc.guidance.fov_rad,
+                        initial_alpha_rad=sc.guidance.initial_heading_rad)
+    cam = BeaconSensor([(b.id, b.north_m, b.east_m) for b in sc.beacons],
+                       sc.guidance.fov_rad + math.radians(10.0), range_m=sc.sensor.range_m)
+    yaw = sc.frame.wall2ned_angle(sc.guidance.initial_heading_rad)
+    stub_ns, comp_ns = [], []
+    perf = time.perf_counter_ns
+    for k in range(ticks):
+        t = 0.02 * (k + 1)
+        n, e = 5.0 * t, -1.0                      # along the wall, 5 m/s
+        t0 = perf()
+        cam.measure(t, (n, e, -2.0), yaw)
+        readings = cam.due(t)
+        t1 = perf()
+        bearings = {r.beacon_id: r.bearing_rad for r in readings}
+        places = index.places(bearings, core.active_beacon or 0)
+        view = gate.check(t, places, yaw, 0.0, (t, (n, e), (0.0, 0.0)))
+        core.step(BearingSample(t, yaw, view))
+        t2 = perf()
+        stub_ns.append(t1 - t0)
+        comp_ns.append(t2 - t1)
+    return stub_ns, comp_ns
+
+
+def bench_tick_cost(short: int = 5, long: int = 505, ticks: int = 100, repeats: int = 30) -> dict:
+    """Median per-tick cost (us), companion and stub, with ``short`` and ``long`` beacons:
+    the same 2 s of flight (the first segment), many times over."""
+    out = {}
+    for n in (short, long):
+        stub, comp = [], []
+        for _ in range(repeats):
+            s, c = _ticks(n, ticks)
+            stub += s
+            comp += c
+        out[n] = {"stub_us": statistics.median(stub) / 1e3,
+                  "companion_us": statistics.median(comp) / 1e3}
+    return out
+
+
+def landing_target_bytes_s(max_targets: int = 16, rate_hz: float = 50.0) -> float:
+    """Bytes a second of the stub camera's LANDING_TARGETs at its cap (any layout)."""
+    enc = FrameEncoder(M.MAVLink(None, srcSystem=1, srcComponent=100))
+    frame = enc.landing_target_beacon(123_456_789, 200, 0.5, 0.1)
+    return len(frame) * max_targets * rate_hz
+
+
+def simulate_long(n: int = 200, runs: int = 5) -> None:
+    """`simulate` of ``n`` beacons (bench_simulate's figure, on a generated layout)."""
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / f"long_{n}.yaml"
+        path.write_text(yaml.safe_dump(long_case(n), sort_keys=False))
+        bench_simulate.main(str(path), runs)
+
+
+def main(runs: int = 5) -> None:
+    cost = bench_tick_cost()
+    for who in ("companion", "stub"):
+        a, b = cost[5][f"{who}_us"], cost[505][f"{who}_us"]
+        print(f"{who} per tick: {a:.1f} us with 5 beacons, {b:.1f} us with 505 "
+              f"({(b / a - 1) * 100:+.0f} %, target within 20 %)")
+    bps = landing_target_bytes_s()
+    print(f"stub camera at its cap (16 targets, 50 Hz): {bps / 1e3:.1f} KB/s of LANDING_TARGET,"
+          f" {100 * bps / LINK_BYTES_S:.0f} % of a 921,600-baud link")
+    simulate_long(200, runs)
+
+
+if __name__ == "__main__":
+    main(*(int(a) for a in sys.argv[1:2]))
