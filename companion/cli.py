@@ -63,6 +63,11 @@ def cmd_plan(args) -> int:
     if len(shown) < n:
         print(f"({len(shown)} of {n} segments: the first, the last and every tenth; --all "
               "for all)")
+    if plan.open_reason:                             # a broken line, past a corner
+        cut = len(plan.segments)
+        print(f"segments {cut + 1}-{len(scenario.beacons)} (from beacon "
+              f"{scenario.beacons[cut].id}, across the corner): not in closed form: "
+              f"{plan.open_reason}")
     print(f"n_min (eq. 42): {plan.n_min}   final clearance: {plan.final_clearance_m:.4f} m")
     print(_convergence_line(plan, len(plan.segments), g.final_heading_fraction))
     return 0

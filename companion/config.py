@@ -25,7 +25,7 @@ from companion import files
 from companion.analysis import ClearanceOutOfRange, Layout, design_initial_heading
 from companion.beacon_index import BeaconIndex
 from companion.errors import ConfigError
-from companion.geometry import WallFrame
+from companion.geometry import WallFrame, wrap_pi
 
 COLLINEAR_TOLERANCE = 1e-3  # lateral beacon offset allowed, as a fraction of line length
 
@@ -39,6 +39,9 @@ class Beacon:
     id: int
     north_m: float
     east_m: float
+    #: the direction of the wall this beacon belongs to (``wall_deg``), NED azimuth of the
+    #: direction of travel, rad; None: one straight line through all the beacons
+    wall_rad: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,10 +144,21 @@ class Scenario:
 
     @property
     def frame(self) -> WallFrame:
-        """The wall frame: line from the first to the last beacon, side from the start."""
-        b0, bn = self.beacons[0], self.beacons[-1]
-        return WallFrame.from_line((b0.north_m, b0.east_m), (bn.north_m, bn.east_m),
-                                   (self.vehicle.start_north_m, self.vehicle.start_east_m))
+        """The wall frame of the first piece (a straight layout: first to last beacon), the
+        side from the start."""
+        return self.frames[0]
+
+    @property
+    def frames(self) -> tuple[WallFrame, ...]:
+        """One wall frame per piece of the beacon line (see :func:`pieces`)."""
+        return _piece_frames(self.beacons, (self.vehicle.start_north_m,
+                                            self.vehicle.start_east_m))
+
+    def place_frames(self) -> tuple[WallFrame, ...]:
+        """The wall frame of each beacon's piece, by place."""
+        frames = self.frames
+        return tuple(frames[k] for k, (a, b) in enumerate(pieces(self.beacons))
+                     for _ in range(a, b))
 
     def beacon_index(self) -> BeaconIndex:
         """Reported ids to places in the sequence, with the sensor's range."""
@@ -153,8 +167,11 @@ class Scenario:
 
     @property
     def layout(self) -> Layout:
-        """The layout in the wall frame, for :mod:`companion.analysis`."""
-        return _layout(self.beacons, self.vehicle, self.frame, self.guidance.fov_rad)
+        """The first piece's layout in its wall frame, for :mod:`companion.analysis` (a
+        straight layout: all of it)."""
+        first, end = pieces(self.beacons)[0]
+        return _layout(self.beacons[first:end], self.vehicle, self.frame,
+                       self.guidance.fov_rad)
 
 
 def _layout(beacons, vehicle, frame: WallFrame, fov_rad: float) -> Layout:
@@ -241,10 +258,65 @@ def _beacons(node: Any) -> tuple[Beacon, ...]:
     for i, item in enumerate(node):
         path = f"beacons[{i}]"
         item = _mapping(item, path)
-        _check_keys(item, path, {"id", "north_m", "east_m"})
+        _check_keys(item, path, {"id", "north_m", "east_m", "wall_deg"})
         bid = _number(item, "id", path, integer=True)
-        out.append(Beacon(bid, _number(item, "north_m", path), _number(item, "east_m", path)))
+        wall = (math.radians(_number(item, "wall_deg", path, lo=-360.0, hi=360.0,
+                                     lo_open=False, hi_open=False))
+                if "wall_deg" in item else None)
+        out.append(Beacon(bid, _number(item, "north_m", path), _number(item, "east_m", path),
+                          wall))
+    given = [b.wall_rad is not None for b in out]
+    if any(given) and not all(given):
+        raise ConfigError(f"beacons[{given.index(not given[0])}].wall_deg",
+                          "give wall_deg for every beacon or for none")
     return tuple(out)
+
+
+def pieces(beacons) -> tuple[tuple[int, int], ...]:
+    """The straight pieces of the beacon line: (first, end) places, end exclusive. Without
+    ``wall_deg`` the whole line is one piece; with it, a piece is a run of consecutive
+    beacons with one wall direction."""
+    if beacons[0].wall_rad is None:
+        return ((0, len(beacons)),)
+    out, first = [], 0
+    for i in range(1, len(beacons) + 1):
+        if i == len(beacons) or abs(wrap_pi(beacons[i].wall_rad
+                                            - beacons[first].wall_rad)) > 1e-9:
+            out.append((first, i))
+            first = i
+    return tuple(out)
+
+
+def _piece_frames(beacons, start_ne_m) -> tuple[WallFrame, ...]:
+    """One wall frame per piece: along its wall direction (or, for a single straight line,
+    first to last beacon), from its first beacon, the wall on the side the start puts it
+    for the first piece and for every piece after it (the vehicle never crosses the line).
+
+    Raises
+    ------
+    ValueError
+        The start is on the first piece's line, or a straight line's ends coincide.
+    """
+    frames: list[WallFrame] = []
+    for first, end in pieces(beacons):
+        b0 = beacons[first]
+        if b0.wall_rad is None:
+            bn = beacons[end - 1]
+            ahead = (bn.north_m, bn.east_m)
+        else:
+            ahead = (b0.north_m + math.cos(b0.wall_rad), b0.east_m + math.sin(b0.wall_rad))
+        f = WallFrame.from_line((b0.north_m, b0.east_m), ahead,
+                                start_ne_m if not frames else _beside(b0, ahead, frames[0]))
+        frames.append(f)
+    return tuple(frames)
+
+
+def _beside(b0, ahead, first: WallFrame) -> tuple[float, float]:
+    """A point on the first piece's side of the line b0 -> ahead (for a later piece)."""
+    dn, de = ahead[0] - b0.north_m, ahead[1] - b0.east_m
+    # the wall is on the vehicle's right (side +1) when the vehicle is left of the line
+    s = -first.side
+    return b0.north_m - s * de, b0.east_m + s * dn
 
 
 #: the ids each bearing source can report (None: any integer)
@@ -392,15 +464,16 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
     if has_heading == has_clearance:
         raise ConfigError(f"{path}.initial_heading_deg",
                           "give exactly one of initial_heading_deg or desired_clearance_m")
-    b0, bn = beacons[0], beacons[-1]
     try:
-        frame = WallFrame.from_line((b0.north_m, b0.east_m), (bn.north_m, bn.east_m),
-                                    (vehicle.start_north_m, vehicle.start_east_m))
+        frames = _piece_frames(beacons, (vehicle.start_north_m, vehicle.start_east_m))
     except ValueError as exc:
         raise ConfigError("vehicle.start", str(exc),
                           f"({vehicle.start_north_m}, {vehicle.start_east_m})") from None
-    _check_line(beacons, frame)
-    layout = _layout(beacons, vehicle, frame, fov_rad)
+    for (first, end), f in zip(pieces(beacons), frames, strict=True):
+        _check_line(beacons, f, first, end)
+    first, end = pieces(beacons)[0]
+    frame = frames[0]
+    layout = _layout(beacons[first:end], vehicle, frame, fov_rad)
     min_clearance = _number(node, "min_clearance_m", path, 0.5 * layout.start_y_m, lo=0.0,
                             lo_open=False)
     if min_clearance >= layout.start_y_m:
@@ -430,14 +503,19 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
                           beacon_timeout, *tail)
 
 
-def _check_line(beacons, frame: WallFrame) -> None:
-    pts = [frame.ned2wall(b.north_m, b.east_m) for b in beacons]
-    length = pts[-1][0] - pts[0][0]
-    for i, (x, y) in enumerate(pts):
+def _check_line(beacons, frame: WallFrame, first: int = 0, end: int | None = None) -> None:
+    """The beacons ``first:end`` (a piece) on one straight line along ``frame``, in order."""
+    end = len(beacons) if end is None else end
+    pts = [frame.ned2wall(b.north_m, b.east_m) for b in beacons[first:end]]
+    length = max(pts[-1][0] - pts[0][0], 1.0)
+    piece = "its piece's wall_deg line" if beacons[first].wall_rad is not None else \
+        "the first-last line"
+    for k, (x, y) in enumerate(pts):
+        i = first + k
         if abs(y) > COLLINEAR_TOLERANCE * length:
             raise ConfigError(f"beacons[{i}]", "beacons must lie on one straight line"
-                              f" (this one is {abs(y):.3f} m off the first-last line)")
-        if i and x <= pts[i - 1][0]:
+                              f" (this one is {abs(y):.3f} m off {piece})")
+        if k and x <= pts[k - 1][0]:
             raise ConfigError(f"beacons[{i}]", "beacons must be ordered along the path"
                               " (each farther from the first than the one before)")
 

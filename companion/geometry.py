@@ -129,6 +129,56 @@ class WallFrame:
         return self.side * look_rad
 
 
+@dataclass(frozen=True, slots=True)
+class BrokenLine:
+    """A beacon line of straight pieces (a bend, a corner), each with its wall frame, all
+    with the wall on one side; each piece runs between the corners where its line meets
+    its neighbours' (the first and the last are unbounded). One piece: a straight line.
+
+    Build it with :meth:`of`.
+    """
+
+    frames: tuple[WallFrame, ...]
+    #: each piece's along-track extent in its own frame, m (x_lo, x_hi)
+    bounds: tuple[tuple[float, float], ...]
+
+    @classmethod
+    def of(cls, frames) -> BrokenLine:
+        frames = tuple(frames)
+        lo = [-math.inf] * len(frames)
+        hi = [math.inf] * len(frames)
+        for p in range(len(frames) - 1):
+            a, b = frames[p], frames[p + 1]
+            # where line a meets line b: a's origin + t * a's direction, on b (y_b = 0)
+            ua = (math.cos(a.azimuth_rad), math.sin(a.azimuth_rad))
+            _, y0 = b.ned2wall(*a.origin_ned_m)
+            _, y1 = b.ned2wall(a.origin_ned_m[0] + ua[0], a.origin_ned_m[1] + ua[1])
+            if y1 == y0:
+                continue                                  # parallel: no corner
+            t = y0 / (y0 - y1)
+            corner = (a.origin_ned_m[0] + t * ua[0], a.origin_ned_m[1] + t * ua[1])
+            hi[p] = a.ned2wall(*corner)[0]
+            lo[p + 1] = b.ned2wall(*corner)[0]
+        return cls(frames, tuple(zip(lo, hi, strict=True)))
+
+    def clearance_m(self, north_m: float, east_m: float) -> float:
+        """Signed distance from the line, m: positive on the vehicle's side. Past a
+        piece's end the distance is to the corner, on the vehicle's side if the point is
+        on it for either piece that meets there (outside an outer corner, in its wedge)."""
+        xy = [f.ned2wall(north_m, east_m) for f in self.frames]
+        best = math.inf
+        for p, ((x, y), (lo, hi)) in enumerate(zip(xy, self.bounds, strict=True)):
+            if lo <= x <= hi:
+                d = y
+            else:
+                q = p - 1 if x < lo else p + 1
+                d = math.copysign(math.hypot(x - (lo if x < lo else hi), y),
+                                  max(y, xy[q][1]) if 0 <= q < len(xy) else y)
+            if abs(d) < abs(best):
+                best = d
+        return best
+
+
 def relative_bearing(
     vehicle_ned_m: tuple[float, float], yaw_rad: float, target_ned_m: tuple[float, float]
 ) -> float:

@@ -44,6 +44,7 @@ class Phase(enum.Enum):
     COASTING = "coasting"      # active beacon briefly missing: heading held
     SEARCHING = "searching"    # no usable beacon in view: heading held
     COMPLETE = "complete"      # past the last beacon: heading held
+    HALTED = "halted"          # the next beacon cannot be flown (a corner too sharp): held
 
 
 class Trigger(enum.Enum):
@@ -54,6 +55,7 @@ class Trigger(enum.Enum):
     REACQUIRED = "reacquired"  # the active beacon is back before the timeout
     NONE_IN_VIEW = "none"      # no later beacon is in view
     FINISHED = "finished"      # the last beacon's segment ended
+    UNFLYABLE = "unflyable"    # the next beacon, across a corner, is behind or past the wall
 
 
 #: The one place that decides every phase transition. Anything else raises.
@@ -70,6 +72,10 @@ TRANSITIONS: dict[tuple[Phase, Trigger], Phase] = {
     (Phase.COASTING, Trigger.FINISHED): Phase.COMPLETE,
     (Phase.SEARCHING, Trigger.ACQUIRED): Phase.TRACKING,
     (Phase.SEARCHING, Trigger.FINISHED): Phase.COMPLETE,
+    (Phase.READY, Trigger.UNFLYABLE): Phase.HALTED,
+    (Phase.TRACKING, Trigger.UNFLYABLE): Phase.HALTED,
+    (Phase.COASTING, Trigger.UNFLYABLE): Phase.HALTED,
+    (Phase.SEARCHING, Trigger.UNFLYABLE): Phase.HALTED,
 }
 
 
@@ -84,6 +90,8 @@ class EventKind(enum.Enum):
     SEGMENT_SWITCH = "segment_switch"  # look angle reached sigma_max, next beacon active
     BEACON_LOST = "beacon_lost"        # active beacon missing for beacon_timeout_s
     COMPLETE = "complete"              # past the last beacon
+    CORNER = "corner"                  # a switch onto another piece: its wall frame rules
+    UNFLYABLE = "unflyable"            # across a corner the next beacon cannot be flown
 
 
 @dataclass(frozen=True, slots=True)
@@ -206,6 +214,13 @@ class SequentialPN:
         the velocity lags its command. Integral, not proportional: with a vehicle that
         follows at once the measured course is the last command, and a proportional gain
         above 1 would oscillate. 0 turns the loop off.
+    frames : sequence of WallFrame, optional
+        A broken beacon line: each beacon's piece's wall frame (same side). A switch onto a
+        beacon of another piece is a corner: the heading is carried into the new frame
+        (the course does not change), and that segment's gain (eq. 9) is taken there, so
+        the heading converges to the new wall. A beacon across a corner that is behind the
+        vehicle or past the wall in its frame (theta outside (-90, 0) deg) cannot be flown:
+        the core halts (``Phase.HALTED``, an ``UNFLYABLE`` event) and holds its heading.
     initial_alpha_rad : float or None
         The heading the first segment starts from (alpha_1i). None: measured from the first
         sample (its course, else its yaw). A companion that starts guidance from rest gives
@@ -217,12 +232,12 @@ class SequentialPN:
                  "_phase", "_index", "_segment", "_gain", "_alpha_ki", "_theta_ki",
                  "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
                  "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i",
-                 "_index_of", "_seen", "_skipped", "_next_seen_s")
+                 "_index_of", "_seen", "_skipped", "_next_seen_s", "_frames", "_cornered")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
                  rate_filter_tau_s: float = 0.05, course_ki_1_s: float = 2.0,
-                 initial_alpha_rad: float | None = None):
+                 initial_alpha_rad: float | None = None, frames=None):
         if not 0.0 < sigma_max_rad < HALF_PI:
             raise ValueError("sigma_max_rad must be in (0, pi/2)")
         self._frame = frame
@@ -255,6 +270,12 @@ class SequentialPN:
         self._seen: set[int] = set()          # indices ever seen in view
         self._skipped: list[int] = []         # indices passed over by a switch
         self._next_seen_s = NAN               # the next beacon last in view (time)
+        #: the wall frame of each beacon's piece (a broken line), or None: one straight line
+        self._frames = None if frames is None else tuple(frames)
+        if self._frames is not None and (len(self._frames) != len(self._ids) or any(
+                f.side != frame.side for f in self._frames)):
+            raise ValueError("frames: one per beacon, all with the wall on the same side")
+        self._cornered = False                # the last acquisition changed the frame
 
     @property
     def phase(self) -> Phase:
@@ -300,6 +321,19 @@ class SequentialPN:
             if b is not None and abs(self._side * b) < self._sigma_max:
                 if wait and i > start:
                     return False
+                self._cornered = False
+                frames = self._frames
+                if frames is not None and frames[i].azimuth_rad != self._azimuth:
+                    a_new = frames[i].azimuth_rad
+                    theta = wrap_pi(self._side * (a_new - sample.yaw_rad - b))
+                    if not (-HALF_PI < theta < 0.0 and self._side * b > 0.0):
+                        self._index = i
+                        self._go(Trigger.UNFLYABLE)
+                        return False
+                    # the course is the same in both frames: carry the heading over
+                    self._alpha = wrap_pi(self._alpha + self._side * (a_new - self._azimuth))
+                    self._azimuth = a_new
+                    self._cornered = True
                 theta = self._theta(sample.yaw_rad, b)
                 self._skipped.extend(range(start, i))
                 self._index = i
@@ -326,8 +360,22 @@ class SequentialPN:
         elif self._acquire(self._index + 1, sample):
             events.append(GuidanceEvent(EventKind.SEGMENT_SWITCH, sample.t_s, prev,
                                         self.active_beacon, self._segment))
-        else:
+            self._corner_event(sample, events, prev)
+        elif not self._halted(sample, events, prev):
             self._go(Trigger.NONE_IN_VIEW)
+
+    def _corner_event(self, sample: BearingSample, events: list, prev) -> None:
+        if self._cornered:
+            events.append(GuidanceEvent(EventKind.CORNER, sample.t_s, prev,
+                                        self.active_beacon, self._segment))
+
+    def _halted(self, sample: BearingSample, events: list, prev) -> bool:
+        """Did the last acquisition halt on a beacon that cannot be flown? (Reports it.)"""
+        if self._phase is not Phase.HALTED:
+            return False
+        events.append(GuidanceEvent(EventKind.UNFLYABLE, sample.t_s, prev,
+                                    self._ids[self._index], self._segment))
+        return True
 
     def step(self, sample: BearingSample) -> GuidanceCommand:
         """Process one sample and return the command that answers it.
@@ -362,13 +410,16 @@ class SequentialPN:
             if self._acquire(0, sample):
                 events.append(GuidanceEvent(EventKind.SEGMENT_START, sample.t_s, None,
                                             self.active_beacon, self._segment))
-            else:
+            elif not self._halted(sample, events, None):
                 self._go(Trigger.NONE_IN_VIEW)
         elif phase is Phase.SEARCHING:
             prev = self.active_beacon
             if self._acquire(self._index + 1, sample):
                 events.append(GuidanceEvent(EventKind.SEGMENT_SWITCH, sample.t_s, prev,
                                             self.active_beacon, self._segment))
+                self._corner_event(sample, events, prev)
+            else:
+                self._halted(sample, events, prev)
         phase = self._phase
         if phase is Phase.TRACKING or phase is Phase.COASTING:
             b = sample.bearings_rad.get(self._ids[self._index])
@@ -411,10 +462,11 @@ class SequentialPN:
         """Feed-forward of the commanded course's rate plus P on the yaw error."""
         t = sample.t_s
         dt = t - self._prev_t
-        if dt > 0.0 and self._phase is not Phase.COMPLETE:
+        held = self._phase is Phase.COMPLETE or self._phase is Phase.HALTED
+        if dt > 0.0 and not held:
             raw = wrap_pi(course - self._prev_course) / dt
             self._rate_ff += (raw - self._rate_ff) * (dt / (self._tau + dt))
-        elif self._phase is Phase.COMPLETE:
+        elif held:
             self._rate_ff = 0.0
         self._prev_t, self._prev_course = t, course
         return self._rate_ff + self._yaw_gain * wrap_pi(course - sample.yaw_rad)

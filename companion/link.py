@@ -143,6 +143,11 @@ _I_ATT = _FAST[M.MAVLINK_MSG_ID_ATTITUDE].index
 _I_POS = _FAST[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED].index
 _I_LT = _FAST[M.MAVLINK_MSG_ID_LANDING_TARGET].index
 _LT_ID = M.MAVLINK_MSG_ID_LANDING_TARGET
+#: what pymavlink's parser is still needed for (the rest of an unsigned link's frames are
+#: checked and dropped in companion.wire: nothing here reads them)
+_PARSED = (M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_STATUSTEXT)
+_UNUSED = {mid: bytes((cls.crc_extra,)) for mid, cls in M.mavlink_map.items()
+           if mid not in _PARSED and mid not in _FAST}
 _I_CM = _FAST[_DEV.MAVLINK_MSG_ID_CURRENT_MODE].index
 #: CURRENT_MODE's id (in MAVLink's development dialect, which pymavlink's common lacks)
 CURRENT_MODE_ID = _DEV.MAVLINK_MSG_ID_CURRENT_MODE
@@ -438,7 +443,7 @@ class MavLink:
                     self.bad_crc += self._framer.bad - bad_before
                     self.dropped["bad_crc"] += self._framer.bad - bad_before
             if self._check_sig is None:
-                frames, rest, bad = wire.split(data, _FAST)
+                frames, rest, bad = wire.split(data, _FAST, unused=_UNUSED)
             else:           # signed: every frame checked in wire order (replays)
                 frames, rest, bad = wire.split(data, _FAST, self._check_sig, self.dropped,
                                                lambda chunk: self._parse(chunk, out))

@@ -7,8 +7,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.analysis import chain, n_min, segments_to_heading_fraction
-from companion.config import Scenario
+from companion.analysis import HALF_PI, Layout, chain, n_min, segments_to_heading_fraction
+from companion.config import Scenario, pieces
+from companion.geometry import wrap_pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,6 +43,9 @@ class FlightPlan:
     final_clearance_m: float
     segments: tuple[SegmentPlan, ...]
     segments_needed: int | None = None
+    #: a broken line: why the segments after the last row are not in closed form ("" when
+    #: every segment is)
+    open_reason: str = ""
 
     def to_json(self) -> dict:
         """The ``plan --json`` document (keys fixed by the CLI contract)."""
@@ -59,6 +63,13 @@ class FlightPlan:
 def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()) -> FlightPlan:
     """Predict every segment of a scenario's flight in closed form.
 
+    On a broken line (beacons with ``wall_deg``) each piece is chained in its own wall
+    frame, from where the last segment of the piece before it ends: the position carried
+    over, the heading turned by the corner (the course does not change). A segment whose
+    beacon is not in view when it should begin (look angle outside (0, fov)), or is behind
+    the vehicle or past the wall in its frame, is not in closed form: the rows stop there
+    and ``open_reason`` says why.
+
     Parameters
     ----------
     scenario : Scenario
@@ -69,16 +80,51 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
     -------
     FlightPlan
     """
-    layout = scenario.layout.without(skip_beacons)
     alpha1 = scenario.guidance.initial_heading_rad
-    c = chain(layout, alpha1)
-    nm = n_min(float(c.beta[0]), float(c.beta[1]), scenario.guidance.final_heading_fraction)
+    fov = scenario.guidance.fov_rad
     deg = math.degrees
-    rows = tuple(
-        SegmentPlan(k + 1, bid, float(c.gain[k]), deg(c.alpha_i_rad[k]), deg(c.theta_i_rad[k]),
-                    float(c.range_i_m[k]), deg(c.alpha_f_rad[k]), deg(c.theta_f_rad[k]),
-                    float(c.range_f_m[k]), float(c.beta[k]), float(c.clearance_m[k]))
-        for k, bid in enumerate(layout.beacon_ids)
-    )
-    needed = segments_to_heading_fraction(layout, alpha1, scenario.guidance.final_heading_fraction)
-    return FlightPlan(deg(alpha1), int(nm), rows[-1].clearance_m, rows, needed)
+    rows: list[SegmentPlan] = []
+    frames = scenario.frames
+    layout = scenario.layout.without(skip_beacons)
+    first_layout, reason = layout, ""
+    state = None                                   # (north, east, alpha) at a corner
+    for (first, end), frame in zip(pieces(scenario.beacons), frames, strict=True):
+        if state is not None:
+            n, e, alpha_prev, a_prev = state
+            x0, y0 = frame.ned2wall(n, e)
+            alpha1 = float(wrap_pi(alpha_prev + frame.side * (frame.azimuth_rad - a_prev)))
+            bs = [b for b in scenario.beacons[first:end] if b.id not in skip_beacons]
+            if not bs:
+                continue
+            layout = Layout(tuple(b.id for b in bs),
+                            tuple(frame.ned2wall(b.north_m, b.east_m)[0] for b in bs),
+                            x0, y0, fov)
+            theta = layout.theta1_rad
+            look = alpha1 - theta
+            if not (-HALF_PI < theta < 0.0 and y0 > 0.0):
+                reason = (f"beacon {bs[0].id} is behind the vehicle or past the wall in its "
+                          f"piece's frame at the corner (theta {deg(theta):.1f} deg)")
+                break
+            if not 0.0 < look < fov:
+                reason = (f"beacon {bs[0].id} is out of view at the corner (look angle "
+                          f"{deg(look):.1f} deg, fov {deg(fov):g})")
+                break
+        c = chain(layout, alpha1)
+        k0 = len(rows)
+        rows += [
+            SegmentPlan(k0 + k + 1, bid, float(c.gain[k]), deg(c.alpha_i_rad[k]),
+                        deg(c.theta_i_rad[k]), float(c.range_i_m[k]), deg(c.alpha_f_rad[k]),
+                        deg(c.theta_f_rad[k]), float(c.range_f_m[k]), float(c.beta[k]),
+                        float(c.clearance_m[k]))
+            for k, bid in enumerate(layout.beacon_ids)
+        ]
+        x_f, y_f = float(c.x_f_m[-1]), float(c.clearance_m[-1])
+        n, e = frame.wall2ned(x_f, y_f)
+        state = (n, e, float(c.alpha_f_rad[-1]), frame.azimuth_rad)
+    alpha1 = scenario.guidance.initial_heading_rad
+    c1 = chain(first_layout, alpha1)
+    nm = n_min(float(c1.beta[0]), float(c1.beta[1]) if len(c1.beta) > 1 else float(c1.beta[0]),
+               scenario.guidance.final_heading_fraction)
+    needed = segments_to_heading_fraction(first_layout, alpha1,
+                                          scenario.guidance.final_heading_fraction)
+    return FlightPlan(deg(alpha1), int(nm), rows[-1].clearance_m, tuple(rows), needed, reason)

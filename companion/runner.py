@@ -24,8 +24,14 @@ from companion.errors import (
     UnsupportedAutopilot,
 )
 from companion.gate import BearingGate
-from companion.geometry import wrap_pi
-from companion.guidance import BearingSample, EventKind, SequentialPN, velocity_setpoint_ned
+from companion.geometry import BrokenLine, wrap_pi
+from companion.guidance import (
+    BearingSample,
+    EventKind,
+    Phase,
+    SequentialPN,
+    velocity_setpoint_ned,
+)
 from companion.latency import LatencyLog
 from companion.lifecycle import CONTROL_STAGES, STALL_STAGES, Lifecycle, Stage
 from companion.link import (
@@ -146,7 +152,8 @@ class Companion:
         self.pos: Position | None = None
         self.acks: list[Ack] = []
         self.stop_signal: int | None = None
-        self.frame = scenario.frame
+        self.frame = scenario.frame           # the first piece's (where guidance begins)
+        self._line = BrokenLine.of(scenario.frames)     # the whole line, for the floor
         self.core: SequentialPN | None = None
         self.alt_target_m = scenario.vehicle.start_altitude_m
         self.yaw_target_rad = self.frame.wall2ned_angle(scenario.guidance.initial_heading_rad)
@@ -812,7 +819,8 @@ class Companion:
 
     def _start_guide(self, t: float, off_m: float) -> None:
         g = self.sc.guidance
-        self.core = SequentialPN(self.frame, range(len(self.index)), g.fov_rad,
+        frames = self.sc.place_frames() if len(self._line.frames) > 1 else None
+        self.core = SequentialPN(self.frame, range(len(self.index)), g.fov_rad, frames=frames,
                                  yaw_gain_1_s=g.yaw_gain_1_s, beacon_timeout_s=g.beacon_timeout_s,
                                  course_ki_1_s=g.course_ki_1_s,
                                  initial_alpha_rad=g.initial_heading_rad)   # from rest
@@ -829,7 +837,7 @@ class Companion:
         pos = self.pos
         if pos is None or t - pos.t_s > POSITION_MAX_AGE_S:
             return False
-        y_m = self.frame.ned2wall(pos.pos_ned_m[0], pos.pos_ned_m[1])[1]
+        y_m = self._line.clearance_m(pos.pos_ned_m[0], pos.pos_ned_m[1])
         floor_m = self.sc.guidance.min_clearance_m
         if y_m >= floor_m:
             return False
@@ -871,6 +879,14 @@ class Companion:
             self._hold_here()
             self._hold(t)
             self._begin_end(t, *self._completion(), self.sc.mavlink.end_action)
+            return
+        if cmd.phase is Phase.HALTED:      # never guess a corner the law cannot fly
+            self._hold_here()
+            self._hold(t)
+            self._begin_end(t, "corner_too_sharp", f"beacon {self._id(cmd.active_beacon)} "
+                            "across the corner is behind the vehicle, past the wall or on "
+                            "the far side of the nose in its piece's frame: the law cannot "
+                            "fly to it", "hold")
             return
         veh = self.sc.vehicle
         pos = self.pos

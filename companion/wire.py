@@ -65,7 +65,7 @@ _SIGNED = M.MAVLINK_IFLAG_SIGNED
 
 
 def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
-          dropped=None, on_other=None) -> tuple[list[Frame], list[bytes], int]:
+          dropped=None, on_other=None, unused=None) -> tuple[list[Frame], list[bytes], int]:
     """Split one datagram into hot frames and bytes for pymavlink.
 
     Without ``check_signature`` a signed frame, and everything after it, goes to pymavlink.
@@ -82,6 +82,10 @@ def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
         One UDP datagram (any number of whole MAVLink packets).
     specs : dict
         Message id -> :class:`MessageSpec` for the messages to decode here.
+    unused : dict, optional
+        Message id -> CRC extra byte of messages nobody reads (PX4 streams GLOBAL_POSITION_INT
+        at 50 Hz, SYS_STATUS, ...): their CRC is checked (a bad one counts) and they go
+        nowhere, instead of through pymavlink's parser.
 
     Returns
     -------
@@ -91,7 +95,7 @@ def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
         Everything else, to be given to pymavlink's ``parse_buffer`` (whole frames, or the
         datagram's remainder from the first byte this function does not understand).
     bad_crc : int
-        Hot frames dropped for a CRC mismatch.
+        Hot (and unused) frames dropped for a CRC mismatch.
     """
     frames: list[Frame] = []
     rest: list[bytes] = []
@@ -116,7 +120,12 @@ def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
         msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
         spec = specs.get(msg_id)
         if spec is None:
-            other(data[i:end])
+            extra = unused.get(msg_id) if unused is not None and not signed else None
+            if extra is None:
+                other(data[i:end])
+            elif _mcrf4xx(data[i + 1:end - CRC_LEN] + extra, 0xFFFF) != _CRC.unpack_from(
+                    data, end - CRC_LEN)[0]:
+                bad += 1
             i = end
             continue
         crc_end = end - SIGNATURE_LEN if signed else end

@@ -104,14 +104,32 @@ class StubScenario:
     #: ("mavlink", (host, port)) LANDING_TARGET datagrams to the companion's sensor.url;
     #: ("json", (host, port)) the udp_json source's JSON datagrams
     bearings_to: tuple[str, tuple[str, int] | None] = ("link", None)
+    #: the beacon line's straight pieces (beacons' wall_deg): (north0, east0, azimuth, x_lo,
+    #: x_hi), each from its first beacon to the corners with its neighbours; () : one line
+    pieces: tuple[tuple[float, float, float, float, float], ...] = ()
 
     def wall(self, north_m: float, east_m: float, azimuth_rad: float) -> tuple[float, float]:
-        """Clearance from the beacon line (m) and wall-frame heading (rad) of a direction."""
-        n0, e0 = self.beacons[0][1:]
-        a = self.line_azimuth_rad
-        clearance = self.side * (math.sin(a) * (north_m - n0) - math.cos(a) * (east_m - e0))
-        heading = (self.side * (a - azimuth_rad) + math.pi) % (2 * math.pi) - math.pi
-        return clearance, heading
+        """Clearance from the beacon line (m) and wall-frame heading (rad) of a direction;
+        on a broken line, from its nearest piece (a corner's point past a piece's end)."""
+        pieces = self.pieces or ((*self.beacons[0][1:], self.line_azimuth_rad, -math.inf,
+                                  math.inf),)
+        xy = []
+        for n0, e0, a, _lo, _hi in pieces:
+            c, s_ = math.cos(a), math.sin(a)
+            xy.append((c * (north_m - n0) + s_ * (east_m - e0),
+                       self.side * (s_ * (north_m - n0) - c * (east_m - e0))))
+        best, a_best = math.inf, self.line_azimuth_rad
+        for p, ((x, y), (_n0, _e0, a, lo, hi)) in enumerate(zip(xy, pieces, strict=True)):
+            if lo <= x <= hi:
+                d = y
+            else:        # to the corner; outside an outer corner still the vehicle's side
+                q = p - 1 if x < lo else p + 1
+                d = math.copysign(math.hypot(x - (lo if x < lo else hi), y),
+                                  max(y, xy[q][1]) if 0 <= q < len(xy) else y)
+            if abs(d) < abs(best):
+                best, a_best = d, a
+        heading = (self.side * (a_best - azimuth_rad) + math.pi) % (2 * math.pi) - math.pi
+        return best, heading
 
 
 def _num(node, key, path, default=None, lo=None, hi=None, lo_closed=False, integer=False):
@@ -299,6 +317,8 @@ def load(path: str | Path) -> StubScenario:
     try:
         beacons = tuple((int(b["id"]), float(b["north_m"]), float(b["east_m"]))
                         for b in doc["beacons"])
+        walls = [None if b.get("wall_deg") is None else math.radians(float(b["wall_deg"]))
+                 for b in doc["beacons"]]
         start = doc["vehicle"]["start"]
         start_ned = (float(start["north_m"]), float(start["east_m"]),
                      -float(start["altitude_m"]))
@@ -312,10 +332,11 @@ def load(path: str | Path) -> StubScenario:
         raise StubConfigError("beacons", "needs at least 2 beacons")
     n0, e0 = beacons[0][1:]
     n1, e1 = beacons[-1][1:]
-    azimuth = math.atan2(e1 - e0, n1 - n0)
+    azimuth = math.atan2(e1 - e0, n1 - n0) if walls[0] is None else walls[0]
     # Side: wall on the right when the start is left of the line (cross product < 0).
     right = -math.sin(azimuth) * (start_ned[0] - n0) + math.cos(azimuth) * (start_ned[1] - e0)
     side = -1 if right > 0 else 1
+    pieces = _pieces(beacons, walls)
     heading_deg = guidance.get("initial_heading_deg")
     # with desired_clearance_m the start yaw is along the beacon line
     start_yaw = azimuth - side * math.radians(float(heading_deg or 0.0))
@@ -333,7 +354,30 @@ def load(path: str | Path) -> StubScenario:
                               True) from None
     sim = _sim(sim_node, fov_deg, {b[0] for b in beacons}, key, range_m)
     return StubScenario(beacons, start_ned, start_yaw, speed, math.radians(fov_deg), sim,
-                        azimuth, side, _bearings_to(doc.get("sensor") or {}))
+                        azimuth, side, _bearings_to(doc.get("sensor") or {}), pieces)
+
+
+def _pieces(beacons, walls) -> tuple[tuple[float, float, float, float, float], ...]:
+    """The straight pieces of a line whose beacons give ``wall_deg`` (runs of one
+    direction), each bounded by the corners where its line meets its neighbours'; () for
+    one straight line."""
+    if any(w is None for w in walls):
+        return ()
+    starts = [i for i in range(len(walls))
+              if i == 0 or abs(math.remainder(walls[i] - walls[i - 1], 2 * math.pi)) > 1e-9]
+    lines = [(beacons[i][1], beacons[i][2], walls[i]) for i in starts]
+    lo, hi = [-math.inf] * len(lines), [math.inf] * len(lines)
+    for p in range(len(lines) - 1):
+        (na, ea, aa), (nb, eb, ab) = lines[p], lines[p + 1]
+        ca, sa, cb, sb = math.cos(aa), math.sin(aa), math.cos(ab), math.sin(ab)
+        den = ca * sb - sa * cb
+        if abs(den) < 1e-12:
+            continue
+        t = ((nb - na) * sb - (eb - ea) * cb) / den     # line a at t meets line b
+        cn, ce = na + t * ca, ea + t * sa
+        hi[p] = t
+        lo[p + 1] = cb * (cn - nb) + sb * (ce - eb)
+    return tuple((n, e, a, lo[k], hi[k]) for k, (n, e, a) in enumerate(lines))
 
 
 def _bearings_to(sensor: Any) -> tuple[str, tuple[str, int] | None]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import os
 import random
 import socket
@@ -37,6 +38,24 @@ def long_case(n: int, id_cycle: int | None = None, speed_m_s: float = 5.0, **sec
     doc = case1(**sections)
     doc["beacons"] = [{"id": (i % id_cycle) if id_cycle else i + 1, "north_m": 7.0 + 5.0 * i,
                        "east_m": 0.0} for i in range(n)]
+    doc["vehicle"]["speed_m_s"] = speed_m_s
+    return doc
+
+
+def bent_case(bend_deg: float, before: int = 5, after: int = 5, speed_m_s: float = 2.0,
+              **sections) -> dict:
+    """Case 1's first ``before`` beacons (5 m apart, north, the wall on the right), then the
+    wall turns by ``bend_deg`` (positive: clockwise, away from the vehicle) at the last of
+    them and ``after`` more beacons follow 5 m apart along the new direction."""
+    doc = case1(**sections)
+    beacons = [{"id": i + 1, "north_m": 7.0 + 5.0 * i, "east_m": 0.0, "wall_deg": 0.0}
+               for i in range(before)]
+    a = math.radians(bend_deg)
+    n0, e0 = beacons[-1]["north_m"], beacons[-1]["east_m"]
+    beacons += [{"id": before + k, "north_m": round(n0 + 5.0 * k * math.cos(a), 9),
+                 "east_m": round(e0 + 5.0 * k * math.sin(a), 9), "wall_deg": bend_deg}
+                for k in range(1, after + 1)]
+    doc["beacons"] = beacons
     doc["vehicle"]["speed_m_s"] = speed_m_s
     return doc
 

@@ -49,3 +49,12 @@ def test_security_benchmark_measures_the_checks_the_gate_and_signing():
     assert c["checked_us"] > 0.0 and c["bare_us"] > 0.0 and 0.0 < c["gate_us"] <= c["gate_all_us"]
     s = bench_security.bench_signing(n=500)
     assert s["signed_setpoint_us"] > 0.0 and s["bad_signature"] == 0   # every frame checked good
+
+
+def test_corner_sweep_flies_a_gentle_bend_and_reports_a_sharp_one(tmp_path):
+    from tests.benchmarks import sweep_corners
+
+    gentle = sweep_corners.fly(15.0, 70.0, tmp_path)
+    assert gentle["flies"] and gentle["converged"] and gentle["plan"] == "closed form"
+    sharp = sweep_corners.fly(90.0, 70.0, tmp_path)
+    assert not sharp["flies"] and sharp["plan"] == "not in closed form"

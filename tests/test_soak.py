@@ -1,6 +1,6 @@
-"""Soak (issue: links that trust no one): a 30-minute flight in lockstep, 121 beacons 15 m
-apart at 1 m/s and 10 Hz, `run` against the stub: both processes' resident memory, sampled
-from when guidance begins to the end, grows by under 5 MB."""
+"""Soak (issues: links that trust no one; long paths): an hour of flight in lockstep, 241
+beacons 15 m apart at 1 m/s and 10 Hz, `run` against the stub: both processes' resident
+memory, sampled from when guidance begins to the end, grows by under 5 MB."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import time
 
 from tests.helpers import companion_and_stub, stop, wait_for_line
 
-#: 30 minutes of flight: 1,800 m of beacon line at 1 m/s
+#: an hour of flight: 3,600 m of beacon line at 1 m/s, at 10 Hz (the least setpoint rate)
 LONG = {
-    "beacons": [{"id": i + 1, "north_m": 7.0 + 15.0 * i, "east_m": 0.0} for i in range(121)],
+    "beacons": [{"id": i + 1, "north_m": 7.0 + 15.0 * i, "east_m": 0.0} for i in range(241)],
     "vehicle": {"start": {"north_m": 0.0, "east_m": -1.0, "altitude_m": 2.0}, "speed_m_s": 1.0},
     "guidance": {"fov_deg": 70, "initial_heading_deg": 20},
     "mavlink": {"setpoint_rate_hz": 10},
@@ -31,7 +31,7 @@ def _rss_kb(pid: int) -> int | None:
     return None
 
 
-def test_half_an_hour_of_flight_in_flat_memory(tmp_path):
+def test_an_hour_of_flight_in_flat_memory(tmp_path):
     comp, stub = companion_and_stub(tmp_path, LONG, "--lockstep")
     samples: dict[int, list[int]] = {comp.pid: [], stub.pid: []}
     halt = threading.Event()
@@ -55,7 +55,7 @@ def test_half_an_hour_of_flight_in_flat_memory(tmp_path):
         halt.set()
         stop(comp, stub)
     assert comp.returncode == 0, err[-2000:]
-    assert "outcome completed: 121 segment ends" in out, out
+    assert "outcome completed: 241 segment ends" in out, out
     for pid, got in samples.items():
         assert len(got) > 20, got
         # the start: a few seconds into guidance (imports and first allocations done)

@@ -1,0 +1,137 @@
+"""Curved and broken beacon lines (issue 14, part 4): each beacon with its piece's wall
+direction; the law per piece, in that piece's wall frame; a corner is a switch where the
+new piece's frame takes over."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from companion.config import load_scenario, parse_scenario, pieces
+from companion.errors import ConfigError
+from companion.geometry import BrokenLine, WallFrame
+from companion.guidance import BearingSample, EventKind, Phase, SequentialPN
+from companion.plan import plan_scenario
+from tests.helpers import bent_case, run_cli, simulate, write_yaml
+
+
+def test_pieces_and_their_frames():
+    sc = parse_scenario(bent_case(45.0))
+    assert pieces(sc.beacons) == ((0, 5), (5, 10))
+    a, b = sc.frames
+    assert a.azimuth_rad == 0.0 and b.azimuth_rad == pytest.approx(math.radians(45.0))
+    assert a.side == b.side == 1                           # the wall stays on the right
+    assert sc.place_frames()[4] == a and sc.place_frames()[5] == b
+
+
+def test_wall_deg_for_every_beacon_or_none_and_each_piece_straight():
+    doc = bent_case(15.0)
+    del doc["beacons"][3]["wall_deg"]
+    with pytest.raises(ConfigError, match=r"beacons\[3\]\.wall_deg: give wall_deg for every "):
+        parse_scenario(doc)
+    doc = bent_case(15.0)
+    doc["beacons"][7]["east_m"] += 0.5                      # off its piece's line
+    with pytest.raises(ConfigError, match=r"beacons\[7\]: beacons must lie on one straight "
+                                          r"line \(this one is 0.483 m off its piece's"):
+        parse_scenario(doc)
+
+
+def test_the_distance_from_a_broken_line_is_to_its_nearest_piece():
+    """A 90 deg corner at (10, 0): north along east = 0, then east along north = 10, the
+    wall on the right of a vehicle coming from the south-west."""
+    a = WallFrame((0.0, 0.0), 0.0, 1)
+    b = WallFrame((10.0, 0.0), math.pi / 2, 1)
+    line = BrokenLine.of((a, b))
+    assert line.bounds[0][1] == pytest.approx(10.0) and line.bounds[1][0] == pytest.approx(0.0)
+    assert line.clearance_m(5.0, -2.0) == pytest.approx(2.0)      # beside the first piece
+    assert line.clearance_m(12.0, 5.0) == pytest.approx(2.0)      # beside the second
+    assert line.clearance_m(8.0, 5.0) == pytest.approx(-2.0)      # behind the wall
+    assert line.clearance_m(13.0, -4.0) == pytest.approx(5.0)     # off the outer corner
+    assert BrokenLine.of((a,)).clearance_m(50.0, -3.0) == pytest.approx(3.0)
+
+
+def test_across_a_corner_the_heading_is_carried_into_the_new_frame():
+    """Flying north (course 0) on a wall along north, the next beacon on a piece turned 30
+    deg clockwise: in its frame the heading is 30 deg (the course is unchanged), and that
+    segment's gain is eq. 9 there."""
+    a = WallFrame((0.0, 0.0), 0.0, 1)
+    b = WallFrame((10.0, 0.0), math.radians(30.0), 1)
+    core = SequentialPN(a, [0, 1], math.radians(70.0), initial_alpha_rad=0.0,
+                        frames=(a, b))
+    c = core.step(BearingSample(0.0, 0.0, {0: math.radians(10.0), 1: math.radians(20.0)}))
+    assert c.active_beacon == 0
+    c = core.step(BearingSample(0.02, 0.0, {0: math.radians(71.0), 1: math.radians(40.0)}))
+    kinds = [e.kind for e in c.events]
+    assert kinds == [EventKind.SEGMENT_SWITCH, EventKind.CORNER] and c.active_beacon == 1
+    assert c.alpha_rad == pytest.approx(math.radians(30.0))
+    assert c.course_rad == pytest.approx(0.0, abs=1e-12)
+    theta = math.radians(30.0) - 0.0 - math.radians(40.0)      # s (A - yaw - b)
+    assert c.gain == pytest.approx(-math.radians(30.0) / (-math.pi / 2 - theta))
+
+
+def test_a_beacon_behind_the_vehicle_in_its_pieces_frame_halts_the_core():
+    """Past a corner of 120 deg the next beacon is behind the vehicle in its piece's frame
+    (theta under -90 deg): the law cannot fly to it; the core halts and holds the course."""
+    a = WallFrame((0.0, 0.0), 0.0, 1)
+    b = WallFrame((10.0, 0.0), math.radians(120.0), 1)
+    core = SequentialPN(a, [0, 1], math.radians(70.0), initial_alpha_rad=0.0,
+                        frames=(a, b))
+    core.step(BearingSample(0.0, 0.0, {0: math.radians(10.0)}))
+    c = core.step(BearingSample(0.02, 0.0, {0: math.radians(71.0), 1: math.radians(20.0)}))
+    assert c.phase is Phase.HALTED and [e.kind for e in c.events] == [EventKind.UNFLYABLE]
+    assert c.course_rad == pytest.approx(0.0, abs=1e-12) and not c.done
+    c = core.step(BearingSample(0.04, 0.0, {1: math.radians(20.0)}))
+    assert c.phase is Phase.HALTED and c.yaw_rate_rad_s == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize(("bend_deg", "heading_tol_deg"), [(15.0, 0.2), (45.0, 1.5)])
+def test_a_bend_and_a_corner_fly_against_the_stub(tmp_path, bend_deg, heading_tol_deg):
+    """A gentle 15 deg bend and a 45 deg corner away from the vehicle, five beacons on each
+    side: every beacon in order, the corner logged, the heading converging to the new wall
+    (45 deg: five segments leave 1.2 deg of it), the vehicle never nearer the line than at
+    the start."""
+    doc = bent_case(bend_deg)
+    r, d = simulate(write_yaml(tmp_path, doc), "--truth", str(tmp_path / "truth.csv"))
+    assert d["outcome"] == "completed", r.stderr
+    ids = [b["id"] for b in doc["beacons"]]
+    assert [s["from_beacon"] for s in d["switches"]] == ids
+    assert "corner: beacon 5 -> 6" in r.stderr
+    assert abs(d["final_heading_deg"]) < heading_tol_deg
+    rows = (tmp_path / "truth.csv").read_text().splitlines()
+    col = rows[0].split(",").index("clearance_m")
+    mode = rows[0].split(",").index("mode")
+    guided = [float(x.split(",")[col]) for x in rows[1:] if x.split(",")[mode] == "OFFBOARD"]
+    assert min(guided) > 0.99
+
+
+@pytest.mark.parametrize(("bend_deg", "outcome", "why"), [
+    (-45.0, "corner_too_sharp", "beacon 6 across the corner is behind the vehicle, past the "
+                                "wall or on the far side of the nose"),
+    (120.0, "sensor_lost", "no bearings for 3 s")])
+def test_a_corner_too_sharp_ends_held_with_the_reason(tmp_path, bend_deg, outcome, why):
+    """45 deg toward the vehicle: at the switch the next beacon is on the far side of the
+    nose (look angle -4.5 deg; eq. 1 fails, the law would turn the vehicle into the wall):
+    the core halts. 120 deg away: the next beacon never comes into view (it is behind the
+    vehicle in its piece's frame): the companion holds, then gives up. Either way the
+    flight ends held, as a fault, saying why, and `plan` says where the closed form stops."""
+    path = write_yaml(tmp_path, bent_case(bend_deg))
+    r, d = simulate(path)
+    assert d["outcome"] == outcome and r.returncode == 5, r.stderr
+    assert why in r.stderr and "Traceback" not in r.stderr
+    p = run_cli("plan", str(path))
+    assert "segments 6-10 (from beacon 6, across the corner): not in closed form" in p.stdout
+
+
+@pytest.mark.parametrize("bend_deg", [15.0, 45.0, -15.0])
+def test_plan_chains_across_a_corner_and_the_stub_agrees(tmp_path, bend_deg):
+    """The closed form per piece, from where the last segment before the corner ends,
+    against the stub's flight: every switch's clearance within 2 %."""
+    path = write_yaml(tmp_path, bent_case(bend_deg))
+    plan = plan_scenario(load_scenario(path))
+    assert len(plan.segments) == 10 and not plan.open_reason
+    r, d = simulate(path)
+    assert d["outcome"] == "completed", r.stderr
+    got = [s["clearance_m"] for s in d["switches"]]
+    want = [s.clearance_m for s in plan.segments]
+    assert got == pytest.approx(want, rel=0.02)
