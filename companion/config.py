@@ -21,11 +21,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companion import files
-from companion.analysis import ClearanceOutOfRange, Layout, design_initial_heading
-from companion.beacon_index import BeaconIndex
+from companion.adapters import files
+from companion.core.analysis import ClearanceOutOfRange, Layout, design_initial_heading
+from companion.core.beacon_index import BeaconIndex
+from companion.core.geometry import WallFrame, wrap_pi
 from companion.errors import ConfigError
-from companion.geometry import WallFrame, wrap_pi
 
 COLLINEAR_TOLERANCE = 1e-3  # lateral beacon offset allowed, as a fraction of line length
 
@@ -115,7 +115,7 @@ class SensorConfig:
     #: the camera's address on ``url`` (HOST:PORT); None: the first sender is locked
     allow_from: tuple[str, int] | None = None
     #: widest difference of a bearing from the one the map and the position estimate
-    #: predict (None: no position check; see companion.gate)
+    #: predict (None: no position check; see companion.core.gate)
     gate_rad: float | None = math.radians(25.0)
     #: the sensor's greatest range, m: no beacon farther is seen (and the stub's sensor,
     #: ``sim.sensor_range_m``, reports none by default)
@@ -167,7 +167,7 @@ class Scenario:
 
     @property
     def layout(self) -> Layout:
-        """The first piece's layout in its wall frame, for :mod:`companion.analysis` (a
+        """The first piece's layout in its wall frame, for :mod:`companion.core.analysis` (a
         straight layout: all of it)."""
         first, end = pieces(self.beacons)[0]
         return _layout(self.beacons[first:end], self.vehicle, self.frame,
@@ -329,7 +329,7 @@ def _check_ids(beacons, sensor: SensorConfig) -> None:
     sensor.range_m`` from every other beacon with it and never on the next beacon: then the
     sensor, which sees no farther than ``range_m``, never sees two of them from one place,
     and a reported id names one beacon (the nearest ahead with it,
-    :class:`companion.beacon_index.BeaconIndex`)."""
+    :class:`companion.core.beacon_index.BeaconIndex`)."""
     bounds = ID_RANGE[sensor.source]
     by_id: dict[int, list[int]] = {}
     for i, b in enumerate(beacons):

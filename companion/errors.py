@@ -103,7 +103,7 @@ class AutopilotRejected(CompanionError):
         The autopilot's answer (MAV_RESULT name or the mode it stayed in).
     reason : str
         What the autopilot said about it (its warning STATUSTEXTs around the refusal,
-        joined by "; "; see :mod:`companion.refusal`), or "".
+        joined by "; "; see :mod:`companion.core.refusal`), or "".
     """
 
     exit_code = 4

@@ -1,6 +1,6 @@
 # Charter: the tests' own integrator of the paper's kinematics (eqs. 2-4 in Cartesian
 # form: x' = v cos(psi), y' = v sin(psi) in NED), with the guidance core in the loop.
-# Independent of companion.analysis: it only feeds the core bearings from true geometry.
+# Independent of companion.core.analysis: it only feeds the core bearings from true geometry.
 """Fine-step integration of a sequential-PN flight, for checking the closed form."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import copy
 import math
 from dataclasses import dataclass, field
 
-from companion.guidance import BearingSample, EventKind, SequentialPN
+from companion.core.guidance import BearingSample, EventKind, SequentialPN
 
 
 def bearing(p_ned, yaw, target_ned) -> float:

@@ -9,8 +9,8 @@ from dataclasses import dataclass
 
 from hypothesis import strategies as st
 
-from companion.analysis import Layout
-from companion.geometry import WallFrame
+from companion.core.analysis import Layout
+from companion.core.geometry import WallFrame
 
 
 @dataclass(frozen=True)

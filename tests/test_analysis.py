@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.analysis import (
+from companion.core.analysis import (
     ClearanceOutOfRange,
     Layout,
     chain,

@@ -9,11 +9,11 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as M
 
-from companion.autopilot import ARDUCOPTER, PX4, dialect_for
+from companion.adapters.link import MASK_POS_YAWRATE, MASK_VEL_XY_Z_YAWRATE, MASK_VEL_YAWRATE
 from companion.config import load_scenario
+from companion.core.autopilot import ARDUCOPTER, PX4, dialect_for
+from companion.core.plan import plan_scenario
 from companion.errors import UnsupportedAutopilot
-from companion.link import MASK_POS_YAWRATE, MASK_VEL_XY_Z_YAWRATE, MASK_VEL_YAWRATE
-from companion.plan import plan_scenario
 from sitl_stub.ardupilot import GUIDED_TIMEOUT_S, ArduCopter, CopterMode
 from tests.helpers import case1, run_cli, simulate, write_yaml
 

@@ -5,9 +5,9 @@ from types import SimpleNamespace
 
 import pytest
 
+from companion.adapters.link import Attitude
 from companion.config import load_scenario
-from companion.link import Attitude
-from companion.runner import Companion
+from companion.flight.runner import Companion
 from tests.helpers import case1, write_yaml
 
 

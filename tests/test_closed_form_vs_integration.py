@@ -4,8 +4,8 @@ import math
 
 from hypothesis import given
 
-from companion.analysis import chain
-from companion.guidance import EventKind, SequentialPN
+from companion.core.analysis import chain
+from companion.core.guidance import EventKind, SequentialPN
 from tests.kinematics import fly
 from tests.layouts import cases
 

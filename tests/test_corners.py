@@ -9,10 +9,10 @@ import math
 import pytest
 
 from companion.config import load_scenario, parse_scenario, pieces
+from companion.core.geometry import BrokenLine, WallFrame
+from companion.core.guidance import BearingSample, EventKind, Phase, SequentialPN
+from companion.core.plan import plan_scenario
 from companion.errors import ConfigError
-from companion.geometry import BrokenLine, WallFrame
-from companion.guidance import BearingSample, EventKind, Phase, SequentialPN
-from companion.plan import plan_scenario
 from tests.helpers import bent_case, run_cli, simulate, write_yaml
 
 

@@ -12,9 +12,9 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as M
 
+from companion.adapters.link import CURRENT_MODE_ID, MASK_POS_YAWRATE
 from companion.config import load_scenario
-from companion.link import CURRENT_MODE_ID, MASK_POS_YAWRATE
-from companion.plan import plan_scenario
+from companion.core.plan import plan_scenario
 from tests.helpers import (
     ROOT,
     case1,

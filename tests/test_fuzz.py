@@ -14,10 +14,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion import link, wire
-from companion.bearings import UdpJsonBearings
+from companion.adapters import link, wire
+from companion.adapters.bearings import UdpJsonBearings
 from companion.config import load_scenario
-from companion.plan import plan_scenario
+from companion.core.plan import plan_scenario
 from tests.fuzz import Mutator
 from tests.helpers import case1, free_udp_port, write_yaml
 

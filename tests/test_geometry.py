@@ -5,7 +5,7 @@ import math
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.geometry import WALL_LEFT, WALL_RIGHT, WallFrame, relative_bearing, wrap_pi
+from companion.core.geometry import WALL_LEFT, WALL_RIGHT, WallFrame, relative_bearing, wrap_pi
 
 angles = st.floats(-math.pi, math.pi, exclude_max=True)
 coords = st.floats(-100.0, 100.0)

@@ -5,9 +5,9 @@ import random
 
 import pytest
 
-from companion.analysis import Layout, chain
-from companion.geometry import WallFrame
-from companion.guidance import (
+from companion.core.analysis import Layout, chain
+from companion.core.geometry import WallFrame
+from companion.core.guidance import (
     TRANSITIONS,
     BearingSample,
     EventKind,

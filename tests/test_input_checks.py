@@ -10,11 +10,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M
 
-from companion import link
+from companion.adapters import link
+from companion.core.gate import RATE_SLACK_RAD, BearingGate
+from companion.core.geometry import WallFrame
+from companion.core.guidance import BearingSample, SequentialPN
 from companion.errors import BadSetpoint
-from companion.gate import RATE_SLACK_RAD, BearingGate
-from companion.geometry import WallFrame
-from companion.guidance import BearingSample, SequentialPN
 
 BEACONS = {1: (7.0, 0.0), 2: (12.0, 0.0), 3: (17.0, 0.0)}
 
@@ -203,10 +203,10 @@ def test_a_non_finite_setpoint_becomes_a_hold_and_a_fault(tmp_path):
     the flight ends as a fault (exit 5), over a real loopback socket."""
     import socket
 
-    from companion.bearings import MavlinkBearings
+    from companion.adapters.bearings import MavlinkBearings
     from companion.config import load_scenario
-    from companion.lifecycle import Stage
-    from companion.runner import Companion
+    from companion.core.lifecycle import Stage
+    from companion.flight.runner import Companion
     from tests.helpers import case1, write_yaml
 
     sc = load_scenario(write_yaml(tmp_path, case1()))
@@ -243,7 +243,7 @@ def test_sensor_allow_from_names_the_camera_and_drops_the_rest():
     import select
     import socket
 
-    from companion.bearings import UdpJsonBearings
+    from companion.adapters.bearings import UdpJsonBearings
     from tests.helpers import free_udp_port
 
     cam, other = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))

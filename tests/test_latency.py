@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.latency import LatencyLog
-from companion.link import enable_rx_stamps, rx_stamp_ns
+from companion.adapters.link import enable_rx_stamps, rx_stamp_ns
+from companion.core.latency import LatencyLog
 
 
 def _resolution_s(x: float) -> float:

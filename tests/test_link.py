@@ -8,7 +8,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from companion.link import Ack, MavLink  # noqa: E402
+from companion.adapters.link import Ack, MavLink  # noqa: E402
 
 
 def test_acks_addressed_to_someone_else_are_not_ours():
@@ -47,7 +47,7 @@ def _attitude_after(ap, delay_s: float):
 def test_a_tick_is_read_whether_it_comes_before_in_or_after_the_spin_window():
     """read(..., spin_in_s, spin_for_s): sleep, then busy-wait, then sleep again; a tick in
     any of the three phases is returned when it comes, and not before."""
-    from companion.link import Attitude
+    from companion.adapters.link import Attitude
 
     link = MavLink("udpin:127.0.0.1:0", 1, M.MAV_COMP_ID_ONBOARD_COMPUTER)
     ap = mavutil.mavlink_connection(f"udpout:127.0.0.1:{link.local_port}", source_system=1,
@@ -77,7 +77,7 @@ def test_a_datagram_is_a_unit_for_the_parser():
     import random
     import socket
 
-    from companion.link import Heartbeat
+    from companion.adapters.link import Heartbeat
 
     link = MavLink("udpin:127.0.0.1:0", 1, M.MAV_COMP_ID_ONBOARD_COMPUTER)
     enc = M.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -113,7 +113,7 @@ def test_a_stream_link_resynchronises_after_a_bad_frame_and_loses_only_it():
     import socket
     import struct
 
-    from companion.link import Attitude, Heartbeat
+    from companion.adapters.link import Attitude, Heartbeat
 
     server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     server.bind(("127.0.0.1", 0))

@@ -13,10 +13,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.beacon_index import BeaconIndex
 from companion.config import load_scenario, parse_scenario
+from companion.core.beacon_index import BeaconIndex
+from companion.core.plan import plan_scenario
 from companion.errors import ConfigError
-from companion.plan import plan_scenario
 from sitl_stub.sensor import BeaconSensor
 from tests.helpers import ROOT, long_case, run_cli, simulate, write_yaml
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.pacing import AnswerBudget, SetpointClock, TickForecast
+from companion.core.pacing import AnswerBudget, SetpointClock, TickForecast
 
 
 @given(st.sampled_from([30.0, 50.0, 100.0, 250.0]), st.sampled_from([10.0, 25.0, 50.0, 100.0]),

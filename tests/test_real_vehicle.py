@@ -14,7 +14,7 @@ import time
 import pytest
 
 from companion.config import load_scenario
-from companion.plan import plan_scenario
+from companion.core.plan import plan_scenario
 from tests.helpers import ROOT, case1, companion_and_stub, simulate, stop, wait_for_line, write_yaml
 
 #: the scenario's beacon line is east = 0 with the vehicle at east -1: clearance = -east

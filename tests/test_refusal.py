@@ -1,9 +1,9 @@
-"""A refused command ends the flight with the autopilot's own words (companion.refusal):
+"""A refused command ends the flight with the autopilot's own words (companion.core.refusal):
 the COMMAND_ACK comes first and its STATUSTEXT may follow, so it is waited for a moment."""
 
 from pymavlink.dialects.v20 import common as M
 
-from companion.refusal import REASON_MAX_AGE_S, REASON_WAIT_S, Refusals
+from companion.core.refusal import REASON_MAX_AGE_S, REASON_WAIT_S, Refusals
 
 ARM = M.MAV_CMD_COMPONENT_ARM_DISARM
 

@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M
 
 from companion.config import load_scenario
-from companion.plan import plan_scenario
+from companion.core.plan import plan_scenario
 from tests.helpers import case1, companion_and_stub, stop, wait_for_line, write_yaml
 
 PX4_LOITER = 0x03040000          # custom_mode main 4 (AUTO) sub 3 (LOITER)
@@ -187,7 +187,7 @@ def test_three_thousand_senders_do_not_slow_the_answer(tmp_path, unattacked):
 def test_a_second_autopilot_is_never_adopted_and_the_named_one_is(tmp_path):
     """``mavlink.autopilot_system_id``: the companion waits for that one; a HEARTBEAT of
     another autopilot (sys 7, first) is dropped as foreign_ids."""
-    from companion.link import MavLink
+    from companion.adapters.link import MavLink
 
     link = MavLink("udpin:127.0.0.1:0", 1, 191, autopilot_system_id=1)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -215,7 +215,7 @@ def test_a_second_autopilot_is_never_adopted_and_the_named_one_is(tmp_path):
 def test_setpoints_go_to_the_adopted_autopilot_only():
     """pymavlink's udpin sends to every address it ever heard; the companion only to the
     autopilot it adopted."""
-    from companion.link import MavLink
+    from companion.adapters.link import MavLink
 
     link = MavLink("udpin:127.0.0.1:0", 1, 191)
     ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -245,7 +245,7 @@ def test_setpoints_go_to_the_adopted_autopilot_only():
 
 
 def test_non_finite_telemetry_is_dropped_and_counted():
-    from companion.link import Attitude, MavLink, Position
+    from companion.adapters.link import Attitude, MavLink, Position
 
     link = MavLink("udpin:127.0.0.1:0", 1, 191)
     ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -268,7 +268,7 @@ def test_non_finite_telemetry_is_dropped_and_counted():
 
 @given(st.integers(0, 2**32 - 1), st.floats(), st.floats())
 def test_the_attitude_decoder_never_passes_a_non_finite_value(t_ms, yaw, rate):
-    from companion.link import _attitude
+    from companion.adapters.link import _attitude
 
     rec = _attitude(t_ms, yaw, rate)
     assert rec is None or (math.isfinite(rec.yaw_rad) and math.isfinite(rec.yaw_rate_rad_s))
@@ -277,7 +277,7 @@ def test_the_attitude_decoder_never_passes_a_non_finite_value(t_ms, yaw, rate):
 @given(st.integers(0, 2**32 - 1), st.tuples(st.floats(), st.floats(), st.floats()),
        st.tuples(st.floats(), st.floats(), st.floats()))
 def test_the_position_decoder_never_passes_a_non_finite_value(t_ms, pos, vel):
-    from companion.link import _position
+    from companion.adapters.link import _position
 
     rec = _position(t_ms, pos, vel)
     assert rec is None or all(math.isfinite(v) for v in (*rec.pos_ned_m, *rec.vel_ned_m_s))

@@ -14,8 +14,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
-from companion import link as L
-from companion import signing, wire
+from companion.adapters import link as L
+from companion.adapters import signing, wire
 from companion.errors import ConfigError
 from tests.helpers import case1, simulate, write_yaml
 

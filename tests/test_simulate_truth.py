@@ -1,7 +1,7 @@
 """simulate joins each switch to the stub's ground truth by autopilot time, in one pass
 over the truth file, keeping no more of it than asked."""
 
-from companion.simulate import _scan_truth
+from companion.flight.simulate import _scan_truth
 
 
 def _truth(tmp_path, n: int):

@@ -7,8 +7,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from companion.config import parse_scenario
-from companion.guidance import EventKind, SequentialPN
-from companion.plan import plan_scenario
+from companion.core.guidance import EventKind, SequentialPN
+from companion.core.plan import plan_scenario
 from tests.helpers import case1
 from tests.kinematics import fly
 

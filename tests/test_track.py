@@ -1,4 +1,4 @@
-"""The cross-track hold and the velocity-error estimate (companion/track.py), against a
+"""The cross-track hold and the velocity-error estimate (companion/core/track.py), against a
 small independent integration of a vehicle that flies what it is told, or that flies its
 biased velocity estimate."""
 
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.track import MAX_TRACK_CORRECTION_RAD, TrackHold, VelocityBias
+from companion.core.track import MAX_TRACK_CORRECTION_RAD, TrackHold, VelocityBias
 
 DT = 0.02
 

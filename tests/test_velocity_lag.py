@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.analysis import Layout, chain
-from companion.geometry import WallFrame, relative_bearing
-from companion.guidance import BearingSample, SequentialPN, velocity_setpoint_ned
+from companion.core.analysis import Layout, chain
+from companion.core.geometry import WallFrame, relative_bearing
+from companion.core.guidance import BearingSample, SequentialPN, velocity_setpoint_ned
 
 SIGMA70 = math.radians(70)
 BEACONS = {i + 1: (7.0 + 5.0 * i, 0.0) for i in range(5)}

@@ -6,9 +6,9 @@ import math
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.beacon_index import BeaconIndex
-from companion.bearings import MAX_POSITION_AGE_S, MAX_POSITION_EXTRAPOLATION_S, VirtualBearings
-from companion.link import Attitude, Position
+from companion.adapters.bearings import MAX_POSITION_AGE_S, MAX_POSITION_EXTRAPOLATION_S, VirtualBearings
+from companion.adapters.link import Attitude, Position
+from companion.core.beacon_index import BeaconIndex
 
 BEACONS = {1: (7.0, 0.0), 2: (12.0, 0.0), 3: (17.0, 0.0), 4: (2.0, 8.0)}
 #: the layout as the virtual camera knows it: within range of everything here

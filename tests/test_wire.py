@@ -11,7 +11,7 @@ from hypothesis import given  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from companion import link, wire  # noqa: E402
+from companion.adapters import link, wire  # noqa: E402
 from sitl_stub.wire import FrameEncoder  # noqa: E402
 from tests.helpers import ByteSink  # noqa: E402
 
@@ -101,7 +101,7 @@ def test_a_tick_datagram_decodes_like_pymavlink(t):
     recs, rest, bad = _records_via_wire(data)
     assert rest == [] and bad == 0
     assert recs == _records_via_pymavlink(data)
-    # both paths drop the same unphysical values (companion.link: 40 pi rad/s, 1000 km, ...)
+    # both paths drop the same unphysical values (companion.adapters.link: 40 pi rad/s, 1000 km, ...)
     physical = [abs(yaw) <= 2 * math.pi and abs(rate) <= link.MAX_YAW_RATE_RAD_S,
                 max(abs(x), abs(y), abs(z)) <= link.MAX_POSITION_M
                 and abs(vx) <= link.MAX_SPEED_M_S]

@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from companion.analysis import Layout, clearance_after_n_min
-from companion.geometry import WallFrame, relative_bearing
-from companion.guidance import BearingSample, SequentialPN
+from companion.core.analysis import Layout, clearance_after_n_min
+from companion.core.geometry import WallFrame, relative_bearing
+from companion.core.guidance import BearingSample, SequentialPN
 
 
 def bench_guidance_step(n: int = 200_000) -> dict:

@@ -43,7 +43,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.latency import LatencySummary
+from companion.core.latency import LatencySummary
 from tests.helpers import ROOT, case1, free_udp_port, write_yaml
 from tests.mavclient import StubProcess
 from tests.relay import Relay, answer_latency, fly_through

@@ -20,8 +20,8 @@ import yaml
 from pymavlink.dialects.v20 import common as M
 
 from companion.config import parse_scenario
-from companion.gate import BearingGate
-from companion.guidance import BearingSample, SequentialPN
+from companion.core.gate import BearingGate
+from companion.core.guidance import BearingSample, SequentialPN
 from sitl_stub.sensor import BeaconSensor
 from sitl_stub.wire import FrameEncoder
 from tests.benchmarks import bench_simulate

@@ -17,9 +17,9 @@ import time
 
 from pymavlink.dialects.v20 import common as M
 
-from companion import link as L
-from companion import signing, wire
-from companion.gate import BearingGate
+from companion.adapters import link as L
+from companion.adapters import signing, wire
+from companion.core.gate import BearingGate
 
 BEACONS = {i + 1: (7.0 + 5.0 * i, 0.0) for i in range(5)}
 

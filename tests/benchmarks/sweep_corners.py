@@ -22,7 +22,7 @@ from pathlib import Path
 import yaml
 
 from companion.config import load_scenario
-from companion.plan import plan_scenario
+from companion.core.plan import plan_scenario
 from tests.helpers import ROOT, bent_case
 
 BENDS_DEG = (-40, -35, -30, -25, -20, -15, -10, -5, 5, 10, 15, 20, 30, 40, 45, 50, 55, 60, 70,

@@ -20,7 +20,7 @@ import pytest
 import yaml
 
 from companion.config import load_scenario
-from companion.plan import plan_scenario
+from companion.core.plan import plan_scenario
 from tests.sitl.autopilots import ROOT, ArduCopterSitl, Px4Sih, fly, wait_for
 
 pytestmark = pytest.mark.sitl

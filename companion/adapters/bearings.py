@@ -19,7 +19,7 @@ import math
 import socket
 from collections import Counter
 
-from companion.link import Attitude, Bearing, Position, enable_rx_stamps, resolve, rx_stamp_ns
+from companion.adapters.link import Attitude, Bearing, Position, enable_rx_stamps, resolve, rx_stamp_ns
 
 
 class MavlinkBearings:

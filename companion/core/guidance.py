@@ -26,7 +26,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from companion.geometry import WallFrame, wrap_pi
+from companion.core.geometry import WallFrame, wrap_pi
 
 HALF_PI = 0.5 * math.pi
 NAN = float("nan")
@@ -246,7 +246,7 @@ class SequentialPN:
         self._ids = tuple(beacon_ids)
         if len(set(self._ids)) != len(self._ids):
             raise ValueError("beacon ids must be unique: give places in the sequence "
-                             "(companion.beacon_index maps a sensor's repeated ids to them)")
+                             "(companion.core.beacon_index maps a sensor's repeated ids to them)")
         self._sigma_max = sigma_max_rad
         self._yaw_gain = yaw_gain_1_s
         self._timeout = beacon_timeout_s

@@ -13,9 +13,9 @@ import json
 import math
 import sys
 
-from companion import files
-from companion.analysis import MAX_CHAIN_SEGMENTS, ClearanceOutOfRange, design_initial_heading
+from companion.adapters import files
 from companion.config import load_scenario
+from companion.core.analysis import MAX_CHAIN_SEGMENTS, ClearanceOutOfRange, design_initial_heading
 from companion.errors import CompanionError, ConfigError
 
 #: `plan` prints every segment up to this many, then a summary (--all: every one)
@@ -39,7 +39,7 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def cmd_plan(args) -> int:
-    from companion.plan import plan_scenario
+    from companion.core.plan import plan_scenario
 
     scenario = load_scenario(args.config)
     plan = plan_scenario(scenario)
@@ -112,7 +112,7 @@ def cmd_design(args) -> int:
 
 
 def _make_source(scenario):
-    from companion.bearings import MavlinkBearings, UdpJsonBearings, VirtualBearings
+    from companion.adapters.bearings import MavlinkBearings, UdpJsonBearings, VirtualBearings
 
     src = scenario.sensor.source
     if src == "udp_json":
@@ -124,7 +124,7 @@ def _make_source(scenario):
         return VirtualBearings(scenario.beacon_index(),
                                scenario.guidance.fov_rad + math.radians(10.0))
     if scenario.sensor.url:
-        from companion.link import MavLink
+        from companion.adapters.link import MavLink
 
         try:
             return MavlinkBearings(MavLink(scenario.sensor.url, scenario.mavlink.system_id,
@@ -141,12 +141,12 @@ def _log(line: str) -> None:
 
 
 def _companion_factory(scenario, log):
-    from companion.link import MavLink
-    from companion.runner import Companion
+    from companion.adapters.link import MavLink
+    from companion.flight.runner import Companion
 
     key = None
     if scenario.mavlink.signing_key_file is not None:
-        from companion.signing import load_key
+        from companion.adapters.signing import load_key
 
         key = load_key(scenario.signing_key_path, link_id=scenario.mavlink.signing_link_id)
 
@@ -199,11 +199,11 @@ def cmd_run(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from companion.simulate import simulate
+    from companion.flight.simulate import simulate
 
     scenario = load_scenario(args.config)
     if args.plot:
-        from companion.plot import pyplot
+        from companion.commands.plot import pyplot
 
         pyplot()           # fail before the flight, not after it
     for key, out in (("--truth", args.truth), ("--plot", args.plot)):
@@ -228,7 +228,7 @@ def cmd_simulate(args) -> int:
         if report.answer_latency is not None:
             print(("" if args.realtime else "lockstep ") + report.answer_latency.describe())
     if args.plot:
-        from companion.plot import plot_flight
+        from companion.commands.plot import plot_flight
 
         plot_flight(scenario, report, args.plot)
     if report.outcome != "completed" and report.exit_code == 0:

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.config import Scenario
+from companion.core.latency import LatencySummary
 from companion.errors import CompanionError
-from companion.latency import LatencySummary
 
 #: in lockstep both ends busy-wait (yielding the CPU) this long for the other's answer before
 #: blocking: waking a sleeping process costs about 60 us here, as much as a tick's work
@@ -104,7 +104,7 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
         Must have been loaded from a file (the stub reads the same file).
     make_companion : callable(url, spin_ahead_s, lockstep) -> (Companion, MavLink)
         Builds the companion on a fresh loopback link (``spin_ahead_s``: see
-        :class:`companion.runner.Companion`; None keeps the scenario's; lockstep: the
+        :class:`companion.flight.runner.Companion`; None keeps the scenario's; lockstep: the
         stub waits for each answer, so a tick is never too old to answer).
     realtime : bool
         Run the stub in real time instead of lockstep.

@@ -3,7 +3,7 @@
 # count, Algorithm 1 and the clearance sweeps of Fig. 5 and Fig. 10d. No I/O; angles in radians.
 """Closed-form prediction of a sequential-beacon PN flight (Suresh & Ratnoo 2020).
 
-Everything here works in the wall frame of :mod:`companion.geometry`: beacons on
+Everything here works in the wall frame of :mod:`companion.core.geometry`: beacons on
 ``y = 0`` at along-track positions ``x_k``, the vehicle starting at ``(x0, y0)`` with
 ``y0 > 0``. Functions accept numpy arrays for the initial heading ``alpha1_rad`` and the
 field of view ``sigma_max_rad`` and broadcast them, so one call sweeps thousands of

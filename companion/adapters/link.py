@@ -26,8 +26,8 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 from pymavlink.dialects.v20 import development as _DEV  # noqa: E402  (CURRENT_MODE)
 
-from companion import signing as _signing  # noqa: E402
-from companion import wire  # noqa: E402
+from companion.adapters import signing as _signing  # noqa: E402
+from companion.adapters import wire  # noqa: E402
 from companion.errors import BadSetpoint, LinkClosed  # noqa: E402
 
 #: velocity + yaw rate, z position held (DESIGN section 5: 1507)
@@ -144,7 +144,7 @@ _I_POS = _FAST[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED].index
 _I_LT = _FAST[M.MAVLINK_MSG_ID_LANDING_TARGET].index
 _LT_ID = M.MAVLINK_MSG_ID_LANDING_TARGET
 #: what pymavlink's parser is still needed for (the rest of an unsigned link's frames are
-#: checked and dropped in companion.wire: nothing here reads them)
+#: checked and dropped in companion.adapters.wire: nothing here reads them)
 _PARSED = (M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_STATUSTEXT)
 _UNUSED = {mid: bytes((cls.crc_extra,)) for mid, cls in M.mavlink_map.items()
            if mid not in _PARSED and mid not in _FAST}
@@ -304,7 +304,7 @@ def _fast_mode(v, i=_I_CM):
     return ModeReport(v[i["custom_mode"]])
 
 
-#: message id -> record builder for the frames :mod:`companion.wire` decodes
+#: message id -> record builder for the frames :mod:`companion.adapters.wire` decodes
 _FAST_DECODE = {M.MAVLINK_MSG_ID_ATTITUDE: _fast_attitude,
                 M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _fast_position,
                 M.MAVLINK_MSG_ID_LANDING_TARGET: _fast_bearing,
@@ -332,7 +332,7 @@ class MavLink:
         MAVLink 2 signing (``mavlink.signing_key_file``): everything sent is signed, and
         every packet that arrives unsigned (but RADIO_STATUS), signed with another key or
         replayed is dropped (``dropped["bad_signature"]``). The signing timestamp is kept
-        beside the key (:mod:`companion.signing`).
+        beside the key (:mod:`companion.adapters.signing`).
     """
 
     def __init__(self, url: str, system_id: int = 1, component_id: int = 191,
@@ -401,7 +401,7 @@ class MavLink:
         self.conn.close()
 
     def _persist(self) -> None:
-        """Keep the signing timestamp beside the key (see :mod:`companion.signing`)."""
+        """Keep the signing timestamp beside the key (see :mod:`companion.adapters.signing`)."""
         self._persisted_wall = time.monotonic()
         _signing.persist_timestamp(self.signing, self.conn.mav.signing.timestamp)
 
@@ -411,13 +411,13 @@ class MavLink:
         """Wait up to ``timeout_s`` and return the decoded records that arrived.
 
         Reads raw datagrams (or stream chunks). On UDP the telemetry that drives the tick
-        is decoded by :mod:`companion.wire`; everything else goes through pymavlink's
+        is decoded by :mod:`companion.adapters.wire`; everything else goes through pymavlink's
         ``parse_buffer``. A datagram may carry several packets (PX4 batches its UDP output).
         Returns early after a datagram that ends with an ATTITUDE (the tick to answer), and
         with nothing when ``wake_fd`` (another socket, e.g. a camera's) becomes readable.
         From ``spin_in_s`` after the call, for ``spin_for_s``, it busy-waits (yielding the
         CPU) instead of sleeping: a sleeping process pays for its wake-up and its cold
-        caches when the tick comes (see :class:`companion.pacing.TickForecast`).
+        caches when the tick comes (see :class:`companion.core.pacing.TickForecast`).
         """
         out: list = []
         if not self._wait(timeout_s, wake_fd, spin_in_s, spin_for_s):
@@ -684,7 +684,7 @@ class MavLink:
         """SET_POSITION_TARGET_LOCAL_NED (time_boot_ms echoes the sample it answers).
 
         ``pos_ned_m`` and ``vel_m_s`` are (x, y, z); what ``type_mask`` ignores is sent as
-        given (0 by convention). Packed by :func:`companion.wire.frame`. Raises
+        given (0 by convention). Packed by :func:`companion.adapters.wire.frame`. Raises
         :class:`BadSetpoint`, sending nothing, when a value is not finite (or so large
         that their sum is not).
         """

@@ -7,9 +7,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.analysis import HALF_PI, Layout, chain, n_min, segments_to_heading_fraction
 from companion.config import Scenario, pieces
-from companion.geometry import wrap_pi
+from companion.core.analysis import HALF_PI, Layout, chain, n_min, segments_to_heading_fraction
+from companion.core.geometry import wrap_pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,7 +34,7 @@ class FlightPlan:
     """The whole prediction: alpha_1i, n_min (eq. 42) and one row per beacon.
 
     ``segments_needed`` is the chain's own count for eq. 41 (see
-    :func:`~companion.analysis.segments_to_heading_fraction`; None beyond its limit). It is
+    :func:`~companion.core.analysis.segments_to_heading_fraction`; None beyond its limit). It is
     for the human table only: the ``plan --json`` keys are fixed.
     """
 

@@ -154,7 +154,7 @@ def frame(spec: MessageSpec, payload: bytes, seq: int, src_system: int,
           src_component: int, signed: bool = False) -> bytes:
     """One MAVLink 2 frame for ``payload`` (packed in wire order with ``spec.unpacker``),
     trailing zero bytes truncated as MAVLink 2 requires. ``signed``: the signed flag is
-    set; the caller appends the signature block (:func:`companion.signing.sign`)."""
+    set; the caller appends the signature block (:func:`companion.adapters.signing.sign`)."""
     body = payload.rstrip(b"\0") or payload[:1]
     header = _HEADER.pack(MAGIC_V2, len(body), _SIGNED if signed else 0, 0, seq, src_system,
                           src_component, spec.msg_id & 0xFFFF, spec.msg_id >> 16)

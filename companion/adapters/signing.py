@@ -23,7 +23,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as M
 
-from companion import files
+from companion.adapters import files
 from companion.errors import ConfigError
 
 KEY_BYTES = 32

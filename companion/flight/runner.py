@@ -13,28 +13,7 @@ from dataclasses import dataclass, field, replace
 
 from pymavlink.dialects.v20 import common as M
 
-from companion.autopilot import PX4, Dialect, dialect_for
-from companion.config import Scenario
-from companion.errors import (
-    BadSetpoint,
-    FlightAborted,
-    LinkClosed,
-    LinkTimeout,
-    OffboardLost,
-    UnsupportedAutopilot,
-)
-from companion.gate import BearingGate
-from companion.geometry import BrokenLine, wrap_pi
-from companion.guidance import (
-    BearingSample,
-    EventKind,
-    Phase,
-    SequentialPN,
-    velocity_setpoint_ned,
-)
-from companion.latency import LatencyLog
-from companion.lifecycle import CONTROL_STAGES, STALL_STAGES, Lifecycle, Stage
-from companion.link import (
+from companion.adapters.link import (
     CURRENT_MODE_ID,
     MASK_POS_YAWRATE,
     MASK_VEL_XY_Z_YAWRATE,
@@ -48,9 +27,30 @@ from companion.link import (
     Reboot,
     StatusText,
 )
-from companion.pacing import AnswerBudget, SetpointClock, TickForecast
-from companion.refusal import Refusals
-from companion.track import BIAS_WINDOW_S, TrackHold, VelocityBias
+from companion.config import Scenario
+from companion.core.autopilot import PX4, Dialect, dialect_for
+from companion.core.gate import BearingGate
+from companion.core.geometry import BrokenLine, wrap_pi
+from companion.core.guidance import (
+    BearingSample,
+    EventKind,
+    Phase,
+    SequentialPN,
+    velocity_setpoint_ned,
+)
+from companion.core.latency import LatencyLog
+from companion.core.lifecycle import CONTROL_STAGES, STALL_STAGES, Lifecycle, Stage
+from companion.core.pacing import AnswerBudget, SetpointClock, TickForecast
+from companion.core.refusal import Refusals
+from companion.core.track import BIAS_WINDOW_S, TrackHold, VelocityBias
+from companion.errors import (
+    BadSetpoint,
+    FlightAborted,
+    LinkClosed,
+    LinkTimeout,
+    OffboardLost,
+    UnsupportedAutopilot,
+)
 
 CONFIRM_TIMEOUT_S = 5.0        # autopilot time allowed for a mode or arming to show
 ALIGN_TOLERANCE_RAD = math.radians(0.5)
@@ -117,7 +117,7 @@ class Companion:
     ----------
     scenario : Scenario
     link : MavLink
-    source : bearing source (see :mod:`companion.bearings`)
+    source : bearing source (see :mod:`companion.adapters.bearings`)
     log : callable
         Receives one line per phase change and segment switch.
     clock : callable

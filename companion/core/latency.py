@@ -1,6 +1,6 @@
 # Charter: the companion's answer latency, from the kernel's arrival stamp of the datagram
 # that prompted a setpoint to the moment that setpoint was sent. Pure bookkeeping: the
-# adapters (companion.link, companion.bearings) take the stamps.
+# adapters (companion.adapters.link, companion.adapters.bearings) take the stamps.
 """Answer-latency statistics."""
 
 from __future__ import annotations
