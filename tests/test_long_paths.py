@@ -133,6 +133,8 @@ def test_memory_does_not_grow_with_the_layout(tmp_path):
     (no per-tick list grows; the stub's truth file is read back in one pass)."""
     _, short_kb = _fly_long(tmp_path / "200", long_case(200))
     _, long_kb = _fly_long(tmp_path / "1000", long_case(1000, id_cycle=200))
+    print(f"\nresident memory, the larger process: {short_kb / 1024:.1f} MB for 200 beacons,"
+          f" {long_kb / 1024:.1f} MB for 1,000")
     assert long_kb - short_kb < 8 * 1024, (short_kb, long_kb)
 
 

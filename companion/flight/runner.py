@@ -65,7 +65,9 @@ KEEPALIVE_PERIODS = 1.5          # separate camera silent this long: answer ATTI
 STREAM_REQUEST_AFTER_S = 1.0     # heartbeat seen, needed telemetry missing: ask for it
 POSITION_REQUEST_HZ = 30.0       # LOCAL_POSITION_NED when we ask (PX4's onboard default)
 CLIMB_MIN_M_S = 0.25             # a climb slower than this (after 5 s): give up
-START_TOLERANCE_M = 0.1          # guidance begins this close to the configured start
+#: guidance begins this close to the configured start (the issue's bound is 0.2 m; at 0.1 m a
+#: PX4 SIH hold wandering 0.1-0.6 m about it once failed to come near enough in 30 s)
+START_TOLERANCE_M = 0.15
 START_KI_1_S = 0.2               # align: integral on the start's offset (see _hold_start)
 START_MAX_TRIM_M = 1.0           # and its limit
 START_TRIM_MAX_SPEED_M_S = 0.15  # and it integrates only this slow (position track, 1 s)

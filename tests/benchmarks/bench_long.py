@@ -4,13 +4,15 @@ beacons, and the LANDING_TARGET traffic of the stub's camera.
 Targets: the same flight with 5 and with 500 beacons ahead costs the same per tick within
 20 %, the companion's and the stub's; `simulate` of 200 beacons >= 100 x real time; the
 camera's LANDING_TARGETs at 50 Hz within a 921,600-baud link (about 92 KB/s), any layout.
-Run: ``.venv/bin/python -m tests.benchmarks.bench_long [RUNS]``
+Also `plan` of 1,000 beacons (target: well under a second). Run:
+``.venv/bin/python -m tests.benchmarks.bench_long [RUNS]``
 """
 
 from __future__ import annotations
 
 import math
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -25,7 +27,7 @@ from companion.core.guidance import BearingSample, SequentialPN
 from sitl_stub.sensor import BeaconSensor
 from sitl_stub.wire import FrameEncoder
 from tests.benchmarks import bench_simulate
-from tests.helpers import long_case
+from tests.helpers import ROOT, long_case
 
 #: what a 921,600-baud serial link carries: 10 bits a byte on the wire
 LINK_BYTES_S = 921_600 / 10
@@ -93,6 +95,17 @@ def simulate_long(n: int = 200, runs: int = 5) -> None:
         bench_simulate.main(str(path), runs)
 
 
+def plan_long(n: int = 1000) -> float:
+    """Seconds for `plan` of ``n`` beacons, the whole command (Python's start-up in it)."""
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / f"long_{n}.yaml"
+        path.write_text(yaml.safe_dump(long_case(n, id_cycle=200), sort_keys=False))
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "companion", "plan", str(path)], cwd=ROOT,
+                       check=True, capture_output=True)
+        return time.perf_counter() - t0
+
+
 def main(runs: int = 5) -> None:
     cost = bench_tick_cost()
     for who in ("companion", "stub"):
@@ -102,6 +115,7 @@ def main(runs: int = 5) -> None:
     bps = landing_target_bytes_s()
     print(f"stub camera at its cap (16 targets, 50 Hz): {bps / 1e3:.1f} KB/s of LANDING_TARGET,"
           f" {100 * bps / LINK_BYTES_S:.0f} % of a 921,600-baud link")
+    print(f"plan of 1,000 beacons, the whole command: {plan_long():.2f} s (target well under 1 s)")
     simulate_long(200, runs)
 
 
