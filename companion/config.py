@@ -10,7 +10,8 @@ The schema (degrees in the file, radians in the objects)::
     guidance: {fov_deg, initial_heading_deg | desired_clearance_m,
                final_heading_fraction, yaw_gain_1_s, beacon_timeout_s}
     mavlink:  {...}   sensor: {...}                  # the companion's adapters
-    sim:      {...}                                  # read by sitl_stub only
+    sim:      {...}                                  # read by sitl_stub (and montecarlo)
+    dispersion: {...}                                # montecarlo's draws about the base
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from typing import Any
 from companion.adapters import files
 from companion.core.analysis import ClearanceOutOfRange, Layout, design_initial_heading
 from companion.core.beacon_index import BeaconIndex
+from companion.core.flight_model import Dispersion, FlightModel
 from companion.core.geometry import WallFrame, wrap_pi
 from companion.errors import ConfigError
 
@@ -133,6 +135,8 @@ class Scenario:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     sim: Mapping[str, Any] = field(default_factory=dict)
     source_path: str | None = None
+    #: the ``dispersion:`` section (montecarlo); all zero when absent
+    dispersion: Dispersion = field(default_factory=Dispersion)
 
     @property
     def signing_key_path(self) -> str | None:
@@ -536,7 +540,8 @@ def parse_scenario(doc: Any, source_path: str | None = None) -> Scenario:
         On the first problem found, naming its key path.
     """
     doc = _mapping(doc, "(top level)")
-    _check_keys(doc, "", {"beacons", "vehicle", "guidance", "mavlink", "sensor", "sim"})
+    _check_keys(doc, "", {"beacons", "vehicle", "guidance", "mavlink", "sensor", "sim",
+                          "dispersion"})
     for key in ("beacons", "vehicle", "guidance"):
         if key not in doc:
             raise ConfigError(key, "section is required")
@@ -547,7 +552,132 @@ def parse_scenario(doc: Any, source_path: str | None = None) -> Scenario:
     sensor = _sensor(doc.get("sensor") or {})
     _check_ids(beacons, sensor)
     sim = dict(_mapping(doc.get("sim") or {}, "sim"))
-    return Scenario(beacons, vehicle, guidance, mav, sensor, sim, source_path)
+    dispersion = _dispersion(doc.get("dispersion") or {})
+    return Scenario(beacons, vehicle, guidance, mav, sensor, sim, source_path, dispersion)
+
+
+# --- the Monte Carlo sections -----------------------------------------------------------
+#: dispersion keys: (YAML key, Dispersion field, scale to SI, upper bound, kind)
+DISPERSION_KEYS = (
+    ("start_position_m", "start_position_m", 1.0, 100.0, "sigma"),
+    ("start_heading_deg", "start_heading_rad", math.radians(1.0), 90.0, "sigma"),
+    ("speed_fraction", "speed_fraction", 1.0, 1.0, "sigma"),
+    ("bearing_noise_deg", "bearing_noise_rad", math.radians(1.0), 90.0, "sigma"),
+    ("bearing_bias_deg", "bearing_bias_rad", math.radians(1.0), 90.0, "sigma"),
+    ("dropout", "dropout", 1.0, 1.0, "probability"),
+    ("sensor_latency_ms", "sensor_latency_s", 1e-3, 5000.0, "sigma"),
+    ("velocity_tau_s", "velocity_tau_s", 1.0, 60.0, "range"),
+    ("yaw_lag_s", "yaw_lag_s", 1.0, 10.0, "sigma"),
+    ("wind_m_s", "wind_m_s", 1.0, 30.0, "sigma"),
+    ("beacon_survey_m", "beacon_survey_m", 1.0, 100.0, "sigma"),
+    ("beacon_failure_probability", "beacon_failure_probability", 1.0, 1.0, "probability"),
+)
+
+
+def _dispersion(node: Any) -> Dispersion:
+    path = "dispersion"
+    node = _mapping(node, path)
+    _check_keys(node, path, {k for k, *_ in DISPERSION_KEYS})
+    values = {}
+    for key, name, scale, hi, kind in DISPERSION_KEYS:
+        if key not in node:
+            continue
+        if kind == "range" and isinstance(node[key], list):
+            pair = node[key]
+            if len(pair) != 2:
+                raise ConfigError(f"{path}.{key}", "must be a number or [low, high]", pair)
+            low = _number({"low": pair[0]}, "low", f"{path}.{key}", lo=0.0, hi=hi, lo_open=False)
+            high = _number({"high": pair[1]}, "high", f"{path}.{key}", lo=0.0, hi=hi,
+                           lo_open=False)
+            if high < low:
+                raise ConfigError(f"{path}.{key}", "must be [low, high] with low <= high", pair)
+            values[name] = (low * scale, high * scale)
+            continue
+        v = _number(node, key, path, lo=0.0, hi=hi, lo_open=False,
+                    hi_open=kind != "probability")
+        values[name] = v * scale
+    return Dispersion(**values)
+
+
+def _ids_places(beacons, bid, where: str) -> list[int]:
+    places = [p for p, b in enumerate(beacons) if b.id == bid]
+    if not places:
+        raise ConfigError(where, "is not a beacon id", bid)
+    return places
+
+
+def flight_model(sc: Scenario, max_time_s: float | None = None) -> FlightModel:
+    """The base flight of montecarlo (companion.core.flight_model) from a scenario: the
+    companion's sections and the ``sim`` keys that describe the vehicle and the camera, with
+    the stub's defaults. Times in ``sim`` (beacon failures, blackouts) count from the start
+    of guidance here (the stub counts from its own start).
+
+    Raises
+    ------
+    ConfigError
+        A ``sim`` key out of range, or rates that do not divide (the physics rate must be a
+        whole multiple of the setpoint rate and of the camera's).
+    """
+    sim, path = sc.sim, "sim"
+    g, v = sc.guidance, sc.vehicle
+    phys = _number(sim, "physics_rate_hz", path, 200.0, lo=0.0, hi=10000.0)
+    rate = sc.mavlink.setpoint_rate_hz
+    sens = _number(sim, "sensor_rate_hz", path, 50.0, lo=0.0, hi=1000.0)
+    for where, r, name, of in (("mavlink.setpoint_rate_hz", rate, "sim.physics_rate_hz", phys),
+                               ("sim.sensor_rate_hz", sens, "mavlink.setpoint_rate_hz", rate)):
+        ratio = of / r
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError(where, f"must divide {name} ({of:g}) for montecarlo", r)
+    failed = sim.get("failed_beacons") or []
+    if not isinstance(failed, list):
+        raise ConfigError("sim.failed_beacons", "must be a list of beacon ids", failed)
+    failed_places = frozenset(p for k, bid in enumerate(failed)
+                              for p in _ids_places(sc.beacons, bid, f"sim.failed_beacons[{k}]"))
+    failures = []
+    for k, item in enumerate(sim.get("beacon_failures") or []):
+        where = f"sim.beacon_failures[{k}]"
+        item = _mapping(item, where)
+        t = _number(item, "t_s", where, lo=0.0, lo_open=False)
+        failures += [(p, t) for p in _ids_places(sc.beacons, item.get("id"), f"{where}.id")]
+    blackouts = []
+    for k, item in enumerate(sim.get("sensor_blackout") or []):
+        where = f"sim.sensor_blackout[{k}]"
+        item = _mapping(item, where)
+        a = _number(item, "start_s", where, lo=0.0, lo_open=False)
+        blackouts.append((a, _number(item, "end_s", where, lo=a)))
+    if max_time_s is None:
+        pts = [(v.start_north_m, v.start_east_m)] + [(b.north_m, b.east_m) for b in sc.beacons]
+        length = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(pts, pts[1:], strict=False))
+        max_time_s = 3.0 * length / v.speed_m_s + 30.0
+    frames = sc.frames
+    return FlightModel(
+        beacons_ne_m=tuple((b.north_m, b.east_m) for b in sc.beacons),
+        beacon_frames=sc.place_frames(), frames=frames,
+        start_ne_m=(v.start_north_m, v.start_east_m), alpha_1i_rad=g.initial_heading_rad,
+        speed_m_s=v.speed_m_s, sigma_max_rad=g.fov_rad, yaw_gain_1_s=g.yaw_gain_1_s,
+        beacon_timeout_s=g.beacon_timeout_s, course_ki_1_s=g.course_ki_1_s,
+        track_gain_1_s=g.track_gain_1_s, track_ki_1_s2=g.track_ki_1_s2,
+        min_clearance_m=g.min_clearance_m, bias_window_s=g.bias_window_s,
+        lead_tau_s=v.velocity_tau_s, tick_s=1.0 / rate, substeps=round(phys / rate),
+        sensor_ticks=round(rate / sens),
+        sensor_fov_rad=math.radians(_number(sim, "sensor_fov_deg", path,
+                                            math.degrees(g.fov_rad) + 10.0, lo=0.0, hi=180.0)),
+        sensor_range_m=_number(sim, "sensor_range_m", path, sc.sensor.range_m, lo=0.0,
+                               hi=10000.0),
+        max_targets=_number(sim, "sensor_max_targets", path, 16, lo=0, hi=1000, integer=True),
+        noise_rad=math.radians(_number(sim, "bearing_noise_deg", path, 0.0, lo=0.0, hi=90.0,
+                                       lo_open=False)),
+        dropout=_number(sim, "dropout", path, 0.0, lo=0.0, hi=1.0, lo_open=False,
+                        hi_open=False),
+        latency_s=1e-3 * _number(sim, "sensor_latency_ms", path, 0.0, lo=0.0, hi=5000.0,
+                                 lo_open=False),
+        failed_places=failed_places, failures=tuple(failures), blackouts=tuple(blackouts),
+        velocity_tau_s=_number(sim, "velocity_tau_s", path, 0.0, lo=0.0, hi=60.0,
+                               lo_open=False),
+        max_yaw_rate_rad_s=math.radians(_number(sim, "max_yaw_rate_deg_s", path, 120.0,
+                                                lo=0.0, hi=3600.0)),
+        sensor_timeout_s=sc.sensor.timeout_s, hold_max_s=sc.sensor.hold_max_s,
+        max_time_s=max_time_s)
 
 
 def load_scenario(path: str | Path) -> Scenario:

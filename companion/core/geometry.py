@@ -165,8 +165,12 @@ class BrokenLine:
         """Signed distance from the line, m: positive on the vehicle's side. Past a
         piece's end the distance is to the corner, on the vehicle's side if the point is
         on it for either piece that meets there (outside an outer corner, in its wedge)."""
+        return self.nearest(north_m, east_m)[0]
+
+    def nearest(self, north_m: float, east_m: float) -> tuple[float, int]:
+        """(:meth:`clearance_m`, the index of the piece it is measured to)."""
         xy = [f.ned2wall(north_m, east_m) for f in self.frames]
-        best = math.inf
+        best, piece = math.inf, 0
         for p, ((x, y), (lo, hi)) in enumerate(zip(xy, self.bounds, strict=True)):
             if lo <= x <= hi:
                 d = y
@@ -175,8 +179,8 @@ class BrokenLine:
                 d = math.copysign(math.hypot(x - (lo if x < lo else hi), y),
                                   max(y, xy[q][1]) if 0 <= q < len(xy) else y)
             if abs(d) < abs(best):
-                best = d
-        return best
+                best, piece = d, p
+        return best, piece
 
 
 def relative_bearing(

@@ -34,6 +34,9 @@ NAN = float("nan")
 MAX_COURSE_CORRECTION_RAD = math.radians(30.0)
 #: longest interval one course measurement is integrated over, s
 MAX_COURSE_DT_S = 0.1
+#: the flight loop gives a measured course only when the vehicle is at least this fraction
+#: of its speed (slower, the direction of the velocity means little)
+COURSE_MIN_SPEED_FRACTION = 0.5
 
 
 class Phase(enum.Enum):

@@ -32,6 +32,7 @@ from companion.core.autopilot import PX4, Dialect, dialect_for
 from companion.core.gate import BearingGate
 from companion.core.geometry import BrokenLine, wrap_pi
 from companion.core.guidance import (
+    COURSE_MIN_SPEED_FRACTION,
     BearingSample,
     EventKind,
     Phase,
@@ -58,7 +59,6 @@ ALIGN_GAIN_1_S = 2.0
 ALIGN_MAX_RATE_RAD_S = 1.0
 ALT_TOLERANCE_M = 0.1
 Z_GAIN_1_S = 1.0
-COURSE_MIN_SPEED_FRACTION = 0.5  # slower than this, the measured course is not used
 COURSE_MAX_AGE_S = 0.2           # nor when LOCAL_POSITION_NED is older than this
 MAX_EXTRAPOLATION_S = 0.1        # autopilot time is extrapolated at most this far
 KEEPALIVE_PERIODS = 1.5          # separate camera silent this long: answer ATTITUDE

@@ -1,0 +1,747 @@
+# Charter: the batch simulator: the flight model of companion.core.flight_model for many
+# flights at once, as numpy arrays, step for step the loop of companion.core.reference
+# (and so of SequentialPN, TrackHold, VelocityBias and the velocity setpoint's lead). Pure:
+# draws in, per-flight results out.
+"""N flights at once.
+
+Every operation of the scalar loop is done here on arrays, in the same order, so that each
+flight comes out as :func:`companion.core.reference.fly_reference` flies it (the tests hold
+them to 1e-9). Flights that end are taken out of the arrays from time to time, so a batch
+costs what its live flights cost.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.core.flight_model import (
+    HOLD_GAIN_1_S,
+    MAX_XY_SPEED_M_S,
+    Dispersion,
+    FlightModel,
+    FlightParams,
+    SampleDraws,
+    dropout_probability,
+    lag_step,
+    noise_sigma_rad,
+    rest_times,
+)
+from companion.core.guidance import (
+    COURSE_MIN_SPEED_FRACTION,
+    HALF_PI,
+    MAX_COURSE_CORRECTION_RAD,
+    MAX_COURSE_DT_S,
+)
+from companion.core.reference import OUTCOMES
+from companion.core.track import (
+    BIAS_WINDOW_S,
+    MAX_BIAS_M_S,
+    MAX_INTEGRAL_M_S,
+    MAX_POSITION_AGE_S,
+    MAX_TRACK_CORRECTION_RAD,
+)
+
+PI, TWO_PI = math.pi, 2.0 * math.pi
+# the core's phases (companion.core.guidance.Phase), as small integers
+READY, TRACKING, COASTING, SEARCHING, COMPLETE, HALTED = range(6)
+# the flight loop's stages
+GUIDE, HOLD = 0, 1
+#: the rate filter's time constant (SequentialPN's default, as the flight loop builds it)
+RATE_FILTER_TAU_S = 0.05
+#: compact the arrays when this share of their flights has ended
+COMPACT_SHARE = 0.2
+OUTCOME = {name: k for k, name in enumerate(OUTCOMES)}
+#: the core's state (the last two are only read)
+CORE_KEYS = ("phase", "index", "segment", "gain", "alpha_ki", "theta_ki", "alpha",
+             "last_seen", "next_seen", "az", "seen", "skipped_seen", "cur_b", "cur_anchor")
+#: the camera's ring of samples: (depth, flights, ...) arrays
+BUFFERS = ("buf_t", "buf_tm", "buf_anchor", "buf_b", "buf_full")
+
+
+def _wrap(a):
+    """(a + pi) % (2 pi) - pi, to the last bit, as Python computes it on floats: for
+    a + pi in (-2 pi, 4 pi) with two masked adds instead of a modulo (a quarter of the
+    cost), else with the modulo."""
+    x = a + PI
+    if not (np.fmin.reduce(x, axis=None, initial=0.0) > -TWO_PI
+            and np.fmax.reduce(x, axis=None, initial=0.0) < 2.0 * TWO_PI):     # nan: skipped
+        return x % TWO_PI - PI
+    np.subtract(x, TWO_PI, out=x, where=x >= TWO_PI)
+    np.add(x, TWO_PI, out=x, where=x < 0.0)
+    x -= PI
+    return x
+
+
+@dataclass
+class BatchResult:
+    """Per-flight results (arrays of n), as :func:`companion.core.reference.as_arrays`,
+    plus, when asked for, each flight's switches and the tracks of the first flights."""
+
+    outcome: np.ndarray
+    end_t_s: np.ndarray
+    final_clearance_m: np.ndarray
+    final_heading_rad: np.ndarray
+    min_clearance_m: np.ndarray
+    segments: np.ndarray
+    switches: list | None = None      # per flight: [(t, from, to, n, e, alpha), ...]
+    tracks: list | None = None        # per kept flight: array (ticks, 2)
+
+
+class _Line:
+    """BrokenLine.nearest on arrays: clearance and the nearest piece's azimuth."""
+
+    def __init__(self, model: FlightModel):
+        line = model.line
+        self.side = model.side
+        self.pieces = [(f.origin_ned_m[0], f.origin_ned_m[1], math.cos(f.azimuth_rad),
+                        math.sin(f.azimuth_rad), f.azimuth_rad, lo, hi)
+                       for f, (lo, hi) in zip(line.frames, line.bounds, strict=True)]
+
+    def nearest(self, n, e):
+        s = self.side
+        xy = []
+        for n0, e0, un, ue, _a, _lo, _hi in self.pieces:
+            rn, re = n - n0, e - e0
+            xy.append((un * rn + ue * re, s * (ue * rn - un * re)))
+        best = np.full(n.shape, math.inf)
+        az = np.full(n.shape, self.pieces[0][4])
+        last = len(self.pieces) - 1
+        for p, ((x, y), (*_, a, lo, hi)) in enumerate(zip(xy, self.pieces, strict=True)):
+            if lo == -math.inf and hi == math.inf:
+                d = y
+            else:
+                inside = (lo <= x) & (x <= hi)
+                below = x < lo
+                q_y = np.where(below, xy[p - 1][1] if p > 0 else y,
+                               xy[p + 1][1] if p < last else y)
+                end = np.where(below, lo, hi)
+                d_out = np.copysign(np.hypot(x - end, y), np.maximum(y, q_y))
+                if p == 0:          # no piece before: below its start, the sign is its own
+                    d_out = np.where(below, np.copysign(np.hypot(x - end, y), y), d_out)
+                if p == last:
+                    d_out = np.where(~below, np.copysign(np.hypot(x - end, y), y), d_out)
+                d = np.where(inside, y, d_out)
+            closer = np.abs(d) < np.abs(best)
+            best = np.where(closer, d, best)
+            az = np.where(closer, a, az)
+        return best, az
+
+
+def fly_batch(model: FlightModel, disp: Dispersion, params: FlightParams, draws: SampleDraws,
+              record: bool = False, keep_tracks: int = 0) -> BatchResult:
+    """Fly every flight of ``params``.
+
+    Parameters
+    ----------
+    model, disp : FlightModel, Dispersion
+    params : FlightParams
+        n flights.
+    draws : SampleDraws
+        Their camera draws (rows in the order of ``params``).
+    record : bool
+        Keep every flight's switches (time, places, position and heading).
+    keep_tracks : int
+        Keep the position at every tick of the first this many flights.
+    """
+    return _Batch(model, disp, params, draws, record, keep_tracks).run()
+
+
+class _Batch:
+    def __init__(self, model, disp, params, draws, record, keep_tracks):
+        self.m, self.draws, self.record = model, draws, record
+        n = len(params)
+        self.n_all = self.n = n
+        self.ended = np.zeros(n, dtype=bool)
+        self.out = {k: np.full(n, np.nan) for k in ("end_t_s", "final_clearance_m",
+                                                    "final_heading_rad", "min_clearance_m")}
+        self.out["outcome"] = np.full(n, OUTCOME["timeout"])
+        self.out["segments"] = np.zeros(n, dtype=int)
+        self.switches = [[] for _ in range(n)] if record else None
+        self.keep = min(keep_tracks, n)
+        self.tracks = [[] for _ in range(self.keep)]
+        self.line = _Line(model)
+        self.sigma_n = noise_sigma_rad(model, disp)
+        self.p_drop = dropout_probability(model, disp)
+        b = model.n_beacons
+        self.n_b, self.w = b, model.window
+        self.slot = np.arange(self.w)
+        self.h = model.tick_s / model.substeps
+        fail_t = np.full(b, np.inf)
+        for place, t in dict(model.failures).items():
+            fail_t[place] = t
+        self.fail_t = fail_t
+        self.az_place = np.array([f.azimuth_rad for f in model.beacon_frames])
+        self.any_failures = bool(model.failures)
+        self.zero_anchor = np.zeros(n, dtype=int)
+        self.cornered = model.cornered
+
+        s = {}                                     # the state, one array per quantity
+        s["id"] = np.arange(n)
+        s["bn"], s["be"], s["failed"] = params.beacon_n_m, params.beacon_e_m, params.failed
+        s["bias"], s["lat"] = params.bias_rad.astype(float), params.latency_s.astype(float)
+        s["tau"], s["lag"] = params.tau_s.astype(float), params.yaw_lag_s.astype(float)
+        s["gain_v"] = params.speed_gain.astype(float)
+        s["wn"], s["we"] = params.wind_n_m_s.astype(float), params.wind_e_m_s.astype(float)
+        s["e_v"], s["q_v"] = lag_step(s["tau"], model.tick_s)
+        s["e_y"], s["q_y"] = lag_step(s["lag"], model.tick_s)
+        s["e_vh"], s["q_vh"] = lag_step(s["tau"], self.h)
+        s["e_yh"], s["q_yh"] = lag_step(s["lag"], self.h)
+        s["pn"], s["pe"] = params.start_n_m.astype(float), params.start_e_m.astype(float)
+        s["vn"], s["ve"] = np.zeros(n), np.zeros(n)
+        s["yaw"], s["rate"] = params.yaw0_rad.astype(float), np.zeros(n)
+        # the core (SequentialPN)
+        nan = np.full(n, np.nan)
+        s["phase"] = np.full(n, READY)
+        s["index"] = np.full(n, -1)
+        s["segment"] = np.zeros(n, dtype=int)
+        for k in ("gain", "alpha_ki", "theta_ki", "alpha", "last_seen", "prev_t",
+                  "prev_course", "course_t", "next_seen"):
+            s[k] = nan.copy()
+        s["rate_ff"], s["course_fix"] = np.zeros(n), np.zeros(n)
+        s["az"] = np.full(n, model.frames[0].azimuth_rad)
+        s["seen"] = np.zeros((n, b), dtype=bool)
+        s["skipped_seen"] = np.zeros(n, dtype=bool)
+        # the cross-track hold (TrackHold, started at the configured start)
+        s["ref_n"], s["ref_e"] = np.full(n, model.start_ne_m[0]), np.full(n, model.start_ne_m[1])
+        s["ref_t"] = nan.copy()
+        s["tvn"], s["tve"] = np.zeros(n), np.zeros(n)
+        s["terr"], s["tint"] = np.zeros(n), np.zeros(n)
+        s["tpos_t"] = np.full(n, -np.inf)
+        # the flight loop
+        s["stage"] = np.full(n, GUIDE)
+        s["since"] = np.zeros(n)
+        s["hold_n"], s["hold_e"] = np.zeros(n), np.zeros(n)
+        s["sp_n"], s["sp_e"], s["yaw_cmd"] = np.zeros(n), np.zeros(n), np.zeros(n)
+        s["min_cl"] = np.full(n, np.inf)
+        # the camera: samples measured, not yet delivered (a ring), and the one in hand
+        depth = int(math.ceil((float(np.max(s["lat"], initial=0.0)) + 1e-9)
+                              / (model.sensor_ticks * model.tick_s))) + 2
+        self.depth = depth
+        s["buf_t"] = np.full((depth, n), np.inf)
+        s["buf_tm"] = np.full((depth, n), np.inf)
+        s["buf_anchor"] = np.zeros((depth, n), dtype=int)
+        s["buf_b"] = np.full((depth, n, self.w), np.nan)
+        s["buf_full"] = np.zeros((depth, n), dtype=bool)
+        s["next_j"] = np.zeros(n, dtype=int)
+        s["cur_t"] = np.full(n, -np.inf)           # the sample in hand: its time (none: -inf)
+        s["cur_anchor"] = np.zeros(n, dtype=int)
+        s["cur_b"] = np.full((n, self.w), np.nan)
+        s["has_cur"] = np.zeros(n, dtype=bool)
+        self.s = s
+        self.same_latency = bool(n) and float(s["lat"].min()) == float(s["lat"].max())
+        self.next_j = 0
+        # the velocity bias (VelocityBias): every flight is fed at the same times, so the
+        # window is the same for all; its samples are a ring of columns
+        self.vb_w = model.bias_window_s or BIAS_WINDOW_S
+        self.vb_t: list[float] = []
+        self.vb_cols: list = []                    # per sample: (n, e, v_n dt, v_e dt)
+        s["vb_sn"], s["vb_se"] = np.zeros(n), np.zeros(n)
+        self.ff = model.bias_window_s > 0.0
+        for t_rest in rest_times(model):
+            self._vb_feed(t_rest, s["pn"], s["pe"], np.zeros(n), np.zeros(n))
+        self.j = 0                                 # the last sample measured
+        self._measure(0, np.array([model.first_sample_t_s(x) for x in s["lat"]]))
+
+    # --- helpers on the state -------------------------------------------------------
+    def _compact(self) -> None:
+        keep = ~self.ended
+        s = self.s
+        for k, v in s.items():
+            if v.ndim >= 1 and v.shape[0] == self.n and k not in BUFFERS:
+                s[k] = v[keep]
+        for k in BUFFERS:
+            s[k] = s[k][:, keep]
+        self.vb_cols = [tuple(c[keep] for c in col) for col in self.vb_cols]
+        self.n = int(keep.sum())
+        self.ended = np.zeros(self.n, dtype=bool)
+
+    def _vb_feed(self, t, pn, pe, vn, ve) -> None:
+        """VelocityBias.feed for every flight at time t."""
+        s = self.s
+        dt = t - self.vb_t[-1] if self.vb_t else 0.0
+        dn, de = vn * dt, ve * dt
+        self.vb_t.append(t)
+        self.vb_cols.append((pn.copy(), pe.copy(), dn, de))
+        s["vb_sn"] = s["vb_sn"] + dn
+        s["vb_se"] = s["vb_se"] + de
+        while len(self.vb_t) > 2 and t - self.vb_t[1] >= self.vb_w:
+            self.vb_t.pop(0)
+            self.vb_cols.pop(0)
+            first = self.vb_cols[0]
+            s["vb_sn"] = s["vb_sn"] - first[2]
+            s["vb_se"] = s["vb_se"] - first[3]
+
+    def _vb_estimate(self):
+        q_t = self.vb_t
+        n = self.n
+        if len(q_t) < 2 or q_t[-1] - q_t[0] < 0.5 * self.vb_w:
+            return np.zeros(n), np.zeros(n)
+        first, last = self.vb_cols[0], self.vb_cols[-1]
+        span = q_t[-1] - q_t[0]
+        bn = (self.s["vb_sn"] - (last[0] - first[0])) / span
+        be = (self.s["vb_se"] - (last[1] - first[1])) / span
+        size = np.hypot(bn, be)
+        big = size > MAX_BIAS_M_S
+        if big.any():
+            size = np.where(big, size, 1.0)
+            bn = np.where(big, bn * MAX_BIAS_M_S / size, bn)
+            be = np.where(big, be * MAX_BIAS_M_S / size, be)
+        return bn, be
+
+    def _measure(self, j: int, t_meas) -> None:
+        """Camera sample j of every live flight, taken now (t_meas: scalar or per flight)."""
+        m, s = self.m, self.s
+        n = self.n
+        slot = j % self.depth
+        t_arr = np.broadcast_to(np.asarray(t_meas, dtype=float), (n,))
+        z, u = self.draws.at(j)
+        lo = 0
+        if m.sliding:
+            anchor = np.maximum(s["index"], 0)
+            places = anchor[:, None] + self.slot
+            inside = places < self.n_b
+            pc = np.minimum(places, self.n_b - 1)
+            rows = np.arange(n)[:, None]
+            bn, be, failed, fail_t = s["bn"][rows, pc], s["be"][rows, pc], s["failed"][
+                rows, pc], self.fail_t[pc]
+        else:                   # slot = place; only from the first live flight's active one
+            anchor = self.zero_anchor[:n]
+            lo = max(int(s["index"].min(initial=0)), 0)
+            inside = self.slot[lo:] >= s["index"][:, None]
+            bn, be, failed, fail_t = (s["bn"][:, lo:], s["be"][:, lo:], s["failed"][:, lo:],
+                                      self.fail_t[lo:])
+            if u is not None:
+                u = u[:, lo:]
+            if z is not None:
+                z = z[:, lo:]
+        dn = bn - s["pn"][:, None]
+        de = be - s["pe"][:, None]
+        ok = ~(dn * dn + de * de > m.sensor_range_m ** 2) & ~failed & inside
+        if self.any_failures:
+            ok &= ~(t_arr[:, None] >= fail_t)
+        b = _wrap(np.arctan2(de, dn) - s["yaw"][:, None]) + s["bias"][:, None]
+        ok &= np.abs(b) < m.sensor_fov_rad
+        ids = None if self.n == self.n_all else s["id"]       # compacted: by id
+        if u is not None:
+            ok &= ~((u if ids is None else u[ids]).astype(float) < self.p_drop)
+        if z is not None:
+            b += self.sigma_n * (z if ids is None else z[ids]).astype(float)
+        if m.blackouts:
+            blind = np.zeros(n, dtype=bool)
+            for a, bb in m.blackouts:
+                blind |= (a <= t_arr) & (t_arr < bb)
+            ok &= ~blind[:, None]
+        s["buf_t"][slot] = t_arr + s["lat"]       # when it arrives
+        s["buf_tm"][slot] = t_arr                 # when it was taken
+        s["buf_anchor"][slot] = anchor
+        buf = s["buf_b"][slot]
+        buf[:, :lo] = np.nan
+        buf[:, lo:] = np.where(ok, b, np.nan)
+        s["buf_full"][slot] = ok.any(axis=1)
+
+    def _deliver(self, t: float) -> None:
+        s = self.s
+        if self.same_latency:            # every flight's samples arrive at the same ticks
+            while self.next_j <= self.j:
+                slot = self.next_j % self.depth
+                if not s["buf_t"][slot, 0] <= t + 1e-9:
+                    return
+                take = s["buf_full"][slot]
+                np.copyto(s["cur_t"], s["buf_tm"][slot], where=take)
+                np.copyto(s["cur_anchor"], s["buf_anchor"][slot], where=take)
+                np.copyto(s["cur_b"], s["buf_b"][slot], where=take[:, None])
+                s["has_cur"] |= take
+                self.next_j += 1
+            return
+        cols = np.arange(self.n)
+        while True:
+            slot = s["next_j"] % self.depth
+            due = (s["next_j"] <= self.j) & (s["buf_t"][slot, cols] <= t + 1e-9)
+            if not due.any():
+                return
+            take = due & s["buf_full"][slot, cols]
+            if take.any():
+                sl = slot[take]
+                ct = cols[take]
+                s["cur_t"][take] = s["buf_tm"][sl, ct]
+                s["cur_anchor"][take] = s["buf_anchor"][sl, ct]
+                s["cur_b"][take] = s["buf_b"][sl, ct]
+                s["has_cur"][take] = True
+            s["next_j"] = s["next_j"] + due
+
+    # --- the core, on the flights in g -------------------------------------------------
+    def _acquire(self, g, start, t, yaw, inview, places, b_all, events):
+        """SequentialPN._acquire for the flights in g (bool), from places ``start``.
+        Returns (acquired, halted) masks."""
+        s, m = self.s, self.m
+        cand = inview & (places >= start[:, None]) & g[:, None]
+        has = cand.any(axis=1)
+        first = np.argmax(cand, axis=1)
+        rows = np.arange(self.n)
+        i = s["cur_anchor"] + first
+        b = b_all[rows, first]
+        wait = g & (start == s["index"] + 1) & (t - s["next_seen"] <= m.beacon_timeout_s)
+        ok = has & ~(wait & (i > start))
+        halted = np.zeros(self.n, dtype=bool)
+        side = m.side
+        if self.cornered and ok.any():
+            a_new = self.az_place[np.minimum(i, self.n_b - 1)]
+            turn = ok & (a_new != s["az"])
+            if turn.any():
+                theta_c = _wrap(side * (a_new - yaw - b))
+                fine = (theta_c > -HALF_PI) & (theta_c < 0.0) & (side * b > 0.0)
+                halted = turn & ~fine
+                s["index"] = np.where(halted, i, s["index"])
+                s["phase"] = np.where(halted, HALTED, s["phase"])
+                ok = ok & ~halted
+                turn = turn & ~halted
+                s["alpha"] = np.where(turn, _wrap(s["alpha"] + side * (a_new - s["az"])),
+                                      s["alpha"])
+                s["az"] = np.where(turn, a_new, s["az"])
+        if not ok.any():
+            return ok, halted
+        theta = _wrap(side * (s["az"] - yaw - b))
+        for r in np.nonzero(ok & (i > start))[0]:          # beacons passed over (rare)
+            if s["seen"][r, start[r]:i[r]].any():
+                s["skipped_seen"][r] = True
+        s["index"] = np.where(ok, i, s["index"])
+        s["segment"] = s["segment"] + ok
+        s["alpha_ki"] = np.where(ok, s["alpha"], s["alpha_ki"])
+        s["theta_ki"] = np.where(ok, theta, s["theta_ki"])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s["gain"] = np.where(ok, -s["alpha"] / (-HALF_PI - theta), s["gain"])
+        s["last_seen"] = np.where(ok, t, s["last_seen"])
+        s["next_seen"] = np.where(ok, np.nan, s["next_seen"])
+        s["phase"] = np.where(ok, TRACKING, s["phase"])
+        return ok, halted
+
+    def _advance(self, g, t, yaw, inview, places, b_all, events) -> None:
+        s = self.s
+        last = g & (s["index"] == self.n_b - 1)
+        s["phase"] = np.where(last, COMPLETE, s["phase"])
+        events.append(("complete", last, s["index"].copy()))
+        rest = g & ~last
+        if rest.any():
+            prev = s["index"].copy()
+            ok, halted = self._acquire(rest, s["index"] + 1, t, yaw, inview, places, b_all,
+                                       events)
+            events.append(("switch", ok, prev))
+            s["phase"] = np.where(rest & ~ok & ~halted, SEARCHING, s["phase"])
+
+    def _core(self, g, t, yaw, course_meas):
+        """SequentialPN.step for the flights in g; returns (flown, yaw_rate, events). The
+        flights that only track (the active beacon seen, inside the field of view) take a
+        short path on the whole arrays; the rest (a start, a switch, a beacon missing, a
+        search) the full one, on their own rows."""
+        s, m = self.s, self.m
+        side, sig = m.side, m.sigma_max_rad
+        events: list = []
+        b_all = s["cur_b"]
+        with np.errstate(invalid="ignore"):
+            inview = np.abs(side * b_all) < sig                 # nan: False
+        index = s["index"]
+        rows = np.arange(self.n)
+        nxt = index + 1
+        if m.sliding:
+            places = s["cur_anchor"][:, None] + self.slot
+            upd = g[:, None] & inview & (places > index[:, None])
+            if upd.any():
+                r, c = np.nonzero(upd)
+                s["seen"][r, places[r, c]] = True
+                hit = (upd & (places == nxt[:, None])).any(axis=1)
+                s["next_seen"] = np.where(hit, t, s["next_seen"])
+            k_act = index - s["cur_anchor"]
+        else:                                   # slot = place
+            s["seen"] |= inview & (self.slot > index[:, None]) & g[:, None]
+            hit = g & (nxt < self.n_b) & inview[rows, np.minimum(nxt, self.n_b - 1)]
+            s["next_seen"] = np.where(hit, t, s["next_seen"])
+            k_act = index
+        in_win = (k_act >= 0) & (k_act < self.w)
+        b_act = np.where(in_win, b_all[rows, np.clip(k_act, 0, self.w - 1)], np.nan)
+        phase0 = s["phase"]
+        with np.errstate(invalid="ignore"):
+            steady = (g & ((phase0 == TRACKING) | (phase0 == COASTING)) & ~np.isnan(b_act)
+                      & ~(side * b_act >= sig))
+        if (steady & (phase0 == COASTING)).any():
+            s["phase"] = np.where(steady, TRACKING, phase0)
+        s["last_seen"] = np.where(steady, t, s["last_seen"])
+        theta = _wrap(side * (s["az"] - yaw - b_act))
+        s["alpha"] = np.where(steady, s["alpha_ki"] + s["gain"] * (theta - s["theta_ki"]),
+                              s["alpha"])
+        odd = g & ~steady
+        if odd.any():
+            self._core_rows(np.nonzero(odd)[0], t, yaw, inview, events)
+        course = _wrap(s["az"] - side * s["alpha"])
+        flown = course
+        ph = s["phase"]
+        tc = g & ((ph == TRACKING) | (ph == COASTING))
+        if tc.any():
+            last = np.where(s["course_t"] == s["course_t"], s["course_t"], s["prev_t"])
+            dt = np.minimum(t - last, MAX_COURSE_DT_S)
+            if m.course_ki_1_s:
+                with np.errstate(invalid="ignore"):
+                    upd = tc & ~np.isnan(course_meas) & (dt > 0.0)
+                s["course_t"] = np.where(upd, t, s["course_t"])
+                err = _wrap(s["prev_course"] - course_meas)
+                fix = np.clip(s["course_fix"] + m.course_ki_1_s * dt * err,
+                              -MAX_COURSE_CORRECTION_RAD, MAX_COURSE_CORRECTION_RAD)
+                s["course_fix"] = np.where(upd, fix, s["course_fix"])
+            flown = np.where(tc, _wrap(course + s["course_fix"]), course)
+        # the yaw rate: the law's course rate, filtered, plus P on the yaw error
+        dty = t - s["prev_t"]
+        held = (ph == COMPLETE) | (ph == HALTED)
+        with np.errstate(invalid="ignore"):
+            upd = g & (dty > 0.0) & ~held
+        raw = _wrap(course - s["prev_course"]) / np.where(upd, dty, 1.0)
+        s["rate_ff"] = np.where(upd, s["rate_ff"] + (raw - s["rate_ff"]) * (
+            dty / (RATE_FILTER_TAU_S + dty)), s["rate_ff"])
+        s["rate_ff"] = np.where(g & held, 0.0, s["rate_ff"])
+        s["prev_t"] = np.where(g, t, s["prev_t"])
+        s["prev_course"] = np.where(g, course, s["prev_course"])
+        yaw_rate = s["rate_ff"] + m.yaw_gain_1_s * _wrap(course - yaw)
+        return flown, yaw_rate, events
+
+    def _core_rows(self, rows, t, yaw, inview, events) -> None:
+        """The full SequentialPN.step (after the seen-bookkeeping) for the flights ``rows``:
+        their state is taken out, stepped, and put back."""
+        s = self.s
+        full_s, full_n = s, self.n
+        sub = {k: s[k][rows] for k in CORE_KEYS}
+        self.s, self.n = sub, len(rows)
+        sub_events: list = []
+        try:
+            self._core_full(t, yaw[rows], inview[rows], sub_events)
+        finally:
+            self.s, self.n = full_s, full_n
+        for k in CORE_KEYS[:-2]:
+            s[k][rows] = sub[k]
+        for kind, mask, prev in sub_events:
+            full_mask = np.zeros(full_n, dtype=bool)
+            full_mask[rows] = mask
+            full_prev = np.zeros(full_n, dtype=int)
+            full_prev[rows] = prev
+            events.append((kind, full_mask, full_prev))
+
+    def _core_full(self, t, yaw, inview, events) -> None:
+        s, m = self.s, self.m
+        side, sig = m.side, m.sigma_max_rad
+        g = np.ones(self.n, dtype=bool)
+        b_all = s["cur_b"]
+        places = s["cur_anchor"][:, None] + self.slot
+        phase0 = s["phase"].copy()
+        ready = phase0 == READY
+        if ready.any():
+            s["alpha"] = np.where(ready, m.alpha_1i_rad, s["alpha"])
+            ok, halted = self._acquire(ready, np.zeros(self.n, dtype=int), t, yaw, inview,
+                                       places, b_all, events)
+            s["phase"] = np.where(ready & ~ok & ~halted, SEARCHING, s["phase"])
+        srch = phase0 == SEARCHING
+        if srch.any():
+            prev = s["index"].copy()
+            ok, _halted = self._acquire(srch, s["index"] + 1, t, yaw, inview, places, b_all,
+                                        events)
+            events.append(("switch", ok, prev))
+        ph = s["phase"]
+        trk = g & ((ph == TRACKING) | (ph == COASTING))
+        if trk.any():
+            rows = np.arange(self.n)
+            k_act = s["index"] - s["cur_anchor"]
+            in_win = (k_act >= 0) & (k_act < self.w)
+            b_act = np.where(in_win, b_all[rows, np.clip(k_act, 0, self.w - 1)], np.nan)
+            absent = trk & np.isnan(b_act)
+            s["phase"] = np.where(absent & (ph == TRACKING), COASTING, s["phase"])
+            lost = absent & (t - s["last_seen"] > m.beacon_timeout_s)
+            present = trk & ~absent
+            s["phase"] = np.where(present, TRACKING, s["phase"])
+            s["last_seen"] = np.where(present, t, s["last_seen"])
+            theta = _wrap(side * (s["az"] - yaw - b_act))
+            s["alpha"] = np.where(present, s["alpha_ki"] + s["gain"] * (theta - s["theta_ki"]),
+                                  s["alpha"])
+            with np.errstate(invalid="ignore"):
+                reached = present & (side * b_act >= sig)
+            end = lost | reached
+            if end.any():
+                self._advance(end, t, yaw, inview, places, b_all, events)
+
+    def _track(self, g, t, course, pn, pe):
+        """TrackHold.step for the flights in g (the position is the tick's own)."""
+        s, m = self.s, self.m
+        first = g & np.isnan(s["ref_t"])
+        s["ref_t"] = np.where(first, t, s["ref_t"])
+        dt = t - s["ref_t"]
+        adv = g & (dt > 0.0)
+        s["ref_n"] = np.where(adv, s["ref_n"] + s["tvn"] * dt, s["ref_n"])
+        s["ref_e"] = np.where(adv, s["ref_e"] + s["tve"] * dt, s["ref_e"])
+        s["ref_t"] = np.where(adv, t, s["ref_t"])
+        c, sn = np.cos(course), np.sin(course)
+        use = g & (t > s["tpos_t"]) & (t - t <= MAX_POSITION_AGE_S)
+        ref_n = s["ref_n"] + s["tvn"] * (t - s["ref_t"])
+        ref_e = s["ref_e"] + s["tve"] * (t - s["ref_t"])
+        dn, de = pn - ref_n, pe - ref_e
+        along = dn * c + de * sn
+        s["ref_n"] = np.where(use, s["ref_n"] + along * c, s["ref_n"])
+        s["ref_e"] = np.where(use, s["ref_e"] + along * sn, s["ref_e"])
+        s["terr"] = np.where(use, -dn * sn + de * c, s["terr"])
+        step_s = np.minimum(t - s["tpos_t"], 0.1)
+        s["tint"] = np.where(use, np.clip(s["tint"] + m.track_ki_1_s2 * s["terr"] * step_s,
+                                          -MAX_INTEGRAL_M_S, MAX_INTEGRAL_M_S), s["tint"])
+        s["tpos_t"] = np.where(use, t, s["tpos_t"])
+        s["tvn"] = np.where(g, m.speed_m_s * c, s["tvn"])
+        s["tve"] = np.where(g, m.speed_m_s * sn, s["tve"])
+        if not (m.track_gain_1_s > 0.0 or m.track_ki_1_s2 > 0.0) or m.speed_m_s <= 0.0:
+            return course
+        push = m.track_gain_1_s * s["terr"] + s["tint"]
+        delta = np.clip(-np.arctan2(push, m.speed_m_s), -MAX_TRACK_CORRECTION_RAD,
+                        MAX_TRACK_CORRECTION_RAD)
+        return course + delta
+
+    # --- the loop -----------------------------------------------------------------------
+    def _end(self, mask, name_or_codes, t, clearance, heading) -> None:
+        if not mask.any():
+            return
+        s, out = self.s, self.out
+        ids = s["id"][mask]
+        codes = name_or_codes if isinstance(name_or_codes, np.ndarray) else np.full(
+            self.n, OUTCOME[name_or_codes])
+        out["outcome"][ids] = codes[mask]
+        out["end_t_s"][ids] = t
+        out["final_clearance_m"][ids] = clearance[mask]
+        gn, ge, az_near = (x[mask] for x in heading)
+        course = np.where(np.hypot(gn, ge) > 1e-6, np.arctan2(ge, gn), s["yaw"][mask])
+        out["final_heading_rad"][ids] = _wrap(self.m.side * (az_near - course))
+        out["min_clearance_m"][ids] = s["min_cl"][mask]
+        out["segments"][ids] = s["segment"][mask]
+        self.ended |= mask
+
+    def run(self) -> BatchResult:
+        m = self.m
+        k = 0
+        while self.n:
+            s = self.s
+            t = k * m.tick_s
+            self._deliver(t)
+            gn, ge = s["vn"] + s["wn"], s["ve"] + s["we"]
+            self._vb_feed(t, s["pn"], s["pe"], gn, ge)
+            clearance, az_near = self.line.nearest(s["pn"], s["pe"])
+            heading = (gn, ge, az_near)         # the heading, worked out for flights ending
+            s["min_cl"] = np.minimum(s["min_cl"], clearance)
+            if self.keep:
+                live_kept = s["id"] < self.keep
+                for r in np.nonzero(live_kept)[0]:
+                    self.tracks[s["id"][r]].append((s["pn"][r], s["pe"][r]))
+            fresh = s["has_cur"] & (t - s["cur_t"] <= m.sensor_timeout_s)
+            hold = s["stage"] == HOLD
+            self._end(hold & ~fresh & (t - s["since"] > m.hold_max_s), "sensor_lost", t,
+                      clearance, heading)
+            s["stage"] = np.where(hold & fresh, GUIDE, s["stage"])
+            guide = (s["stage"] == GUIDE) & ~self.ended
+            close = guide & (clearance < m.min_clearance_m)
+            self._end(close, "too_close", t, clearance, heading)
+            guide &= ~close
+            stale = guide & ~fresh
+            s["stage"] = np.where(stale, HOLD, s["stage"])
+            s["since"] = np.where(stale, t, s["since"])
+            s["hold_n"] = np.where(stale, s["pn"], s["hold_n"])
+            s["hold_e"] = np.where(stale, s["pe"], s["hold_e"])
+            g = guide & fresh
+            if g.any():
+                course_meas = None
+                if m.course_ki_1_s:               # only the course loop reads it
+                    speed = np.hypot(gn, ge)
+                    course_meas = np.where(speed >= COURSE_MIN_SPEED_FRACTION * m.speed_m_s,
+                                           np.arctan2(ge, gn), np.nan)
+                yaw_now = _wrap(s["yaw"] + s["rate"] * 0.0)
+                flown, yaw_rate, events = self._core(g, t, yaw_now, course_meas)
+                if self.record:
+                    self._record(events, t)
+                ph = s["phase"]
+                done = g & (ph == COMPLETE)
+                self._end(done, np.where(s["skipped_seen"], OUTCOME["beacon_skipped"],
+                                         OUTCOME["completed"]), t, clearance, heading)
+                halted = g & (ph == HALTED)
+                self._end(halted, "corner_too_sharp", t, clearance, heading)
+                fly = g & ~done & ~halted
+                course = self._track(fly, t, flown, s["pn"], s["pe"])
+                c, sn = np.cos(course), np.sin(course)
+                lead = m.lead_tau_s * s["rate_ff"]
+                vn = m.speed_m_s * (c - lead * sn)
+                ve = m.speed_m_s * (sn + lead * c)
+                if self.ff:
+                    b_n, b_e = self._vb_estimate()
+                    vn, ve = vn + b_n, ve + b_e
+                s["sp_n"] = np.where(fly, vn, s["sp_n"])
+                s["sp_e"] = np.where(fly, ve, s["sp_e"])
+                s["yaw_cmd"] = np.where(fly, yaw_rate, s["yaw_cmd"])
+            self._end(~self.ended & (t >= m.max_time_s), "timeout", t, clearance, heading)
+            if self.ended.all():
+                break
+            if self.ended.sum() > COMPACT_SHARE * self.n:
+                self._compact()
+            self._physics(k)
+            k += 1
+        return BatchResult(self.out["outcome"], self.out["end_t_s"],
+                           self.out["final_clearance_m"], self.out["final_heading_rad"],
+                           self.out["min_clearance_m"], self.out["segments"], self.switches,
+                           [np.array(tr) for tr in self.tracks] if self.keep else None)
+
+    def _record(self, events, t) -> None:
+        s = self.s
+        for kind, mask, prev in events:
+            for r in np.nonzero(mask)[0]:
+                to = None if kind == "complete" else int(s["index"][r])
+                self.switches[s["id"][r]].append((t, int(prev[r]), to, s["pn"][r], s["pe"][r],
+                                                  s["alpha"][r]))
+
+    def _physics(self, k: int) -> None:
+        """The vehicle from tick k to k + 1, and the camera's sample at k + 1 if due."""
+        m, s = self.m, self.s
+        hold = s["stage"] == HOLD
+        if hold.any():
+            rows = np.nonzero(hold)[0]
+            h = self.h
+            for _ in range(m.substeps):
+                cn = (s["hold_n"][rows] - s["pn"][rows]) * HOLD_GAIN_1_S
+                ce = (s["hold_e"][rows] - s["pe"][rows]) * HOLD_GAIN_1_S
+                self._move(rows, cn, ce, np.zeros(len(rows)), h, "h")
+            fly = np.nonzero(~hold)[0]
+            self._move(fly, s["sp_n"][fly], s["sp_e"][fly], s["yaw_cmd"][fly], m.tick_s, "")
+        else:
+            self._move(None, s["sp_n"], s["sp_e"], s["yaw_cmd"], m.tick_s, "")
+        if (k + 1) % m.sensor_ticks == 0:
+            self.j += 1
+            self._measure(self.j, (k + 1) * m.tick_s)
+
+    def _move(self, rows, cn, ce, r_cmd, dt, which) -> None:
+        """The vehicle over dt with a constant command (reference.fly_reference's move), for
+        the flights ``rows`` (None: all)."""
+        s, m = self.s, self.m
+
+        def get(key):
+            return s[key] if rows is None else s[key][rows]
+
+        fast = cn * cn + ce * ce > 143.0           # a cheap test first: rarely any
+        if fast.any():
+            sp = np.hypot(cn, ce)
+            fast = sp > MAX_XY_SPEED_M_S
+            cn = np.where(fast, cn * MAX_XY_SPEED_M_S / sp, cn)
+            ce = np.where(fast, ce * MAX_XY_SPEED_M_S / sp, ce)
+        gain = get("gain_v")
+        cn, ce = cn * gain, ce * gain
+        e_v, q_v, e_y, q_y = (get(x + which) for x in ("e_v", "q_v", "e_y", "q_y"))
+        vn, ve = get("vn"), get("ve")
+        pn = get("pn") + (cn * dt + (vn - cn) * q_v + get("wn") * dt)
+        pe = get("pe") + (ce * dt + (ve - ce) * q_v + get("we") * dt)
+        vn, ve = cn + (vn - cn) * e_v, ce + (ve - ce) * e_v
+        r_c = np.clip(r_cmd, -m.max_yaw_rate_rad_s, m.max_yaw_rate_rad_s)
+        rate = get("rate")
+        yaw = _wrap(get("yaw") + (r_c * dt + (rate - r_c) * q_y))
+        rate = r_c + (rate - r_c) * e_y
+        if rows is None:
+            s["pn"], s["pe"], s["vn"], s["ve"], s["yaw"], s["rate"] = pn, pe, vn, ve, yaw, rate
+        else:
+            for key, v in (("pn", pn), ("pe", pe), ("vn", vn), ("ve", ve), ("yaw", yaw),
+                           ("rate", rate)):
+                s[key][rows] = v

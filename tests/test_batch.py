@@ -1,0 +1,149 @@
+"""The batch simulator against the scalar loop (issue 11, part 1): the same flight model,
+the companion's own guidance objects in a Python loop on one side, numpy arrays of many
+flights on the other, the same random draws; every flight must come out the same, switch
+for switch, to 1e-9."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from companion.config import flight_model, parse_scenario
+from companion.core.batch import fly_batch
+from companion.core.flight_model import Dispersion, SampleDraws, draw_flights
+from companion.core.reference import OUTCOMES, as_arrays, fly_references
+from tests.helpers import bent_case, case1
+
+TOL = 1e-9
+
+
+def run_both(doc: dict, disp: Dispersion, n: int, seed: int):
+    """(scalar records, batch result) of n flights of doc, on the same draws."""
+    model = flight_model(parse_scenario(doc))
+
+    def fresh():
+        rng = np.random.default_rng(seed)
+        params = draw_flights(model, disp, rng, n)
+        noise = bool(model.noise_rad or disp.bearing_noise_rad)
+        drop = bool(model.dropout or disp.dropout)
+        return params, SampleDraws([rng], [n], model.window, noise, drop)
+
+    params, draws = fresh()
+    refs = fly_references(model, disp, params, draws)
+    params, draws = fresh()
+    return refs, fly_batch(model, disp, params, draws, record=True)
+
+
+def assert_same(refs, res) -> None:
+    arrays = as_arrays(refs)
+    np.testing.assert_array_equal(arrays["outcome"], res.outcome)
+    np.testing.assert_array_equal(arrays["segments"], res.segments)
+    for key in ("end_t_s", "final_clearance_m", "final_heading_rad", "min_clearance_m"):
+        np.testing.assert_allclose(getattr(res, key), arrays[key], rtol=0, atol=TOL,
+                                   err_msg=key)
+    for i, ref in enumerate(refs):
+        got = res.switches[i]
+        assert [(s[1], s[2]) for s in got] == [(s[1], s[2]) for s in ref.switches], i
+        for a, b in zip(ref.switches, got, strict=True):
+            assert abs(a[0] - b[0]) <= TOL                     # the same tick
+            assert max(abs(a[k] - b[k]) for k in (3, 4, 5)) <= TOL, (i, a, b)
+
+
+def test_a_noisy_case_1_flight_for_flight():
+    disp = Dispersion(bearing_noise_rad=math.radians(0.5), dropout=0.05, velocity_tau_s=0.1,
+                      start_position_m=0.05, wind_m_s=0.1)
+    refs, res = run_both(case1(), disp, 6, 3)
+    assert_same(refs, res)
+    assert all(r.outcome == "completed" for r in refs)
+    assert len({round(r.final_clearance_m, 6) for r in refs}) == 6     # six different flights
+
+
+@st.composite
+def scenarios(draw):
+    n_b = draw(st.integers(3, 7))
+    spacing = draw(st.floats(3.0, 8.0))
+    y0 = draw(st.floats(0.5, 2.0))
+    doc = {
+        "beacons": [{"id": i + 1, "north_m": 5.0 + spacing * i, "east_m": 0.0}
+                    for i in range(n_b)],
+        "vehicle": {"start": {"north_m": 0.0, "east_m": -y0, "altitude_m": 2.0},
+                    "speed_m_s": draw(st.floats(1.0, 3.0)),
+                    "velocity_tau_s": draw(st.sampled_from([0.0, 0.2]))},
+        "guidance": {"fov_deg": draw(st.floats(50.0, 80.0)),
+                     "initial_heading_deg": draw(st.floats(5.0, 30.0)),
+                     "course_ki_1_s": draw(st.sampled_from([0.0, 2.0])),
+                     "bias_window_s": draw(st.sampled_from([0.0, 1.0]))},
+        "sim": {},
+    }
+    if draw(st.booleans()):
+        doc["sim"]["failed_beacons"] = [draw(st.integers(2, n_b - 1))]
+    if draw(st.booleans()):
+        a = draw(st.floats(1.0, 6.0))
+        doc["sim"]["sensor_blackout"] = [{"start_s": a, "end_s": a + draw(st.floats(0.1, 4.0))}]
+    if draw(st.booleans()):
+        doc["sim"]["sensor_rate_hz"] = 25
+    return doc
+
+
+@st.composite
+def dispersions(draw):
+    keys = {
+        "start_position_m": st.floats(0.0, 0.3),
+        "start_heading_rad": st.floats(0.0, 0.2),
+        "speed_fraction": st.floats(0.0, 0.2),
+        "bearing_noise_rad": st.floats(0.0, 0.02),
+        "bearing_bias_rad": st.floats(0.0, 0.05),
+        "dropout": st.floats(0.0, 0.3),
+        "sensor_latency_s": st.floats(0.0, 0.06),
+        "velocity_tau_s": st.one_of(st.floats(0.0, 0.4), st.tuples(st.floats(0.0, 0.2),
+                                                                   st.floats(0.2, 0.6))),
+        "yaw_lag_s": st.floats(0.0, 0.2),
+        "wind_m_s": st.floats(0.0, 0.5),
+        "beacon_survey_m": st.floats(0.0, 0.3),
+        "beacon_failure_probability": st.floats(0.0, 0.3),
+    }
+    chosen = draw(st.lists(st.sampled_from(sorted(keys)), unique=True, max_size=6))
+    return Dispersion(**{k: draw(keys[k]) for k in chosen})
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(doc=scenarios(), disp=dispersions(), seed=st.integers(0, 2**32 - 1))
+def test_batch_is_the_scalar_loop_on_drawn_layouts_and_dispersions(doc, disp, seed):
+    refs, res = run_both(doc, disp, 3, seed)
+    assert_same(refs, res)
+
+
+def test_failed_flights_are_flights_too():
+    """Every beacon dead after the first: the vehicle loses the first with none in view,
+    holds, and the hold times out; a start inside the floor ends at once."""
+    doc = case1(sim={"failed_beacons": [2, 3, 4, 5]})
+    refs, res = run_both(doc, Dispersion(), 2, 0)
+    assert_same(refs, res)
+    assert [r.outcome for r in refs] == ["sensor_lost"] * 2
+    doc = case1(guidance={"fov_deg": 70, "initial_heading_deg": 20, "min_clearance_m": 0.9})
+    refs, res = run_both(doc, Dispersion(start_position_m=0.5), 16, 0)
+    assert_same(refs, res)
+    outcomes = [OUTCOMES[k] for k in res.outcome]
+    assert "too_close" in outcomes and "completed" in outcomes
+    for r in refs:
+        if r.outcome == "too_close":
+            assert r.final_clearance_m < 0.9 and r.end_t_s == 0.0 and r.segments == 0
+
+
+def test_a_corner_and_a_long_sliding_window():
+    """Across a 30 deg corner (the core carries the heading into the new frame), and a
+    layout longer than the camera reports (its window slides with the active beacon)."""
+    disp = Dispersion(bearing_noise_rad=math.radians(0.3), dropout=0.05,
+                      beacon_failure_probability=0.1)
+    refs, res = run_both(bent_case(30.0), disp, 4, 11)
+    assert_same(refs, res)
+    assert any(r.outcome == "completed" and r.segments >= 9 for r in refs)
+    doc = case1()
+    doc["beacons"] = [{"id": i + 1, "north_m": 7.0 + 5.0 * i, "east_m": 0.0} for i in range(24)]
+    doc["sim"] = {"sensor_max_targets": 4}
+    refs, res = run_both(doc, disp, 4, 5)
+    assert_same(refs, res)
+    assert max(r.segments for r in refs) > 20
