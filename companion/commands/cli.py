@@ -1,6 +1,6 @@
 # Charter: the command line. Parses arguments, calls the pure core or an adapter, prints a
 # table or JSON, and turns every CompanionError into one line on stderr and its exit code.
-"""``beacon-companion``: plan, design, run and simulate wall-following beacon flights.
+"""``beacon-companion``: plan, design, run, simulate and disperse wall-following beacon flights.
 
 Exit codes are those of :mod:`companion.errors` (0 ok, 2 bad input, 3 no autopilot,
 4 autopilot refused or took over, 5 flight not completed).
@@ -236,6 +236,84 @@ def cmd_simulate(args) -> int:
     return report.exit_code
 
 
+def _whole(text: str, key: str, lo: int, hi: int = 10**9) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise ConfigError(key, f"must be a whole number in [{lo}, {hi}]", text) from None
+    if not lo <= value <= hi:
+        raise ConfigError(key, f"must be a whole number in [{lo}, {hi}]", value)
+    return value
+
+
+class _Progress:
+    """A tqdm bar of flights on stderr, silent when stderr is not a terminal."""
+
+    def __init__(self, total: int):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, unit="flight", unit_scale=True, file=sys.stderr,
+                        disable=not sys.stderr.isatty(), leave=False)
+
+    def __call__(self, n: int) -> None:
+        self.bar.update(n)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def cmd_montecarlo(args) -> int:
+    from companion.config import flight_model
+    from companion.flight.montecarlo import BLOCK, CHUNK_BLOCKS, Study, run_study
+
+    runs = _whole(args.runs, "--runs", 1)
+    seed = _whole(args.seed, "--seed", 0, 2**63 - 1)
+    workers = None if args.workers is None else _whole(args.workers, "--workers", 1, 1024)
+    chunk = (CHUNK_BLOCKS if args.chunk_size is None else
+             -(-_whole(args.chunk_size, "--chunk-size", 1) // BLOCK))
+    scenario = load_scenario(args.config)
+    if args.plot:
+        from companion.commands.plot import pyplot
+
+        pyplot()
+        files.check_writable(args.plot, "--plot")
+    study = Study(flight_model(scenario), scenario.dispersion, runs, seed)
+    bar = _Progress(runs)
+    try:
+        summary, tracks = run_study(study, workers, args.scheduler, chunk,
+                                    keep_tracks=FAN_TRACKS if args.plot else 0, progress=bar)
+    finally:
+        bar.close()
+    out = summary.to_json(seed)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"scenario {args.config}: {runs} flights, seed {seed}; completed "
+              f"{out['completed_fraction'] * 100:.2f} %")
+        rows = []
+        for key, label in (("final_clearance_m", "final clearance m"),
+                           ("final_heading_deg", "final heading deg"),
+                           ("min_clearance_m", "least clearance m"), ("time_s", "flight time s"),
+                           ("segments", "segments")):
+            st = out[key]
+            rows.append([label] + (["-"] * 5 if st["mean"] is None else
+                                   [f"{st[k]:.4f}" for k in ("mean", "std", "p01", "p50",
+                                                              "p99")]))
+        print(_table(["of the completed", "mean", "std", "p01", "p50", "p99"], rows))
+        if out["failures"]:
+            print("failed: " + ", ".join(f"{k} {v}" for k, v in out["failures"].items()))
+    if args.plot:
+        from companion.commands.plot import plot_montecarlo
+        from companion.core.plan import plan_scenario
+
+        plot_montecarlo(scenario, summary, tracks or [], plan_scenario(scenario), args.plot)
+    return 0
+
+
+#: trajectories drawn in the montecarlo plot's fan
+FAN_TRACKS = 60
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="beacon-companion", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -264,6 +342,19 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--gcs", metavar="URL",
                     help="the stub's ground-station link, e.g. udpout:127.0.0.1:14550 for QGC")
     ss.set_defaults(func=cmd_simulate)
+    sm = sub.add_parser("montecarlo", help="many simulated flights with the dispersion: "
+                        "how often it completes, how close it gets, where it ends")
+    sm.add_argument("config")
+    sm.add_argument("--runs", default="1000", metavar="N")
+    sm.add_argument("--seed", default="0", metavar="S")
+    sm.add_argument("--workers", metavar="K", help="processes (default: the CPU count)")
+    sm.add_argument("--scheduler", metavar="ADDRESS",
+                    help="a Dask scheduler, tcp://HOST:8786 (the cluster extra)")
+    sm.add_argument("--chunk-size", metavar="N", help="flights per batch (whole blocks of "
+                    "256; the results do not depend on it)")
+    sm.add_argument("--json", action="store_true")
+    sm.add_argument("--plot", metavar="FILE.png")
+    sm.set_defaults(func=cmd_montecarlo)
     return p
 
 

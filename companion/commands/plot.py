@@ -101,3 +101,43 @@ def plot_flight(scenario, report, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def plot_montecarlo(scenario, summary, tracks, plan, path: str) -> None:
+    """Histograms of the completed flights' final clearance and heading, and a fan of the
+    first flights' trajectories with the beacons and the closed form's switch points."""
+    plt = pyplot()
+    frame = scenario.frame
+    fig = plt.figure(figsize=(12, 7))
+    fan = fig.add_subplot(2, 1, 1)
+    for tr in tracks:
+        if len(tr):
+            xy = [frame.ned2wall(n, e) for n, e in tr]
+            fan.plot([p[0] for p in xy], [p[1] for p in xy], lw=0.6, alpha=0.5, color="C0")
+    bx = [frame.ned2wall(b.north_m, b.east_m)[0] for b in scenario.beacons]
+    fan.plot(bx, [0.0] * len(bx), "k^", label="beacons")
+    px, py = [scenario.layout.start_x_m], [scenario.layout.start_y_m]
+    for s in plan.segments:                   # where each segment ends, in closed form
+        th = math.radians(s.theta_f_deg)
+        x_b = bx[[b.id for b in scenario.beacons].index(s.beacon_id)]
+        px.append(x_b - s.range_f_m * math.cos(th))
+        py.append(-s.range_f_m * math.sin(th))
+    fan.plot(px, py, "r.--", lw=1.2, label="closed form (switch points)")
+    fan.set(xlabel="x along wall, m", ylabel="y clearance, m",
+            title=f"{len(tracks)} of {summary.runs} flights")
+    fan.legend(fontsize=8)
+    for k, (key, label) in enumerate((("final_clearance_m", "final clearance, m"),
+                                      ("final_heading_deg", "final heading, deg"))):
+        ax = fig.add_subplot(2, 2, 3 + k)
+        st = summary.stats[key]
+        if st.n:
+            counts, edges = st.histogram()
+            ax.stairs(counts, edges, fill=True, alpha=0.6)
+            ax.axvline(st.percentile(50.0), color="k", lw=1, label="median")
+        if key == "final_clearance_m":
+            ax.axvline(plan.final_clearance_m, color="r", ls="--", label="closed form")
+        ax.set(xlabel=label, ylabel="flights")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

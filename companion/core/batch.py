@@ -40,7 +40,6 @@ from companion.core.track import (
     BIAS_WINDOW_S,
     MAX_BIAS_M_S,
     MAX_INTEGRAL_M_S,
-    MAX_POSITION_AGE_S,
     MAX_TRACK_CORRECTION_RAD,
 )
 
@@ -180,7 +179,10 @@ class _Batch:
 
         s = {}                                     # the state, one array per quantity
         s["id"] = np.arange(n)
-        s["bn"], s["be"], s["failed"] = params.beacon_n_m, params.beacon_e_m, params.failed
+        # beacon-by-flight arrays are (beacons or slots, flights): the flight axis is last in
+        # every array of the state, and the camera's arithmetic runs on contiguous rows
+        s["bn"], s["be"] = params.beacon_n_m.T.copy(), params.beacon_e_m.T.copy()
+        s["failed"] = params.failed.T.copy()
         s["bias"], s["lat"] = params.bias_rad.astype(float), params.latency_s.astype(float)
         s["tau"], s["lag"] = params.tau_s.astype(float), params.yaw_lag_s.astype(float)
         s["gain_v"] = params.speed_gain.astype(float)
@@ -202,7 +204,7 @@ class _Batch:
             s[k] = nan.copy()
         s["rate_ff"], s["course_fix"] = np.zeros(n), np.zeros(n)
         s["az"] = np.full(n, model.frames[0].azimuth_rad)
-        s["seen"] = np.zeros((n, b), dtype=bool)
+        s["seen"] = np.zeros((b, n), dtype=bool)     # ever in view (see _core)
         s["skipped_seen"] = np.zeros(n, dtype=bool)
         # the cross-track hold (TrackHold, started at the configured start)
         s["ref_n"], s["ref_e"] = np.full(n, model.start_ne_m[0]), np.full(n, model.start_ne_m[1])
@@ -223,12 +225,12 @@ class _Batch:
         s["buf_t"] = np.full((depth, n), np.inf)
         s["buf_tm"] = np.full((depth, n), np.inf)
         s["buf_anchor"] = np.zeros((depth, n), dtype=int)
-        s["buf_b"] = np.full((depth, n, self.w), np.nan)
+        s["buf_b"] = np.full((depth, self.w, n), np.nan)
         s["buf_full"] = np.zeros((depth, n), dtype=bool)
         s["next_j"] = np.zeros(n, dtype=int)
         s["cur_t"] = np.full(n, -np.inf)           # the sample in hand: its time (none: -inf)
         s["cur_anchor"] = np.zeros(n, dtype=int)
-        s["cur_b"] = np.full((n, self.w), np.nan)
+        s["cur_b"] = np.full((self.w, n), np.nan)
         s["has_cur"] = np.zeros(n, dtype=bool)
         self.s = s
         self.same_latency = bool(n) and float(s["lat"].min()) == float(s["lat"].max())
@@ -249,11 +251,8 @@ class _Batch:
     def _compact(self) -> None:
         keep = ~self.ended
         s = self.s
-        for k, v in s.items():
-            if v.ndim >= 1 and v.shape[0] == self.n and k not in BUFFERS:
-                s[k] = v[keep]
-        for k in BUFFERS:
-            s[k] = s[k][:, keep]
+        for k, v in s.items():                 # the flight axis is last in every array
+            s[k] = v[..., keep]
         self.vb_cols = [tuple(c[keep] for c in col) for col in self.vb_cols]
         self.n = int(keep.sum())
         self.ended = np.zeros(self.n, dtype=bool)
@@ -301,46 +300,46 @@ class _Batch:
         lo = 0
         if m.sliding:
             anchor = np.maximum(s["index"], 0)
-            places = anchor[:, None] + self.slot
+            places = anchor + self.slot[:, None]
             inside = places < self.n_b
             pc = np.minimum(places, self.n_b - 1)
-            rows = np.arange(n)[:, None]
-            bn, be, failed, fail_t = s["bn"][rows, pc], s["be"][rows, pc], s["failed"][
-                rows, pc], self.fail_t[pc]
+            cols = np.arange(n)
+            bn, be, failed, fail_t = s["bn"][pc, cols], s["be"][pc, cols], s["failed"][
+                pc, cols], self.fail_t[pc]
         else:                   # slot = place; only from the first live flight's active one
             anchor = self.zero_anchor[:n]
             lo = max(int(s["index"].min(initial=0)), 0)
-            inside = self.slot[lo:] >= s["index"][:, None]
-            bn, be, failed, fail_t = (s["bn"][:, lo:], s["be"][:, lo:], s["failed"][:, lo:],
-                                      self.fail_t[lo:])
+            inside = self.slot[lo:, None] >= s["index"]
+            bn, be, failed, fail_t = (s["bn"][lo:], s["be"][lo:], s["failed"][lo:],
+                                      self.fail_t[lo:, None])
             if u is not None:
-                u = u[:, lo:]
+                u = u[lo:]
             if z is not None:
-                z = z[:, lo:]
-        dn = bn - s["pn"][:, None]
-        de = be - s["pe"][:, None]
+                z = z[lo:]
+        dn = bn - s["pn"]
+        de = be - s["pe"]
         ok = ~(dn * dn + de * de > m.sensor_range_m ** 2) & ~failed & inside
         if self.any_failures:
-            ok &= ~(t_arr[:, None] >= fail_t)
-        b = _wrap(np.arctan2(de, dn) - s["yaw"][:, None]) + s["bias"][:, None]
+            ok &= ~(t_arr >= fail_t)
+        b = _wrap(np.arctan2(de, dn) - s["yaw"]) + s["bias"]
         ok &= np.abs(b) < m.sensor_fov_rad
         ids = None if self.n == self.n_all else s["id"]       # compacted: by id
         if u is not None:
-            ok &= ~((u if ids is None else u[ids]).astype(float) < self.p_drop)
+            ok &= ~((u if ids is None else u[:, ids]).astype(float) < self.p_drop)
         if z is not None:
-            b += self.sigma_n * (z if ids is None else z[ids]).astype(float)
+            b += self.sigma_n * (z if ids is None else z[:, ids]).astype(float)
         if m.blackouts:
             blind = np.zeros(n, dtype=bool)
             for a, bb in m.blackouts:
                 blind |= (a <= t_arr) & (t_arr < bb)
-            ok &= ~blind[:, None]
+            ok &= ~blind
         s["buf_t"][slot] = t_arr + s["lat"]       # when it arrives
         s["buf_tm"][slot] = t_arr                 # when it was taken
         s["buf_anchor"][slot] = anchor
         buf = s["buf_b"][slot]
-        buf[:, :lo] = np.nan
-        buf[:, lo:] = np.where(ok, b, np.nan)
-        s["buf_full"][slot] = ok.any(axis=1)
+        buf[:lo] = np.nan
+        buf[lo:] = np.where(ok, b, np.nan)
+        s["buf_full"][slot] = ok.any(axis=0)
 
     def _deliver(self, t: float) -> None:
         s = self.s
@@ -352,7 +351,7 @@ class _Batch:
                 take = s["buf_full"][slot]
                 np.copyto(s["cur_t"], s["buf_tm"][slot], where=take)
                 np.copyto(s["cur_anchor"], s["buf_anchor"][slot], where=take)
-                np.copyto(s["cur_b"], s["buf_b"][slot], where=take[:, None])
+                np.copyto(s["cur_b"], s["buf_b"][slot], where=take)
                 s["has_cur"] |= take
                 self.next_j += 1
             return
@@ -368,7 +367,7 @@ class _Batch:
                 ct = cols[take]
                 s["cur_t"][take] = s["buf_tm"][sl, ct]
                 s["cur_anchor"][take] = s["buf_anchor"][sl, ct]
-                s["cur_b"][take] = s["buf_b"][sl, ct]
+                s["cur_b"][:, take] = s["buf_b"][sl, :, ct].T
                 s["has_cur"][take] = True
             s["next_j"] = s["next_j"] + due
 
@@ -377,12 +376,12 @@ class _Batch:
         """SequentialPN._acquire for the flights in g (bool), from places ``start``.
         Returns (acquired, halted) masks."""
         s, m = self.s, self.m
-        cand = inview & (places >= start[:, None]) & g[:, None]
-        has = cand.any(axis=1)
-        first = np.argmax(cand, axis=1)
+        cand = inview & (places >= start) & g
+        has = cand.any(axis=0)
+        first = np.argmax(cand, axis=0)
         rows = np.arange(self.n)
         i = s["cur_anchor"] + first
-        b = b_all[rows, first]
+        b = b_all[first, rows]
         wait = g & (start == s["index"] + 1) & (t - s["next_seen"] <= m.beacon_timeout_s)
         ok = has & ~(wait & (i > start))
         halted = np.zeros(self.n, dtype=bool)
@@ -405,7 +404,7 @@ class _Batch:
             return ok, halted
         theta = _wrap(side * (s["az"] - yaw - b))
         for r in np.nonzero(ok & (i > start))[0]:          # beacons passed over (rare)
-            if s["seen"][r, start[r]:i[r]].any():
+            if s["seen"][start[r]:i[r], r].any():
                 s["skipped_seen"][r] = True
         s["index"] = np.where(ok, i, s["index"])
         s["segment"] = s["segment"] + ok
@@ -441,37 +440,43 @@ class _Batch:
         events: list = []
         b_all = s["cur_b"]
         with np.errstate(invalid="ignore"):
-            inview = np.abs(side * b_all) < sig                 # nan: False
+            inview = np.abs(b_all) < sig           # |side b|; nan: False
         index = s["index"]
         rows = np.arange(self.n)
         nxt = index + 1
         if m.sliding:
-            places = s["cur_anchor"][:, None] + self.slot
-            upd = g[:, None] & inview & (places > index[:, None])
+            places = s["cur_anchor"] + self.slot[:, None]
+            upd = g & inview & (places > index)
             if upd.any():
-                r, c = np.nonzero(upd)
-                s["seen"][r, places[r, c]] = True
-                hit = (upd & (places == nxt[:, None])).any(axis=1)
+                c, r = np.nonzero(upd)
+                s["seen"][places[c, r], r] = True
+                hit = (upd & (places == nxt)).any(axis=0)
                 s["next_seen"] = np.where(hit, t, s["next_seen"])
             k_act = index - s["cur_anchor"]
         else:                                   # slot = place
-            s["seen"] |= inview & (self.slot > index[:, None]) & g[:, None]
-            hit = g & (nxt < self.n_b) & inview[rows, np.minimum(nxt, self.n_b - 1)]
+            # "ever in view" stands for SequentialPN's "in view while after the active
+            # beacon": a beacon is only passed over while it is after the active one, and
+            # the active beacon only moves on, so the two agree on every beacon passed over
+            np.logical_or(s["seen"], inview, out=s["seen"], where=g)
+            hit = g & (nxt < self.n_b) & inview[np.minimum(nxt, self.n_b - 1), rows]
             s["next_seen"] = np.where(hit, t, s["next_seen"])
             k_act = index
         in_win = (k_act >= 0) & (k_act < self.w)
-        b_act = np.where(in_win, b_all[rows, np.clip(k_act, 0, self.w - 1)], np.nan)
+        b_act = np.where(in_win, b_all[np.clip(k_act, 0, self.w - 1), rows], np.nan)
         phase0 = s["phase"]
+        tracking = g & ((phase0 == TRACKING) | (phase0 == COASTING))
+        absent = np.isnan(b_act)
         with np.errstate(invalid="ignore"):
-            steady = (g & ((phase0 == TRACKING) | (phase0 == COASTING)) & ~np.isnan(b_act)
-                      & ~(side * b_act >= sig))
-        if (steady & (phase0 == COASTING)).any():
-            s["phase"] = np.where(steady, TRACKING, phase0)
+            steady = tracking & ~absent & ~(side * b_act >= sig)
+        # the active beacon missing a while (a dropout): coast, the heading held
+        coast = tracking & absent & ~(t - s["last_seen"] > m.beacon_timeout_s)
+        if coast.any() or (steady & (phase0 == COASTING)).any():
+            s["phase"] = np.where(steady, TRACKING, np.where(coast, COASTING, phase0))
         s["last_seen"] = np.where(steady, t, s["last_seen"])
         theta = _wrap(side * (s["az"] - yaw - b_act))
         s["alpha"] = np.where(steady, s["alpha_ki"] + s["gain"] * (theta - s["theta_ki"]),
                               s["alpha"])
-        odd = g & ~steady
+        odd = g & ~steady & ~coast
         if odd.any():
             self._core_rows(np.nonzero(odd)[0], t, yaw, inview, events)
         course = _wrap(s["az"] - side * s["alpha"])
@@ -495,12 +500,16 @@ class _Batch:
         held = (ph == COMPLETE) | (ph == HALTED)
         with np.errstate(invalid="ignore"):
             upd = g & (dty > 0.0) & ~held
-        raw = _wrap(course - s["prev_course"]) / np.where(upd, dty, 1.0)
-        s["rate_ff"] = np.where(upd, s["rate_ff"] + (raw - s["rate_ff"]) * (
+        pick = self._pick(upd)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            raw = _wrap(course - s["prev_course"]) / dty
+        s["rate_ff"] = pick(s["rate_ff"] + (raw - s["rate_ff"]) * (
             dty / (RATE_FILTER_TAU_S + dty)), s["rate_ff"])
-        s["rate_ff"] = np.where(g & held, 0.0, s["rate_ff"])
-        s["prev_t"] = np.where(g, t, s["prev_t"])
-        s["prev_course"] = np.where(g, course, s["prev_course"])
+        if (g & held).any():
+            s["rate_ff"] = np.where(g & held, 0.0, s["rate_ff"])
+        pick = self._pick(g)
+        s["prev_t"] = pick(t, s["prev_t"])
+        s["prev_course"] = pick(course, s["prev_course"])
         yaw_rate = s["rate_ff"] + m.yaw_gain_1_s * _wrap(course - yaw)
         return flown, yaw_rate, events
 
@@ -509,15 +518,15 @@ class _Batch:
         their state is taken out, stepped, and put back."""
         s = self.s
         full_s, full_n = s, self.n
-        sub = {k: s[k][rows] for k in CORE_KEYS}
+        sub = {k: s[k][..., rows] for k in CORE_KEYS}
         self.s, self.n = sub, len(rows)
         sub_events: list = []
         try:
-            self._core_full(t, yaw[rows], inview[rows], sub_events)
+            self._core_full(t, yaw[rows], inview[:, rows], sub_events)
         finally:
             self.s, self.n = full_s, full_n
         for k in CORE_KEYS[:-2]:
-            s[k][rows] = sub[k]
+            s[k][..., rows] = sub[k]
         for kind, mask, prev in sub_events:
             full_mask = np.zeros(full_n, dtype=bool)
             full_mask[rows] = mask
@@ -530,7 +539,7 @@ class _Batch:
         side, sig = m.side, m.sigma_max_rad
         g = np.ones(self.n, dtype=bool)
         b_all = s["cur_b"]
-        places = s["cur_anchor"][:, None] + self.slot
+        places = s["cur_anchor"] + self.slot[:, None]
         phase0 = s["phase"].copy()
         ready = phase0 == READY
         if ready.any():
@@ -550,7 +559,7 @@ class _Batch:
             rows = np.arange(self.n)
             k_act = s["index"] - s["cur_anchor"]
             in_win = (k_act >= 0) & (k_act < self.w)
-            b_act = np.where(in_win, b_all[rows, np.clip(k_act, 0, self.w - 1)], np.nan)
+            b_act = np.where(in_win, b_all[np.clip(k_act, 0, self.w - 1), rows], np.nan)
             absent = trk & np.isnan(b_act)
             s["phase"] = np.where(absent & (ph == TRACKING), COASTING, s["phase"])
             lost = absent & (t - s["last_seen"] > m.beacon_timeout_s)
@@ -566,31 +575,41 @@ class _Batch:
             if end.any():
                 self._advance(end, t, yaw, inview, places, b_all, events)
 
+    def _pick(self, g):
+        """np.where(g, new, old), or just new when g holds every live flight (what happens
+        to the rows of ended flights does not matter: they are only waiting to be dropped)."""
+        if (g | self.ended).all():
+            return lambda new, old: np.broadcast_to(new, old.shape).copy() if np.ndim(
+                new) == 0 else new
+        return lambda new, old: np.where(g, new, old)
+
     def _track(self, g, t, course, pn, pe):
-        """TrackHold.step for the flights in g (the position is the tick's own)."""
+        """TrackHold.step for the flights in g (the position is the tick's own). A step
+        with no time gone by (dt 0) and a position of this very tick (always newer than
+        the last one used) make TrackHold's own tests true for every flight of g."""
         s, m = self.s, self.m
+        pick = self._pick(g)
         first = g & np.isnan(s["ref_t"])
-        s["ref_t"] = np.where(first, t, s["ref_t"])
+        if first.any():
+            s["ref_t"] = np.where(first, t, s["ref_t"])
         dt = t - s["ref_t"]
-        adv = g & (dt > 0.0)
-        s["ref_n"] = np.where(adv, s["ref_n"] + s["tvn"] * dt, s["ref_n"])
-        s["ref_e"] = np.where(adv, s["ref_e"] + s["tve"] * dt, s["ref_e"])
-        s["ref_t"] = np.where(adv, t, s["ref_t"])
+        s["ref_n"] = pick(s["ref_n"] + s["tvn"] * dt, s["ref_n"])
+        s["ref_e"] = pick(s["ref_e"] + s["tve"] * dt, s["ref_e"])
+        s["ref_t"] = pick(t, s["ref_t"])
         c, sn = np.cos(course), np.sin(course)
-        use = g & (t > s["tpos_t"]) & (t - t <= MAX_POSITION_AGE_S)
         ref_n = s["ref_n"] + s["tvn"] * (t - s["ref_t"])
         ref_e = s["ref_e"] + s["tve"] * (t - s["ref_t"])
         dn, de = pn - ref_n, pe - ref_e
         along = dn * c + de * sn
-        s["ref_n"] = np.where(use, s["ref_n"] + along * c, s["ref_n"])
-        s["ref_e"] = np.where(use, s["ref_e"] + along * sn, s["ref_e"])
-        s["terr"] = np.where(use, -dn * sn + de * c, s["terr"])
+        s["ref_n"] = pick(s["ref_n"] + along * c, s["ref_n"])
+        s["ref_e"] = pick(s["ref_e"] + along * sn, s["ref_e"])
+        s["terr"] = pick(-dn * sn + de * c, s["terr"])
         step_s = np.minimum(t - s["tpos_t"], 0.1)
-        s["tint"] = np.where(use, np.clip(s["tint"] + m.track_ki_1_s2 * s["terr"] * step_s,
-                                          -MAX_INTEGRAL_M_S, MAX_INTEGRAL_M_S), s["tint"])
-        s["tpos_t"] = np.where(use, t, s["tpos_t"])
-        s["tvn"] = np.where(g, m.speed_m_s * c, s["tvn"])
-        s["tve"] = np.where(g, m.speed_m_s * sn, s["tve"])
+        s["tint"] = pick(np.clip(s["tint"] + m.track_ki_1_s2 * s["terr"] * step_s,
+                                 -MAX_INTEGRAL_M_S, MAX_INTEGRAL_M_S), s["tint"])
+        s["tpos_t"] = pick(t, s["tpos_t"])
+        s["tvn"] = pick(m.speed_m_s * c, s["tvn"])
+        s["tve"] = pick(m.speed_m_s * sn, s["tve"])
         if not (m.track_gain_1_s > 0.0 or m.track_ki_1_s2 > 0.0) or m.speed_m_s <= 0.0:
             return course
         push = m.track_gain_1_s * s["terr"] + s["tint"]
@@ -634,7 +653,8 @@ class _Batch:
                     self.tracks[s["id"][r]].append((s["pn"][r], s["pe"][r]))
             fresh = s["has_cur"] & (t - s["cur_t"] <= m.sensor_timeout_s)
             hold = s["stage"] == HOLD
-            self._end(hold & ~fresh & (t - s["since"] > m.hold_max_s), "sensor_lost", t,
+            self._end(hold & ~fresh & ~self.ended & (t - s["since"] > m.hold_max_s),
+                      "sensor_lost", t,
                       clearance, heading)
             s["stage"] = np.where(hold & fresh, GUIDE, s["stage"])
             guide = (s["stage"] == GUIDE) & ~self.ended
@@ -672,9 +692,10 @@ class _Batch:
                 if self.ff:
                     b_n, b_e = self._vb_estimate()
                     vn, ve = vn + b_n, ve + b_e
-                s["sp_n"] = np.where(fly, vn, s["sp_n"])
-                s["sp_e"] = np.where(fly, ve, s["sp_e"])
-                s["yaw_cmd"] = np.where(fly, yaw_rate, s["yaw_cmd"])
+                pick = self._pick(fly)
+                s["sp_n"] = pick(vn, s["sp_n"])
+                s["sp_e"] = pick(ve, s["sp_e"])
+                s["yaw_cmd"] = pick(yaw_rate, s["yaw_cmd"])
             self._end(~self.ended & (t >= m.max_time_s), "timeout", t, clearance, heading)
             if self.ended.all():
                 break

@@ -321,7 +321,7 @@ class SampleDraws:
         self._u: np.ndarray | None = None
 
     def at(self, j: int) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """(normals, uniforms) of sample ``j``, each (flights, slots) or None, in float32
+        """(normals, uniforms) of sample ``j``, each (slots, flights) or None, in float32
         (half the cost to draw; a user converts them to float64 before any arithmetic)."""
         batch = j // DRAW_BATCH
         if batch != self._batch:
@@ -339,8 +339,8 @@ class SampleDraws:
         zs, us = [], []
         for rng, n in zip(self._rngs, self._sizes, strict=True):
             if self._noise:
-                zs.append(rng.standard_normal(shape + (n, self._slots), dtype=np.float32))
+                zs.append(rng.standard_normal(shape + (self._slots, n), dtype=np.float32))
             if self._dropout:
-                us.append(rng.random(shape + (n, self._slots), dtype=np.float32))
-        self._z = (zs[0] if len(zs) == 1 else np.concatenate(zs, axis=1)) if zs else None
-        self._u = (us[0] if len(us) == 1 else np.concatenate(us, axis=1)) if us else None
+                us.append(rng.random(shape + (self._slots, n), dtype=np.float32))
+        self._z = (zs[0] if len(zs) == 1 else np.concatenate(zs, axis=2)) if zs else None
+        self._u = (us[0] if len(us) == 1 else np.concatenate(us, axis=2)) if us else None

@@ -89,7 +89,7 @@ class CachedDraws:
                 self._cache.append((None if z is None else z.copy(),
                                     None if u is None else u.copy()))
             z, u = self._cache[j]
-            return (None if z is None else z[i], None if u is None else u[i])
+            return (None if z is None else z[:, i], None if u is None else u[:, i])
         return at
 
 

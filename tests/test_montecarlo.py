@@ -1,0 +1,168 @@
+"""`montecarlo` (issue 11, parts 2 and 4): statistics that are right, that come from the
+same flights whatever runs them, and that meet the closed form and `simulate` when nothing
+is dispersed."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.config import flight_model, load_scenario, parse_scenario
+from companion.core.batch import fly_batch
+from companion.core.flight_model import Dispersion, SampleDraws, draw_flights
+from companion.core.plan import plan_scenario
+from companion.core.reference import as_arrays, fly_references
+from companion.core.summary import Stat
+from companion.flight.montecarlo import BLOCK, Study, block_rng, run_study
+from tests.helpers import ROOT, case1, run_cli, simulate, write_yaml
+
+NOISY = {"bearing_noise_deg": 0.5, "dropout": 0.05, "velocity_tau_s": [0.05, 0.3],
+         "start_position_m": 0.05, "wind_m_s": 0.2, "beacon_failure_probability": 0.02}
+
+
+def study(doc, runs: int, seed: int = 0) -> Study:
+    sc = parse_scenario(doc)
+    return Study(flight_model(sc), sc.dispersion, runs, seed)
+
+
+@pytest.mark.parametrize(("case", "to_plan_m"), [
+    ("paper_case1", 1e-3), ("paper_case3", 1e-3),
+    # more segments, each switch up to a tick (4 cm at 2 m/s) late, and the camera on a
+    # nose that lags the course: the loop flown ends within a centimetre of the closed form
+    ("paper_case4_fov50", 1e-2), ("paper_case2_d4", 1e-2)])
+def test_with_nothing_dispersed_every_flight_is_the_plan_and_simulate(case, to_plan_m):
+    path = ROOT / "config" / f"{case}.yaml"
+    sc = load_scenario(path)
+    summary, _ = run_study(Study(flight_model(sc), sc.dispersion, 5, 1), workers=1)
+    out = summary.to_json(1)
+    assert out["completed_fraction"] == 1.0
+    clearance = out["final_clearance_m"]
+    assert clearance["std"] < 1e-12 and clearance["p01"] == clearance["p99"]
+    plan = plan_scenario(sc, frozenset(sc.sim.get("failed_beacons", ())))
+    assert abs(clearance["mean"] - plan.final_clearance_m) < to_plan_m
+    # the switches of one flight against the stub's, within a tick
+    model = flight_model(sc)
+    rng = np.random.default_rng(0)
+    params = draw_flights(model, sc.dispersion, rng, 1)
+    res = fly_batch(model, sc.dispersion, params, SampleDraws([rng], [1], model.window,
+                                                              False, False), record=True)
+    _r, sim = simulate(path)
+    assert sim["outcome"] == "completed"
+    ids = [b.id for b in sc.beacons]
+    mine = [(t, ids[a], None if b is None else ids[b]) for t, a, b, *_ in res.switches[0]]
+    theirs = [(s["t_s"], s["from_beacon"], s["to_beacon"]) for s in sim["switches"]]
+    assert [m[1:] for m in mine] == [s[1:] for s in theirs]
+    for (t_a, *_), (t_b, *_) in zip(mine, theirs, strict=True):
+        assert abs(t_a - t_b) <= model.tick_s + 1e-6, (mine, theirs)
+    assert abs(res.final_clearance_m[0] - sim["final_clearance_m"]) < 1e-5    # float32 on the wire
+
+
+def test_the_spread_is_the_scalar_loops_over_the_same_flights():
+    """Bearing noise only: the batch's statistics are those of the companion's own core
+    flown one flight at a time through the same numbers."""
+    doc = case1(dispersion={"bearing_noise_deg": 1.0})
+    s = study(doc, 40, seed=5)
+    summary, _ = run_study(s, workers=1)
+    rng = block_rng(5, 0)
+    params = draw_flights(s.model, s.disp, rng, 40)
+    refs = as_arrays(fly_references(s.model, s.disp, params,
+                                    SampleDraws([rng], [40], s.model.window, True, False)))
+    assert (refs["outcome"] == 0).all()
+    got = summary.stats["final_clearance_m"]
+    assert got.mean == pytest.approx(refs["final_clearance_m"].mean(), rel=1e-12)
+    assert got.std() == pytest.approx(refs["final_clearance_m"].std(ddof=1), rel=1e-9)
+    assert got.percentile(50.0) == pytest.approx(np.percentile(refs["final_clearance_m"], 50),
+                                                 rel=1e-5)
+
+
+def test_a_doubled_dispersion_doubles_the_spread():
+    spread = []
+    for noise in (0.2, 0.4):
+        summary, _ = run_study(study(case1(dispersion={"bearing_noise_deg": noise}), 512, 2),
+                               workers=1)
+        spread.append(summary.stats["final_clearance_m"].std())
+    assert 1.7 < spread[1] / spread[0] < 2.3, spread
+
+
+@pytest.fixture(scope="module")
+def dask_client():
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        yield client
+
+
+def test_the_same_seed_gives_the_same_bits_on_any_executor(dask_client):
+    s = study(case1(dispersion=NOISY), 3 * BLOCK + 17, seed=9)
+    runs = [run_study(s, workers=1)[0],
+            run_study(s, workers=1, chunk_blocks=1)[0],
+            run_study(s, workers=2, chunk_blocks=1)[0],
+            run_study(s, workers=2, chunk_blocks=3)[0],
+            run_study(s, client=dask_client, chunk_blocks=1)[0],
+            run_study(s, client=dask_client, chunk_blocks=2)[0]]
+    texts = {json.dumps(r.to_json(9)) for r in runs}
+    assert len(texts) == 1
+    out = json.loads(texts.pop())
+    assert out["runs"] == 3 * BLOCK + 17 and 0.5 < out["completed_fraction"] < 1.0
+    assert sum(out["failures"].values()) == round((1 - out["completed_fraction"]) * out["runs"])
+
+
+def test_the_command(tmp_path):
+    path = write_yaml(tmp_path, case1(dispersion=NOISY))
+    png = tmp_path / "mc.png"
+    a = run_cli("montecarlo", str(path), "--runs", "300", "--seed", "4", "--json",
+                "--workers", "2", "--chunk-size", "256", "--plot", str(png))
+    assert a.returncode == 0, a.stderr
+    b = run_cli("montecarlo", str(path), "--runs", "300", "--seed", "4", "--json",
+                "--workers", "1")
+    assert a.stdout == b.stdout
+    out = json.loads(a.stdout)
+    assert list(out) == ["runs", "seed", "completed_fraction", "final_clearance_m",
+                         "final_heading_deg", "min_clearance_m", "time_s", "segments",
+                         "failures"]
+    assert list(out["time_s"]) == ["mean", "std", "p01", "p50", "p99"]
+    assert png.stat().st_size > 10_000
+    text = run_cli("montecarlo", str(path), "--runs", "100")
+    assert text.returncode == 0 and "final clearance m" in text.stdout
+
+
+@pytest.mark.parametrize(("dispersion", "args", "key"), [
+    ({"dropout": 1.5}, (), "dispersion.dropout"),
+    ({"wind": 1.0}, (), "dispersion.wind"),
+    ({"velocity_tau_s": [0.3, 0.1]}, (), "dispersion.velocity_tau_s"),
+    ({"bearing_noise_deg": "a lot"}, (), "dispersion.bearing_noise_deg"),
+    ({}, ("--runs", "0"), "--runs"),
+    ({}, ("--seed", "x"), "--seed"),
+    ({}, ("--workers", "0"), "--workers"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, dispersion, args, key):
+    path = write_yaml(tmp_path, case1(dispersion=dispersion))
+    r = run_cli("montecarlo", str(path), *args)
+    assert r.returncode == 2
+    lines = [x for x in r.stderr.splitlines() if x.startswith("beacon-companion:")]
+    assert len(lines) == 1 and key in lines[0] and "Traceback" not in r.stderr
+
+
+@settings(max_examples=60, deadline=None)
+@given(values=st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=1, max_size=300),
+       cuts=st.lists(st.integers(0, 300), max_size=5))
+def test_merged_statistics_are_numpys(values, cuts):
+    x = np.array(values)
+    edges = sorted({0, len(x), *(c for c in cuts if c < len(x))})
+    merged = Stat()
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        merged.merge(Stat.of(x[a:b]))
+    assert merged.n == len(x)
+    scale = max(1.0, float(np.abs(x).max()))
+    assert merged.mean == pytest.approx(x.mean(), abs=1e-12 * scale)
+    if len(x) > 1:
+        assert merged.std() == pytest.approx(x.std(ddof=1), rel=1e-9, abs=1e-12 * scale)
+    for p in (1.0, 50.0, 99.0):
+        assert math.isclose(merged.percentile(p), np.percentile(x, p), rel_tol=2e-5,
+                            abs_tol=1e-12 * scale), p
