@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from companion.config import flight_model, load_scenario, parse_scenario
 from companion.core.batch import fly_batch
-from companion.core.flight_model import Dispersion, SampleDraws, draw_flights
+from companion.core.flight_model import SampleDraws, draw_flights
 from companion.core.plan import plan_scenario
 from companion.core.reference import as_arrays, fly_references
 from companion.core.summary import Stat
