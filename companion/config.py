@@ -680,6 +680,13 @@ def flight_model(sc: Scenario, max_time_s: float | None = None) -> FlightModel:
         max_time_s=max_time_s)
 
 
+def load_document(path: str | Path) -> Any:
+    """The scenario file's YAML document, unvalidated (for tools that change a key and
+    validate the result with :func:`parse_scenario`)."""
+    text = files.read_text(path, str(path), files.MAX_SCENARIO_BYTES)
+    return files.load_yaml(text, str(path))
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file.
 

@@ -314,6 +314,132 @@ def cmd_montecarlo(args) -> int:
 FAN_TRACKS = 60
 
 
+def _with_value(doc: dict, key: str, value: float, scenario) -> dict:
+    """A copy of the scenario document with ``key`` set to ``value``."""
+    import copy
+
+    doc = copy.deepcopy(doc)
+    section, name = key.split(".", 1)
+    if key == "beacons.spacing_m":
+        first, last = scenario.beacons[0], scenario.beacons[-1]
+        length = math.hypot(last.north_m - first.north_m, last.east_m - first.east_m)
+        un, ue = (last.north_m - first.north_m) / length, (last.east_m - first.east_m) / length
+        for k, b in enumerate(doc["beacons"]):
+            b["north_m"] = first.north_m + k * value * un
+            b["east_m"] = first.east_m + k * value * ue
+        return doc
+    node = doc.setdefault(section, {}) or {}
+    doc[section] = node
+    if key == "guidance.initial_heading_deg":
+        node.pop("desired_clearance_m", None)
+    node[name] = value
+    return doc
+
+
+def _regular_spacing(scenario) -> float:
+    """The spacing of a straight, evenly spaced layout; a ConfigError otherwise."""
+    frame = scenario.frame
+    xs = [frame.ned2wall(b.north_m, b.east_m)[0] for b in scenario.beacons]
+    gaps = [b - a for a, b in zip(xs, xs[1:], strict=False)]
+    if len(scenario.frames) > 1 or max(gaps) - min(gaps) > 1e-6 * max(gaps):
+        raise ConfigError("--param", "beacons.spacing_m needs a straight layout with its "
+                          "beacons evenly spaced")
+    return sum(gaps) / len(gaps)
+
+
+def cmd_sweep(args) -> int:
+    from companion.config import DISPERSION_KEYS, flight_model, load_document, parse_scenario
+    from companion.core.sweep import GEOMETRY_KEYS, closed_form_grid, parse_axis
+    from companion.flight.montecarlo import Study, run_study
+
+    extra = tuple(f"dispersion.{k}" for k, *_ in DISPERSION_KEYS)
+    axes = []
+    for text in args.param:
+        try:
+            axes.append(parse_axis(text, extra))
+        except ValueError as exc:
+            raise ConfigError("--param", str(exc)) from None
+    if not 1 <= len(axes) <= 2 or len({a.key for a in axes}) != len(axes):
+        raise ConfigError("--param", "give one or two different keys")
+    runs = None if args.runs is None else _whole(args.runs, "--runs", 1)
+    seed = _whole(args.seed, "--seed", 0, 2**63 - 1)
+    workers = None if args.workers is None else _whole(args.workers, "--workers", 1, 1024)
+    doc = load_document(args.config)
+    scenario = parse_scenario(doc, args.config)
+    if args.plot:
+        from companion.commands.plot import pyplot
+
+        pyplot()
+        files.check_writable(args.plot, "--plot")
+    spacing = (_regular_spacing(scenario) if any(a.key == "beacons.spacing_m" for a in axes)
+               else None)
+    g = scenario.guidance
+    grid = closed_form_grid(scenario.layout, g.initial_heading_rad, axes,
+                            g.final_heading_fraction, spacing)
+    points = []
+    import itertools
+
+    import numpy as np
+
+    for idx in itertools.product(*(range(len(a.values)) for a in axes)):
+        values = {a.key: a.values[i] for a, i in zip(axes, idx, strict=True)}
+        point = {"values": values, "feasible": bool(grid.feasible[idx]),
+                 "reason": grid.reason[idx], "n_min": int(grid.n_min[idx]),
+                 "n_min_jump": bool(grid.n_min_jump[idx]),
+                 "final_clearance_m": (float(grid.final_clearance_m[idx])
+                                       if grid.feasible[idx] else None)}
+        if not any(k in GEOMETRY_KEYS for k in values) and not grid.feasible[idx]:
+            point["reason"] = grid.reason[idx]
+        if runs is not None:
+            point["montecarlo"] = None
+            if grid.feasible[idx]:
+                d = doc
+                for k, v in values.items():
+                    d = _with_value(d, k, v, scenario)
+                try:
+                    sc = parse_scenario(d, args.config)
+                except ConfigError as exc:
+                    point["reason"] = exc.one_line()
+                else:
+                    summary, _ = run_study(Study(flight_model(sc), sc.dispersion, runs, seed),
+                                           workers)
+                    point["montecarlo"] = summary.to_json(seed)
+        points.append(point)
+    out = {"params": [{"key": a.key, "values": list(a.values)} for a in axes], "points": points}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        keys = [a.key for a in axes]
+        header = keys + ["final clearance m", "n_min", "mark"]
+        if runs is not None:
+            header += ["completed %", "mean m", "std m", "p01 m", "least p01 m"]
+        rows = []
+        for p in points:
+            mark = ("infeasible" if not p["feasible"] else
+                    "n_min jump" if p["n_min_jump"] else "")
+            row = [f"{p['values'][k]:g}" for k in keys] + [
+                "-" if p["final_clearance_m"] is None else f"{p['final_clearance_m']:.4f}",
+                str(p["n_min"]), mark]
+            if runs is not None:
+                mc = p["montecarlo"]
+                row += (["-"] * 5 if mc is None else [
+                    f"{100 * mc['completed_fraction']:.1f}",
+                    *("-" if mc["final_clearance_m"][k] is None else
+                      f"{mc['final_clearance_m'][k]:.4f}" for k in ("mean", "std", "p01")),
+                    "-" if mc["min_clearance_m"]["p01"] is None else
+                    f"{mc['min_clearance_m']['p01']:.4f}"])
+            rows.append(row)
+        print(_table(header, rows))
+        reasons = sorted({p["reason"] for p in points if p["reason"]})
+        for r in reasons:
+            print(f"infeasible: {r}")
+    if args.plot:
+        from companion.commands.plot import plot_sweep
+
+        plot_sweep(out, grid, np, args.plot)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="beacon-companion", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -355,6 +481,18 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--json", action="store_true")
     sm.add_argument("--plot", metavar="FILE.png")
     sm.set_defaults(func=cmd_montecarlo)
+    sw = sub.add_parser("sweep", help="the closed form (and Monte Carlo) over a grid of one "
+                        "or two keys")
+    sw.add_argument("config")
+    sw.add_argument("--param", action="append", required=True, metavar="KEY=START:STOP:STEP",
+                    help="guidance.fov_deg, guidance.initial_heading_deg, vehicle.speed_m_s, "
+                         "beacons.spacing_m or dispersion.<key>; once or twice")
+    sw.add_argument("--runs", metavar="N", help="Monte Carlo flights at every point")
+    sw.add_argument("--seed", default="0", metavar="S")
+    sw.add_argument("--workers", metavar="K")
+    sw.add_argument("--json", action="store_true")
+    sw.add_argument("--plot", metavar="FILE.png")
+    sw.set_defaults(func=cmd_sweep)
     return p
 
 
@@ -368,6 +506,11 @@ def main(argv: list[str] | None = None) -> int:
         return exc.exit_code
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:          # `... --json | head`: the reader left; no traceback
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
 
 
 if __name__ == "__main__":

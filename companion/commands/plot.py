@@ -141,3 +141,65 @@ def plot_montecarlo(scenario, summary, tracks, plan, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def plot_sweep(out: dict, grid, np, path: str) -> None:
+    """One key: clearance against it (closed form; Monte Carlo mean and 1st-99th
+    percentiles with --runs), infeasible points as red crosses, n_min jumps as dotted lines.
+    Two keys: a heat map of the closed form's clearance (and of the Monte Carlo completed
+    share), infeasible points crossed."""
+    plt = pyplot()
+    axes = out["params"]
+    points = out["points"]
+    mc = "montecarlo" in points[0]
+    if len(axes) == 1:
+        key, xs = axes[0]["key"], axes[0]["values"]
+        fig, ax = plt.subplots(figsize=(9, 5))
+        cf = [np.nan if p["final_clearance_m"] is None else p["final_clearance_m"]
+              for p in points]
+        ax.plot(xs, cf, "k-", label="closed form (after the last beacon)")
+        bad = [x for x, p in zip(xs, points, strict=True) if not p["feasible"]]
+        ax.plot(bad, [0.0] * len(bad), "rx", label="infeasible")
+        for x, p in zip(xs, points, strict=True):
+            if p["n_min_jump"]:
+                ax.axvline(x, color="grey", ls=":", lw=0.8)
+        if mc:
+            m = [p["montecarlo"] for p in points]
+            def col(k, q):
+                return [np.nan if v is None or v[k][q] is None else v[k][q] for v in m]
+            ax.plot(xs, col("final_clearance_m", "mean"), "C0.-", label="Monte Carlo mean")
+            ax.fill_between(xs, col("final_clearance_m", "p01"), col("final_clearance_m", "p99"),
+                            color="C0", alpha=0.25, label="1st-99th percentile")
+            ax.plot(xs, col("min_clearance_m", "p01"), "C3--", lw=1,
+                    label="least clearance, 1st percentile")
+        ax.set(xlabel=key, ylabel="final clearance, m")
+        ax.legend(fontsize=8)
+    else:
+        (k1, v1), (k2, v2) = ((a["key"], np.asarray(a["values"])) for a in axes)
+        panels = 2 if mc else 1
+        fig, axs = plt.subplots(1, panels, figsize=(7 * panels, 5.5), squeeze=False)
+        z = np.where(grid.feasible, grid.final_clearance_m, np.nan)
+        im = axs[0][0].pcolormesh(v2, v1, z, shading="nearest", cmap="viridis")
+        fig.colorbar(im, ax=axs[0][0], label="final clearance (closed form), m")
+        bad = ~grid.feasible
+        ii, jj = np.nonzero(bad)
+        axs[0][0].plot(v2[jj], v1[ii], "rx", ms=3, label="infeasible")
+        levels = np.unique(grid.n_min[grid.feasible])
+        if len(levels) > 1:          # where n_min (eq. 42) changes: the clearance jumps
+            cs = axs[0][0].contour(v2, v1, np.where(grid.feasible, grid.n_min, np.nan),
+                                   levels=levels[:-1] + 0.5, colors="w", linewidths=0.6)
+            axs[0][0].clabel(cs, fmt=lambda v: f"n_min {v + 0.5:.0f}|{v + 1.5:.0f}",
+                             fontsize=6)
+        axs[0][0].set(xlabel=k2, ylabel=k1)
+        axs[0][0].legend(fontsize=7, loc="upper right")
+        if mc:
+            share = np.array([np.nan if p["montecarlo"] is None else
+                              p["montecarlo"]["completed_fraction"] for p in points]
+                             ).reshape(len(v1), len(v2))
+            im2 = axs[0][1].pcolormesh(v2, v1, share, shading="nearest", cmap="RdYlGn",
+                                       vmin=0.0, vmax=1.0)
+            fig.colorbar(im2, ax=axs[0][1], label="completed share (Monte Carlo)")
+            axs[0][1].set(xlabel=k2, ylabel=k1)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -85,7 +85,7 @@ class Chain:
 
 
 def chain(layout: Layout, alpha1_rad, sigma_max_rad=None, n_segments: int | None = None,
-          ) -> Chain:
+          spacing_m=None) -> Chain:
     """Run the paper's closed-form chain over the segments of a layout.
 
     Parameters
@@ -100,6 +100,9 @@ def chain(layout: Layout, alpha1_rad, sigma_max_rad=None, n_segments: int | None
     n_segments : int, optional
         Number of segments (default: one per beacon). Beyond the last beacon the
         spacing of the last two beacons is repeated (the paper's Fig. 5 extrapolation).
+    spacing_m : float or array_like, optional
+        A regular layout's spacing instead of the layout's own (beacon k at the first
+        beacon's x plus k times it), broadcast with the others: a sweep over spacings.
 
     Returns
     -------
@@ -107,12 +110,17 @@ def chain(layout: Layout, alpha1_rad, sigma_max_rad=None, n_segments: int | None
     """
     sm = np.asarray(layout.sigma_max_rad if sigma_max_rad is None else sigma_max_rad, float)
     alpha = np.asarray(alpha1_rad, dtype=float)
-    alpha, sm = np.broadcast_arrays(alpha, sm)
     xs = list(layout.beacon_x_m)
     n = len(xs) if n_segments is None else n_segments
-    spacing = xs[-1] - xs[-2] if len(xs) >= 2 else 0.0
-    while len(xs) < n:
-        xs.append(xs[-1] + spacing)
+    if spacing_m is not None:
+        step = np.asarray(spacing_m, dtype=float)
+        alpha, sm, step = np.broadcast_arrays(alpha, sm, step)
+        xs = [xs[0] + k * step for k in range(n)]
+    else:
+        alpha, sm = np.broadcast_arrays(alpha, sm)
+        spacing = xs[-1] - xs[-2] if len(xs) >= 2 else 0.0
+        while len(xs) < n:
+            xs.append(xs[-1] + spacing)
     sin_sm = np.sin(sm)
     x = np.full(alpha.shape, float(layout.start_x_m))
     y = np.full(alpha.shape, float(layout.start_y_m))
