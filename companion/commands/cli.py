@@ -440,6 +440,27 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def cmd_figures(args) -> int:
+    from companion.commands.figures import CONFIG, draw_figures
+
+    if not (CONFIG / "paper_case1.yaml").exists():
+        raise ConfigError("figures", f"needs the paper's scenarios in {CONFIG} (a source "
+                          "checkout of the project)")
+    numbers = draw_figures(args.out)
+    f5 = numbers["fig5"]
+    print(f"Fig. 5: theta_1i {f5['theta1_deg']:.2f} deg, alpha_1i up to "
+          f"{f5['alpha1_max_deg']:.2f} deg, d_min {f5['d_min_m']:.3f} m, d_max "
+          f"{f5['d_max_m']:.3f} m")
+    rows = [[name, f"{v['alpha1_deg']:.3f}", f"{v['fov_deg']:g}",
+             f"{v['plan_final_clearance_m']:.4f}", f"{v['simulated_final_clearance_m']:.4f}",
+             str(v["segments"]), f"{v['simulated_time_s']:.2f}"]
+            for key in ("case1", "case2", "case3", "case4") for name, v in numbers[key].items()]
+    print(_table(["case", "alpha_1i deg", "fov deg", "closed form m", "simulated m",
+                  "segments", "time s"], rows))
+    print(f"figures and numbers.json in {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="beacon-companion", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -493,6 +514,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--json", action="store_true")
     sw.add_argument("--plot", metavar="FILE.png")
     sw.set_defaults(func=cmd_sweep)
+    sf = sub.add_parser("figures", help="the paper's Figs. 5-10 from the closed form and the "
+                        "batch simulator, with the numbers they are drawn from")
+    sf.add_argument("--out", default="figures", metavar="DIR")
+    sf.set_defaults(func=cmd_figures)
     return p
 
 

@@ -112,7 +112,7 @@ def plot_montecarlo(scenario, summary, tracks, plan, path: str) -> None:
     fan = fig.add_subplot(2, 1, 1)
     for tr in tracks:
         if len(tr):
-            xy = [frame.ned2wall(n, e) for n, e in tr]
+            xy = [frame.ned2wall(n, e) for n, e in tr[:, 1:3]]
             fan.plot([p[0] for p in xy], [p[1] for p in xy], lw=0.6, alpha=0.5, color="C0")
     bx = [frame.ned2wall(b.north_m, b.east_m)[0] for b in scenario.beacons]
     fan.plot(bx, [0.0] * len(bx), "k^", label="beacons")

@@ -86,7 +86,9 @@ class BatchResult:
     min_clearance_m: np.ndarray
     segments: np.ndarray
     switches: list | None = None      # per flight: [(t, from, to, n, e, alpha), ...]
-    tracks: list | None = None        # per kept flight: array (ticks, 2)
+    #: per kept flight: array (ticks, 6) of t, north, east, ground velocity north and east,
+    #: and the active beacon's place (-1 before the first) at every tick
+    tracks: list | None = None
 
 
 class _Line:
@@ -650,7 +652,8 @@ class _Batch:
             if self.keep:
                 live_kept = s["id"] < self.keep
                 for r in np.nonzero(live_kept)[0]:
-                    self.tracks[s["id"][r]].append((s["pn"][r], s["pe"][r]))
+                    self.tracks[s["id"][r]].append((t, s["pn"][r], s["pe"][r], gn[r], ge[r],
+                                                    s["index"][r]))
             fresh = s["has_cur"] & (t - s["cur_t"] <= m.sensor_timeout_s)
             hold = s["stage"] == HOLD
             self._end(hold & ~fresh & ~self.ended & (t - s["since"] > m.hold_max_s),
