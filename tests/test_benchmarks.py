@@ -58,3 +58,14 @@ def test_corner_sweep_flies_a_gentle_bend_and_reports_a_sharp_one(tmp_path):
     assert gentle["flies"] and gentle["converged"] and gentle["plan"] == "closed form"
     sharp = sweep_corners.fly(90.0, 70.0, tmp_path)
     assert not sharp["flies"] and sharp["plan"] == "not in closed form"
+
+
+def test_montecarlo_benchmarks_measure_the_same_flights():
+    from tests.benchmarks import bench_montecarlo
+
+    r = bench_montecarlo.bench_batch(n=64, n_scalar=4)
+    assert r["same_flights"] and r["ratio"] > 1.0
+    s = bench_montecarlo.bench_sweep(repeats=1)
+    assert s["points"] == 10_000 and s["best_s"] > 0.0
+    m = bench_montecarlo.bench_million(n=600, workers=2)
+    assert m["flights"] == 600 and 0.5 < m["completed_fraction"] <= 1.0
