@@ -125,6 +125,15 @@ class SensorConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class LogConfig:
+    """The telemetry log (``log:``): a .tlog of every flight in ``dir`` (relative: to the
+    working directory)."""
+
+    enabled: bool = True
+    dir: str = "logs"
+
+
+@dataclass(frozen=True, slots=True)
 class Scenario:
     """A whole validated scenario."""
 
@@ -137,6 +146,7 @@ class Scenario:
     source_path: str | None = None
     #: the ``dispersion:`` section (montecarlo); all zero when absent
     dispersion: Dispersion = field(default_factory=Dispersion)
+    log: LogConfig = field(default_factory=LogConfig)
 
     @property
     def signing_key_path(self) -> str | None:
@@ -541,7 +551,7 @@ def parse_scenario(doc: Any, source_path: str | None = None) -> Scenario:
     """
     doc = _mapping(doc, "(top level)")
     _check_keys(doc, "", {"beacons", "vehicle", "guidance", "mavlink", "sensor", "sim",
-                          "dispersion"})
+                          "dispersion", "log"})
     for key in ("beacons", "vehicle", "guidance"):
         if key not in doc:
             raise ConfigError(key, "section is required")
@@ -553,7 +563,11 @@ def parse_scenario(doc: Any, source_path: str | None = None) -> Scenario:
     _check_ids(beacons, sensor)
     sim = dict(_mapping(doc.get("sim") or {}, "sim"))
     dispersion = _dispersion(doc.get("dispersion") or {})
-    return Scenario(beacons, vehicle, guidance, mav, sensor, sim, source_path, dispersion)
+    log = _mapping(doc.get("log") or {}, "log")
+    _check_keys(log, "log", {"enabled", "dir"})
+    log_cfg = LogConfig(_bool(log, "enabled", "log", True), _string(log, "dir", "log", "logs"))
+    return Scenario(beacons, vehicle, guidance, mav, sensor, sim, source_path, dispersion,
+                    log_cfg)
 
 
 # --- the Monte Carlo sections -----------------------------------------------------------

@@ -46,6 +46,12 @@ class MavlinkBearings:
         #: the place (in the beacon sequence) guidance flies on, set by the flight loop:
         #: a virtual sensor looks only from there (a real one reports what it sees)
         self.anchor = 0
+        self.tlog = None
+
+    def attach_log(self, tlog) -> None:
+        """Log the bearings of a camera on its own socket (see adapters.tlog); those on
+        the autopilot link are in its log already."""
+        self.tlog = tlog
 
     def _add(self, rec: Bearing, stamp_s: float) -> None:
         if rec.t_s > self._t + 1e-9:
@@ -66,6 +72,8 @@ class MavlinkBearings:
         for rec in self._link.read(0.0):
             if isinstance(rec, Bearing):
                 self._add(rec, now_s)
+                if self.tlog is not None:
+                    self.tlog.camera_bearings(((rec.t_s, rec.beacon_id, rec.bearing_rad),))
         if self.samples != before:
             self.rx_ns = self._link.rx_ns
 
@@ -139,6 +147,8 @@ class UdpJsonBearings(MavlinkBearings):
             self._bearings = bearings
             self.samples += 1
             self.rx_ns = rx_stamp_ns(self.sock.fileno()) if self._stamps else None
+            if self.tlog is not None:
+                self.tlog.camera_bearings((now_s, k, b) for k, b in bearings.items())
 
 
 #: the virtual camera extrapolates the position to the ATTITUDE's time at most this far

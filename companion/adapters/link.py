@@ -376,6 +376,11 @@ class MavLink:
                         ModeReport: None}     # no time field: nothing to check
         self._fd = self.fileno() if self._datagrams else -1
         self._stamps = self._datagrams and enable_rx_stamps(self._fd)
+        #: the flight's telemetry log (adapters.tlog.TlogWriter), or None: every frame in
+        #: and out is appended (see attach_log)
+        self.tlog = None
+        self._owns_log = False
+        self._write = self.conn.write
         self.signing = signing
         self._check_sig = None
         self._persisted_wall = -math.inf
@@ -399,6 +404,21 @@ class MavLink:
         if self.signing is not None:
             self._persist()
         self.conn.close()
+        if self._owns_log and self.tlog is not None:
+            self.tlog.close()
+
+    def attach_log(self, tlog, owns: bool = False) -> None:
+        """Append every frame that arrives (from the adopted peer) and every frame sent to
+        ``tlog``; ``owns``: close it with the link. What pymavlink sends itself (heartbeats,
+        commands) is caught where it writes; a setpoint is logged after it is sent."""
+        self.tlog, self._owns_log = tlog, owns
+        raw = self._write
+
+        def write(buf):
+            raw(buf)
+            tlog.write_data(bytes(buf))
+
+        self.conn.write = write
 
     def _persist(self) -> None:
         """Keep the signing timestamp beside the key (see :mod:`companion.adapters.signing`)."""
@@ -436,25 +456,32 @@ class MavLink:
             if self._stamps:
                 self.rx_ns = rx_stamp_ns(self._fd)
             self.rx_age_ref_ns = self.rx_ns if self._stamps and self.rx_ns else time.time_ns()
-            if not self._datagrams:            # a stream: whole good frames, as a unit
-                bad_before = self._framer.bad
-                data = self._framer.feed(data)
-                if self._framer.bad != bad_before:
-                    self.bad_crc += self._framer.bad - bad_before
-                    self.dropped["bad_crc"] += self._framer.bad - bad_before
-            if self._check_sig is None:
-                frames, rest, bad = wire.split(data, _FAST, unused=_UNUSED)
-            else:           # signed: every frame checked in wire order (replays)
-                frames, rest, bad = wire.split(data, _FAST, self._check_sig, self.dropped,
-                                               lambda chunk: self._parse(chunk, out))
-            if bad:
-                self.bad_crc += bad
-                self.dropped["bad_crc"] += bad
-            self._take(frames, out)
-            for chunk in rest:
-                self._parse(chunk, out)
-            if out and isinstance(out[-1], Attitude):
+            if self._process(data, out):
                 return out        # a tick: answer it before reading on
+
+    def _process(self, data: bytes, out: list) -> bool:
+        """One datagram (or stream chunk) that arrived at ``rx_age_ref_ns``: logged,
+        decoded into ``out``; True when it ended with an ATTITUDE (a tick)."""
+        if not self._datagrams:            # a stream: whole good frames, as a unit
+            bad_before = self._framer.bad
+            data = self._framer.feed(data)
+            if self._framer.bad != bad_before:
+                self.bad_crc += self._framer.bad - bad_before
+                self.dropped["bad_crc"] += self._framer.bad - bad_before
+        if self.tlog is not None:
+            self.tlog.write_data(data, self.rx_age_ref_ns * 1e-9)
+        if self._check_sig is None:
+            frames, rest, bad = wire.split(data, _FAST, unused=_UNUSED)
+        else:           # signed: every frame checked in wire order (replays)
+            frames, rest, bad = wire.split(data, _FAST, self._check_sig, self.dropped,
+                                           lambda chunk: self._parse(chunk, out))
+        if bad:
+            self.bad_crc += bad
+            self.dropped["bad_crc"] += bad
+        self._take(frames, out)
+        for chunk in rest:
+            self._parse(chunk, out)
+        return bool(out) and isinstance(out[-1], Attitude)
 
     def _take(self, frames, out: list) -> None:
         """The hot frames of one datagram into ``out``: from the adopted autopilot's ids
@@ -699,14 +726,17 @@ class MavLink:
             self.target_component, frame)
         sig = self.signing
         if sig is None:
-            self.conn.write(wire.frame(_SP, payload, mav.seq, mav.srcSystem, mav.srcComponent))
+            buf = wire.frame(_SP, payload, mav.seq, mav.srcSystem, mav.srcComponent)
         else:
             state = mav.signing
-            self.conn.write(_signing.sign(wire.frame(_SP, payload, mav.seq, mav.srcSystem,
-                                                     mav.srcComponent, signed=True),
-                                          sig.secret, state.link_id, state.timestamp))
+            buf = _signing.sign(wire.frame(_SP, payload, mav.seq, mav.srcSystem,
+                                           mav.srcComponent, signed=True),
+                                sig.secret, state.link_id, state.timestamp)
             state.timestamp += 1
+        self._write(buf)
         self.tx_ns = time.time_ns()
+        if self.tlog is not None:
+            self.tlog.write_frames((bytes(buf),))
         mav.seq = (mav.seq + 1) % 256
         self.sent_setpoints += 1
 

@@ -157,13 +157,37 @@ def _companion_factory(scenario, log):
                            ml.autopilot_component_id, signing=key)
         except (OSError, ValueError, ImportError) as exc:    # serial errors are OSErrors
             raise ConfigError("--connect", f"cannot open: {exc}", url) from None
-        companion = Companion(scenario, link, _make_source(scenario), log,
-                              spin_ahead_s=spin_ahead_s,
+        source = _make_source(scenario)
+        _open_log(scenario, link, source, log)
+        companion = Companion(scenario, link, source, log, spin_ahead_s=spin_ahead_s,
                               max_tick_age_s=math.inf if lockstep else None)
         _install_signals(companion)
         return companion, link
 
     return make
+
+
+def _open_log(scenario, link, source, log) -> None:
+    """The flight's .tlog (``log:``), the scenario's text first; closed with the link. A
+    directory that cannot be written is one warning line and no log."""
+    if not scenario.log.enabled:
+        return
+    from companion.adapters.tlog import TlogWriter, log_path
+
+    path = log_path(scenario.log.dir, scenario.source_path)
+    tlog = TlogWriter(path, lambda line: log(f"beacon-companion: warning: {line}"),
+                      scenario.mavlink.system_id, scenario.mavlink.component_id)
+    if not tlog.active:
+        return
+    if scenario.source_path:
+        import contextlib
+
+        with contextlib.suppress(ConfigError):      # it was read a moment ago
+            tlog.scenario(files.read_text(scenario.source_path, "log",
+                                          files.MAX_SCENARIO_BYTES))
+    link.attach_log(tlog, owns=True)
+    source.attach_log(tlog)
+    log(f"telemetry log: {path}")
 
 
 def _install_signals(companion) -> None:
@@ -461,6 +485,65 @@ def cmd_figures(args) -> int:
     return 0
 
 
+def cmd_replay(args) -> int:
+    from companion.flight.replay import replay
+
+    if args.plot:
+        from companion.commands.plot import pyplot
+
+        pyplot()
+        files.check_writable(args.plot, "--plot")
+    rep = replay(args.log)
+    if args.json:
+        print(json.dumps(rep.to_json()))
+    else:
+        print(f"{args.log}: {rep.recorded} setpoints recorded, {rep.replayed} replayed, "
+              f"{rep.identical} identical to the last bit; replayed flight: {rep.outcome}")
+        d = rep.first_divergence
+        if d is not None:
+            print(f"first divergence: setpoint {d.index + 1} (t = {d.t_s:.3f} s)")
+            for key in d.recorded or d.replayed:
+                a = d.recorded.get(key) if d.recorded else None
+                b = d.replayed.get(key) if d.replayed else None
+                print(f"  {key:>16}: recorded {a!r:>24}  replayed {b!r:>24}"
+                      + ("" if a == b else "  <-"))
+    if args.plot:
+        from companion.commands.plot import plot_replay
+
+        plot_replay(rep, args.plot)
+    return 0 if rep.same else 1
+
+
+def cmd_report(args) -> int:
+    from companion.commands.plot import pyplot
+    from companion.core.plan import plan_scenario
+    from companion.flight.replay import flown_report, replay
+
+    pyplot()
+    files.check_writable(args.plot, "--plot")
+    rep = replay(args.log)
+    sc = rep.scenario
+    failed = frozenset(sc.sim.get("failed_beacons", ()) or ())
+    plan = plan_scenario(sc, failed)
+    flown = flown_report(rep)
+    if flown.guide_start_t_s is None:
+        raise ConfigError(args.log, "guidance never began in this flight: nothing to report")
+    rows = []
+    for k, s in enumerate(flown.switches):
+        planned = plan.segments[k].clearance_m if k < len(plan.segments) else math.nan
+        rows.append([str(k + 1), str(s["from_beacon"]), f"{s['t_s']:.3f}",
+                     f"{planned:.4f}", f"{s['clearance_m']:.4f}",
+                     f"{s['clearance_m'] - planned:+.4f}"])
+    print(f"{args.log}: {len(sc.beacons)} beacons, alpha_1i "
+          f"{math.degrees(sc.guidance.initial_heading_rad):.3f} deg, outcome {rep.outcome}")
+    print(_table(["segment", "beacon", "ends at t s", "planned clearance m",
+                  "flown clearance m", "flown - planned m"], rows or [[""] * 6]))
+    from companion.commands.plot import plot_flight
+
+    plot_flight(sc, flown, args.plot, plan=plan)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="beacon-companion", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -518,6 +601,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "batch simulator, with the numbers they are drawn from")
     sf.add_argument("--out", default="figures", metavar="DIR")
     sf.set_defaults(func=cmd_figures)
+    sy = sub.add_parser("replay", help="feed a flight's .tlog through the flight loop and "
+                        "compare every setpoint with the recorded one")
+    sy.add_argument("log", metavar="LOG.tlog")
+    sy.add_argument("--json", action="store_true")
+    sy.add_argument("--plot", metavar="FILE.png")
+    sy.set_defaults(func=cmd_replay)
+    sq = sub.add_parser("report", help="a flight's .tlog as simulate --plot draws it, with "
+                        "the closed form, and the planned against the flown clearance")
+    sq.add_argument("log", metavar="LOG.tlog")
+    sq.add_argument("--plot", metavar="FILE.png", required=True)
+    sq.set_defaults(func=cmd_report)
     return p
 
 

@@ -17,7 +17,7 @@ from companion.core.analysis import Layout, chain, clearance_after_n_min
 from companion.core.batch import fly_batch
 from companion.core.flight_model import SampleDraws, draw_flights
 from companion.core.geometry import wrap_pi
-from companion.core.plan import plan_scenario
+from companion.core.plan import closed_form_path, plan_scenario
 
 CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
 CASES = {
@@ -64,26 +64,12 @@ def _flown(name: str) -> dict:
             "segments": int(res.segments[0])}
 
 
-def _closed_form_path(f: dict, samples: int = 60):
-    """The closed form's trajectory (eq. 6 along each segment: R as a function of the line
-    of sight), its heading, and the time along it at the case's speed."""
-    sc, plan = f["scenario"], f["plan"]
-    ids = [b.id for b in sc.beacons]
-    xs, ys, al = [], [], []
-    for s in plan.segments:
-        xb = f["bx"][ids.index(s.beacon_id)]
-        th_i, th_f = math.radians(s.theta_i_deg), math.radians(s.theta_f_deg)
-        a_i, gain = math.radians(s.alpha_i_deg), s.gain
-        look_i = a_i - th_i
-        for th in np.linspace(th_i, th_f, samples):
-            look = look_i + (gain - 1.0) * (th - th_i)
-            r = s.range_i_m * (math.sin(look) / math.sin(look_i)) ** (1.0 / (gain - 1.0))
-            xs.append(xb - r * math.cos(th))
-            ys.append(-r * math.sin(th))
-            al.append(a_i + gain * (th - th_i))
-    xs, ys = np.array(xs), np.array(ys)
-    dist = np.r_[0.0, np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))]
-    return xs, ys, np.degrees(al), dist / sc.vehicle.speed_m_s
+def _closed_form_path(f: dict):
+    sc = f["scenario"]
+    xs, ys, al, ts = closed_form_path(f["plan"], dict(zip((b.id for b in sc.beacons), f["bx"],
+                                                          strict=True)),
+                                      sc.vehicle.speed_m_s)
+    return np.array(xs), np.array(ys), np.array(al), np.array(ts)
 
 
 def _case_figure(plt, names: list[str], title: str, path: Path) -> dict:

@@ -43,7 +43,7 @@ def _places(scenario, switches) -> list[int]:
     return out
 
 
-def plot_flight(scenario, report, path: str) -> None:
+def plot_flight(scenario, report, path: str, plan=None) -> None:
     """Write a 2x2 figure of the flight in ``report`` (truth rows from the stub, thinned) to
     ``path``: the trajectory with the beacons, heading and clearance, and the look angle to
     the active beacon. A flight over ``LONG_FLIGHT_M`` along the wall (a tunnel, a bridge)
@@ -82,6 +82,14 @@ def plot_flight(scenario, report, path: str) -> None:
         ax[0][0].plot(xs[a:b], ys[a:b], label=label)
         ax[0][1].plot(along[a:b], head[a:b])
         ax[1][0].plot(along[a:b], ys[a:b])
+    if plan is not None and plan.segments and not long:     # the closed form, dashed
+        from companion.core.plan import closed_form_path
+
+        px, py, pa, pt = closed_form_path(plan, {b.id: x for b, x in zip(
+            scenario.beacons, bx, strict=True)}, scenario.vehicle.speed_m_s)
+        ax[0][0].plot(px, py, "k--", lw=1, label="closed form")
+        ax[0][1].plot(pt, pa, "k--", lw=1)
+        ax[1][0].plot(pt, py, "k--", lw=1)
     ax[0][0].plot(bx, [0.0] * len(bx), "k^", ms=3 if long else 6, label="beacons")
     ax[0][0].set(xlabel="x along wall, m", ylabel="y clearance, m",
                  title="trajectory" + (" (clearance axis stretched)" if long else ""))
@@ -200,6 +208,28 @@ def plot_sweep(out: dict, grid, np, path: str) -> None:
                                        vmin=0.0, vmax=1.0)
             fig.colorbar(im2, ax=axs[0][1], label="completed share (Monte Carlo)")
             axs[0][1].set(xlabel=k2, ylabel=k1)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_replay(rep, path: str) -> None:
+    """Recorded and replayed setpoints (velocity north, east and yaw rate) against their
+    time, and the first divergence marked."""
+    plt = pyplot()
+    fig, axs = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+    # the recorded setpoints are not kept in the report: only the first divergence is
+    d = rep.first_divergence
+    for ax, key, label in zip(axs, ("vx", "vy", "yaw_rate"),
+                              ("v north, m/s", "v east, m/s", "yaw rate, rad/s"), strict=True):
+        xs = [s["time_boot_ms"] / 1e3 for s in rep.replayed_setpoints]
+        ax.plot(xs, [s[key] for s in rep.replayed_setpoints], lw=1, label="replayed")
+        ax.set(ylabel=label)
+        if d is not None:
+            ax.axvline(d.t_s, color="r", ls="--", label="first divergence")
+    axs[0].legend(fontsize=8)
+    axs[-1].set(xlabel="autopilot time, s")
+    axs[0].set(title=f"{rep.identical} of {rep.recorded} setpoints identical")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -128,3 +128,35 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
     needed = segments_to_heading_fraction(first_layout, alpha1,
                                           scenario.guidance.final_heading_fraction)
     return FlightPlan(deg(alpha1), int(nm), rows[-1].clearance_m, tuple(rows), needed, reason)
+
+
+def closed_form_path(plan: FlightPlan, beacon_x_m: dict, speed_m_s: float,
+                     samples: int = 60):
+    """The closed form's own trajectory in the wall frame: along every segment the range
+    as a function of the line of sight (eq. 6 with the segment's gain, from its start),
+    ``samples`` points a segment. ``beacon_x_m``: beacon id -> x along the wall.
+
+    Returns
+    -------
+    x_m, y_m, alpha_deg, t_s : list of float
+        Position, heading, and the time along the path at ``speed_m_s``.
+    """
+    xs, ys, al, ts = [], [], [], []
+    t = 0.0
+    for s in plan.segments:
+        xb = beacon_x_m[s.beacon_id]
+        th_i, th_f = math.radians(s.theta_i_deg), math.radians(s.theta_f_deg)
+        a_i, gain = math.radians(s.alpha_i_deg), s.gain
+        look_i = a_i - th_i
+        for j in range(samples):
+            th = th_i + (th_f - th_i) * j / (samples - 1)
+            look = look_i + (gain - 1.0) * (th - th_i)
+            r = s.range_i_m * (math.sin(look) / math.sin(look_i)) ** (1.0 / (gain - 1.0))
+            x, y = xb - r * math.cos(th), -r * math.sin(th)
+            if xs:
+                t += math.hypot(x - xs[-1], y - ys[-1]) / speed_m_s
+            xs.append(x)
+            ys.append(y)
+            al.append(math.degrees(a_i + gain * (th - th_i)))
+            ts.append(t)
+    return xs, ys, al, ts
