@@ -233,8 +233,9 @@ def test_simulate_plots_the_flight_and_prints_a_summary(tmp_path):
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert lines[0].split() == ["t", "s", "from", "to", "clearance", "m", "heading", "deg"]
-    assert lines[-2].startswith("outcome completed; final clearance")
-    assert lines[-1].startswith("lockstep answer latency median")
+    assert lines[-3].startswith("outcome completed; final clearance")
+    assert lines[-2].startswith("lockstep answer latency median")
+    assert lines[-1].startswith("telemetry log: logs/") and lines[-1].endswith(".tlog")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert matplotlib.image.imread(png).shape[:2] == (700, 1100)     # 11 x 7 in at 100 dpi
 

@@ -433,7 +433,7 @@ class MavLink:
         Reads raw datagrams (or stream chunks). On UDP the telemetry that drives the tick
         is decoded by :mod:`companion.adapters.wire`; everything else goes through pymavlink's
         ``parse_buffer``. A datagram may carry several packets (PX4 batches its UDP output).
-        Returns early after a datagram that ends with an ATTITUDE (the tick to answer), and
+        Returns early after a datagram that holds an ATTITUDE (the tick to answer), and
         with nothing when ``wake_fd`` (another socket, e.g. a camera's) becomes readable.
         From ``spin_in_s`` after the call, for ``spin_for_s``, it busy-waits (yielding the
         CPU) instead of sleeping: a sleeping process pays for its wake-up and its cold
@@ -461,7 +461,11 @@ class MavLink:
 
     def _process(self, data: bytes, out: list) -> bool:
         """One datagram (or stream chunk) that arrived at ``rx_age_ref_ns``: logged,
-        decoded into ``out``; True when it ended with an ATTITUDE (a tick)."""
+        decoded into ``out``; True when it held an ATTITUDE (a tick: answered before the
+        next datagram is read, wherever in the datagram the ATTITUDE was; the stub's and
+        PX4's batches may end with something else, and a tick read on past is a tick never
+        answered)."""
+        first = len(out)
         if not self._datagrams:            # a stream: whole good frames, as a unit
             bad_before = self._framer.bad
             data = self._framer.feed(data)
@@ -481,7 +485,7 @@ class MavLink:
         self._take(frames, out)
         for chunk in rest:
             self._parse(chunk, out)
-        return bool(out) and isinstance(out[-1], Attitude)
+        return any(out[k].__class__ is Attitude for k in range(len(out) - 1, first - 1, -1))
 
     def _take(self, frames, out: list) -> None:
         """The hot frames of one datagram into ``out``: from the adopted autopilot's ids

@@ -22,6 +22,7 @@ not, as it crossed the wire). The companion writes:
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import struct
 import time
@@ -140,6 +141,14 @@ class TlogWriter:
             self._mav.seq = (self._mav.seq + 1) % 256
         self.write_frames(frames)
 
+    def event(self, text: str) -> None:
+        """A note of the companion's own in the log (a STATUSTEXT from its ids, severity
+        DEBUG, never sent on the link): what a replay must know that no frame shows, such
+        as a stall of the flight loop."""
+        msg = M.MAVLink_statustext_message(M.MAV_SEVERITY_DEBUG, text.encode()[:50], 0, 0)
+        self.write_frames([bytes(msg.pack(self._mav))])
+        self._mav.seq = (self._mav.seq + 1) % 256
+
     def camera_bearings(self, items) -> None:
         """Bearings of a camera on its own socket, as LANDING_TARGET frames from the
         companion's own ids (a message it never sends: ``replay`` knows them by it).
@@ -151,7 +160,8 @@ class TlogWriter:
         for t_s, bid, b in items:
             if not 0 <= bid <= 255:
                 continue
-            msg = M.MAVLink_landing_target_message(max(0, round(t_s * 1e6)), bid,
+            usec = round(t_s * 1e6) if math.isfinite(t_s) and t_s > 0.0 else 0  # none yet
+            msg = M.MAVLink_landing_target_message(usec, bid,
                                                    M.MAV_FRAME_BODY_FRD, b, 0.0, 0.0, 0.0, 0.0)
             frames.append(bytes(msg.pack(self._mav)))
             self._mav.seq = (self._mav.seq + 1) % 256

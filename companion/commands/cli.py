@@ -187,7 +187,6 @@ def _open_log(scenario, link, source, log) -> None:
                                           files.MAX_SCENARIO_BYTES))
     link.attach_log(tlog, owns=True)
     source.attach_log(tlog)
-    log(f"telemetry log: {path}")
 
 
 def _install_signals(companion) -> None:
@@ -220,6 +219,8 @@ def cmd_run(args) -> int:
             latency = result.answer_latency.summary()
             if latency is not None:
                 print(latency.describe())
+            if link.tlog is not None:
+                print(f"telemetry log: {link.tlog.path}")
 
 
 def cmd_simulate(args) -> int:
@@ -251,6 +252,8 @@ def cmd_simulate(args) -> int:
               f"{report.wall_time_s:.2f} s wall ({speed:.0f}x); {report.setpoints_sent} setpoints")
         if report.answer_latency is not None:
             print(("" if args.realtime else "lockstep ") + report.answer_latency.describe())
+        if report.log_path:
+            print(f"telemetry log: {report.log_path}")
     if args.plot:
         from companion.commands.plot import plot_flight
 

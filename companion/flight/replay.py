@@ -16,6 +16,7 @@ from companion.adapters.bearings import MavlinkBearings, VirtualBearings
 from companion.adapters.link import Bearing, MavLink
 from companion.config import Scenario, parse_scenario
 from companion.errors import CompanionError, ConfigError
+from companion.flight.runner import SIGNAL_EVENT, STALL_EVENT
 
 _SP_ID = M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 _LT_ID = M.MAVLINK_MSG_ID_LANDING_TARGET
@@ -86,7 +87,7 @@ class ReplayReport:
 class _ReplayLink(MavLink):
     """A MavLink whose datagrams come from the log and whose sends are kept."""
 
-    def __init__(self, sc: Scenario, datagrams, offset_s: float):
+    def __init__(self, sc: Scenario, datagrams, offset_s: float, stalls=None):
         ml = sc.mavlink
         super().__init__("udpin:127.0.0.1:0", ml.system_id, ml.component_id,
                          ml.autopilot_system_id, ml.autopilot_component_id)
@@ -95,6 +96,8 @@ class _ReplayLink(MavLink):
         self._next = 0
         self._offset = offset_s
         self.now_s = datagrams[0][0] + offset_s if datagrams else 0.0
+        self._stalls = stalls or {}
+        self.on_datagram = lambda k: None
         self.sent: list[dict] = []
         self.conn.write = lambda buf: None              # heartbeats, commands: not sent
         self._write = self._keep                        # setpoints: kept
@@ -120,10 +123,14 @@ class _ReplayLink(MavLink):
             self._next += 1
             self.now_s = t_s + self._offset
             self.rx_ns = self.rx_age_ref_ns = round(self.now_s * 1e9)
-            if self._process(data, out):
+            ticked = self._process(data, out)
+            self.on_datagram(self._next - 1)
+            stall_t = self._stalls.get(self._next - 1)
+            if stall_t is not None:       # the loop found itself stalled after this read
+                self.now_s = stall_t + self._offset
                 return out
-            if out:
-                return out
+            if ticked or out:      # a tick, as live; or what came before one (answered
+                return out         # the same whether read with it or before it)
 
     def _keep(self, buf) -> None:
         msg = T.decode(bytes(buf))
@@ -183,10 +190,19 @@ def replay(path) -> ReplayReport:
     sc, entries = load_log(path)
     ours = (sc.mavlink.system_id, sc.mavlink.component_id)
     recorded, camera, datagrams, positions = [], [], [], []
+    stalls: dict[int, float] = {}      # datagram index -> when the live loop found a stall
+    signals: dict[int, int] = {}       # datagram index -> the signal handled after it
     last_t = None
     for t_s, fr in entries:
         sysid, comp, msg_id = _ids(fr)
         if (sysid, comp) == ours:
+            if msg_id == M.MAVLINK_MSG_ID_STATUSTEXT and datagrams:
+                msg = T.decode(fr)
+                text = msg.text if msg is not None else ""
+                if text.startswith(STALL_EVENT):     # the live loop stalled right after it
+                    stalls[len(datagrams) - 1] = t_s
+                elif text.startswith(SIGNAL_EVENT):  # and here a signal ended the flight
+                    signals[len(datagrams) - 1] = int(text.split()[-1])
             if msg_id == _SP_ID:
                 msg = T.decode(fr)
                 if msg is not None:
@@ -210,7 +226,7 @@ def replay(path) -> ReplayReport:
     import time
 
     offset = time.time() - (datagrams[0][0] if datagrams else 0.0) - 10.0
-    link = _ReplayLink(sc, datagrams, offset)
+    link = _ReplayLink(sc, datagrams, offset, stalls)
     src = sc.sensor
     if src.source == "virtual":
         source = VirtualBearings(sc.beacon_index(), sc.guidance.fov_rad + math.radians(10.0))
@@ -221,6 +237,8 @@ def replay(path) -> ReplayReport:
     notes: list[str] = []
     companion = Companion(sc, link, source, notes.append, clock=link.clock,
                           max_tick_age_s=math.inf)
+    link.on_datagram = lambda k: (setattr(companion, "stop_signal", signals[k])
+                                  if k in signals else None)
     try:
         companion.run()
     except _ReplayEnd:
@@ -243,6 +261,10 @@ def replay(path) -> ReplayReport:
         k = len(recorded)
         rep.first_divergence = Divergence(k, link.sent[k]["time_boot_ms"] / 1e3, {}, link.sent[k])
     return rep
+
+
+#: report: the course over ground from the position track over this either side, s
+TRACK_HALF_SPAN_S = 0.25
 
 
 @dataclass
@@ -268,18 +290,26 @@ def flown_report(rep: ReplayReport) -> FlownReport:
     t1 = result.end_t_s if result.end_t_s else math.inf
     line = BrokenLine.of(sc.frames)
     rows = []
-    for t, n, e, vn, ve in rep.positions:
+    import bisect
+    pos = [p for p in rep.positions if t0 - TRACK_HALF_SPAN_S <= p[0] <= t1 + TRACK_HALF_SPAN_S]
+    ts = [p[0] for p in pos]
+    for t, n, e, _vn, _ve in pos:
         if not t0 <= t <= t1:
             continue
         clearance, piece = line.nearest(n, e)
-        course = math.atan2(ve, vn)
-        heading = (wrap_pi(sc.frame.side * (sc.frames[piece].azimuth_rad - course))
-                   if math.hypot(vn, ve) >= 0.1 * sc.vehicle.speed_m_s else math.nan)
+        # the course over ground from the position track (a real autopilot's velocity
+        # estimate is off by tenths of a m/s: PX4 SIH, 15-20 deg at 1 m/s)
+        a = pos[max(0, bisect.bisect_left(ts, t - TRACK_HALF_SPAN_S))]
+        b = pos[min(len(pos) - 1, bisect.bisect_right(ts, t + TRACK_HALF_SPAN_S) - 1)]
+        dn, de, dt = b[1] - a[1], b[2] - a[2], b[0] - a[0]
+        moving = (dt > 0 and a[0] >= t0           # not across the start: a hold before it
+                  and math.hypot(dn, de) / dt >= 0.1 * sc.vehicle.speed_m_s)
+        heading = (wrap_pi(sc.frame.side * (sc.frames[piece].azimuth_rad - math.atan2(de, dn)))
+                   if moving else math.nan)
         rows.append({"t_s": f"{t:.4f}", "north_m": n, "east_m": e, "mode": "OFFBOARD",
                      "clearance_m": clearance, "heading_deg": math.degrees(heading)})
     times = [float(r["t_s"]) for r in rows]
     switches = []
-    import bisect
     for s in result.switches:
         k = min(bisect.bisect_left(times, s.t_s), len(rows) - 1) if rows else -1
         r = rows[k] if k >= 0 else None

@@ -76,6 +76,10 @@ START_RECENT_S = 0.3             # and, over this last span of the track,
 START_MAX_APPROACH_M_S = 0.05    # not nearing the beacon line faster than this
 SETTLE_TIMEOUT_S = 30.0          # transit plus align not done in this (after the transit)
 POSITION_PROGRESS_S = 5.0        # waiting for a position estimate: a line this often
+#: the telemetry log's note of a stall of the loop (adapters.tlog.TlogWriter.event)
+STALL_EVENT = "loop stalled"
+#: and of a SIGINT or SIGTERM that ended the flight
+SIGNAL_EVENT = "stopped by signal"
 POSITION_MAX_AGE_S = 0.3         # an older LOCAL_POSITION_NED is not the vehicle's position
 
 
@@ -421,6 +425,8 @@ class Companion:
         gap, self._loop_wall = now - self._loop_wall, now
         if gap <= self.sc.mavlink.stall_timeout_s:
             return False
+        if self.link.tlog is not None:          # so that a replay stalls here too
+            self.link.tlog.event(f"{STALL_EVENT} {gap:.6f}")
         dropped = self.link.drain()
         self._stall_s = gap
         self._stall_t = self.att.t_s if self.att is not None else 0.0
@@ -594,6 +600,8 @@ class Companion:
         t = self.att.t_s if self.att else 0.0
         if stage in (Stage.END, Stage.DONE, Stage.STOPPED):
             return
+        if self.link.tlog is not None:          # so that a replay is stopped here too
+            self.link.tlog.event(f"{SIGNAL_EVENT} {self.stop_signal}")
         if stage is Stage.WAIT_HEARTBEAT or self.att is None:
             self.life.go(Stage.STOPPED, t)
             self.result.outcome, self.result.reason = "interrupted", "signal before flight"

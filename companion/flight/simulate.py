@@ -46,6 +46,8 @@ class SimReport:
     answer_latency: LatencySummary | None = None    # not in the JSON (its keys are fixed)
     #: what the companion dropped on the way in, by reason (Companion.dropped)
     dropped: dict = field(default_factory=dict)
+    #: the flight's .tlog (None: log.enabled false, or it could not be written)
+    log_path: str | None = None
 
     def to_json(self) -> dict:
         return {"outcome": self.outcome, "switches": self.switches,
@@ -174,4 +176,5 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
                      float(end["heading_deg"]) if end else math.nan,
                      float(last["t_s"]) if last else sim_time, wall,
                      result.setpoints_sent, code, reason, rows, t0,
-                     result.answer_latency.summary(), companion.dropped())
+                     result.answer_latency.summary(), companion.dropped(),
+                     str(link.tlog.path) if link.tlog is not None else None)
