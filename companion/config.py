@@ -124,6 +124,81 @@ class SensorConfig:
     range_m: float = 30.0
 
 
+#: the ids of cv2.aruco's predefined dictionaries (the camera's marker id is the beacon id)
+ARUCO_DICTIONARIES = {
+    **{f"DICT_{n}X{n}_{k}": k for n in (4, 5, 6, 7) for k in (50, 100, 250, 1000)},
+    "DICT_ARUCO_ORIGINAL": 1024, "DICT_ARUCO_MIP_36H12": 250,
+    "DICT_APRILTAG_16H5": 30, "DICT_APRILTAG_25H9": 35, "DICT_APRILTAG_36H10": 2320,
+    "DICT_APRILTAG_36H11": 587,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class CameraConfig:
+    """The marker camera of ``beacon-camera`` (``camera:``): intrinsics (px) and distortion
+    (k1, k2, p1, p2, k3), or an OpenCV calibration file (relative: to the scenario's
+    folder); the optical axis's yaw from the nose (clockwise +, rad); the ArUco dictionary;
+    the smallest marker it reports (px)."""
+
+    intrinsics: tuple[float, float, float, float, tuple[float, ...]] | None = None
+    intrinsics_file: str | None = None
+    mount_yaw_rad: float = 0.0
+    dictionary: str = "DICT_4X4_50"
+    min_marker_px: float = 30.0
+
+
+def _camera(node: Any, source_path: str | None) -> CameraConfig | None:
+    if node is None:
+        return None
+    path = "camera"
+    node = _mapping(node, path)
+    _check_keys(node, path, {"intrinsics", "intrinsics_file", "mount_yaw_deg", "dictionary",
+                             "min_marker_px"})
+    has_k, has_file = "intrinsics" in node, "intrinsics_file" in node
+    if has_k == has_file:
+        raise ConfigError(f"{path}.intrinsics", "give exactly one of intrinsics or "
+                          "intrinsics_file")
+    intr, file = None, None
+    if has_k:
+        k = _mapping(node["intrinsics"], f"{path}.intrinsics")
+        _check_keys(k, f"{path}.intrinsics", {"fx", "fy", "cx", "cy", "distortion"})
+        where = f"{path}.intrinsics"
+        fx, fy = (_number(k, n, where, lo=0.0) for n in ("fx", "fy"))
+        cx, cy = (_number(k, n, where, lo=0.0, lo_open=False) for n in ("cx", "cy"))
+        dist = k.get("distortion", [0.0] * 5)
+        if not isinstance(dist, list) or not 4 <= len(dist) <= 5:
+            raise ConfigError(f"{where}.distortion", "must be [k1, k2, p1, p2, k3]", dist)
+        dist = tuple(_number({"d": d}, "d", f"{where}.distortion[{i}]")
+                     for i, d in enumerate(dist))
+        intr = (fx, fy, cx, cy, dist + (0.0,) * (5 - len(dist)))
+    else:
+        file = _string(node, "intrinsics_file", path, None)
+        if file is None:
+            raise ConfigError(f"{path}.intrinsics_file", "must be a file name")
+        if not Path(file).is_absolute() and source_path:
+            file = str(Path(source_path).parent / file)
+    dictionary = _string(node, "dictionary", path, "DICT_4X4_50")
+    if dictionary not in ARUCO_DICTIONARIES:
+        raise ConfigError(f"{path}.dictionary", "must be one of "
+                          + ", ".join(sorted(ARUCO_DICTIONARIES)), dictionary)
+    return CameraConfig(intr, file,
+                        math.radians(_number(node, "mount_yaw_deg", path, 0.0, lo=-180.0,
+                                             hi=180.0, lo_open=False)),
+                        dictionary,
+                        _number(node, "min_marker_px", path, 30.0, lo=0.0, lo_open=False))
+
+
+def _check_camera_ids(beacons, camera: CameraConfig | None) -> None:
+    """A marker camera reports ids its dictionary has: 0 .. size - 1."""
+    if camera is None:
+        return
+    size = ARUCO_DICTIONARIES[camera.dictionary]
+    for i, b in enumerate(beacons):
+        if not 0 <= b.id < size:
+            raise ConfigError(f"beacons[{i}].id", f"must be in [0, {size - 1}]: camera."
+                              f"dictionary {camera.dictionary} has {size} markers", b.id)
+
+
 @dataclass(frozen=True, slots=True)
 class LogConfig:
     """The telemetry log (``log:``): a .tlog of every flight in ``dir`` (relative: to the
@@ -147,6 +222,8 @@ class Scenario:
     #: the ``dispersion:`` section (montecarlo); all zero when absent
     dispersion: Dispersion = field(default_factory=Dispersion)
     log: LogConfig = field(default_factory=LogConfig)
+    #: the marker camera (``beacon-camera``), or None
+    camera: CameraConfig | None = None
 
     @property
     def signing_key_path(self) -> str | None:
@@ -551,7 +628,7 @@ def parse_scenario(doc: Any, source_path: str | None = None) -> Scenario:
     """
     doc = _mapping(doc, "(top level)")
     _check_keys(doc, "", {"beacons", "vehicle", "guidance", "mavlink", "sensor", "sim",
-                          "dispersion", "log"})
+                          "dispersion", "log", "camera"})
     for key in ("beacons", "vehicle", "guidance"):
         if key not in doc:
             raise ConfigError(key, "section is required")
@@ -566,8 +643,10 @@ def parse_scenario(doc: Any, source_path: str | None = None) -> Scenario:
     log = _mapping(doc.get("log") or {}, "log")
     _check_keys(log, "log", {"enabled", "dir"})
     log_cfg = LogConfig(_bool(log, "enabled", "log", True), _string(log, "dir", "log", "logs"))
+    camera = _camera(doc.get("camera"), source_path)
+    _check_camera_ids(beacons, camera)
     return Scenario(beacons, vehicle, guidance, mav, sensor, sim, source_path, dispersion,
-                    log_cfg)
+                    log_cfg, camera)
 
 
 # --- the Monte Carlo sections -----------------------------------------------------------

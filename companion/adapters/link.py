@@ -159,6 +159,10 @@ def resolve(address: tuple[str, int]) -> tuple[str, int]:
     return socket.gethostbyname(address[0]), int(address[1])
 
 
+#: the LANDING_TARGET types of a beacon: a light (the stub's) or a fiducial marker
+#: (beacon-camera's ArUco markers)
+BEACON_KINDS = frozenset((M.LANDING_TARGET_TYPE_LIGHT_BEACON,
+                          M.LANDING_TARGET_TYPE_VISION_FIDUCIAL))
 #: the LANDING_TARGET frames whose angle_x is a bearing in the body frame
 BODY_FRAMES = frozenset((M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_BODY_NED))
 
@@ -167,7 +171,7 @@ def _bearing(kind: int, frame: int, angle_x: float, time_usec: int, target_num: 
     """A Bearing; ``False`` for a LANDING_TARGET this companion does not understand (not a
     light beacon, or not in a body frame); None for a bad value (a bearing off the circle,
     not finite)."""
-    if kind != M.LANDING_TARGET_TYPE_LIGHT_BEACON or frame not in BODY_FRAMES:
+    if kind not in BEACON_KINDS or frame not in BODY_FRAMES:
         return False
     if not abs(angle_x) <= math.pi:
         return None

@@ -1,0 +1,211 @@
+# Charter: the marker camera: frames from a V4L2 device, a video file or a folder of
+# images; ArUco markers found with OpenCV (marker id = beacon id); each marker's centre
+# undistorted with the camera's intrinsics and turned into a bearing in the body frame
+# (clockwise from the nose, the mounting yaw added). Needs the `camera` extra.
+"""ArUco marker beacons: detection and bearings (``beacon-camera``)."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from companion.errors import ConfigError
+
+#: image files a folder source reads, in name order
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+#: a marker with a corner nearer the image border than this (px) is cut off: dropped
+BORDER_PX = 3.0
+
+
+def cv2():
+    """OpenCV, or a ConfigError naming the extra."""
+    try:
+        import cv2 as _cv2
+    except ImportError:
+        raise ConfigError("beacon-camera", "needs OpenCV: pip install -e '.[camera]'") from None
+    return _cv2
+
+
+@dataclass(frozen=True, slots=True)
+class Intrinsics:
+    """Pinhole intrinsics (px) and OpenCV's distortion (k1, k2, p1, p2, k3)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def coefficients(self) -> np.ndarray:
+        return np.array(self.distortion, dtype=float)
+
+
+def load_intrinsics(path) -> Intrinsics:
+    """OpenCV's calibration file (YAML or XML, as ``calibrateCamera`` samples write it:
+    ``camera_matrix`` and ``distortion_coefficients``; ``K``/``D`` also read)."""
+    cv = cv2()
+    fs = cv.FileStorage(str(path), cv.FILE_STORAGE_READ)
+    if not fs.isOpened():
+        raise ConfigError("camera.intrinsics_file", "cannot open it as OpenCV YAML or XML",
+                          str(path))
+    try:
+        k = next((fs.getNode(n).mat() for n in ("camera_matrix", "K", "cameraMatrix")
+                  if not fs.getNode(n).empty()), None)
+        d = next((fs.getNode(n).mat() for n in ("distortion_coefficients", "D",
+                                                  "dist_coeffs", "distCoeffs")
+                  if not fs.getNode(n).empty()), None)
+    finally:
+        fs.release()
+    if k is None or k.shape != (3, 3):
+        raise ConfigError("camera.intrinsics_file", "has no 3x3 camera_matrix", str(path))
+    dist = tuple(float(x) for x in (d.ravel() if d is not None else ()))[:5]
+    return Intrinsics(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
+                      dist + (0.0,) * (5 - len(dist)))
+
+
+@dataclass(frozen=True, slots=True)
+class Detection:
+    """One marker in one frame."""
+
+    beacon_id: int
+    bearing_rad: float        # horizontal, clockwise from the nose (right +)
+    elevation_rad: float      # below the optical axis: +
+    centre_px: tuple[float, float]
+    side_px: float            # mean edge length in the image
+
+
+class MarkerCamera:
+    """Find markers and give their bearings.
+
+    Parameters
+    ----------
+    intrinsics : Intrinsics
+    mount_yaw_rad : float
+        The camera's optical axis from the vehicle's nose, clockwise +.
+    dictionary : str
+        An ``cv2.aruco`` predefined dictionary name (``DICT_4X4_50``).
+    min_marker_px : float
+        Markers smaller than this (mean edge, px) are dropped.
+    """
+
+    def __init__(self, intrinsics: Intrinsics, mount_yaw_rad: float = 0.0,
+                 dictionary: str = "DICT_4X4_50", min_marker_px: float = 30.0):
+        cv = self.cv = cv2()
+        self.intrinsics = intrinsics
+        self.mount_yaw_rad = mount_yaw_rad
+        self.min_marker_px = min_marker_px
+        self._k, self._d = intrinsics.matrix, intrinsics.coefficients
+        params = cv.aruco.DetectorParameters()
+        params.cornerRefinementMethod = cv.aruco.CORNER_REFINE_SUBPIX
+        self._detector = cv.aruco.ArucoDetector(
+            cv.aruco.getPredefinedDictionary(getattr(cv.aruco, dictionary)), params)
+
+    def detect(self, image) -> list[Detection]:
+        """The markers fully in view, big enough, in one frame (BGR or grey)."""
+        cv = self.cv
+        grey = image if image.ndim == 2 else cv.cvtColor(image, cv.COLOR_BGR2GRAY)
+        corners, ids, _rejected = self._detector.detectMarkers(grey)
+        if ids is None:
+            return []
+        h, w = grey.shape[:2]
+        out = []
+        for quad, bid in zip(corners, ids.ravel(), strict=True):
+            q = quad.reshape(4, 2).astype(float)
+            if (q[:, 0].min() < BORDER_PX or q[:, 1].min() < BORDER_PX
+                    or q[:, 0].max() > w - 1 - BORDER_PX or q[:, 1].max() > h - 1 - BORDER_PX):
+                continue                          # partly out of the frame: not guessed
+            side = float(np.mean(np.hypot(*(np.roll(q, -1, axis=0) - q).T)))
+            if side < self.min_marker_px:
+                continue
+            out.append(self._bearing(int(bid), q, side))
+        return out
+
+    def _bearing(self, bid: int, quad_px: np.ndarray, side_px: float) -> Detection:
+        """The ray to the marker's centre: its corners undistorted to the normalised image
+        plane, where the square's centre is where its diagonals cross (exact under
+        perspective, unlike the corners' mean)."""
+        n = self.cv.undistortPoints(quad_px.reshape(-1, 1, 2), self._k, self._d).reshape(4, 2)
+        (x1, y1), (x2, y2), (x3, y3), (x4, y4) = n
+        den = (x1 - x3) * (y2 - y4) - (y1 - y3) * (x2 - x4)
+        if abs(den) < 1e-12:
+            x, y = float(n[:, 0].mean()), float(n[:, 1].mean())
+        else:
+            a = x1 * y3 - y1 * x3
+            b = x2 * y4 - y2 * x4
+            x = (a * (x2 - x4) - (x1 - x3) * b) / den
+            y = (a * (y2 - y4) - (y1 - y3) * b) / den
+        bearing = math.atan2(x, 1.0) + self.mount_yaw_rad
+        bearing = (bearing + math.pi) % (2.0 * math.pi) - math.pi
+        c = quad_px.mean(axis=0)
+        return Detection(bid, bearing, math.atan2(y, math.hypot(1.0, x)),
+                         (float(c[0]), float(c[1])), side_px)
+
+    def annotate(self, image, detections) -> np.ndarray:
+        """A copy of the frame with each marker outlined and its bearing written."""
+        cv = self.cv
+        out = image.copy() if image.ndim == 3 else cv.cvtColor(image, cv.COLOR_GRAY2BGR)
+        for d in detections:
+            x, y = (int(round(v)) for v in d.centre_px)
+            cv.circle(out, (x, y), 4, (0, 0, 255), -1)
+            cv.putText(out, f"{d.beacon_id}: {math.degrees(d.bearing_rad):+.2f} deg",
+                       (x + 6, y - 6), cv.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 255), 1)
+        return out
+
+
+class FrameSource:
+    """Frames with their capture time (s): a V4L2 device (``/dev/video0`` or ``0``), a
+    video file, or a folder of images (in name order). Files are timed by frame index over
+    their frame rate; a device by the wall clock at capture."""
+
+    def __init__(self, source: str, fps: float | None = None):
+        cv = self.cv = cv2()
+        self._files: list[Path] | None = None
+        self._cap = None
+        self._k = 0
+        path = Path(source)
+        self.live = False
+        if path.is_dir():
+            self._files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            if not self._files:
+                raise ConfigError("--source", "no images in this folder", source)
+            self.fps = fps or 30.0
+        else:
+            device = source.isdigit() or source.startswith("/dev/video")
+            self._cap = (cv.VideoCapture(int(source) if source.isdigit() else source,
+                                         cv.CAP_V4L2) if device else cv.VideoCapture(source))
+            if not self._cap.isOpened():
+                raise ConfigError("--source", "cannot open it as a camera or a video", source)
+            self.live = device
+            self.fps = fps or (self._cap.get(cv.CAP_PROP_FPS) or 30.0)
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        k = self._k
+        if self._files is not None:
+            if k >= len(self._files):
+                raise StopIteration
+            image = self.cv.imread(str(self._files[k]), self.cv.IMREAD_GRAYSCALE)
+            if image is None:
+                raise ConfigError("--source", "cannot read this image", str(self._files[k]))
+        else:
+            ok, image = self._cap.read()
+            if not ok:
+                raise StopIteration
+        self._k += 1
+        t_s = time.time() if self.live else k / self.fps
+        return t_s, image
+
+    def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
