@@ -5,6 +5,7 @@ before distortion), with optional blur and noise."""
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -44,16 +45,24 @@ class Marker:
 
 def render(intr: Intrinsics, markers, size=(640, 480), dictionary="DICT_4X4_50",
            blur_px: float = 0.0, noise: float = 0.0, seed: int = 0) -> np.ndarray:
+    """Markers given by bearing and range (:class:`Marker`)."""
+    quads = [(m.beacon_id, m.corners(with_quiet=True)) for m in
+             sorted(markers, key=lambda m: -m.range_m)]
+    return render_quads(intr, quads, size, dictionary, blur_px, noise, seed)
+
+
+def render_quads(intr: Intrinsics, quads, size=(640, 480), dictionary="DICT_4X4_50",
+                 blur_px: float = 0.0, noise: float = 0.0, seed: int = 0) -> np.ndarray:
+    """Markers given by the 3D corners (camera frame) of their quiet zones, far first."""
     w, h = size
     k = intr.matrix
     ideal = np.full((h, w), 170, np.uint8)                     # a grey wall
     d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
     px = 200
     q = int(round(QUIET * px))
-    for m in sorted(markers, key=lambda m: -m.range_m):
+    for beacon_id, pts in quads:
         img = np.full((px + 2 * q, px + 2 * q), 255, np.uint8)
-        img[q:q + px, q:q + px] = cv2.aruco.generateImageMarker(d, m.beacon_id, px)
-        pts = m.corners(with_quiet=True)
+        img[q:q + px, q:q + px] = cv2.aruco.generateImageMarker(d, beacon_id, px)
         if np.any(pts[:, 2] <= 0.05):
             continue
         uv = (k @ (pts / pts[:, 2:3]).T).T[:, :2].astype(np.float32)
@@ -68,10 +77,7 @@ def render(intr: Intrinsics, markers, size=(640, 480), dictionary="DICT_4X4_50",
         ideal = (ideal * (1.0 - a) + layer * a).astype(np.uint8)
     out = ideal
     if any(intr.distortion):
-        # each distorted pixel takes the ideal image where its undistorted ray falls
-        grid = np.stack(np.meshgrid(np.arange(w, dtype=np.float32),
-                                    np.arange(h, dtype=np.float32)), axis=-1).reshape(-1, 1, 2)
-        und = cv2.undistortPoints(grid, k, intr.coefficients, P=k).reshape(h, w, 2)
+        und = _distortion_map(intr, w, h)
         out = cv2.remap(ideal, und[..., 0], und[..., 1], cv2.INTER_LINEAR,
                         borderMode=cv2.BORDER_CONSTANT, borderValue=170)
     if blur_px:
@@ -82,8 +88,38 @@ def render(intr: Intrinsics, markers, size=(640, 480), dictionary="DICT_4X4_50",
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _distortion_map(intr: Intrinsics, w: int, h: int) -> np.ndarray:
+    """Each distorted pixel's place in the ideal image (where its undistorted ray falls)."""
+    grid = np.stack(np.meshgrid(np.arange(w, dtype=np.float32),
+                                np.arange(h, dtype=np.float32)), axis=-1).reshape(-1, 1, 2)
+    return cv2.undistortPoints(grid, intr.matrix, intr.coefficients, P=intr.matrix).reshape(
+        h, w, 2)
+
+
 def apparent_side_px(intr: Intrinsics, m: Marker) -> float:
     """The marker's mean edge in an ideal image, px."""
     pts = m.corners(with_quiet=False)
     uv = (intr.matrix @ (pts / pts[:, 2:3]).T).T[:, :2]
     return float(np.mean(np.hypot(*(np.roll(uv, -1, axis=0) - uv).T)))
+
+
+def wall_marker_quad(centre_ned, side_m: float, cam_ned, cam_yaw_rad: float,
+                     facing_deg: float = 270.0) -> np.ndarray:
+    """A vertical marker centred at ``centre_ned`` whose face looks toward the NED azimuth
+    ``facing_deg`` (270: west), in the frame of a level camera at ``cam_ned`` looking along
+    ``cam_yaw_rad``: its quiet zone's corners (top-left, top-right, bottom-right,
+    bottom-left as seen by someone it faces)."""
+    h = 0.5 * side_m * (1.0 + 2.0 * QUIET)
+    c = np.asarray(centre_ned, dtype=float)
+    a = math.radians(facing_deg - 90.0)               # the viewer's right
+    right, down = np.array([math.cos(a), math.sin(a), 0.0]), np.array([0.0, 0.0, 1.0])
+    corners = [c - h * right - h * down, c + h * right - h * down,
+               c + h * right + h * down, c - h * right + h * down]
+    f = np.array([math.cos(cam_yaw_rad), math.sin(cam_yaw_rad), 0.0])
+    r = np.array([-math.sin(cam_yaw_rad), math.cos(cam_yaw_rad), 0.0])
+    out = []
+    for p in corners:
+        v = p - np.asarray(cam_ned, dtype=float)
+        out.append((float(v @ r), float(v[2]), float(v @ f)))
+    return np.array(out)

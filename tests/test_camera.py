@@ -131,3 +131,89 @@ def test_bad_camera_input_is_one_line(tmp_path):
     doc["beacons"][4]["id"] = 60
     r = run_cli("plan", str(write_yaml(tmp_path, doc, "ids.yaml")))
     assert r.returncode == 2 and "beacons[4].id" in r.stderr and "has 50 markers" in r.stderr
+
+
+def test_a_rendered_flight_switches_as_the_stubs_own_sensor(tmp_path):
+    """Case 1 flown on the stub, its first 6.5 s of guidance rendered as a video from the
+    truth (a camera mounted 45 deg right of the nose, a mildly distorting lens, 1 m markers
+    at the beacons turned 45 deg from the wall toward the approach: flat on the wall, a
+    beacon ahead is seen edge-on), run through beacon-camera: the guidance core fed those
+    bearings along the same trajectory switches where it switches on the stub's own sensor
+    (exact bearings from the truth), within a tick."""
+    import csv
+
+    from companion.config import load_scenario
+    from companion.core.guidance import BearingSample, EventKind, SequentialPN
+    from tests.render import render_quads, wall_marker_quad
+
+    lens = Intrinsics(400.0, 400.0, 319.5, 239.5, (-0.12, 0.03, 0.0, 0.0, 0.0))
+    mount = math.radians(45.0)
+    doc = case1()
+    doc["camera"] = {"intrinsics": {"fx": lens.fx, "fy": lens.fy, "cx": lens.cx, "cy": lens.cy,
+                                    "distortion": list(lens.distortion)},
+                     "mount_yaw_deg": 45.0}
+    path = write_yaml(tmp_path, doc)
+    truth = tmp_path / "truth.csv"
+    r = run_cli("simulate", str(path), "--truth", str(truth), "--json")
+    assert r.returncode == 0, r.stderr
+    with truth.open() as f:
+        rows = [row for row in csv.DictReader(f) if row["mode"] == "OFFBOARD"
+                and row["sp_vx_m_s"] and float(row["sp_vx_m_s"]) != 0.0]
+    rows = rows[:int(6.5 * 50)]
+    sc = load_scenario(path)
+    beacons = [(b.id, b.north_m, b.east_m, -2.0) for b in sc.beacons]
+    video = tmp_path / "flight.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"FFV1"), 50.0, (640, 480),
+                             False)
+    poses = []
+    for row in rows:
+        cam = (float(row["north_m"]), float(row["east_m"]), float(row["down_m"]))
+        yaw = math.radians(float(row["yaw_deg"]))
+        poses.append((cam, yaw))
+        quads = sorted(((bid, wall_marker_quad((bn, be, bd), 1.0, cam, yaw + mount, 225.0))
+                        for bid, bn, be, bd in beacons), key=lambda q: -q[1][:, 2].mean())
+        writer.write(render_quads(lens, quads, noise=2.0, seed=len(poses)))
+    writer.release()
+    r = run_cli(str(path), "--source", str(video), "--fps", "50", "--json-lines",
+                module=CAMERA)
+    assert r.returncode == 0, r.stderr
+    seen = [json.loads(x)["bearings_deg"] for x in r.stdout.splitlines()]
+    assert len(seen) == len(rows)
+
+    def switches(bearings_of):
+        g = sc.guidance
+        core = SequentialPN(sc.frame, range(len(beacons)), g.fov_rad,
+                            yaw_gain_1_s=g.yaw_gain_1_s, beacon_timeout_s=g.beacon_timeout_s,
+                            initial_alpha_rad=g.initial_heading_rad)
+        out = []
+        for k, (_cam, yaw) in enumerate(poses):
+            cmd = core.step(BearingSample(k * 0.02, yaw, bearings_of(k)))
+            out += [(k, ev.from_beacon) for ev in cmd.events
+                    if ev.kind is EventKind.SEGMENT_SWITCH]
+        return out
+
+    place = {bid: i for i, (bid, *_r) in enumerate(beacons)}
+
+    def camera(k):
+        return {place[int(i)]: math.radians(b) for i, b in seen[k].items()}
+
+    def stub(k):
+        (n, e, _d), yaw = poses[k]
+        out = {}
+        for i, (_bid, bn, be, _bd) in enumerate(beacons):
+            b = (math.atan2(be - e, bn - n) - yaw + math.pi) % (2 * math.pi) - math.pi
+            if abs(b) < sc.guidance.fov_rad + math.radians(10.0):
+                out[i] = b
+        return out
+
+    ours, theirs = switches(camera), switches(stub)
+    assert len(theirs) >= 2
+    assert [s[1] for s in ours] == [s[1] for s in theirs]
+    assert all(abs(a[0] - b[0]) <= 1 for a, b in zip(ours, theirs, strict=True)), (ours, theirs)
+    # the camera's bearings against the truth: a tenth of a degree as a rule; the worst are
+    # the far beacons, small and seen at a slant
+    errs = sorted(abs(math.degrees(camera(k)[p] - stub(k)[p])) for k in range(len(poses))
+                  for p in camera(k) if p in stub(k))
+    print("bearing error deg: median", errs[len(errs) // 2], "p95", errs[int(0.95 * len(errs))],
+          "max", errs[-1], "of", len(errs))
+    assert errs[len(errs) // 2] < 0.05 and errs[int(0.95 * len(errs))] < 0.2 and errs[-1] < 1.0
