@@ -98,7 +98,7 @@ def test_report_draws_the_flight_and_tables_the_segments(case1_log, tmp_path):
     assert all(abs(float(row[5])) < 0.01 for row in rows)      # flown - planned, m
 
 
-@pytest.mark.parametrize("name", ["case1_stub.tlog", "px4_sih.tlog"])
+@pytest.mark.parametrize("name", ["case1_stub.tlog", "px4_sih.tlog", "ardupilot_sitl.tlog"])
 def test_the_shipped_logs_replay_and_report(name, tmp_path):
     log = DATA / name
     if not log.exists():
