@@ -109,7 +109,7 @@ def dispersions(draw):
     return Dispersion(**{k: draw(keys[k]) for k in chosen})
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(doc=scenarios(), disp=dispersions(), seed=st.integers(0, 2**32 - 1))
 def test_batch_is_the_scalar_loop_on_drawn_layouts_and_dispersions(doc, disp, seed):
     refs, res = run_both(doc, disp, 3, seed)

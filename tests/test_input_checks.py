@@ -142,12 +142,15 @@ def test_scattered_stamps_never_move_the_clock():
         assert c.check(300.0 + 0.01 * (k + 1), 1000.0 + 0.01 * k) == 0
 
 
-@given(st.sampled_from([M.LANDING_TARGET_TYPE_VISION_FIDUCIAL, M.LANDING_TARGET_TYPE_LIGHT_BEACON]),
+@given(st.sampled_from([M.LANDING_TARGET_TYPE_VISION_FIDUCIAL, M.LANDING_TARGET_TYPE_LIGHT_BEACON,
+                        M.LANDING_TARGET_TYPE_RADIO_BEACON, M.LANDING_TARGET_TYPE_VISION_OTHER]),
        st.sampled_from([M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_BODY_NED, M.MAV_FRAME_LOCAL_NED]),
        st.floats())
 def test_a_landing_target_is_a_bearing_only_when_understood_and_on_the_circle(kind, frame, ax):
     rec = link._bearing(kind, frame, ax, 1_000_000, 3)
-    understood = kind == M.LANDING_TARGET_TYPE_LIGHT_BEACON and frame in link.BODY_FRAMES
+    understood = kind in (M.LANDING_TARGET_TYPE_LIGHT_BEACON,          # the stub's
+                          M.LANDING_TARGET_TYPE_VISION_FIDUCIAL        # beacon-camera's
+                          ) and frame in link.BODY_FRAMES
     if not understood:
         assert rec is False
     elif not abs(ax) <= math.pi:

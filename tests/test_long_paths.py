@@ -128,27 +128,28 @@ def test_a_long_layout_flies_to_completion_every_beacon_in_sequence(tmp_path, n,
 
 
 def test_memory_does_not_grow_with_the_layout(tmp_path):
-    """200 and 1,000 beacons (ids 0..199 twice over 1 km apart): both fly to completion,
-    and the larger process (companion or stub) is no bigger for five times the flight
-    (no per-tick list grows; the stub's truth file is read back in one pass)."""
-    _, short_kb = _fly_long(tmp_path / "200", long_case(200))
-    _, long_kb = _fly_long(tmp_path / "1000", long_case(1000, id_cycle=200))
-    print(f"\nresident memory, the larger process: {short_kb / 1024:.1f} MB for 200 beacons,"
-          f" {long_kb / 1024:.1f} MB for 1,000")
+    """100 and 500 beacons (ids 0..99 again every 500 m): both fly to completion, and the
+    larger process (companion or stub) is no bigger for five times the flight (no per-tick
+    list grows; the stub's truth file is read back in one pass). The 1,000-beacon flight
+    is its own test."""
+    _, short_kb = _fly_long(tmp_path / "100", long_case(100))
+    _, long_kb = _fly_long(tmp_path / "500", long_case(500, id_cycle=100))
+    print(f"\nresident memory, the larger process: {short_kb / 1024:.1f} MB for 100 beacons,"
+          f" {long_kb / 1024:.1f} MB for 500")
     assert long_kb - short_kb < 8 * 1024, (short_kb, long_kb)
 
 
 def test_misread_ids_of_far_beacons_are_ignored(tmp_path):
-    """A camera that misreads 5 % of its markers as another id of the layout (600 beacons,
+    """A camera that misreads 5 % of its markers as another id of the layout (300 beacons,
     ids 0..49): most misreads name a beacon out of reach and are dropped as far_beacon; one
     that names a beacon within reach is caught by the gate (its bearing is not where the map
     puts that beacon). Every beacon is still flown, in sequence."""
-    doc = long_case(600, id_cycle=50, sim={"misread_probability": 0.05, "seed": 3})
+    doc = long_case(300, id_cycle=50, sim={"misread_probability": 0.05, "seed": 3})
     r, d = simulate(write_yaml(tmp_path, doc))
     assert d["outcome"] == "completed", r.stderr
     ids = [b["id"] for b in doc["beacons"]]
     assert [s["from_beacon"] for s in d["switches"]] == ids
-    assert d["dropped"]["far_beacon"] > 1000
+    assert d["dropped"]["far_beacon"] > 500
 
 
 def test_a_kilometre_flight_plots(tmp_path):

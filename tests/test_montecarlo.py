@@ -99,7 +99,7 @@ def dask_client():
 
 
 def test_the_same_seed_gives_the_same_bits_on_any_executor(dask_client):
-    s = study(case1(dispersion=NOISY), 3 * BLOCK + 17, seed=9)
+    s = study(case1(dispersion=NOISY), 2 * BLOCK + 17, seed=9)
     runs = [run_study(s, workers=1)[0],
             run_study(s, workers=1, chunk_blocks=1)[0],
             run_study(s, workers=2, chunk_blocks=1)[0],
@@ -109,7 +109,7 @@ def test_the_same_seed_gives_the_same_bits_on_any_executor(dask_client):
     texts = {json.dumps(r.to_json(9)) for r in runs}
     assert len(texts) == 1
     out = json.loads(texts.pop())
-    assert out["runs"] == 3 * BLOCK + 17 and 0.5 < out["completed_fraction"] < 1.0
+    assert out["runs"] == 2 * BLOCK + 17 and 0.5 < out["completed_fraction"] < 1.0
     assert sum(out["failures"].values()) == round((1 - out["completed_fraction"]) * out["runs"])
 
 

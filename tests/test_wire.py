@@ -140,11 +140,17 @@ def test_signed_mavlink1_and_cut_off_frames_go_to_pymavlink():
 
 
 def test_non_beacon_landing_targets_are_ignored_like_pymavlink():
-    mav, sink, enc = _pair()
-    mav.landing_target_send(5, 1, M.MAV_FRAME_BODY_FRD, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                            [1.0, 0.0, 0.0, 0.0], M.LANDING_TARGET_TYPE_VISION_FIDUCIAL, 0)
-    recs, rest, nbad = _records_via_wire(sink.data)
-    assert recs == [] == _records_via_pymavlink(sink.data)
+    """A radio beacon or another vision target is not a bearing to one of ours; a light
+    beacon (the stub's) and a fiducial marker (beacon-camera's) are, by both decoders."""
+    for kind, read in ((M.LANDING_TARGET_TYPE_RADIO_BEACON, False),
+                       (M.LANDING_TARGET_TYPE_VISION_OTHER, False),
+                       (M.LANDING_TARGET_TYPE_VISION_FIDUCIAL, True)):
+        mav, sink, enc = _pair()
+        mav.landing_target_send(5, 1, M.MAV_FRAME_BODY_FRD, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                0.0, [1.0, 0.0, 0.0, 0.0], kind, 0)
+        recs, rest, nbad = _records_via_wire(sink.data)
+        assert recs == _records_via_pymavlink(sink.data)
+        assert len(recs) == (1 if read else 0), kind
 
 
 @given(u32, f32, f32, f32, f32, st.integers(0, 65535), u8, u8, u8, u8)

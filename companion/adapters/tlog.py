@@ -115,7 +115,7 @@ class TlogWriter:
             return
         stamp = self._stamp() if t_s is None else _STAMP.pack(int(t_s * 1e6))
         try:
-            f.write(b"".join(stamp + fr for fr in frames))
+            f.write(stamp + stamp.join(frames))         # stamp, frame, stamp, frame ...
             self.entries += len(frames)
             now = self._wall()
             if now - self._last_flush >= FLUSH_EVERY_S:
@@ -125,38 +125,9 @@ class TlogWriter:
             self._fail(exc)
 
     def write_data(self, data: bytes, t_s: float | None = None) -> None:
-        """A datagram (or a stream's whole frames), one entry per frame (the hot path: the
-        frames are cut and stamped in one pass)."""
-        f = self._f
-        if f is None:
-            return
-        stamp = self._stamp() if t_s is None else _STAMP.pack(int(t_s * 1e6))
-        parts, i, n = [], 0, len(data)
-        while i < n:
-            stx = data[i]
-            if stx == 0xFD and i + 10 <= n:
-                size = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
-            elif stx == 0xFE and i + 6 <= n:
-                size = 8 + data[i + 1]
-            else:
-                i += 1
-                continue
-            if i + size > n:
-                break
-            parts.append(stamp)
-            parts.append(data[i:i + size])
-            i += size
-        if not parts:
-            return
-        try:
-            f.write(b"".join(parts))
-            self.entries += len(parts) >> 1
-            now = self._wall()
-            if now - self._last_flush >= FLUSH_EVERY_S:
-                f.flush()
-                self._last_flush = now
-        except OSError as exc:
-            self._fail(exc)
+        """A datagram (or a stream's whole frames), one entry per frame."""
+        if self._f is not None:
+            self.write_frames(frames_of(data), t_s)
 
     def scenario(self, text: str) -> None:
         """The scenario file's text, compressed, in TUNNEL frames (see the module)."""
