@@ -184,6 +184,26 @@ def test_a_stalled_companion_replays_its_stall(tmp_path):
     assert rep.same, rep.to_json()
 
 
+def test_ticks_too_old_to_answer_are_left_unanswered_in_the_replay_too(tmp_path):
+    """SIGSTOP for 0.3 s (under the stall timeout, over a tick): the backlog's ticks are
+    too old to answer live; the log notes them and the replay leaves them too."""
+    logs, comp, stub = _run_with_stub(tmp_path, case1())
+    try:
+        _wait_for_log(logs, 120_000)
+        comp.send_signal(signal.SIGSTOP)
+        time.sleep(0.3)
+        comp.send_signal(signal.SIGCONT)
+        comp.wait(timeout=60)
+    finally:
+        stop(comp, stub)
+    (log,) = logs.glob("*.tlog")
+    notes = [T.decode(fr).text for _t, fr in T.read_tlog(log)
+             if T.decode(fr).get_type() == "STATUSTEXT" and fr[6] == 191]
+    assert "tick too old to answer" in notes
+    rep = replay(log)
+    assert rep.same, rep.to_json()
+
+
 def test_a_run_stopped_by_sigterm_leaves_a_whole_log(tmp_path):
     logs, comp, stub = _run_with_stub(tmp_path, case1())
     try:

@@ -16,7 +16,7 @@ from companion.adapters.bearings import MavlinkBearings, VirtualBearings
 from companion.adapters.link import Bearing, MavLink
 from companion.config import Scenario, parse_scenario
 from companion.errors import CompanionError, ConfigError
-from companion.flight.runner import SIGNAL_EVENT, STALL_EVENT
+from companion.flight.runner import SIGNAL_EVENT, STALE_EVENT, STALL_EVENT
 
 _SP_ID = M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 _LT_ID = M.MAVLINK_MSG_ID_LANDING_TARGET
@@ -98,6 +98,7 @@ class _ReplayLink(MavLink):
         self.now_s = datagrams[0][0] + offset_s if datagrams else 0.0
         self._stalls = stalls or {}
         self.on_datagram = lambda k: None
+        self.last_datagram = -1
         self.sent: list[dict] = []
         self.conn.write = lambda buf: None              # heartbeats, commands: not sent
         self._write = self._keep                        # setpoints: kept
@@ -124,6 +125,7 @@ class _ReplayLink(MavLink):
             self.now_s = t_s + self._offset
             self.rx_ns = self.rx_age_ref_ns = round(self.now_s * 1e9)
             ticked = self._process(data, out)
+            self.last_datagram = self._next - 1
             self.on_datagram(self._next - 1)
             stall_t = self._stalls.get(self._next - 1)
             if stall_t is not None:       # the loop found itself stalled after this read
@@ -192,6 +194,7 @@ def replay(path) -> ReplayReport:
     recorded, camera, datagrams, positions = [], [], [], []
     stalls: dict[int, float] = {}      # datagram index -> when the live loop found a stall
     signals: dict[int, int] = {}       # datagram index -> the signal handled after it
+    stale: set[int] = set()            # datagrams whose tick live found too old
     last_t = None
     for t_s, fr in entries:
         sysid, comp, msg_id = _ids(fr)
@@ -203,6 +206,8 @@ def replay(path) -> ReplayReport:
                     stalls[len(datagrams) - 1] = t_s
                 elif text.startswith(SIGNAL_EVENT):  # and here a signal ended the flight
                     signals[len(datagrams) - 1] = int(text.split()[-1])
+                elif text.startswith(STALE_EVENT):   # its tick was not answered live
+                    stale.add(len(datagrams) - 1)
             if msg_id == _SP_ID:
                 msg = T.decode(fr)
                 if msg is not None:
@@ -239,6 +244,9 @@ def replay(path) -> ReplayReport:
                           max_tick_age_s=math.inf)
     link.on_datagram = lambda k: (setattr(companion, "stop_signal", signals[k])
                                   if k in signals else None)
+    # a tick live left unanswered (its datagram waited too long) is left so here: the
+    # clock of the log cannot tell it, the note can
+    companion._stale = lambda: link.last_datagram in stale
     try:
         companion.run()
     except _ReplayEnd:

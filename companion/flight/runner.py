@@ -80,6 +80,8 @@ POSITION_PROGRESS_S = 5.0        # waiting for a position estimate: a line this 
 STALL_EVENT = "loop stalled"
 #: and of a SIGINT or SIGTERM that ended the flight
 SIGNAL_EVENT = "stopped by signal"
+#: and of a tick left unanswered because its datagram had waited too long
+STALE_EVENT = "tick too old to answer"
 POSITION_MAX_AGE_S = 0.3         # an older LOCAL_POSITION_NED is not the vehicle's position
 
 
@@ -230,6 +232,8 @@ class Companion:
         if time.time_ns() - ref_ns <= self._tick_age_ns:
             return False
         self.stale_ticks += 1
+        if self.link.tlog is not None:          # so that a replay leaves it unanswered too
+            self.link.tlog.event(STALE_EVENT)
         return True
 
     def _ms(self, t_s: float) -> int:
