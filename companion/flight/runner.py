@@ -232,9 +232,15 @@ class Companion:
         if time.time_ns() - ref_ns <= self._tick_age_ns:
             return False
         self.stale_ticks += 1
-        if self.link.tlog is not None:          # so that a replay leaves it unanswered too
-            self.link.tlog.event(STALE_EVENT)
+        self._note(STALE_EVENT)                 # so that a replay leaves it unanswered too
         return True
+
+    def _note(self, text: str) -> None:
+        """A note in the flight's telemetry log (adapters.tlog.TlogWriter.event), if the
+        link keeps one: what a replay must know that no frame shows."""
+        tlog = getattr(self.link, "tlog", None)
+        if tlog is not None:
+            tlog.event(text)
 
     def _ms(self, t_s: float) -> int:
         # time_boot_ms echoes the latest ATTITUDE (PX4 ignores it; the stub's lockstep
@@ -429,8 +435,7 @@ class Companion:
         gap, self._loop_wall = now - self._loop_wall, now
         if gap <= self.sc.mavlink.stall_timeout_s:
             return False
-        if self.link.tlog is not None:          # so that a replay stalls here too
-            self.link.tlog.event(f"{STALL_EVENT} {gap:.6f}")
+        self._note(f"{STALL_EVENT} {gap:.6f}")  # so that a replay stalls here too
         dropped = self.link.drain()
         self._stall_s = gap
         self._stall_t = self.att.t_s if self.att is not None else 0.0
@@ -604,8 +609,7 @@ class Companion:
         t = self.att.t_s if self.att else 0.0
         if stage in (Stage.END, Stage.DONE, Stage.STOPPED):
             return
-        if self.link.tlog is not None:          # so that a replay is stopped here too
-            self.link.tlog.event(f"{SIGNAL_EVENT} {self.stop_signal}")
+        self._note(f"{SIGNAL_EVENT} {self.stop_signal}")   # a replay is stopped here too
         if stage is Stage.WAIT_HEARTBEAT or self.att is None:
             self.life.go(Stage.STOPPED, t)
             self.result.outcome, self.result.reason = "interrupted", "signal before flight"
