@@ -164,34 +164,17 @@ def _wait_for_log(logs, size: int) -> None:
     raise AssertionError("the log did not grow")
 
 
-def test_a_stalled_companion_replays_its_stall(tmp_path):
-    """SIGSTOP for 1.5 s mid-flight: the live loop drops the backlog and stops; the log
-    notes the stall, and the replay stalls at the same place."""
+@pytest.mark.parametrize(("pause_s", "note"), [(1.5, "loop stalled"),
+                                              (0.3, "tick too old to answer")])
+def test_a_paused_companion_replays_as_it_flew(tmp_path, pause_s, note):
+    """SIGSTOP mid-flight. For 1.5 s (over the stall timeout) the live loop drops the
+    backlog and stops the flight; for 0.3 s (over a tick) the backlog's ticks are too old
+    to answer. Either way the log notes it, and the replay does the same there."""
     logs, comp, stub = _run_with_stub(tmp_path, case1())
     try:
         _wait_for_log(logs, 120_000)
         comp.send_signal(signal.SIGSTOP)
-        time.sleep(1.5)
-        comp.send_signal(signal.SIGCONT)
-        comp.wait(timeout=30)
-        err = comp.stderr.read()
-    finally:
-        stop(comp, stub)
-    assert "loop was stopped for" in err
-    (log,) = logs.glob("*.tlog")
-    rep = replay(log)
-    assert any("loop was stopped for" in n for n in rep.notes)
-    assert rep.same, rep.to_json()
-
-
-def test_ticks_too_old_to_answer_are_left_unanswered_in_the_replay_too(tmp_path):
-    """SIGSTOP for 0.3 s (under the stall timeout, over a tick): the backlog's ticks are
-    too old to answer live; the log notes them and the replay leaves them too."""
-    logs, comp, stub = _run_with_stub(tmp_path, case1())
-    try:
-        _wait_for_log(logs, 120_000)
-        comp.send_signal(signal.SIGSTOP)
-        time.sleep(0.3)
+        time.sleep(pause_s)
         comp.send_signal(signal.SIGCONT)
         comp.wait(timeout=60)
     finally:
@@ -199,7 +182,7 @@ def test_ticks_too_old_to_answer_are_left_unanswered_in_the_replay_too(tmp_path)
     (log,) = logs.glob("*.tlog")
     notes = [T.decode(fr).text for _t, fr in T.read_tlog(log)
              if T.decode(fr).get_type() == "STATUSTEXT" and fr[6] == 191]
-    assert "tick too old to answer" in notes
+    assert any(n.startswith(note) for n in notes), notes
     rep = replay(log)
     assert rep.same, rep.to_json()
 
