@@ -215,7 +215,9 @@ class ArduCopter(Commander):
                 and t_s - sp.t_s > self.guided_timeout_s):
             self.setpoint = None
             self.hold_pos = list(pos_ned_m)
-            self.say(M.MAV_SEVERITY_WARNING, "guided velocity timed out: holding")
+            # real ArduCopter says nothing here (the conformance traces: no warning after a
+            # stream stopped): a note of the stub's own, below warning
+            self.say(M.MAV_SEVERITY_INFO, "guided velocity timed out: holding")
 
     # --- control ------------------------------------------------------------------------
     def command(self, pos_ned_m, yaw_rad: float) -> VelocityCommand:
