@@ -140,3 +140,39 @@ def test_a_biased_velocity_estimate_is_flown_back_to_the_path():
     both, _ = _fly(courses, TrackHold(3.0, 1.0), VelocityBias(), vel_error=err,
                    report_error=err)
     assert max(abs(e) for e in both) < 0.1 and abs(both[-1]) < 1e-3
+
+
+_ANGLE = st.floats(-math.pi, math.pi, allow_nan=False)
+_OFFSET = st.floats(-0.5, 0.5, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(azimuth=_ANGLE, side=st.sampled_from([-1, 1]),
+       alpha=st.floats(-1.2, 1.2, allow_nan=False), dx=_OFFSET, dy=_OFFSET)
+def test_the_hold_never_starts_by_pulling_the_vehicle_toward_the_wall(azimuth, side, alpha,
+                                                                        dx, dy):
+    """Wherever guidance begins near the start, the first correction turns the course away
+    from the wall or not at all; a vehicle on the wall's side of the planned path is steered
+    out to it (its reference is the configured start), one beyond it is left where it is.
+    And the batch simulator's arrays get the same starts as single positions."""
+    from companion.core.geometry import WallFrame
+    from companion.core.track import reference_start
+
+    frame = WallFrame((3.0, -2.0), azimuth, side)
+    start = frame.wall2ned(-4.0, 1.0)
+    vehicle = frame.wall2ned(-4.0 + dx, 1.0 + dy)
+    course = frame.wall2ned_angle(alpha)
+    ref = reference_start(frame, alpha, start, vehicle)
+    hold = TrackHold(start_ne_m=ref)
+    turned = hold.step(0.0, course, 1.0, 0.0, vehicle)
+    y_rate = lambda c: math.sin(frame.ned2wall_angle(c))      # noqa: E731 (away from the wall)
+    assert y_rate(turned) >= y_rate(course) - 1e-12
+    wall_side = dy * math.cos(alpha) - dx * math.sin(alpha) < -1e-9
+    if wall_side:
+        assert ref == start and y_rate(turned) > y_rate(course)
+    elif dy * math.cos(alpha) - dx * math.sin(alpha) > 1e-9:
+        assert ref == vehicle and turned == course
+    import numpy as np
+    arrays = reference_start(frame, alpha, start, (np.array([vehicle[0], start[0]]),
+                                                   np.array([vehicle[1], start[1]])))
+    assert (arrays[0][0], arrays[1][0]) == ref

@@ -32,7 +32,7 @@ from companion.core.guidance import (
     SequentialPN,
     velocity_setpoint_ned,
 )
-from companion.core.track import BIAS_WINDOW_S, TrackHold, VelocityBias
+from companion.core.track import BIAS_WINDOW_S, TrackHold, VelocityBias, reference_start
 
 #: how a flight ends (the names of ``run``'s outcomes where there is one)
 OUTCOMES = ("completed", "beacon_skipped", "too_close", "sensor_lost", "corner_too_sharp",
@@ -135,12 +135,14 @@ def fly_reference(model: FlightModel, disp: Dispersion, params: FlightParams, i:
                         frames=model.beacon_frames if model.cornered else None,
                         yaw_gain_1_s=model.yaw_gain_1_s, beacon_timeout_s=model.beacon_timeout_s,
                         course_ki_1_s=model.course_ki_1_s, initial_alpha_rad=model.alpha_1i_rad)
-    track = TrackHold(model.track_gain_1_s, model.track_ki_1_s2, start_ne_m=model.start_ne_m)
+    start = (float(params.start_n_m[i]), float(params.start_e_m[i]))
+    track = TrackHold(model.track_gain_1_s, model.track_ki_1_s2, start_ne_m=reference_start(
+        model.frames[0], model.alpha_1i_rad, model.start_ne_m, start))
     vbias = VelocityBias(model.bias_window_s or BIAS_WINDOW_S)
     for t_rest in rest_times(model):       # the hover before guidance: the window is full
-        vbias.feed(t_rest, (float(params.start_n_m[i]), float(params.start_e_m[i])), (0.0, 0.0))
+        vbias.feed(t_rest, start, (0.0, 0.0))
 
-    pos = [float(params.start_n_m[i]), float(params.start_e_m[i])]
+    pos = list(start)
     vel = [0.0, 0.0]                   # the vehicle's own (through the air)
     yaw, rate = float(params.yaw0_rad[i]), 0.0
     queue: list = []                   # (deliver_t, t_measured, bearings) not yet delivered

@@ -4,7 +4,9 @@
 """Cross-track hold on the reference path of the guidance law.
 
 The reference path is where an ideal vehicle would be: it starts at the configured start
-(where the plan starts; guidance begins within a few centimetres of it), or where the first
+(where the plan starts; guidance begins within centimetres of it), unless the vehicle
+began on the side of that path away from the wall (:func:`reference_start`: the hold pulls
+a vehicle out to the plan, never in toward the wall from where it began), or where the first
 position estimate puts the vehicle, and integrates the law's velocity (``speed`` along the
 law's course, before any correction) from tick to tick. Each new position estimate is compared with the
 reference at the estimate's own time; the along-track part of the difference is dropped
@@ -26,12 +28,42 @@ from __future__ import annotations
 import math
 from collections import deque
 
+import numpy as np
+
 #: the hold may steer the velocity at most this far from the law's course, rad
 MAX_TRACK_CORRECTION_RAD = math.radians(30.0)
 #: the integral term is limited to this cross-track speed, m/s
 MAX_INTEGRAL_M_S = 0.5
 #: a position estimate more than this older than the tick is not used, s
 MAX_POSITION_AGE_S = 0.3
+
+
+def reference_start(frame, alpha_rad: float, start_ne_m, vehicle_ne_m):
+    """Where the cross-track reference starts (north, east, m).
+
+    The configured start, when the vehicle is on the wall's side of the path the law flies
+    from there (the straight line through the start along ``alpha_rad``) or on it: the
+    hold then steers it out to the planned path. Otherwise where the vehicle is: pulling it
+    across to the planned path would take it nearer the beacon line than where guidance
+    began (PX4 SIH began up to 0.1 m beyond the start and dipped 0.02 m under its start
+    clearance). Works elementwise on numpy arrays of positions.
+
+    Parameters
+    ----------
+    frame : WallFrame
+        The first piece's wall frame.
+    alpha_rad : float
+        The law's initial course in that frame (alpha_1i), rad.
+    start_ne_m, vehicle_ne_m : pair of float (or of arrays)
+        The configured start and the vehicle's position estimate, north and east, m.
+    """
+    xs, ys = frame.ned2wall(start_ne_m[0], start_ne_m[1])
+    xv, yv = frame.ned2wall(vehicle_ne_m[0], vehicle_ne_m[1])
+    beyond = (yv - ys) * math.cos(alpha_rad) - (xv - xs) * math.sin(alpha_rad) > 0.0
+    if np.ndim(beyond) == 0:
+        return (vehicle_ne_m[0], vehicle_ne_m[1]) if beyond else (start_ne_m[0], start_ne_m[1])
+    return (np.where(beyond, vehicle_ne_m[0], start_ne_m[0]),
+            np.where(beyond, vehicle_ne_m[1], start_ne_m[1]))
 
 
 class TrackHold:

@@ -43,7 +43,7 @@ from companion.core.latency import LatencyLog
 from companion.core.lifecycle import CONTROL_STAGES, STALL_STAGES, Lifecycle, Stage
 from companion.core.pacing import AnswerBudget, SetpointClock, TickForecast
 from companion.core.refusal import Refusals
-from companion.core.track import BIAS_WINDOW_S, TrackHold, VelocityBias
+from companion.core.track import BIAS_WINDOW_S, TrackHold, VelocityBias, reference_start
 from companion.errors import (
     BadSetpoint,
     FlightAborted,
@@ -73,7 +73,10 @@ START_MAX_TRIM_M = 1.0           # and its limit
 START_TRIM_MAX_SPEED_M_S = 0.15  # and it integrates only this slow (position track, 1 s)
 START_MAX_SPEED_M_S = 0.3        # and this slow over ground (its position track, last second)
 START_RECENT_S = 0.3             # and, over this last span of the track,
-START_MAX_APPROACH_M_S = 0.05    # not nearing the beacon line faster than this
+#: not nearing the beacon line faster than this (PX4 SIH flights that began at 0.045-0.049
+#: m/s toward it, allowed until 2026-12-17, dipped 0.016-0.021 m under the start clearance
+#: while the velocity loop turned them; the margin is the position estimate's own jitter)
+START_MAX_APPROACH_M_S = 0.01
 SETTLE_TIMEOUT_S = 30.0          # transit plus align not done in this (after the transit)
 POSITION_PROGRESS_S = 5.0        # waiting for a position estimate: a line this often
 #: the telemetry log's note of a stall of the loop (adapters.tlog.TlogWriter.event)
@@ -842,8 +845,8 @@ class Companion:
                                  yaw_gain_1_s=g.yaw_gain_1_s, beacon_timeout_s=g.beacon_timeout_s,
                                  course_ki_1_s=g.course_ki_1_s,
                                  initial_alpha_rad=g.initial_heading_rad)   # from rest
-        self.track = TrackHold(g.track_gain_1_s, g.track_ki_1_s2,
-                               start_ne_m=self.start_ned_m[:2])
+        self.track = TrackHold(g.track_gain_1_s, g.track_ki_1_s2, start_ne_m=reference_start(
+            self.frame, g.initial_heading_rad, self.start_ned_m[:2], self.pos.pos_ned_m[:2]))
         self.result.guide_start_t_s = t
         self.result.guide_start_off_m = off_m
         self._go(Stage.GUIDE, t, f"alpha_1i {math.degrees(g.initial_heading_rad):.3f} deg, "
