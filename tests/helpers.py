@@ -72,7 +72,8 @@ def run_cli(*args: str, module: str = "companion", timeout: float = 120.0,
     directory searched for modules before everything else (to hide an installed one)."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(p) for p in (path_first, ROOT) if p is not None]))
-    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True,
+    kw.setdefault("text", True)
+    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True,
                           timeout=timeout, cwd=ROOT, env=env, **kw)
 
 

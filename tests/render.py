@@ -57,24 +57,26 @@ def render_quads(intr: Intrinsics, quads, size=(640, 480), dictionary="DICT_4X4_
     w, h = size
     k = intr.matrix
     ideal = np.full((h, w), 170, np.uint8)                     # a grey wall
-    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
-    px = 200
-    q = int(round(QUIET * px))
     for beacon_id, pts in quads:
-        img = np.full((px + 2 * q, px + 2 * q), 255, np.uint8)
-        img[q:q + px, q:q + px] = cv2.aruco.generateImageMarker(d, beacon_id, px)
         if np.any(pts[:, 2] <= 0.05):
             continue
+        img = _marker_image(dictionary, beacon_id)
         uv = (k @ (pts / pts[:, 2:3]).T).T[:, :2].astype(np.float32)
+        lo = np.maximum(np.floor(uv.min(axis=0)) - 2, 0).astype(int)
+        hi = np.minimum(np.ceil(uv.max(axis=0)) + 2, (w, h)).astype(int)
+        if np.any(hi <= lo):
+            continue                                           # out of the ideal image
         src = np.float32([[0, 0], [img.shape[1], 0], [img.shape[1], img.shape[0]],
                           [0, img.shape[0]]])
-        hom = cv2.getPerspectiveTransform(src, uv)
-        layer = cv2.warpPerspective(img, hom, (w, h), flags=cv2.INTER_AREA,
+        hom = cv2.getPerspectiveTransform(src, uv - lo.astype(np.float32))
+        box = (int(hi[0] - lo[0]), int(hi[1] - lo[1]))         # warp only the marker's box
+        layer = cv2.warpPerspective(img, hom, box, flags=cv2.INTER_AREA,
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        mask = cv2.warpPerspective(np.full(img.shape, 255, np.uint8), hom, (w, h),
+        mask = cv2.warpPerspective(np.full(img.shape, 255, np.uint8), hom, box,
                                    flags=cv2.INTER_AREA)
         a = mask.astype(float) / 255.0
-        ideal = (ideal * (1.0 - a) + layer * a).astype(np.uint8)
+        sub = ideal[lo[1]:hi[1], lo[0]:hi[0]]
+        ideal[lo[1]:hi[1], lo[0]:hi[0]] = (sub * (1.0 - a) + layer * a).astype(np.uint8)
     out = ideal
     if any(intr.distortion):
         und = _distortion_map(intr, w, h)
@@ -84,8 +86,19 @@ def render_quads(intr: Intrinsics, quads, size=(640, 480), dictionary="DICT_4X4_
         out = cv2.GaussianBlur(out, (0, 0), blur_px)
     if noise:
         rng = np.random.default_rng(seed)
-        out = np.clip(out + rng.normal(0.0, noise, out.shape), 0, 255).astype(np.uint8)
+        out = np.clip(out + noise * rng.standard_normal(out.shape, dtype=np.float32), 0,
+                      255).astype(np.uint8)
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _marker_image(dictionary: str, beacon_id: int, px: int = 200) -> np.ndarray:
+    """The marker with its white quiet zone, ``px`` pixels across the black square."""
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    q = int(round(QUIET * px))
+    img = np.full((px + 2 * q, px + 2 * q), 255, np.uint8)
+    img[q:q + px, q:q + px] = cv2.aruco.generateImageMarker(d, beacon_id, px)
+    return img
 
 
 @functools.lru_cache(maxsize=8)

@@ -6,14 +6,18 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
 import socket
+import subprocess
+import sys
 
 import pytest
 
 cv2 = pytest.importorskip("cv2")
 
 from companion.adapters.camera import Intrinsics, MarkerCamera  # noqa: E402
-from tests.helpers import case1, run_cli, write_yaml  # noqa: E402
+from tests.helpers import ROOT, case1, free_udp_port, run_cli, write_yaml  # noqa: E402
 from tests.render import Marker, apparent_side_px, render  # noqa: E402
 
 CAMERA = "companion.commands.camera_cli"
@@ -98,28 +102,50 @@ def test_the_command_reads_a_folder_prints_sends_and_annotates(tmp_path):
     assert len(list((tmp_path / "debug").glob("*.png"))) == 3
 
 
-def test_the_command_sends_landing_targets_the_companion_reads(tmp_path):
-    from companion.adapters.link import MavLink
+def _pgm(image) -> bytes:
+    return b"P5\n# a comment\n%d %d\n255\n" % (image.shape[1], image.shape[0]) + image.tobytes()
 
-    frames = tmp_path / "frames"
-    frames.mkdir()
-    cv2.imwrite(str(frames / "000.png"), render(PINHOLE, FIELD))
+
+def test_the_command_reads_frames_on_stdin_and_sends_a_datagram_a_frame(tmp_path):
+    """``--source -``: binary PGM (and PPM) frames piped in; each frame's markers go out as
+    LANDING_TARGETs in one datagram (a receiver acting on a frame at once sees all of it),
+    of type VISION_FIDUCIAL, which the companion reads beside LIGHT_BEACON."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from companion.adapters.tlog import decode, frames_of
+
+    grey = render(PINHOLE, FIELD)
+    colour = cv2.cvtColor(grey, cv2.COLOR_GRAY2RGB)
+    stream = _pgm(grey) + b"P6\n%d %d\n255\n" % (640, 480) + colour.tobytes()
     path = _scenario(tmp_path, PINHOLE)
-    rx = MavLink("udpin:127.0.0.1:0", lock_first_sender=True)
-    try:
-        r = run_cli(str(path), "--source", str(frames), "--send",
-                    f"udpout:127.0.0.1:{rx.local_port}", module=CAMERA)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.settimeout(5.0)
+        r = run_cli(str(path), "--source", "-", "--send",
+                    f"udpout:127.0.0.1:{sock.getsockname()[1]}", module=CAMERA, text=False,
+                    input=stream)
         assert r.returncode == 0, r.stderr
-        got = {}
-        for _ in range(20):
-            got.update({b.beacon_id: b for b in rx.read(0.2) if hasattr(b, "beacon_id")})
-            if len(got) == len(FIELD):
-                break
-    finally:
-        rx.close()
-    assert set(got) == {m.beacon_id for m in FIELD}
-    for m in FIELD:
-        assert abs(math.degrees(got[m.beacon_id].bearing_rad) - m.bearing_deg) < 0.1
+        datagrams = [sock.recv(65536), sock.recv(65536)]
+    for data in datagrams:
+        msgs = [decode(f) for f in frames_of(data)]
+        assert [m.get_type() for m in msgs] == ["LANDING_TARGET"] * len(FIELD)
+        assert len({m.get_header().seq for m in msgs}) == len(FIELD)
+        got = {m.target_num: m for m in msgs}
+        assert set(got) == {m.beacon_id for m in FIELD}
+        for m in FIELD:
+            t = got[m.beacon_id]
+            assert t.type == mavlink.LANDING_TARGET_TYPE_VISION_FIDUCIAL
+            assert abs(math.degrees(t.angle_x) - m.bearing_deg) < 0.1
+
+
+def test_a_broken_frame_stream_is_one_line(tmp_path):
+    path = _scenario(tmp_path, PINHOLE)
+    for stream, what in ((b"P2\n2 2\n255\n0 0 0 0\n", "8-bit binary"),
+                         (b"P5\n640 480\n255\n" + bytes(1000), "inside a frame"),
+                         (b"P5\n640", "inside a header")):
+        r = run_cli(str(path), "--source", "-", module=CAMERA, text=False, input=stream)
+        err = r.stderr.decode()
+        assert r.returncode == 2 and what in err and "Traceback" not in err, err
 
 
 def test_bad_camera_input_is_one_line(tmp_path):
@@ -217,3 +243,79 @@ def test_a_rendered_flight_switches_as_the_stubs_own_sensor(tmp_path):
     print("bearing error deg: median", errs[len(errs) // 2], "p95", errs[int(0.95 * len(errs))],
           "max", errs[-1], "of", len(errs))
     assert errs[len(errs) // 2] < 0.05 and errs[int(0.95 * len(errs))] < 0.2 and errs[-1] < 1.0
+
+
+_SWITCH = re.compile(r"\[t=\s*([0-9.]+) s\] (segment_start|segment_switch|complete)\w*: beacon "
+                     r"(\S+) -> ([^\s,]+)")
+
+
+def _switches(stderr: str):
+    """(seconds after guidance began, from, to) of every switch in a companion's log."""
+    events = [(float(m[1]), m[3], m[4]) for m in _SWITCH.finditer(stderr)]
+    assert events and events[0][1] == "None", stderr
+    t0 = events[0][0]
+    return [(t - t0, a, b) for t, a, b in events[1:]]
+
+
+def test_the_companion_flies_case1_on_beacon_camera_in_closed_loop(tmp_path):
+    """Case 1 flown in real time with no bearings but beacon-camera's: the stub's pose on
+    its GCS link is rendered live (tests/live_camera.py: a camera 45 deg right of the nose,
+    a mildly distorting lens, 1 m markers at the beacons turned toward the approach) and
+    piped as PGM frames into ``beacon-camera --source -``, which sends LANDING_TARGETs to the
+    companion's camera socket; the stub's own camera goes on the autopilot link, which the
+    companion then ignores. Every process is real, every byte on loopback UDP. The flight
+    completes with the switches of the same flight on the stub's own sensor (lockstep), each
+    within a tick and the camera's latency (three runs: four switches within 2 ms, the
+    fourth 22 ms late)."""
+    camera = {"intrinsics": {"fx": 400.0, "fy": 400.0, "cx": 319.5, "cy": 239.5,
+                             "distortion": [-0.12, 0.03, 0.0, 0.0, 0.0]},
+              "mount_yaw_deg": 45.0}
+    doc = case1(camera=camera, log={"dir": str(tmp_path / "logs")})
+    r = run_cli("simulate", str(write_yaml(tmp_path, doc, "reference.yaml")))
+    assert r.returncode == 0, r.stderr
+    theirs = _switches(r.stderr)
+    cam_port, gcs_port, ap_port = free_udp_port(), free_udp_port(), free_udp_port()
+    while len({cam_port, gcs_port, ap_port}) < 3:
+        gcs_port, ap_port = free_udp_port(), free_udp_port()
+    stub_path = write_yaml(tmp_path, doc, "stub.yaml")
+    cam_path = write_yaml(tmp_path, case1(camera=camera, log=doc["log"], sensor={
+        "source": "mavlink", "url": f"udpin:127.0.0.1:{cam_port}"}), "camera.yaml")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    py = sys.executable
+    procs = []
+
+    def start(*args, **kw):
+        p = subprocess.Popen([py, "-m", *args], cwd=ROOT, env=env, **kw)
+        procs.append(p)
+        return p
+
+    try:
+        render = start("tests.live_camera", str(cam_path), str(gcs_port),
+                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        start(CAMERA, str(cam_path), "--source", "-", "--send",
+              f"udpout:127.0.0.1:{cam_port}", stdin=render.stdout,
+              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        render.stdout.close()                 # the camera's now: it ends when we stop it
+        comp = start("companion", "run", str(cam_path), "--connect",
+                     f"udpin:127.0.0.1:{ap_port}", stdout=subprocess.PIPE,
+                     stderr=subprocess.PIPE, text=True)
+        start("sitl_stub", str(stub_path), "--connect", f"udpout:127.0.0.1:{ap_port}",
+              "--gcs", f"udpout:127.0.0.1:{gcs_port}", stdout=subprocess.DEVNULL,
+              stderr=subprocess.DEVNULL)
+        out, err = comp.communicate(timeout=120)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)
+    assert comp.returncode == 0, err
+    assert "outcome completed" in out, out
+    ours = _switches(err)
+    print("camera", ours, "\nstub's sensor", theirs)
+    assert [s[1:] for s in ours] == [s[1:] for s in theirs]
+    # a switch comes one tick late where the camera's bearing (0.03 deg off the truth, as
+    # a rule) is just short of sigma_max at the tick the exact one reaches it, and every
+    # camera sample is stamped on arrival: its latency (render, pipe, detect; 1-2 ms
+    # unloaded) adds to the switch time. Allowed: a tick and 10 ms.
+    tick_s = 1.0 / doc.get("mavlink", {}).get("setpoint_rate_hz", 50.0)
+    assert all(abs(a[0] - b[0]) <= tick_s + 0.010 for a, b in zip(ours, theirs, strict=True))

@@ -1,7 +1,8 @@
-# Charter: the marker camera: frames from a V4L2 device, a video file or a folder of
-# images; ArUco markers found with OpenCV (marker id = beacon id); each marker's centre
-# undistorted with the camera's intrinsics and turned into a bearing in the body frame
-# (clockwise from the nose, the mounting yaw added). Needs the `camera` extra.
+# Charter: the marker camera: frames from a V4L2 device, a video file, a folder of
+# images or a stream of PGM/PPM frames on stdin; ArUco markers found with OpenCV (marker
+# id = beacon id); each marker's centre undistorted with the camera's intrinsics and
+# turned into a bearing in the body frame (clockwise from the nose, the mounting yaw
+# added). Needs the `camera` extra.
 """ArUco marker beacons: detection and bearings (``beacon-camera``)."""
 
 from __future__ import annotations
@@ -161,19 +162,62 @@ class MarkerCamera:
         return out
 
 
+def read_netpbm(stream):
+    """One binary PGM (P5) or PPM (P6) image of 8 bits from ``stream`` (a binary file) as
+    a grey numpy image; None at the end of the stream. The format of ``ffmpeg -f image2pipe
+    -c:v pgm -`` and of any program that writes raw frames one after another.
+
+    Raises
+    ------
+    ConfigError
+        A header that is not 8-bit P5/P6, or a frame cut off.
+    """
+    fields: list[bytes] = []
+    while len(fields) < 4:
+        line = stream.readline()
+        if not line:
+            if fields:
+                raise ConfigError("--source", "the frame stream ended inside a header", "-")
+            return None
+        fields += line.split(b"#", 1)[0].split()
+    magic, w, h, maxval = fields[:4]
+    if magic not in (b"P5", b"P6") or maxval != b"255" or not (w.isdigit() and h.isdigit()):
+        raise ConfigError("--source", "stdin frames must be 8-bit binary PGM (P5) or PPM (P6)",
+                          b" ".join(fields[:4]).decode("ascii", "replace"))
+    width, height, depth = int(w), int(h), 1 if magic == b"P5" else 3
+    if not (0 < width <= 1 << 14 and 0 < height <= 1 << 14):
+        raise ConfigError("--source", "stdin frame size out of range", f"{width}x{height}")
+    data = stream.read(width * height * depth)
+    if len(data) < width * height * depth:
+        raise ConfigError("--source", "the frame stream ended inside a frame", "-")
+    image = np.frombuffer(data, dtype=np.uint8).reshape(height, width, depth)
+    if depth == 1:
+        return image[:, :, 0]
+    return cv2().cvtColor(image, cv2().COLOR_RGB2GRAY)
+
+
 class FrameSource:
     """Frames with their capture time (s): a V4L2 device (``/dev/video0`` or ``0``), a
-    video file, or a folder of images (in name order). Files are timed by frame index over
-    their frame rate; a device by the wall clock at capture."""
+    video file, a folder of images (in name order), or ``-``: a stream of binary PGM/PPM
+    frames on stdin (a renderer, a camera tool or ``ffmpeg -f image2pipe -c:v pgm -``).
+    Files are timed by frame index over their frame rate; a device and stdin by the wall
+    clock at capture (arrival)."""
 
-    def __init__(self, source: str, fps: float | None = None):
+    def __init__(self, source: str, fps: float | None = None, stdin=None):
         cv = self.cv = cv2()
         self._files: list[Path] | None = None
         self._cap = None
+        self._pipe = None
         self._k = 0
         path = Path(source)
         self.live = False
-        if path.is_dir():
+        if source == "-":
+            import sys
+
+            self._pipe = stdin if stdin is not None else sys.stdin.buffer
+            self.live = True
+            self.fps = fps or 30.0
+        elif path.is_dir():
             self._files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
             if not self._files:
                 raise ConfigError("--source", "no images in this folder", source)
@@ -192,7 +236,11 @@ class FrameSource:
 
     def __next__(self):
         k = self._k
-        if self._files is not None:
+        if self._pipe is not None:
+            image = read_netpbm(self._pipe)
+            if image is None:
+                raise StopIteration
+        elif self._files is not None:
             if k >= len(self._files):
                 raise StopIteration
             image = self.cv.imread(str(self._files[k]), self.cv.IMREAD_GRAYSCALE)

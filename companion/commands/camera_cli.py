@@ -39,13 +39,21 @@ class _MavlinkSender:
                                                dialect="common")
 
     def send(self, t_s: float, detections) -> None:
+        """One datagram a frame, holding every marker's LANDING_TARGET (as PX4 batches its
+        UDP output): a receiver that acts on a frame as soon as it arrives sees all of it,
+        not the first marker alone."""
         M = self.M
+        mav = self.conn.mav
         usec = max(0, round(t_s * 1e6))
+        frames = []
         for d in detections:
             if 0 <= d.beacon_id <= 255:
-                self.conn.mav.landing_target_send(
+                frames.append(mav.landing_target_encode(
                     usec, d.beacon_id, M.MAV_FRAME_BODY_FRD, d.bearing_rad, d.elevation_rad,
-                    0.0, 0.0, 0.0, type=M.LANDING_TARGET_TYPE_VISION_FIDUCIAL)
+                    0.0, 0.0, 0.0, type=M.LANDING_TARGET_TYPE_VISION_FIDUCIAL).pack(mav))
+                mav.seq = (mav.seq + 1) % 256          # as MAVLink.send() does
+        if frames:
+            self.conn.write(b"".join(frames))
 
     def close(self) -> None:
         self.conn.close()
@@ -75,8 +83,9 @@ def as_json(t_s: float, detections) -> dict:
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="beacon-camera", description=__doc__.splitlines()[0])
     p.add_argument("config", help="the scenario YAML (its camera: section, its beacons)")
-    p.add_argument("--source", required=True, metavar="DEVICE|VIDEO|DIR",
-                   help="/dev/video0 (or 0), a video file, or a folder of images")
+    p.add_argument("--source", required=True, metavar="DEVICE|VIDEO|DIR|-",
+                   help="/dev/video0 (or 0), a video file, a folder of images, or - for "
+                   "binary PGM/PPM frames on stdin (ffmpeg -f image2pipe -c:v pgm -)")
     p.add_argument("--send", metavar="URL", help="where the bearings go: a pymavlink URL "
                    "(udpout:127.0.0.1:14601) for mavlink, udp:HOST:PORT for json")
     p.add_argument("--format", choices=("mavlink", "json"), default="mavlink")
