@@ -109,6 +109,34 @@ def test_the_shipped_logs_replay_and_report(name, tmp_path):
     assert r.returncode == 0, r.stderr
 
 
+@pytest.mark.parametrize("name, guided", [("case1_stub.tlog", "OFFBOARD"),
+                                          ("px4_sih.tlog", "OFFBOARD"),
+                                          ("ardupilot_sitl.tlog", "GUIDED")])
+def test_the_shipped_logs_open_as_mavexplorer_opens_them(name, guided):
+    """MAVExplorer (MAVProxy's log browser) loads a log with ``mavutil.mavlink_connection(
+    path, notimestamps=False, zero_time_base=False, progress_callback=...)``, a memory-mapped
+    reader (``mavmmaplog``), then lists the flight modes from the autopilot's HEARTBEATs and
+    reads messages by type. The same calls here, GUI aside: the companion's own HEARTBEATs
+    must not hide the autopilot's modes, and every setpoint is found."""
+    from pymavlink import mavutil
+
+    log = DATA / name
+    progress = []
+    mlog = mavutil.mavlink_connection(str(log), notimestamps=False, zero_time_base=False,
+                                      progress_callback=progress.append)
+    try:
+        assert type(mlog).__name__ == "mavmmaplog" and progress[-1] == 100
+        modes = [m for m, _t0, _t1 in mlog.flightmode_list()]
+        assert guided in modes and modes.index(guided) > 0, modes
+        mlog.rewind()
+        setpoints = 0
+        while mlog.recv_match(type="SET_POSITION_TARGET_LOCAL_NED") is not None:
+            setpoints += 1
+        assert setpoints == replay(log).recorded
+    finally:
+        mlog.close()
+
+
 def test_no_log_when_disabled_and_a_warning_when_it_cannot_be_written(tmp_path):
     doc = case1(log={"enabled": False})
     path = write_yaml(tmp_path, doc)
