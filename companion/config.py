@@ -136,15 +136,22 @@ ARUCO_DICTIONARIES = {
 @dataclass(frozen=True, slots=True)
 class CameraConfig:
     """The marker camera of ``beacon-camera`` (``camera:``): intrinsics (px) and distortion
-    (k1, k2, p1, p2, k3), or an OpenCV calibration file (relative: to the scenario's
-    folder); the optical axis's yaw from the nose (clockwise +, rad); the ArUco dictionary;
-    the smallest marker it reports (px)."""
+    (pinhole: k1, k2, p1, p2, k3; fisheye: k1..k4), or an OpenCV calibration file
+    (relative: to the scenario's folder); the optical axis's yaw from the nose (clockwise
+    +, rad); the ArUco dictionary; the smallest marker it reports (px); the lens model,
+    OpenCV's ``pinhole`` (``calibrateCamera``) or ``fisheye`` (``cv2.fisheye``)."""
 
     intrinsics: tuple[float, float, float, float, tuple[float, ...]] | None = None
     intrinsics_file: str | None = None
     mount_yaw_rad: float = 0.0
     dictionary: str = "DICT_4X4_50"
     min_marker_px: float = 30.0
+    lens: str = "pinhole"
+
+
+#: the lens models beacon-camera undistorts with, and their distortion coefficients
+LENS_COEFFICIENTS = {"pinhole": ("k1", "k2", "p1", "p2", "k3"),
+                     "fisheye": ("k1", "k2", "k3", "k4")}
 
 
 def _camera(node: Any, source_path: str | None) -> CameraConfig | None:
@@ -153,7 +160,11 @@ def _camera(node: Any, source_path: str | None) -> CameraConfig | None:
     path = "camera"
     node = _mapping(node, path)
     _check_keys(node, path, {"intrinsics", "intrinsics_file", "mount_yaw_deg", "dictionary",
-                             "min_marker_px"})
+                             "min_marker_px", "lens"})
+    lens = _string(node, "lens", path, "pinhole")
+    if lens not in LENS_COEFFICIENTS:
+        raise ConfigError(f"{path}.lens", "must be pinhole or fisheye", lens)
+    names = LENS_COEFFICIENTS[lens]
     has_k, has_file = "intrinsics" in node, "intrinsics_file" in node
     if has_k == has_file:
         raise ConfigError(f"{path}.intrinsics", "give exactly one of intrinsics or "
@@ -165,12 +176,14 @@ def _camera(node: Any, source_path: str | None) -> CameraConfig | None:
         where = f"{path}.intrinsics"
         fx, fy = (_number(k, n, where, lo=0.0) for n in ("fx", "fy"))
         cx, cy = (_number(k, n, where, lo=0.0, lo_open=False) for n in ("cx", "cy"))
-        dist = k.get("distortion", [0.0] * 5)
-        if not isinstance(dist, list) or not 4 <= len(dist) <= 5:
-            raise ConfigError(f"{where}.distortion", "must be [k1, k2, p1, p2, k3]", dist)
+        dist = k.get("distortion", [0.0] * len(names))
+        shortest = 4 if lens == "pinhole" else len(names)       # OpenCV's 4 or 5 for a pinhole
+        if not isinstance(dist, list) or not shortest <= len(dist) <= len(names):
+            raise ConfigError(f"{where}.distortion", f"must be [{', '.join(names)}] for a "
+                              f"{lens} lens", dist)
         dist = tuple(_number({"d": d}, "d", f"{where}.distortion[{i}]")
                      for i, d in enumerate(dist))
-        intr = (fx, fy, cx, cy, dist + (0.0,) * (5 - len(dist)))
+        intr = (fx, fy, cx, cy, dist + (0.0,) * (len(names) - len(dist)))
     else:
         file = _string(node, "intrinsics_file", path, None)
         if file is None:
@@ -185,7 +198,8 @@ def _camera(node: Any, source_path: str | None) -> CameraConfig | None:
                         math.radians(_number(node, "mount_yaw_deg", path, 0.0, lo=-180.0,
                                              hi=180.0, lo_open=False)),
                         dictionary,
-                        _number(node, "min_marker_px", path, 30.0, lo=0.0, lo_open=False))
+                        _number(node, "min_marker_px", path, 30.0, lo=0.0, lo_open=False),
+                        lens)
 
 
 def _check_camera_ids(beacons, camera: CameraConfig | None) -> None:

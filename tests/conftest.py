@@ -13,6 +13,15 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 
 
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """xdist's load scheduling, with the tests of one ``xdist_group`` kept on one worker
+    (``tests.helpers.REALTIME``)."""
+    from xdist.scheduler import LoadGroupScheduling
+
+    return LoadGroupScheduling(config, log)
+
+
 @pytest.fixture
 def mav_client():
     from tests.mavclient import Client

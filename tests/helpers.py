@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -23,6 +24,12 @@ CASE1 = {
     "vehicle": {"start": {"north_m": 0.0, "east_m": -1.0, "altitude_m": 2.0}, "speed_m_s": 2.0},
     "guidance": {"fov_deg": 70, "initial_heading_deg": 20},
 }
+
+
+#: several processes flying in real time (or a relay under a flood): such tests run one at
+#: a time, on one xdist worker (tests/conftest.py); two at once on the 2-core CI machine
+#: starved each other (a fuzzed lockstep flight failed safe beside the closed-loop camera)
+REALTIME = pytest.mark.xdist_group("realtime")
 
 
 def case1(**sections) -> dict:

@@ -19,7 +19,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from companion.adapters.camera import Intrinsics  # noqa: E402
+from companion.adapters.camera import camera_intrinsics  # noqa: E402
 from companion.config import load_scenario  # noqa: E402
 from tests.render import render_quads, wall_marker_quad  # noqa: E402
 
@@ -54,7 +54,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     sc = load_scenario(args.config)
     cam = sc.camera
-    lens = Intrinsics(*cam.intrinsics[:4], cam.intrinsics[4])
+    lens = camera_intrinsics(cam)
     down_m = -sc.vehicle.start_altitude_m
     beacons = [(b.id, (b.north_m, b.east_m, down_m)) for b in sc.beacons]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

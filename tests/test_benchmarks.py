@@ -69,3 +69,13 @@ def test_montecarlo_benchmarks_measure_the_same_flights():
     assert s["points"] == 10_000 and s["best_s"] > 0.0
     m = bench_montecarlo.bench_million(n=600, workers=2)
     assert m["flights"] == 600 and 0.5 < m["completed_fraction"] <= 1.0
+
+
+def test_records_benchmarks_measure_the_log_and_both_lenses():
+    from tests.benchmarks import bench_records
+
+    t = bench_records.bench_tlog(ticks=200, repeats=1)
+    assert t["median_us"] > 0.0
+    c = bench_records.bench_camera(frames=3)
+    assert c["pinhole_markers"] >= 4 and c["fisheye_markers"] == 5   # one pinhole marker hides
+    assert c["pinhole_fps"] > 0.0 and c["fisheye_fps"] > 0.0

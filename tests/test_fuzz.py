@@ -19,10 +19,12 @@ from companion.adapters.bearings import UdpJsonBearings
 from companion.config import load_scenario
 from companion.core.plan import plan_scenario
 from tests.fuzz import Mutator
-from tests.helpers import case1, free_udp_port, write_yaml
+from tests.helpers import REALTIME, case1, free_udp_port, write_yaml
 
-#: junk datagrams sent before each real one, per direction
-PER_TICK = {"companion": 70, "stub": 40, "camera": 40}
+#: junk datagrams sent before each real one, per direction (over 100,000 in a flight of
+#: case 1 at half its speed: 75 a tick, some 1,500 ticks; at full speed the relay's 150 a
+#: tick took a third of a core, and beside the other xdist worker the machine fell behind)
+PER_TICK = {"companion": 35, "stub": 20, "camera": 20}
 
 
 class _Fuzz:
@@ -47,13 +49,16 @@ class _Fuzz:
         return self._send("camera", self.to_cam, data)
 
 
+@REALTIME
 def test_a_flight_through_a_hundred_thousand_bad_datagrams_completes(tmp_path):
     from tests.relay import Relay, fly_through
 
     port = free_udp_port()
-    doc = case1(sensor={"source": "mavlink", "url": f"udpin:127.0.0.1:{port}"})
+    vehicle = dict(case1()["vehicle"], speed_m_s=1.0)
+    doc = case1(sensor={"source": "mavlink", "url": f"udpin:127.0.0.1:{port}"},
+                vehicle=vehicle)
     path = write_yaml(tmp_path, doc)
-    stub_path = write_yaml(tmp_path, case1(), "stub.yaml")      # the camera on the link
+    stub_path = write_yaml(tmp_path, case1(vehicle=vehicle), "stub.yaml")  # camera on the link
     truth = tmp_path / "truth.csv"
     fuzz = _Fuzz(7)
     with Relay(bearings_to=port, bearings_as="mavlink", inject=fuzz) as relay:
@@ -63,7 +68,8 @@ def test_a_flight_through_a_hundred_thousand_bad_datagrams_completes(tmp_path):
     assert flown.returncode == 0, err[-3000:]
     assert "Traceback" not in err and "outcome completed" in flown.stdout, flown.stdout
     switches = re.findall(r"(?:segment_switch|complete): beacon (\d+) -> (\w+)", err)
-    assert [f"{a}->{b}" for a, b in switches] == ["1->2", "2->3", "3->4", "4->5", "5->None"]
+    assert [f"{a}->{b}" for a, b in switches] == ["1->2", "2->3", "3->4", "4->5", "5->None"], (
+        "\n".join(ln for ln in err.splitlines() if "autopilot says" not in ln))
     assert sum(fuzz.sent.values()) >= 100_000, fuzz.sent
     # every kind of junk was made, and the companion counted what it dropped by reason
     for m in (fuzz.to_ap, fuzz.to_sp, fuzz.to_cam):

@@ -13,7 +13,7 @@ import time
 import pytest
 import yaml
 
-from tests.helpers import ROOT, free_udp_port
+from tests.helpers import REALTIME, ROOT, free_udp_port
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.plugins.action import Action  # noqa: E402
@@ -78,6 +78,7 @@ def vehicle(tmp_path):
         v.close()
 
 
+@REALTIME
 def test_the_offboard_recipe_enters_offboard_20_times_in_20(vehicle):
     """MAVSDK's recipe: a velocity setpoint, then start(). It takes the first COMMAND_ACK
     (PX4's MAVLink layer ACCEPTS at once), so if the commander refused after, the vehicle

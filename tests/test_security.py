@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import common as M
 
 from companion.config import load_scenario
 from companion.core.plan import plan_scenario
-from tests.helpers import case1, companion_and_stub, stop, wait_for_line, write_yaml
+from tests.helpers import REALTIME, case1, companion_and_stub, stop, wait_for_line, write_yaml
 
 PX4_LOITER = 0x03040000          # custom_mode main 4 (AUTO) sub 3 (LOITER)
 PX4_POSCTL = 0x00030000
@@ -116,6 +116,7 @@ def unattacked(tmp_path_factory):
     return clearance
 
 
+@REALTIME
 @pytest.mark.parametrize("attack", list(ATTACKS))
 def test_a_stranger_on_the_companions_port_changes_nothing(tmp_path, attack, unattacked):
     """Each attack of the issue's table from a third process on the same host: the flight
@@ -144,6 +145,7 @@ def test_a_stranger_on_the_companions_port_changes_nothing(tmp_path, attack, una
     assert "Traceback" not in err
 
 
+@REALTIME
 def test_three_thousand_senders_do_not_slow_the_answer(tmp_path, unattacked):
     """A small datagram from a new source port every 2.5 ms, from guidance on to the end of
     the flight (over 3,000 senders): nothing is sent to them, and the answer latency

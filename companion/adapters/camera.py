@@ -33,13 +33,17 @@ def cv2():
 
 @dataclass(frozen=True, slots=True)
 class Intrinsics:
-    """Pinhole intrinsics (px) and OpenCV's distortion (k1, k2, p1, p2, k3)."""
+    """Intrinsics (px) and OpenCV's distortion: a ``pinhole`` lens (k1, k2, p1, p2, k3; the
+    model of ``cv2.calibrateCamera``) or a ``fisheye`` (k1..k4, ``cv2.fisheye``: the angle
+    from the axis mapped to a radius, which sees 70 deg and more off the axis, where a
+    pinhole's image plane runs out)."""
 
     fx: float
     fy: float
     cx: float
     cy: float
     distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    lens: str = "pinhole"
 
     @property
     def matrix(self) -> np.ndarray:
@@ -50,9 +54,10 @@ class Intrinsics:
         return np.array(self.distortion, dtype=float)
 
 
-def load_intrinsics(path) -> Intrinsics:
-    """OpenCV's calibration file (YAML or XML, as ``calibrateCamera`` samples write it:
-    ``camera_matrix`` and ``distortion_coefficients``; ``K``/``D`` also read)."""
+def load_intrinsics(path, lens: str = "pinhole") -> Intrinsics:
+    """OpenCV's calibration file (YAML or XML, as ``calibrateCamera`` or
+    ``cv2.fisheye.calibrate`` samples write it: ``camera_matrix`` and
+    ``distortion_coefficients``; ``K``/``D`` also read), for a ``lens`` of that model."""
     cv = cv2()
     fs = cv.FileStorage(str(path), cv.FILE_STORAGE_READ)
     if not fs.isOpened():
@@ -68,9 +73,17 @@ def load_intrinsics(path) -> Intrinsics:
         fs.release()
     if k is None or k.shape != (3, 3):
         raise ConfigError("camera.intrinsics_file", "has no 3x3 camera_matrix", str(path))
-    dist = tuple(float(x) for x in (d.ravel() if d is not None else ()))[:5]
+    n = 4 if lens == "fisheye" else 5
+    dist = tuple(float(x) for x in (d.ravel() if d is not None else ()))[:n]
     return Intrinsics(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
-                      dist + (0.0,) * (5 - len(dist)))
+                      dist + (0.0,) * (n - len(dist)), lens)
+
+
+def camera_intrinsics(cam) -> Intrinsics:
+    """The intrinsics of a scenario's ``camera:`` section (inline or from its file)."""
+    if cam.intrinsics:
+        return Intrinsics(*cam.intrinsics[:4], cam.intrinsics[4], cam.lens)
+    return load_intrinsics(cam.intrinsics_file, cam.lens)
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,6 +95,26 @@ class Detection:
     elevation_rad: float      # below the optical axis: +
     centre_px: tuple[float, float]
     side_px: float            # mean edge length in the image
+
+
+#: a fisheye frame is searched in virtual pinhole views with their axes this far right of
+#: the lens's axis, deg, each this wide to either side (neighbours overlap by 20 deg: a
+#: marker narrower than that is whole in one of them)
+FISHEYE_VIEWS_DEG = (-50.0, 0.0, 50.0)
+FISHEYE_VIEW_HALF_DEG = 35.0
+
+
+def _diagonals_cross(n: np.ndarray) -> tuple[float, float]:
+    """Where the diagonals of the quad ``n`` (4 x 2, normalised image plane) cross: the
+    square's centre, exact under perspective (unlike the corners' mean)."""
+    (x1, y1), (x2, y2), (x3, y3), (x4, y4) = n
+    den = (x1 - x3) * (y2 - y4) - (y1 - y3) * (x2 - x4)
+    if abs(den) < 1e-12:
+        return float(n[:, 0].mean()), float(n[:, 1].mean())
+    a = x1 * y3 - y1 * x3
+    b = x2 * y4 - y2 * x4
+    return (float((a * (x2 - x4) - (x1 - x3) * b) / den),
+            float((a * (y2 - y4) - (y1 - y3) * b) / den))
 
 
 class MarkerCamera:
@@ -105,6 +138,8 @@ class MarkerCamera:
         self.mount_yaw_rad = mount_yaw_rad
         self.min_marker_px = min_marker_px
         self._k, self._d = intrinsics.matrix, intrinsics.coefficients
+        self._fisheye = intrinsics.lens == "fisheye"
+        self._views = None            # a fisheye's virtual views, made for the frame size
         params = cv.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv.aruco.CORNER_REFINE_SUBPIX
         self._detector = cv.aruco.ArucoDetector(
@@ -114,6 +149,12 @@ class MarkerCamera:
         """The markers fully in view, big enough, in one frame (BGR or grey)."""
         cv = self.cv
         grey = image if image.ndim == 2 else cv.cvtColor(image, cv.COLOR_BGR2GRAY)
+        if self._fisheye:
+            return self._detect_fisheye(grey)
+        return [self._bearing(bid, q, side) for bid, q, side in self._quads(grey)]
+
+    def _quads(self, grey):
+        """(id, corners px, mean edge px) of the markers whole in ``grey`` and big enough."""
         corners, ids, _rejected = self._detector.detectMarkers(grey)
         if ids is None:
             return []
@@ -127,28 +168,68 @@ class MarkerCamera:
             side = float(np.mean(np.hypot(*(np.roll(q, -1, axis=0) - q).T)))
             if side < self.min_marker_px:
                 continue
-            out.append(self._bearing(int(bid), q, side))
+            out.append((int(bid), q, side))
         return out
+
+    def _detect_fisheye(self, grey) -> list[Detection]:
+        """A fisheye frame seen through virtual pinhole views (``FISHEYE_VIEWS_DEG``, each
+        ``FISHEYE_VIEW_HALF_DEG`` wide each way, at the lens's focal length): the markers
+        are found where they are squares in perspective, not curved as at a fisheye's edge
+        (where the detector's straight edges miss the corners by tenths of a degree, and
+        beyond 60 deg do not decode). A marker whole in two views is taken from the one
+        whose axis is nearer."""
+        cv = self.cv
+        if self._views is None or self._views[0] != grey.shape[:2]:
+            self._views = (grey.shape[:2], self._fisheye_views(grey.shape[:2]))
+        best: dict[int, tuple[float, Detection]] = {}
+        for yaw, (m1, m2), k_inv in self._views[1]:
+            view = cv.remap(grey, m1, m2, cv.INTER_LINEAR, borderMode=cv.BORDER_CONSTANT,
+                            borderValue=0)
+            for bid, q, side in self._quads(view):
+                n = np.column_stack((q, np.ones(4))) @ k_inv.T      # normalised, this view
+                x, y = _diagonals_cross(n[:, :2])
+                d = self._detection(bid, x, y, yaw, q.mean(axis=0), side)
+                off = abs(math.atan2(x, 1.0))
+                if bid not in best or off < best[bid][0]:
+                    best[bid] = (off, d)
+        return [d for _off, d in best.values()]
+
+    def _fisheye_views(self, shape):
+        """The virtual views: (yaw from the axis, remap maps, inverse camera matrix)."""
+        cv = self.cv
+        f = float(self.intrinsics.fx)
+        half = math.radians(FISHEYE_VIEW_HALF_DEG)
+        size = int(math.ceil(2.0 * f * math.tan(half)))
+        k = np.array([[f, 0.0, (size - 1) / 2.0], [0.0, f, (size - 1) / 2.0], [0.0, 0.0, 1.0]])
+        views = []
+        for yaw_deg in FISHEYE_VIEWS_DEG:
+            a = math.radians(yaw_deg)
+            # the view's axis turned right by a about the camera's y (down): R maps a ray of
+            # the lens's frame into the view's
+            r = np.array([[math.cos(a), 0.0, -math.sin(a)], [0.0, 1.0, 0.0],
+                          [math.sin(a), 0.0, math.cos(a)]])
+            maps = cv.fisheye.initUndistortRectifyMap(self._k, self._d, r, k, (size, size),
+                                                      cv.CV_16SC2)
+            views.append((a, maps, np.linalg.inv(k)))
+        return views
 
     def _bearing(self, bid: int, quad_px: np.ndarray, side_px: float) -> Detection:
         """The ray to the marker's centre: its corners undistorted to the normalised image
         plane, where the square's centre is where its diagonals cross (exact under
         perspective, unlike the corners' mean)."""
         n = self.cv.undistortPoints(quad_px.reshape(-1, 1, 2), self._k, self._d).reshape(4, 2)
-        (x1, y1), (x2, y2), (x3, y3), (x4, y4) = n
-        den = (x1 - x3) * (y2 - y4) - (y1 - y3) * (x2 - x4)
-        if abs(den) < 1e-12:
-            x, y = float(n[:, 0].mean()), float(n[:, 1].mean())
-        else:
-            a = x1 * y3 - y1 * x3
-            b = x2 * y4 - y2 * x4
-            x = (a * (x2 - x4) - (x1 - x3) * b) / den
-            y = (a * (y2 - y4) - (y1 - y3) * b) / den
-        bearing = math.atan2(x, 1.0) + self.mount_yaw_rad
+        x, y = _diagonals_cross(n)
+        return self._detection(bid, x, y, 0.0, quad_px.mean(axis=0), side_px)
+
+    def _detection(self, bid, x, y, view_yaw_rad, centre_px, side_px) -> Detection:
+        """The bearing and elevation of the ray (x, y, 1) of a view turned ``view_yaw_rad``
+        right of the optical axis."""
+        c, s = math.cos(view_yaw_rad), math.sin(view_yaw_rad)
+        rx, rz = c * x + s, -s * x + c          # the ray in the lens's frame (y unchanged)
+        bearing = math.atan2(rx, rz) + self.mount_yaw_rad
         bearing = (bearing + math.pi) % (2.0 * math.pi) - math.pi
-        c = quad_px.mean(axis=0)
-        return Detection(bid, bearing, math.atan2(y, math.hypot(1.0, x)),
-                         (float(c[0]), float(c[1])), side_px)
+        return Detection(bid, bearing, math.atan2(y, math.hypot(rx, rz)),
+                         (float(centre_px[0]), float(centre_px[1])), side_px)
 
     def annotate(self, image, detections) -> np.ndarray:
         """A copy of the frame with each marker outlined and its bearing written."""

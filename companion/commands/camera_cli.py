@@ -105,8 +105,7 @@ def run(args) -> int:
     if cam is None:
         raise ConfigError("camera", "the scenario has no camera: section (intrinsics, "
                           "mount_yaw_deg, dictionary, min_marker_px)")
-    intr = (C.Intrinsics(*cam.intrinsics[:4], cam.intrinsics[4]) if cam.intrinsics
-            else C.load_intrinsics(cam.intrinsics_file))
+    intr = C.camera_intrinsics(cam)
     detector = C.MarkerCamera(intr, cam.mount_yaw_rad, cam.dictionary, cam.min_marker_px)
     known = {b.id for b in sc.beacons}
     frames = C.FrameSource(args.source, args.fps)

@@ -58,21 +58,26 @@ def bench_tlog(ticks: int = 20_000, repeats: int = 5) -> dict:
 
 
 def bench_camera(frames: int = 300) -> dict:
+    """Frames a second on one thread: a pinhole frame with five markers, and a fisheye
+    frame (three virtual views) with the five of the fisheye test."""
     import cv2
 
     from companion.adapters.camera import MarkerCamera
     from tests.render import Marker, render
-    from tests.test_camera import FIELD, LENS
+    from tests.test_camera import FIELD, FISHEYE, LENS, WIDE_FIELD
 
     cv2.setNumThreads(1)
-    image = render(LENS, FIELD + [Marker(23, -15.0, 3.0)], noise=3.0)
-    cam = MarkerCamera(LENS)
-    n = len(cam.detect(image))
-    t0 = time.perf_counter()
-    for _ in range(frames):
-        cam.detect(image)
-    fps = frames / (time.perf_counter() - t0)
-    return {"frames": frames, "fps": fps, "markers": n}
+    out = {"frames": frames}
+    for name, lens, field in (("pinhole", LENS, FIELD + [Marker(23, -15.0, 3.0)]),
+                              ("fisheye", FISHEYE, WIDE_FIELD)):
+        image = render(lens, field, noise=3.0)
+        cam = MarkerCamera(lens)
+        out[f"{name}_markers"] = len(cam.detect(image))
+        t0 = time.perf_counter()
+        for _ in range(frames):
+            cam.detect(image)
+        out[f"{name}_fps"] = frames / (time.perf_counter() - t0)
+    return out
 
 
 def main(argv: list[str]) -> None:
@@ -83,8 +88,9 @@ def main(argv: list[str]) -> None:
               f"(median of 5 x {r['ticks']} ticks; best {r['best_us']:.2f} us)")
     elif what == "camera":
         r = bench_camera(*(int(a) for a in argv[1:2]))
-        print(f"camera: {r['fps']:.0f} frames/s at 640x480 on one thread, {r['markers']} markers "
-              "a frame")
+        for name in ("pinhole", "fisheye"):
+            print(f"camera, {name}: {r[name + '_fps']:.0f} frames/s at 640x480 on one "
+                  f"thread, {r[name + '_markers']} markers a frame")
     else:
         raise SystemExit(__doc__)
 
