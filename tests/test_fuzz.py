@@ -22,9 +22,9 @@ from tests.fuzz import Mutator
 from tests.helpers import REALTIME, case1, free_udp_port, write_yaml
 
 #: junk datagrams sent before each real one, per direction (over 100,000 in a flight of
-#: case 1 at half its speed: 75 a tick, some 1,500 ticks; at full speed the relay's 150 a
+#: case 1 at half its speed: 80 a tick, some 1,500 ticks; at full speed the relay's 150 a
 #: tick took a third of a core, and beside the other xdist worker the machine fell behind)
-PER_TICK = {"companion": 35, "stub": 20, "camera": 20}
+PER_TICK = {"companion": 36, "stub": 22, "camera": 22}
 
 
 class _Fuzz:
@@ -65,7 +65,7 @@ def test_a_flight_through_a_hundred_thousand_bad_datagrams_completes(tmp_path):
         flown = fly_through(relay, path, stub_path, "--lockstep", "--truth", str(truth),
                             timeout_s=300.0)
     err = flown.stderr
-    assert flown.returncode == 0, err[-3000:]
+    assert flown.returncode == 0, err[-3000:] + flown.stdout
     assert "Traceback" not in err and "outcome completed" in flown.stdout, flown.stdout
     switches = re.findall(r"(?:segment_switch|complete): beacon (\d+) -> (\w+)", err)
     assert [f"{a}->{b}" for a, b in switches] == ["1->2", "2->3", "3->4", "4->5", "5->None"], (

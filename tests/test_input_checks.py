@@ -107,6 +107,20 @@ def test_a_stray_first_stamp_is_replaced_by_two_that_agree():
     assert c.check(9999.0, 1.06) == 1                  # now it is confirmed
 
 
+def test_a_stray_first_stamp_is_replaced_even_with_strays_between_the_real_ones():
+    """The fuzzed flight that lost its camera for good: a forged stamp came first and was
+    taken, and between every two real samples came more forged ones, so no two real
+    samples were ever in a row. Strays now start timelines of their own."""
+    c = link.BootClock()
+    assert c.check(9999.0, 1.0) == 0                   # a stray stamp first: taken
+    verdicts = []
+    for k in range(4):
+        for j in range(3):                             # strays, each on its own time
+            assert c.check(50_000.0 * (j + 1) + 777.0 * k, 1.01 + 0.02 * k) == 1
+        verdicts.append(c.check(5.0 + 0.02 * k, 1.01 + 0.02 * k))
+    assert verdicts == [1, 0, 0, 0] and c.t_s == 5.06
+
+
 def test_a_stream_that_resumes_ahead_is_followed_after_a_few_samples():
     """Lockstep runs the autopilot's clock faster than the wall: a stream back from a 1 s
     gap is 1 s ahead after 20 ms of arrival time. Its first samples are dropped, then the

@@ -193,8 +193,10 @@ REBOOT_MAX_UPTIME_S = 120.0
 #: ...that becomes one when it has run on by itself (no sample on the old clock between)
 #: for this long of arrival time, s
 REBOOT_CONFIRM_S = 1.0
-#: samples (of distinct times) a new timeline needs, in a row, before the clock follows it
+#: samples (of distinct times) a new timeline needs before the clock follows it
 TIMELINE_SAMPLES = 5
+#: new timelines followed at once (strays start their own and are forgotten first)
+MAX_CANDIDATES = 4
 
 
 class BootClock:
@@ -202,55 +204,61 @@ class BootClock:
 
     A sample must not go backwards, nor run ahead of the arrival clock by more than
     ``MAX_TIME_JUMP_S`` since the last good one: else it is dropped (a replayed or corrupt
-    frame). The clock follows a new timeline only when ``TIMELINE_SAMPLES`` samples in a row
-    agree with it and none came on the old one between: a stream that resumes after a gap
+    frame). The clock follows a new timeline only when ``TIMELINE_SAMPLES`` samples agree
+    with it (strays between them, on timelines of their own, are set aside: up to
+    ``MAX_CANDIDATES`` timelines are followed at once) and none came on the old one
+    between: a stream that resumes after a gap
     in a simulation faster than real time (forward), or an autopilot that rebooted
     (backward, to under ``REBOOT_MAX_UPTIME_S``, running on for ``REBOOT_CONFIRM_S``).
     Stray stamps mixed into a live stream never move it. The first sample is taken; while
     the timeline holds only that one, two samples that agree with each other replace it
-    (a stray stamp that came first).
+    (a stray stamp that came first, even with more strays between the two).
     """
 
-    __slots__ = ("t_s", "_wall_s", "_good", "_new_t_s", "_new_wall0_s", "_new_wall_s",
-                 "_new_n")
+    __slots__ = ("t_s", "_wall_s", "_good", "_cands")
 
     def __init__(self):
         self.t_s = -math.inf
         self._wall_s = 0.0
         self._good = 0                # samples accepted on this timeline (counted to 2)
-        self._new_t_s = math.nan      # the candidate timeline's last sample, s
-        self._new_wall0_s = 0.0       # its first sample's arrival, s
-        self._new_wall_s = 0.0        # its last sample's arrival, s
-        self._new_n = 0               # its samples of distinct times, in a row
+        #: candidate timelines, each [last time, first arrival, last arrival, samples of
+        #: distinct times]: a sample extends the one it agrees with, so strays between
+        #: the samples of a new timeline (a fuzzer's, a corrupt stamp) do not hide it
+        self._cands: list[list[float]] = []
 
     def check(self, t_s: float, wall_s: float) -> int:
         """0: good; 1: bad, drop it; 2: a reboot (the clock has moved to ``t_s``)."""
         dt = t_s - self.t_s
         if 0.0 <= dt <= wall_s - self._wall_s + MAX_TIME_JUMP_S or not self._good:
-            self.t_s, self._wall_s, self._new_n = t_s, wall_s, 0
+            self.t_s, self._wall_s = t_s, wall_s
+            if self._cands:
+                self._cands.clear()
             if self._good < 2:
                 self._good += 1
             return 0
-        n = self._new_n
-        if n:
-            step = t_s - self._new_t_s
-            if 0.0 <= step <= wall_s - self._new_wall_s + MAX_TIME_JUMP_S:
+        cands = self._cands
+        for c in cands:
+            step = t_s - c[0]
+            if 0.0 <= step <= wall_s - c[2] + MAX_TIME_JUMP_S:
                 if step > 0.0:
-                    n += 1
-            else:
-                n = 0
-        if not n:
-            n, self._new_wall0_s = 1, wall_s
-        self._new_n, self._new_t_s, self._new_wall_s = n, t_s, wall_s
+                    c[3] += 1
+                c[0], c[2] = t_s, wall_s
+                break
+        else:
+            if len(cands) >= MAX_CANDIDATES:
+                cands.remove(min(cands, key=lambda c: c[2]))   # the longest silent goes
+            c = [t_s, wall_s, wall_s, 1]
+            cands.append(c)
         unconfirmed = self._good < 2
-        if n < (2 if unconfirmed else TIMELINE_SAMPLES):
+        if c[3] < (2 if unconfirmed else TIMELINE_SAMPLES):
             return 1
         verdict = 0
         if dt < 0.0 and t_s < REBOOT_MAX_UPTIME_S and not unconfirmed:
-            if wall_s - self._new_wall0_s < REBOOT_CONFIRM_S:
+            if wall_s - c[1] < REBOOT_CONFIRM_S:
                 return 1
             verdict = 2
-        self.t_s, self._wall_s, self._new_n, self._good = t_s, wall_s, 0, 1
+        self.t_s, self._wall_s, self._good = t_s, wall_s, 1
+        cands.clear()
         return verdict
 
 
