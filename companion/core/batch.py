@@ -210,9 +210,8 @@ class _Batch:
         s["seen"] = np.zeros((b, n), dtype=bool)     # ever in view (see _core)
         s["skipped_seen"] = np.zeros(n, dtype=bool)
         # the cross-track hold (TrackHold, started by track.reference_start)
-        ref_n, ref_e = reference_start(model.frames[0], model.alpha_1i_rad, model.start_ne_m,
-                                       (s["pn"], s["pe"]))
-        s["ref_n"], s["ref_e"] = ref_n + 0.0 * s["pn"], ref_e + 0.0 * s["pe"]
+        s["ref_n"], s["ref_e"] = reference_start(model.frames[0], model.alpha_1i_rad,
+                                                 model.start_ne_m, (s["pn"], s["pe"]))
         s["ref_t"] = nan.copy()
         s["tvn"], s["tve"] = np.zeros(n), np.zeros(n)
         s["terr"], s["tint"] = np.zeros(n), np.zeros(n)
