@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -139,7 +140,7 @@ class MarkerCamera:
         self.min_marker_px = min_marker_px
         self._k, self._d = intrinsics.matrix, intrinsics.coefficients
         self._fisheye = intrinsics.lens == "fisheye"
-        self._views = None            # a fisheye's virtual views, made for the frame size
+        self._views = None            # a fisheye's virtual views, made on first use
         params = cv.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv.aruco.CORNER_REFINE_SUBPIX
         self._detector = cv.aruco.ArucoDetector(
@@ -179,10 +180,10 @@ class MarkerCamera:
         beyond 60 deg do not decode). A marker whole in two views is taken from the one
         whose axis is nearer."""
         cv = self.cv
-        if self._views is None or self._views[0] != grey.shape[:2]:
-            self._views = (grey.shape[:2], self._fisheye_views(grey.shape[:2]))
+        if self._views is None:
+            self._views = self._fisheye_views()
         best: dict[int, tuple[float, Detection]] = {}
-        for yaw, (m1, m2), k_inv in self._views[1]:
+        for yaw, (m1, m2), k_inv in self._views:
             view = cv.remap(grey, m1, m2, cv.INTER_LINEAR, borderMode=cv.BORDER_CONSTANT,
                             borderValue=0)
             for bid, q, side in self._quads(view):
@@ -194,7 +195,7 @@ class MarkerCamera:
                     best[bid] = (off, d)
         return [d for _off, d in best.values()]
 
-    def _fisheye_views(self, shape):
+    def _fisheye_views(self):
         """The virtual views: (yaw from the axis, remap maps, inverse camera matrix)."""
         cv = self.cv
         f = float(self.intrinsics.fx)
@@ -284,7 +285,7 @@ class FrameSource:
     Files are timed by frame index over their frame rate; a device and stdin by the wall
     clock at capture (arrival)."""
 
-    def __init__(self, source: str, fps: float | None = None, stdin=None):
+    def __init__(self, source: str, fps: float | None = None):
         cv = self.cv = cv2()
         self._files: list[Path] | None = None
         self._cap = None
@@ -293,9 +294,7 @@ class FrameSource:
         path = Path(source)
         self.live = False
         if source == "-":
-            import sys
-
-            self._pipe = stdin if stdin is not None else sys.stdin.buffer
+            self._pipe = sys.stdin.buffer
             self.live = True
             self.fps = fps or 30.0
         elif path.is_dir():
