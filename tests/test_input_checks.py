@@ -312,3 +312,19 @@ def test_a_reboot_reaches_the_flight_loop_as_a_record():
     finally:
         ap.close()
         lk.close()
+
+
+def test_a_stray_far_future_bearing_first_does_not_hide_the_real_frames():
+    """What blinded a fuzzed flight's camera for good: a forged LANDING_TARGET stamped 10
+    hours ahead came first, and every real frame after it, being older, was taken for part
+    of the past. The link's clock check drops what goes back; the source takes any other
+    time as a new frame."""
+    from companion.adapters.bearings import MavlinkBearings
+
+    src = MavlinkBearings()
+    src.feed(link.Bearing(36385.8, 5, 0.3))                   # the stray, first
+    src.feed(link.Bearing(1234.70, 1, 0.50))
+    src.feed(link.Bearing(1234.70, 2, 0.20))                   # the same frame
+    assert src.sample(1234.70, 0.5) == (1234.70, {1: 0.50, 2: 0.20})
+    src.feed(link.Bearing(1234.72, 1, 0.51))
+    assert src.sample(1234.72, 0.5) == (1234.72, {1: 0.51}) and src.samples == 3

@@ -54,12 +54,15 @@ class MavlinkBearings:
         self.tlog = tlog
 
     def _add(self, rec: Bearing, stamp_s: float) -> None:
-        if rec.t_s > self._t + 1e-9:
+        """A bearing into the current frame (the same time) or a new one (another time: the
+        link's clock check has already dropped the times that go back, and moved to a new
+        timeline when there was one; a stray far-future stamp taken first must not hide
+        every real frame after it, as it once did for a whole fuzzed flight)."""
+        if abs(rec.t_s - self._t) > 1e-9:
             self._t, self._stamp = rec.t_s, stamp_s
             self._bearings = {}
             self.samples += 1
-        if abs(rec.t_s - self._t) <= 1e-9:
-            self._bearings[rec.beacon_id] = rec.bearing_rad
+        self._bearings[rec.beacon_id] = rec.bearing_rad
 
     def feed(self, rec) -> None:
         if isinstance(rec, Bearing) and self._link is None:
