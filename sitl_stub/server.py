@@ -38,7 +38,7 @@ from sitl_stub.services import (  # noqa: E402
     mission_count,
 )
 from sitl_stub.vehicle import PointMass, VelocityCommand  # noqa: E402
-from sitl_stub.wire import FrameEncoder  # noqa: E402
+from sitl_stub.wire import FrameEncoder, split_setpoints  # noqa: E402
 
 SYSTEM_ID = 1
 COMPONENT_ID = 1
@@ -304,13 +304,9 @@ class Stub:
                     data = b""
                 if not data:
                     continue
-                if isinstance(link, mavutil.mavudp):    # a datagram is a unit: forget
-                    mav = link.mav                      # any partial frame of the last one
-                    mav.buf, mav.buf_index, mav.have_prefix_error = bytearray(), 0, False
-                    mav.expected_length = M.HEADER_LEN_V1 + 2
                 try:
-                    msgs = (link.mav.parse_buffer(data) or [] if isinstance(link, mavutil.mavudp)
-                            else parse_stream(link.mav, data))
+                    msgs = (self._parse_datagram(link.mav, data)
+                            if isinstance(link, mavutil.mavudp) else parse_stream(link.mav, data))
                 except Exception:
                     self.stats.bad_packets += 1
                     msgs = []
@@ -324,6 +320,22 @@ class Stub:
         if self.ap.messages:
             self.flush_text()
             self.out.flush()
+
+    @staticmethod
+    def _parse_datagram(mav, data: bytes) -> list:
+        """A datagram's messages: setpoints unpacked by ``wire`` (unsigned links), the rest
+        by pymavlink's parser, which forgets any partial frame between datagrams (a datagram
+        is a unit)."""
+        parts = [data] if mav.signing.secret_key is not None else split_setpoints(data)
+        msgs = []
+        for part in parts:
+            if part.__class__ is not bytes:
+                msgs.append(part)
+                continue
+            mav.buf, mav.buf_index, mav.have_prefix_error = bytearray(), 0, False
+            mav.expected_length = M.HEADER_LEN_V1 + 2
+            msgs.extend(mav.parse_buffer(part) or ())
+        return msgs
 
     def handle(self, msg) -> None:
         mtype = msg.get_type()
@@ -591,7 +603,7 @@ class Stub:
             slot[1] = due + period if due + period > t else t + period
             out = self.slow_message(name)
             if out is not None:
-                self.conn.mav.send(out)
+                self.out.write(self.enc.message(out))
 
     def _send_side(self, readings, frames) -> None:
         """The camera on its own socket (the companion's ``sensor.url``)."""

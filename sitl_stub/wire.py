@@ -1,8 +1,10 @@
-# Charter: hot-path MAVLink 2 encoding for the stub's per-tick telemetry (ATTITUDE,
-# LOCAL_POSITION_NED, LANDING_TARGET): pymavlink's wire formats and CRC extras, packed with
-# one struct call and one CRC call per frame. Shares the sequence counter with pymavlink so
-# the link's packet-loss accounting stays right. Everything else is sent with pymavlink.
-"""Fast MAVLink 2 framing for the messages the stub sends every tick."""
+# Charter: hot-path MAVLink 2 framing for the stub: its per-tick telemetry (ATTITUDE,
+# LOCAL_POSITION_NED, LANDING_TARGET, and any pymavlink message it streams) packed with one
+# struct call and one CRC call per frame, and the companion's SET_POSITION_TARGET_LOCAL_NED
+# unpacked the same way; pymavlink's wire formats and CRC extras. Shares the sequence
+# counter with pymavlink so the link's packet-loss accounting stays right. Everything else
+# (commands, signed input) goes through pymavlink.
+"""Fast MAVLink 2 framing for the messages the stub sends and reads every tick."""
 
 from __future__ import annotations
 
@@ -54,6 +56,21 @@ class FrameEncoder:
             signing.timestamp += 1
         return out
 
+    def message(self, msg) -> bytes:
+        """The frame of a pymavlink message object, as ``mav.send(msg)`` would write it
+        (its class's wire order; numeric array fields only, as every streamed message has)."""
+        cls = msg.__class__
+        plan = _PLANS.get(cls)
+        if plan is None:
+            plan = _PLANS[cls] = _plan(cls)
+        values = []
+        for name, is_array in plan:
+            if is_array:
+                values.extend(getattr(msg, name))
+            else:
+                values.append(getattr(msg, name))
+        return self.frame(cls, cls.unpacker.pack(*values))
+
     def attitude(self, time_boot_ms: int, roll, pitch, yaw, rollspeed, pitchspeed,
                  yawspeed) -> bytes:
         return self.frame(self._att, self._att.unpacker.pack(
@@ -68,3 +85,77 @@ class FrameEncoder:
         return self.frame(self._lt, self._lt.unpacker.pack(
             time_usec, angle_x, angle_y, 0.0, 0.0, 0.0, target_num, M.MAV_FRAME_BODY_FRD,
             0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, M.LANDING_TARGET_TYPE_LIGHT_BEACON, 0))
+
+
+#: message class -> [(field name, is an array)] in wire order, for FrameEncoder.message
+_PLANS: dict = {}
+
+
+def _plan(cls) -> list[tuple[str, bool]]:
+    lengths = dict(zip(cls.fieldnames, cls.array_lengths, strict=True))
+    types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+    if any(types[n] == "char" for n in cls.fieldnames if lengths[n]):
+        raise ValueError(f"{cls.msgname}: a char array is packed by pymavlink only")
+    return [(n, lengths[n] > 0) for n in cls.ordered_fieldnames]
+
+
+_SPT = M.MAVLink_set_position_target_local_ned_message
+_SPT_ID = _SPT.id
+_SPT_EXTRA = bytes((_SPT.crc_extra,))
+_SPT_FIELDS = tuple(_SPT.ordered_fieldnames)
+
+
+class SetpointMessage:
+    """A SET_POSITION_TARGET_LOCAL_NED decoded here, with pymavlink's attribute names and
+    the accessors the stub uses (``get_type``, ``get_srcSystem``, ``get_srcComponent``)."""
+
+    __slots__ = (*_SPT_FIELDS, "_src")
+
+    def get_type(self) -> str:
+        return "SET_POSITION_TARGET_LOCAL_NED"
+
+    def get_srcSystem(self) -> int:     # noqa: N802 (pymavlink's name)
+        return self._src[0]
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return self._src[1]
+
+
+def split_setpoints(data: bytes) -> list:
+    """One unsigned datagram as a list of :class:`SetpointMessage` (each unsigned MAVLink 2
+    SET_POSITION_TARGET_LOCAL_NED with a good CRC) and ``bytes`` (everything else, whole
+    frames or the datagram's remainder from the first byte not understood here, for
+    pymavlink's parser), in wire order."""
+    out: list = []
+    i, n = 0, len(data)
+    other = 0                               # where the bytes not decoded here begin
+    unpack = _SPT.unpacker.unpack
+    size = _SPT.unpacker.size
+    new = object.__new__
+    while i < n:
+        if data[i] != M.PROTOCOL_MARKER_V2 or i + 10 > n or data[i + 2] != 0:
+            break
+        plen = data[i + 1]
+        end = i + 12 + plen
+        if end > n:
+            break
+        if (data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)) != _SPT_ID or _mcrf4xx(
+                data[i + 1:end - 2] + _SPT_EXTRA, 0xFFFF) != _CRC.unpack_from(data, end - 2)[0]:
+            i = end                         # another message, or a bad CRC: pymavlink's
+            continue
+        if other < i:
+            out.append(data[other:i])
+        payload = data[i + 10:end - 2]
+        if plen < size:                     # MAVLink 2 truncates trailing zero bytes
+            payload += bytes(size - plen)
+        elif plen > size:
+            payload = payload[:size]
+        msg = new(SetpointMessage)
+        for name, value in zip(_SPT_FIELDS, unpack(payload), strict=True):
+            setattr(msg, name, value)
+        msg._src = (data[i + 5], data[i + 6])
+        out.append(msg)
+        i = other = end
+    if other < n:
+        out.append(data[other:])
+    return out

@@ -12,7 +12,8 @@ from hypothesis import strategies as st  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from companion.adapters import link, wire  # noqa: E402
-from sitl_stub.wire import FrameEncoder  # noqa: E402
+from sitl_stub.server import Stub  # noqa: E402
+from sitl_stub.wire import FrameEncoder, split_setpoints  # noqa: E402
 from tests.helpers import ByteSink  # noqa: E402
 
 f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
@@ -59,6 +60,79 @@ def test_landing_target_frames_are_byte_identical_to_pymavlink(t, num, ax, ay):
                             [1.0, 0.0, 0.0, 0.0], M.LANDING_TARGET_TYPE_LIGHT_BEACON, 0)
     mav.seq = 0
     assert enc.landing_target_beacon(t, num, ax, ay) == sink.data
+
+
+def _slow_messages(t, x, v, q):
+    from pymavlink.dialects.v20 import development as DEV
+    return [M.MAVLink_sys_status_message(0, 0, 0, 100, 16000, -1, 100, 0, 0, 0, 0, 0, 0),
+            M.MAVLink_global_position_int_message(t, 473977418, 85455938, 488000, 2000,
+                                                  int(v * 100), -int(v * 50), 0, 35999),
+            M.MAVLink_home_position_message(473977418, 85455938, 488000, x, v, 0.0,
+                                            [q, 0.0, 0.0, 1.0], 0.0, 0.0, 0.0, t),
+            M.MAVLink_extended_sys_state_message(0, M.MAV_LANDED_STATE_IN_AIR),
+            M.MAVLink_position_target_local_ned_message(t, M.MAV_FRAME_LOCAL_NED, 0x0bc0, x, v,
+                                                        -2.0, v, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                                        math.nan, q),
+            DEV.MAVLink_current_mode_message(0, 0x6040000, 0x6040000)]
+
+
+@given(u32, f32, f32, f32, u8)
+def test_any_streamed_message_is_framed_byte_identical_to_pymavlink(t, x, v, q, seq):
+    """The slow streams (SYS_STATUS, GLOBAL_POSITION_INT, HOME_POSITION with its quaternion
+    array, ..., CURRENT_MODE of the development dialect) framed by the encoder's generic
+    path, as ``mav.send`` frames them."""
+    mav, sink, enc = _pair()
+    for msg in _slow_messages(t, x, max(-300.0, min(300.0, v)), q):
+        mav.seq = seq
+        mav.send(msg)
+        mav.seq = seq
+        assert enc.message(msg) == sink.data, msg.get_type()
+
+
+@given(u32, f32, f32, f32, f32, st.integers(0, 65535), u8, u8, u8, u8, u8)
+def test_setpoints_are_unpacked_like_pymavlink_and_the_rest_handed_over(t, z, vx, vy, r, mask,
+                                                                       ts, tc, fr, sysid, cut):
+    mav, sink, _ = _pair(sysid, 191)
+    mav.set_position_target_local_ned_send(t, ts, tc, fr, mask, 0.0, 0.0, z, vx, vy, 0.0, 0.0,
+                                           0.0, 0.0, 0.0, r)
+    sp = sink.data
+    mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    hb = sink.data
+    want = _pymavlink_decode(sp)[0]
+    parts = split_setpoints(hb + sp + hb)
+    assert parts[0] == hb and parts[2] == hb and len(parts) == 3
+    got = parts[1]
+    assert got.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    assert (got.get_srcSystem(), got.get_srcComponent()) == (sysid, 191)
+    for name in want.fieldnames:
+        a, b = getattr(got, name), getattr(want, name)
+        assert a == b or (a != a and b != b), name
+    bad = bytearray(sp)
+    bad[10 + cut % (len(sp) - 12)] ^= 0x40                # a bit flipped in the payload
+    assert split_setpoints(bytes(bad) + hb) == [bytes(bad) + hb]    # pymavlink's to judge
+    assert split_setpoints(sp[:-1]) == [sp[:-1]]                   # cut off
+
+
+def test_the_stub_reads_setpoints_the_same_fast_or_through_pymavlink():
+    """What ``Stub.poll`` gets from a datagram of a setpoint, a command and a setpoint: the
+    same messages in the same order on the fast path as from pymavlink alone (a signed link
+    takes that path)."""
+    mav, sink, _ = _pair(1, 191)
+    data = b""
+    for k in range(2):
+        mav.set_position_target_local_ned_send(20 * k, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x05c7,
+                                               0.0, 0.0, -2.0, 2.0, 0.5, 0.0, 0.0, 0.0, 0.0,
+                                               0.0, 0.1 * k)
+        data += sink.data
+        if not k:
+            mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+            data += sink.data
+    fast = Stub._parse_datagram(M.MAVLink(None, 1, 1), data)
+    slow = M.MAVLink(None, 1, 1).parse_buffer(data)
+    assert [m.get_type() for m in fast] == [m.get_type() for m in slow] == [
+        "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED"]
+    assert [m.yaw_rate for m in fast[::2]] == [m.yaw_rate for m in slow[::2]]
+    assert fast[0].__class__ is not slow[0].__class__       # it did take the fast path
 
 
 def test_an_all_zero_payload_keeps_one_byte():
