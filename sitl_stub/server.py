@@ -6,7 +6,6 @@
 from __future__ import annotations
 
 import contextlib
-import csv
 import json
 import math
 import os
@@ -32,7 +31,7 @@ from sitl_stub.services import (  # noqa: E402
     Params,
     autopilot_version,
     extended_sys_state,
-    global_position,
+    global_position_fields,
     home_position,
     mission_ack,
     mission_count,
@@ -64,6 +63,11 @@ SLOW_STREAMS_HZ = {
                   "EXTENDED_SYS_STATE": 0.0, "POSITION_TARGET_LOCAL_NED": 0.0,
                   "CURRENT_MODE": 0.5},
 }
+#: the reports (position, status, the controller's target) go out right after a tick's
+#: datagram, in a second one: a companion answers the tick without waiting for them. A mode
+#: (CURRENT_MODE) and text go with the tick, as the HEARTBEAT does
+LATE_STREAMS = frozenset(("SYS_STATUS", "GLOBAL_POSITION_INT", "HOME_POSITION",
+                          "EXTENDED_SYS_STATE", "POSITION_TARGET_LOCAL_NED"))
 #: ArduPilot does not know CURRENT_MODE (SET_MESSAGE_INTERVAL for it: DENIED)
 PX4_ONLY_STREAMS = ("CURRENT_MODE",)
 #: PX4's vehicle_status, which CURRENT_MODE reports, is published at 2 Hz and at once on a
@@ -90,6 +94,8 @@ TRUTH_FIELDS = ("t_s", "north_m", "east_m", "down_m", "yaw_deg", "vn_m_s", "ve_m
                 "est_north_m", "est_east_m", "est_vn_m_s", "est_ve_m_s", "est_yaw_deg",
                 # the horizontal velocity its controller wants (NED), the setpoint's or its own
                 "ap_vn_m_s", "ap_ve_m_s")
+#: a truth row: time, truth, mode, armed, the setpoint's seven columns, then the rest
+_TRUTH_ROW = "%.4f," + "%.9g," * 7 + "%s,%d,%s," + ",".join(["%.9g"] * 9) + "\r\n"
 
 
 def parse_stream(mav, data: bytes) -> list:
@@ -275,9 +281,9 @@ class Stub:
         self._mode_sent = (-math.inf, -1)     # CURRENT_MODE: (sim time, custom_mode) sent
         self.running = True
         self._truth_file = open(truth_path, "w", newline="") if truth_path else None  # noqa: SIM115
-        self._truth = csv.writer(self._truth_file) if self._truth_file else None
+        self._truth = self._truth_file is not None
         if self._truth:
-            self._truth.writerow(TRUTH_FIELDS)
+            self._truth_file.write(",".join(TRUTH_FIELDS) + "\r\n")
 
     @property
     def t_s(self) -> float:
@@ -504,14 +510,19 @@ class Stub:
         self.conn.mav.send(out)
         return M.MAV_RESULT_ACCEPTED
 
+    def _global_position(self) -> tuple[int, ...]:
+        """GLOBAL_POSITION_INT's fields now (the estimate, as PX4 reports it)."""
+        return global_position_fields(self.home, self.t_ms, self.est_pos,
+                                      self.est.velocity(self.vehicle.vel), self.est_yaw,
+                                      self.ap.home[2])
+
     def slow_message(self, name: str):
         """The current value of a slow stream, as a pymavlink message (None: none now)."""
         v, ap = self.vehicle, self.ap
         if name == "SYS_STATUS":
             return M.MAVLink_sys_status_message(0, 0, 0, 100, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
         if name == "GLOBAL_POSITION_INT":
-            return global_position(self.home, self.t_ms, self.est_pos, self.est.velocity(v.vel),
-                                   self.est_yaw, ap.home[2])
+            return M.MAVLink_global_position_int_message(*self._global_position())
         if name == "HOME_POSITION":
             return home_position(self.home, ap.home, int(self.t_s * 1e6))
         if name == "EXTENDED_SYS_STATE":
@@ -593,14 +604,18 @@ class Stub:
         if "ATTITUDE" not in off:
             out.write(enc.attitude(t_ms, 0.0, 0.0, self.est_yaw, 0.0, 0.0, v.yaw_rate))
 
-    def slow_streams(self) -> None:
-        """The slow streams due at this tick (on the nearest tick to their period)."""
+    def slow_streams(self, late: bool) -> None:
+        """The slow streams due at this tick (on the nearest tick to their period): the
+        ``LATE_STREAMS`` (``late``), or the others."""
         t = self.t_s
         for name, slot in self.slow.items():
             period, due = slot
-            if period <= 0.0 or t < due - 0.5 * self.tel_dt:
+            if period <= 0.0 or t < due - 0.5 * self.tel_dt or (name in LATE_STREAMS) != late:
                 continue
             slot[1] = due + period if due + period > t else t + period
+            if name == "GLOBAL_POSITION_INT":         # at the tick rate: packed directly
+                self.out.write(self.enc.global_position_int(*self._global_position()))
+                continue
             out = self.slow_message(name)
             if out is not None:
                 self.out.write(self.enc.message(out))
@@ -651,23 +666,27 @@ class Stub:
         self.ap.messages.clear()
 
     def truth_row(self) -> None:
+        """One row of the ground truth CSV (``TRUTH_FIELDS``; floats to 9 significant
+        digits, an absent setpoint field empty), formatted in one operation: it is written
+        every tick."""
         v, ap = self.vehicle, self.ap
-        course = math.atan2(v.vel[1], v.vel[0]) if math.hypot(v.vel[0], v.vel[1]) > 1e-6 else v.yaw
-        clearance, heading = self.sc.wall(v.pos[0], v.pos[1], course)
+        (n, e, d), (vn, ve, vd) = v.pos, v.vel
+        course = math.atan2(ve, vn) if math.hypot(vn, ve) > 1e-6 else v.yaw
+        clearance, heading = self.sc.wall(n, e, course)
         sp = ap.setpoint if ap.external else None
-        spv = sp.vel if sp else (None, None, None)
-
-        def f(x):
-            return "" if x is None else f"{x:.9g}"
-
-        self._truth.writerow((
-            f"{self.t_s:.4f}", f(v.pos[0]), f(v.pos[1]), f(v.pos[2]), f(math.degrees(v.yaw)),
-            f(v.vel[0]), f(v.vel[1]), f(v.vel[2]), ap.mode.name, int(ap.armed),
-            "" if sp is None else sp.frame, "" if sp is None else sp.type_mask,
-            f(spv[0]), f(spv[1]), f(spv[2]), f(sp.pos[2] if sp else None),
-            f(sp.yaw_rate if sp else None), f(clearance), f(math.degrees(heading)),
-            *(f(x) for x in self.est_pos[:2]), *(f(x) for x in self.est.velocity(v.vel)[:2]),
-            f(math.degrees(self.est_yaw)), f(self._ap_vel_ne[0]), f(self._ap_vel_ne[1])))
+        if sp is None:
+            sp_cols = ",,,,,,"
+        else:
+            spv = sp.vel
+            sp_cols = ",".join((str(sp.frame), str(sp.type_mask), *(
+                "" if x is None else f"{x:.9g}" for x in (spv[0], spv[1], spv[2], sp.pos[2],
+                                                          sp.yaw_rate))))
+        est_n, est_e, _ = self.est_pos
+        est_vn, est_ve, _ = self.est.velocity(v.vel)
+        self._truth_file.write(_TRUTH_ROW % (
+            self.t_s, n, e, d, math.degrees(v.yaw), vn, ve, vd, ap.mode.name, int(ap.armed),
+            sp_cols, clearance, math.degrees(heading), est_n, est_e, est_vn, est_ve,
+            math.degrees(self.est_yaw), self._ap_vel_ne[0], self._ap_vel_ne[1]))
 
     # --- the loop ------------------------------------------------------------------------
     def run(self) -> None:
@@ -700,10 +719,12 @@ class Stub:
                 self._hb_state = state      # ArduCopter: a change is announced at once
                 self.heartbeat()
             self.telemetry()
-            self.slow_streams()
+            self.slow_streams(late=False)
             if ap.messages:
                 self.flush_text()
-            self.out.flush()      # the tick goes out as one datagram
+            self.out.flush()      # the tick goes out as one datagram, answered at once;
+            self.slow_streams(late=True)    # the reports follow in a second one
+            self.out.flush()
             side_readings = self._side_pending is not None
             if side_readings:
                 # then the camera's readings: a companion answers them at once, stamped with

@@ -175,14 +175,16 @@ def home_position(home: Home, home_ned_m, t_us: int):
         home_ned_m[1], home_ned_m[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)
 
 
-def global_position(home: Home, t_ms: int, pos_ned_m, vel_ned_m_s, yaw_rad: float,
-                    home_down_m: float):
+def global_position_fields(home: Home, t_ms: int, pos_ned_m, vel_ned_m_s, yaw_rad: float,
+                           home_down_m: float) -> tuple[int, ...]:
+    """GLOBAL_POSITION_INT's fields, in pymavlink's argument order (time_boot_ms, lat, lon,
+    alt, relative_alt, vx, vy, vz, hdg)."""
     lat, lon, alt = home.geodetic(*pos_ned_m)
     hdg = int(round(math.degrees(yaw_rad) % 360.0 * 100)) % 36000
-    return M.MAVLink_global_position_int_message(
-        t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-        int(round((home_down_m - pos_ned_m[2]) * 1000)), *(int(round(v * 100)) for v in
-                                                          vel_ned_m_s), hdg)
+    vn, ve, vd = vel_ned_m_s
+    return (t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+            int(round((home_down_m - pos_ned_m[2]) * 1000)), int(round(vn * 100)),
+            int(round(ve * 100)), int(round(vd * 100)), hdg)
 
 
 def extended_sys_state(landed: bool, armed: bool, climbing: bool, descending: bool):

@@ -35,6 +35,7 @@ class FrameEncoder:
         self._att = M.MAVLink_attitude_message
         self._lpn = M.MAVLink_local_position_ned_message
         self._lt = M.MAVLink_landing_target_message
+        self._gpi = M.MAVLink_global_position_int_message
 
     def frame(self, cls, payload: bytes) -> bytes:
         """One frame for ``payload`` (already in wire order) of message class ``cls``;
@@ -70,6 +71,12 @@ class FrameEncoder:
             else:
                 values.append(getattr(msg, name))
         return self.frame(cls, cls.unpacker.pack(*values))
+
+    def global_position_int(self, time_boot_ms: int, lat, lon, alt, relative_alt, vx, vy, vz,
+                            hdg) -> bytes:
+        """GLOBAL_POSITION_INT (the one slow stream at the tick rate on PX4)."""
+        return self.frame(self._gpi, self._gpi.unpacker.pack(
+            time_boot_ms, lat, lon, alt, relative_alt, vx, vy, vz, hdg))
 
     def attitude(self, time_boot_ms: int, roll, pitch, yaw, rollspeed, pitchspeed,
                  yawspeed) -> bytes:

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.adapters.link import enable_rx_stamps, rx_stamp_ns
+from companion.adapters.link import enable_rx_stamps, recv_stamped
 from companion.core.latency import LatencyLog
 
 
@@ -50,7 +50,7 @@ def test_no_answers_no_summary():
     assert LatencyLog().summary() is None
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SIOCGSTAMPNS is Linux's")
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_TIMESTAMPNS is Linux's")
 def test_the_arrival_stamp_is_when_the_datagram_came_not_when_it_was_read():
     """Each datagram waits 50 ms in the socket before it is read: its stamp follows the
     send and, in the median over five (the kernel may stamp late, or not at all, on a busy
@@ -60,17 +60,15 @@ def test_the_arrival_stamp_is_when_the_datagram_came_not_when_it_was_read():
     waits_s = []
     try:
         rx.bind(("127.0.0.1", 0))
-        assert enable_rx_stamps(rx.fileno())
-        for _ in range(5):
+        assert enable_rx_stamps(rx)
+        for k in range(5):
             before = time.time_ns()
-            tx.sendto(b"tick", rx.getsockname())
+            tx.sendto(b"tick%d" % k, rx.getsockname())
             time.sleep(0.05)
-            rx.recv(64)
+            data, addr, stamp = recv_stamped(rx, 64)
             read = time.time_ns()
-            stamp = rx_stamp_ns(rx.fileno())
-            # a datagram the kernel did not stamp (it may miss the first ones after
-            # stamping is switched on) reads as the time of the call
-            assert stamp is not None and before <= stamp <= time.time_ns()
+            assert data == b"tick%d" % k and addr[1] == tx.getsockname()[1]
+            assert stamp is not None and before <= stamp <= read
             waits_s.append((read - stamp) / 1e9)
     finally:
         rx.close()

@@ -59,16 +59,19 @@ class Qgc:
                 return msg
         return None
 
-    def latest(self, mtype: str, timeout_s: float = 2.0):
-        """The newest ``mtype`` after draining what queued up while we did not read."""
+    def drain(self, mtype: str):
+        """The newest ``mtype`` of what queued up while we did not read (None: none)."""
         got = None
         while True:
             msg = self.conn.recv_match(blocking=False)
             if msg is None:
-                break
+                return got
             if msg.get_type() == mtype:
                 got = msg
-        return got or self.recv(timeout_s, lambda m: m.get_type() == mtype)
+
+    def latest(self, mtype: str, timeout_s: float = 2.0):
+        """The newest ``mtype`` after draining what queued up while we did not read."""
+        return self.drain(mtype) or self.recv(timeout_s, lambda m: m.get_type() == mtype)
 
     def request_message(self, msg_id: int, *params: float):
         """MAV_CMD_REQUEST_MESSAGE as RequestMessageCoordinator does it: (ACK result, the
@@ -200,8 +203,10 @@ def test_the_map_shows_the_vehicle_flying_the_scenario(stub_and_qgc):
     else:
         companion.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                           {v: k for k, v in mavutil.mode_mapping_acm.items()}["GUIDED"], 0)
-    companion.pump(4.0)
-    last = qgc.latest("GLOBAL_POSITION_INT")
+    last = first
+    for _ in range(40):        # QGC reads all the time: a reader that waits 4 s finds its
+        companion.pump(0.1)    # socket's buffer full of old datagrams, the new ones dropped
+        last = qgc.drain("GLOBAL_POSITION_INT") or last
     north_m = (last.lat - first.lat) / 1e7 * math.pi / 180.0 * 6371000.0
     assert north_m > 1.5                     # flew north, on the map too
     assert last.vx > 50                      # cm/s

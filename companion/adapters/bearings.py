@@ -17,9 +17,10 @@ from __future__ import annotations
 import json
 import math
 import socket
+import time
 from collections import Counter
 
-from companion.adapters.link import Attitude, Bearing, Position, enable_rx_stamps, resolve, rx_stamp_ns
+from companion.adapters.link import Attitude, Bearing, Position, enable_rx_stamps, recv_stamped, resolve
 
 
 class MavlinkBearings:
@@ -113,7 +114,7 @@ class UdpJsonBearings(MavlinkBearings):
         self.sock.bind((host or "127.0.0.1", int(port)))
         self.sock.setblocking(False)
         self.dropped: Counter = Counter()
-        self._stamps = enable_rx_stamps(self.sock.fileno())
+        self._stamps = enable_rx_stamps(self.sock)
 
     def feed(self, rec) -> None:
         return None
@@ -127,7 +128,7 @@ class UdpJsonBearings(MavlinkBearings):
     def poll(self, now_s: float) -> None:
         while True:
             try:
-                data, addr = self.sock.recvfrom(65536)
+                data, addr, rx_ns = recv_stamped(self.sock, 65536)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:       # e.g. ICMP port unreachable, reported on a later recv
@@ -149,7 +150,7 @@ class UdpJsonBearings(MavlinkBearings):
             self._t = self._stamp = now_s
             self._bearings = bearings
             self.samples += 1
-            self.rx_ns = rx_stamp_ns(self.sock.fileno()) if self._stamps else None
+            self.rx_ns = (rx_ns or time.time_ns()) if self._stamps else None
             if self.tlog is not None:
                 self.tlog.camera_bearings((now_s, k, b) for k, b in bearings.items())
 

@@ -5,7 +5,6 @@
 
 from __future__ import annotations
 
-import errno
 import math
 import os
 import select
@@ -15,11 +14,6 @@ import sys
 import time
 from collections import Counter
 from dataclasses import dataclass
-
-try:
-    import fcntl
-except ImportError:         # not a POSIX system: no arrival stamps
-    fcntl = None
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
@@ -105,34 +99,35 @@ class Bearing:
 #: bytes read at once from a stream link (serial, TCP); pymavlink's default is a few
 STREAM_CHUNK = 4096
 
-#: ioctl: the kernel's arrival stamp of the last datagram read (Linux, CLOCK_REALTIME)
-SIOCGSTAMPNS = 0x8907
+#: the kernel's arrival stamp of each datagram, as ancillary data (Linux: SO_TIMESTAMPNS and
+#: its SCM_TIMESTAMPNS message, CLOCK_REALTIME; Python names neither)
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 _TIMESPEC = struct.Struct("@qq")
-_TIMESPEC_ARG = bytes(_TIMESPEC.size)
+_ANCILLARY_BYTES = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 
 
-def enable_rx_stamps(fd: int) -> bool:
-    """Ask the kernel to stamp arriving datagrams on ``fd``; False where it cannot (not
-    Linux, not a datagram socket). The first SIOCGSTAMPNS switches stamping on."""
-    if fcntl is None or not sys.platform.startswith("linux"):
+def enable_rx_stamps(sock: socket.socket) -> bool:
+    """Ask the kernel to stamp each datagram arriving on ``sock`` (read them with
+    :func:`recv_stamped`); False where it cannot (not Linux, not a datagram socket)."""
+    if not sys.platform.startswith("linux") or not _ANCILLARY_BYTES:
         return False
     try:
-        fcntl.ioctl(fd, SIOCGSTAMPNS, _TIMESPEC_ARG)
-    except OSError as exc:
-        return exc.errno == errno.ENOENT      # on, and nothing received yet
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    except OSError:
+        return False
     return True
 
 
-def rx_stamp_ns(fd: int) -> int | None:
-    """Arrival time (CLOCK_REALTIME ns) of the last datagram read from ``fd``, or None.
-
-    A datagram the kernel did not stamp (it may miss the first ones after stamping is
-    switched on) reads as the time of this call: its latency then counts from here."""
-    try:
-        sec, nsec = _TIMESPEC.unpack(fcntl.ioctl(fd, SIOCGSTAMPNS, _TIMESPEC_ARG))
-    except OSError:
-        return None
-    return sec * 1_000_000_000 + nsec
+def recv_stamped(sock: socket.socket, size: int = 65535) -> tuple[bytes, tuple, int | None]:
+    """One datagram, its sender and its arrival time (CLOCK_REALTIME ns) in one system call
+    (``recvmsg``); the time is None when the kernel did not stamp it. Raises what
+    ``recvfrom`` raises (BlockingIOError when none is waiting)."""
+    data, ancillary, _flags, addr = sock.recvmsg(size, _ANCILLARY_BYTES)
+    for level, kind, blob in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(blob) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(blob)
+            return data, addr, sec * 1_000_000_000 + nsec
+    return data, addr, None
 
 
 _FAST = {cls.id: wire.MessageSpec.of(cls) for cls in (
@@ -175,7 +170,7 @@ def _bearing(kind: int, frame: int, angle_x: float, time_usec: int, target_num: 
         return False
     if not abs(angle_x) <= math.pi:
         return None
-    return Bearing(time_usec / 1e6, int(target_num), float(angle_x))
+    return Bearing(time_usec / 1e6, target_num, angle_x)     # ints and floats as unpacked
 
 
 @dataclass(frozen=True, slots=True)
@@ -288,18 +283,22 @@ def _position(t_ms, pos, vel) -> Position | None:
     return Position(t_ms / 1e3, pos, vel)
 
 
-def _fast_attitude(v, i=_I_ATT):
-    return _attitude(v[i["time_boot_ms"]], v[i["yaw"]], v[i["yawspeed"]])
+def _fast_attitude(v, t=_I_ATT["time_boot_ms"], y=_I_ATT["yaw"], r=_I_ATT["yawspeed"]):
+    return _attitude(v[t], v[y], v[r])
 
 
-def _fast_position(v, i=_I_POS):
-    return _position(v[i["time_boot_ms"]], (v[i["x"]], v[i["y"]], v[i["z"]]),
-                     (v[i["vx"]], v[i["vy"]], v[i["vz"]]))
+if (_I_POS["y"], _I_POS["z"], _I_POS["vy"], _I_POS["vz"]) != (
+        _I_POS["x"] + 1, _I_POS["x"] + 2, _I_POS["vx"] + 1, _I_POS["vx"] + 2):
+    raise ImportError("LOCAL_POSITION_NED's wire order is not x, y, z and vx, vy, vz")
 
 
-def _fast_bearing(v, i=_I_LT):
-    return _bearing(v[i["type"]], v[i["frame"]], v[i["angle_x"]], v[i["time_usec"]],
-                    v[i["target_num"]])
+def _fast_position(v, t=_I_POS["time_boot_ms"], x=_I_POS["x"], vx=_I_POS["vx"]):
+    return _position(v[t], v[x:x + 3], v[vx:vx + 3])
+
+
+def _fast_bearing(v, k=_I_LT["type"], f=_I_LT["frame"], a=_I_LT["angle_x"],
+                  t=_I_LT["time_usec"], n=_I_LT["target_num"]):
+    return _bearing(v[k], v[f], v[a], v[t], v[n])
 
 
 def _reset_parser(mav) -> None:
@@ -312,8 +311,8 @@ def _reset_parser(mav) -> None:
     mav.have_prefix_error = False
 
 
-def _fast_mode(v, i=_I_CM):
-    return ModeReport(v[i["custom_mode"]])
+def _fast_mode(v, m=_I_CM["custom_mode"]):
+    return ModeReport(v[m])
 
 
 #: message id -> record builder for the frames :mod:`companion.adapters.wire` decodes
@@ -386,8 +385,8 @@ class MavLink:
         #: each telemetry stream's autopilot clock (time_boot_ms), checked on arrival
         self._clocks = {Attitude: BootClock(), Position: BootClock(), Bearing: BootClock(),
                         ModeReport: None}     # no time field: nothing to check
-        self._fd = self.fileno() if self._datagrams else -1
-        self._stamps = self._datagrams and enable_rx_stamps(self._fd)
+        self._stamps = self._datagrams and enable_rx_stamps(self.conn.port)
+        self._rx_stamp_ns: int | None = None
         #: the flight's telemetry log (adapters.tlog.TlogWriter), or None: every frame in
         #: and out is appended (see attach_log)
         self.tlog = None
@@ -465,9 +464,9 @@ class MavLink:
                 data = self._recv_stream()
             if not data:
                 return out
-            if self._stamps:
-                self.rx_ns = rx_stamp_ns(self._fd)
-            self.rx_age_ref_ns = self.rx_ns if self._stamps and self.rx_ns else time.time_ns()
+            if self._stamps:     # a datagram the kernel did not stamp: from the read
+                self.rx_ns = self._rx_stamp_ns or time.time_ns()
+            self.rx_age_ref_ns = self.rx_ns if self._stamps else time.time_ns()
             if self._process(data, out):
                 return out        # a tick: answer it before reading on
 
@@ -484,8 +483,8 @@ class MavLink:
             if self._framer.bad != bad_before:
                 self.bad_crc += self._framer.bad - bad_before
                 self.dropped["bad_crc"] += self._framer.bad - bad_before
-        if self.tlog is not None:
-            self.tlog.write_data(data, self.rx_age_ref_ns * 1e-9)
+        if self.tlog is not None:          # written once the tick is answered
+            self.tlog.defer_data(data, self.rx_age_ref_ns * 1e-9)
         if self._check_sig is None:
             frames, rest, bad = wire.split(data, _FAST, unused=_UNUSED)
         else:           # signed: every frame checked in wire order (replays)
@@ -504,12 +503,14 @@ class MavLink:
         (any component for a LANDING_TARGET), with good values, on a plausible clock."""
         peer, clocks = self.peer_ids, self._clocks
         wall_s = self.rx_age_ref_ns * 1e-9
-        for f in frames:       # the hot path: the checks inline, one test each
-            if peer is not None and (f.src_system != peer[0] or (
-                    f.src_component != peer[1] and f.msg_id != _LT_ID)):
+        decode = _FAST_DECODE
+        psys, pcomp = peer if peer is not None else (None, None)
+        for msg_id, src_system, src_component, values in frames:   # the checks inline
+            if psys is not None and (src_system != psys or (
+                    src_component != pcomp and msg_id != _LT_ID)):
                 self.dropped["foreign_ids"] += 1
                 continue
-            rec = _FAST_DECODE[f.msg_id](f.values)
+            rec = decode[msg_id](values)
             if not rec:
                 self._checked(rec)          # a bad value, or not understood: counted
                 continue
@@ -565,7 +566,10 @@ class MavLink:
         """The next datagram: None when none is waiting, b"" when it came from anyone but
         the adopted autopilot (dropped, counted as foreign_address)."""
         try:
-            data, addr = self.conn.port.recvfrom(65535)
+            if self._stamps:
+                data, addr, self._rx_stamp_ns = recv_stamped(self.conn.port)
+            else:
+                data, addr = self.conn.port.recvfrom(65535)
         except (BlockingIOError, InterruptedError):
             return None
         except OSError:       # e.g. ICMP port unreachable, reported on a later recv
@@ -749,7 +753,14 @@ class MavLink:
                                            mav.srcComponent, signed=True),
                                 sig.secret, state.link_id, state.timestamp)
             state.timestamp += 1
-        self._write(buf)
+        peer = self.peer_addr
+        if peer is not None and getattr(self.conn, "udp_server", False):  # the adopted only
+            try:                # noqa: SIM105 (a with block costs a tick more)
+                self.conn.port.sendto(buf, peer)
+            except OSError:
+                pass            # as pymavlink's write: a lost datagram is the link's
+        else:
+            self._write(buf)
         self.tx_ns = time.time_ns()
         if self.tlog is not None:
             self.tlog.write_frames((bytes(buf),))

@@ -93,6 +93,7 @@ class TlogWriter:
         self._warn, self._wall = warn, wall
         self._last_flush = wall()
         self.entries = 0
+        self._pending: tuple[bytes, float] | None = None     # see defer_data
         self._mav = M.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -113,6 +114,8 @@ class TlogWriter:
         f = self._f
         if f is None or not frames:
             return
+        if self._pending is not None:
+            self._write_pending()
         stamp = self._stamp() if t_s is None else _STAMP.pack(int(t_s * 1e6))
         try:
             f.write(stamp + stamp.join(frames))         # stamp, frame, stamp, frame ...
@@ -128,6 +131,21 @@ class TlogWriter:
         """A datagram (or a stream's whole frames), one entry per frame."""
         if self._f is not None:
             self.write_frames(frames_of(data), t_s)
+
+    def defer_data(self, data: bytes, t_s: float) -> None:
+        """:meth:`write_data` of a datagram that arrived at ``t_s``, done when anything
+        else is written (or the log closed): the flight loop answers the tick it holds
+        first, and the log still holds every entry in the order it happened."""
+        if self._f is None:
+            return
+        if self._pending is not None:
+            self._write_pending()
+        self._pending = (data, t_s)
+
+    def _write_pending(self) -> None:
+        data, t_s = self._pending
+        self._pending = None
+        self.write_frames(frames_of(data), t_s)
 
     def scenario(self, text: str) -> None:
         """The scenario file's text, compressed, in TUNNEL frames (see the module)."""
@@ -168,6 +186,8 @@ class TlogWriter:
         self.write_frames(frames)
 
     def flush(self) -> None:
+        if self._f is not None and self._pending is not None:
+            self._write_pending()
         if self._f is not None:
             try:
                 self._f.flush()
@@ -177,6 +197,10 @@ class TlogWriter:
 
     def close(self) -> None:
         if self._f is not None:
+            if self._pending is not None:
+                self._write_pending()
+            if self._f is None:        # that write failed (and warned)
+                return
             try:
                 self._f.close()
             except OSError as exc:

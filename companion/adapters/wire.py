@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as M
 
@@ -50,9 +51,9 @@ class MessageSpec:
                    index)
 
 
-@dataclass(frozen=True, slots=True)
-class Frame:
-    """One decoded hot message: the unpacked payload and who sent it."""
+class Frame(NamedTuple):
+    """One decoded hot message: the unpacked payload and who sent it (a tuple, made with
+    ``tuple.__new__``: a tick's frames cost a tenth of a dataclass's construction)."""
 
     msg_id: int
     src_system: int
@@ -100,6 +101,8 @@ def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
     frames: list[Frame] = []
     rest: list[bytes] = []
     other = rest.append if on_other is None else on_other
+    checking = check_signature is not None
+    new, crc, crc_at = tuple.__new__, _mcrf4xx, _CRC.unpack_from
     bad = 0
     i, n = 0, len(data)
     while i < n:
@@ -108,10 +111,10 @@ def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
             break
         plen, incompat = data[i + 1], data[i + 2]
         end = i + HEADER_LEN + plen + CRC_LEN
-        signed = incompat == _SIGNED and check_signature is not None
+        signed = incompat == _SIGNED and checking
         if signed:
             end += SIGNATURE_LEN
-        elif incompat != 0:               # signed (not checked here), or unknown flags
+        elif incompat:                    # signed (not checked here), or unknown flags
             other(data[i:])
             break
         if end > n:                       # cut off
@@ -123,29 +126,29 @@ def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
             extra = unused.get(msg_id) if unused is not None and not signed else None
             if extra is None:
                 other(data[i:end])
-            elif _mcrf4xx(data[i + 1:end - CRC_LEN] + extra, 0xFFFF) != _CRC.unpack_from(
-                    data, end - CRC_LEN)[0]:
+            elif crc(data[i + 1:end - CRC_LEN] + extra, 0xFFFF) != crc_at(data, end - CRC_LEN)[0]:
                 bad += 1
             i = end
             continue
         crc_end = end - SIGNATURE_LEN if signed else end
-        if _mcrf4xx(data[i + 1:crc_end - CRC_LEN] + spec.crc_extra_byte,
-                    0xFFFF) != _CRC.unpack_from(data, crc_end - CRC_LEN)[0]:
+        if crc(data[i + 1:crc_end - CRC_LEN] + spec.crc_extra_byte,
+               0xFFFF) != crc_at(data, crc_end - CRC_LEN)[0]:
             bad += 1
             i = end
             continue
-        if check_signature is not None and not (
-                signed and check_signature(data[i:end], data[i + 5], data[i + 6])):
+        if checking and not (signed and check_signature(data[i:end], data[i + 5], data[i + 6])):
             dropped["bad_signature"] += 1       # unsigned, another key's, or replayed
             i = end
             continue
-        payload = data[i + HEADER_LEN:crc_end - CRC_LEN]
-        size = spec.unpacker.size
-        if plen < size:                   # MAVLink 2 truncates trailing zero bytes
-            payload = payload + bytes(size - plen)
-        elif plen > size:                 # a newer message version with extensions
-            payload = payload[:size]
-        frames.append(Frame(msg_id, data[i + 5], data[i + 6], spec.unpacker.unpack(payload)))
+        unpacker = spec.unpacker
+        if plen == unpacker.size:
+            values = unpacker.unpack_from(data, i + HEADER_LEN)
+        elif plen < unpacker.size:        # MAVLink 2 truncates trailing zero bytes
+            values = unpacker.unpack(data[i + HEADER_LEN:crc_end - CRC_LEN]
+                                     + bytes(unpacker.size - plen))
+        else:                             # a newer message version with extensions
+            values = unpacker.unpack_from(data, i + HEADER_LEN)
+        frames.append(new(Frame, (msg_id, data[i + 5], data[i + 6], values)))
         i = end
     return frames, rest, bad
 
