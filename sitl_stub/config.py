@@ -107,29 +107,50 @@ class StubScenario:
     #: the beacon line's straight pieces (beacons' wall_deg): (north0, east0, azimuth, x_lo,
     #: x_hi), each from its first beacon to the corners with its neighbours; () : one line
     pieces: tuple[tuple[float, float, float, float, float], ...] = ()
+    #: grid cell -> the pieces to try for a point in it (see :func:`_piece_blocks`)
+    piece_blocks: dict = field(default_factory=dict, compare=False, repr=False)
 
     def wall(self, north_m: float, east_m: float, azimuth_rad: float) -> tuple[float, float]:
         """Clearance from the beacon line (m) and wall-frame heading (rad) of a direction;
-        on a broken line, from its nearest piece (a corner's point past a piece's end)."""
+        on a broken line, from its nearest piece (a corner's point past a piece's end), the
+        first of the nearest. It is asked every tick: the pieces tried are the point's grid
+        block's, unless none of them is within ``PIECE_GRID_M / 2`` (then all are)."""
         pieces = self.pieces or ((*self.beacons[0][1:], self.line_azimuth_rad, -math.inf,
                                   math.inf),)
-        xy = []
-        for n0, e0, a, _lo, _hi in pieces:
-            c, s_ = math.cos(a), math.sin(a)
-            xy.append((c * (north_m - n0) + s_ * (east_m - e0),
-                       self.side * (s_ * (north_m - n0) - c * (east_m - e0))))
+        if len(pieces) > 1:
+            key = (math.floor(north_m / PIECE_GRID_M), math.floor(east_m / PIECE_GRID_M))
+            best, a_best = self._nearest(pieces, self.piece_blocks.get(key, ()), north_m,
+                                         east_m)
+            if not abs(best) <= 0.5 * PIECE_GRID_M:
+                best, a_best = self._nearest(pieces, range(len(pieces)), north_m, east_m)
+        else:
+            best, a_best = self._nearest(pieces, (0,), north_m, east_m)
+        heading = (self.side * (a_best - azimuth_rad) + math.pi) % (2 * math.pi) - math.pi
+        return best, heading
+
+    def _along(self, piece, north_m: float, east_m: float) -> tuple[float, float]:
+        """(along, away from the wall) of a point in a piece's frame, m."""
+        n0, e0, a = piece[0], piece[1], piece[2]
+        c, s_ = math.cos(a), math.sin(a)
+        return (c * (north_m - n0) + s_ * (east_m - e0),
+                self.side * (s_ * (north_m - n0) - c * (east_m - e0)))
+
+    def _nearest(self, pieces, tried, north_m: float, east_m: float) -> tuple[float, float]:
+        """(signed distance, azimuth) of the nearest of the pieces ``tried`` (ascending)."""
         best, a_best = math.inf, self.line_azimuth_rad
-        for p, ((x, y), (_n0, _e0, a, lo, hi)) in enumerate(zip(xy, pieces, strict=True)):
+        for p in tried:
+            x, y = self._along(pieces[p], north_m, east_m)
+            _n0, _e0, a, lo, hi = pieces[p]
             if lo <= x <= hi:
                 d = y
             else:        # to the corner; outside an outer corner still the vehicle's side
                 q = p - 1 if x < lo else p + 1
-                d = math.copysign(math.hypot(x - (lo if x < lo else hi), y),
-                                  max(y, xy[q][1]) if 0 <= q < len(xy) else y)
+                d = math.copysign(math.hypot(x - (lo if x < lo else hi), y), max(
+                    y, self._along(pieces[q], north_m, east_m)[1])
+                    if 0 <= q < len(pieces) else y)
             if abs(d) < abs(best):
                 best, a_best = d, a
-        heading = (self.side * (a_best - azimuth_rad) + math.pi) % (2 * math.pi) - math.pi
-        return best, heading
+        return best, a_best
 
 
 def _num(node, key, path, default=None, lo=None, hi=None, lo_closed=False, integer=False):
@@ -354,7 +375,8 @@ def load(path: str | Path) -> StubScenario:
                               True) from None
     sim = _sim(sim_node, fov_deg, {b[0] for b in beacons}, key, range_m)
     return StubScenario(beacons, start_ned, start_yaw, speed, math.radians(fov_deg), sim,
-                        azimuth, side, _bearings_to(doc.get("sensor") or {}), pieces)
+                        azimuth, side, _bearings_to(doc.get("sensor") or {}), pieces,
+                        _piece_blocks(pieces))
 
 
 def _pieces(beacons, walls) -> tuple[tuple[float, float, float, float, float], ...]:
@@ -378,6 +400,37 @@ def _pieces(beacons, walls) -> tuple[tuple[float, float, float, float, float], .
         hi[p] = t
         lo[p + 1] = cb * (cn - nb) + sb * (ce - eb)
     return tuple((n, e, a, lo[k], hi[k]) for k, (n, e, a) in enumerate(lines))
+
+
+#: the pieces' grid, m. A piece within PIECE_GRID_M / 2 of a point has a sample (they are
+#: PIECE_GRID_M / 2 apart along it, ends included) within 3/4 of a cell of it, so in the
+#: 3 x 3 cells around the point's: its block lists them all
+PIECE_GRID_M = 20.0
+
+
+def _piece_blocks(pieces) -> dict:
+    """Grid cell -> the pieces (ascending) sampled in the 3 x 3 cells around it, and the
+    unbounded ones (the two ends; a piece between parallel neighbours)."""
+    if len(pieces) < 2:
+        return {}
+    unbounded = {p for p, piece in enumerate(pieces)
+                 if not (math.isfinite(piece[3]) and math.isfinite(piece[4]))}
+    sampled: dict = {}
+    for p, (n0, e0, a, lo, hi) in enumerate(pieces):
+        if p in unbounded:
+            continue
+        steps = max(1, math.ceil((hi - lo) / (0.5 * PIECE_GRID_M)))
+        for k in range(steps + 1):
+            x = lo + (hi - lo) * k / steps
+            cell = (math.floor((n0 + x * math.cos(a)) / PIECE_GRID_M),
+                    math.floor((e0 + x * math.sin(a)) / PIECE_GRID_M))
+            sampled.setdefault(cell, set()).add(p)
+    blocks: dict = {}
+    for (i, j), found in sampled.items():
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                blocks.setdefault((i + di, j + dj), set(unbounded)).update(found)
+    return {cell: tuple(sorted(found)) for cell, found in blocks.items()}
 
 
 def _bearings_to(sensor: Any) -> tuple[str, tuple[str, int] | None]:

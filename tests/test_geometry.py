@@ -5,7 +5,15 @@ import math
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.core.geometry import WALL_LEFT, WALL_RIGHT, WallFrame, relative_bearing, wrap_pi
+from companion.core.geometry import (
+    PIECE_CELL_M,
+    WALL_LEFT,
+    WALL_RIGHT,
+    BrokenLine,
+    WallFrame,
+    relative_bearing,
+    wrap_pi,
+)
 
 angles = st.floats(-math.pi, math.pi, exclude_max=True)
 coords = st.floats(-100.0, 100.0)
@@ -70,3 +78,48 @@ def test_measured_bearing_gives_wall_look_angle(az, side, x, y, alpha):
     b = relative_bearing(pos, f.wall2ned_angle(alpha), f.origin_ned_m)
     theta = math.atan2(-y, -x)
     assert math.isclose(wrap_pi(f.bearing2look(b) - (alpha - theta)), 0.0, abs_tol=1e-9)
+
+
+# --- a broken line's nearest piece: the grid finds what the whole scan finds ---------------
+def _polyline(turns_deg, piece_m, side):
+    """WallFrames of a path of straight pieces ``piece_m`` long turning by ``turns_deg``
+    at each corner (a curve, a zig-zag, parallel runs), starting north from the origin."""
+    frames, n, e, az = [], 0.0, 0.0, 0.0
+    for turn in (0.0, *turns_deg):
+        az += math.radians(turn)
+        frames.append(WallFrame((n, e), az, side))
+        n, e = n + piece_m * math.cos(az), e + piece_m * math.sin(az)
+    return frames
+
+
+@given(st.lists(st.sampled_from([-20.0, -5.0, -1.0, 0.0, 0.5, 3.0, 15.0, 40.0, 165.0,
+                                 -170.0]), min_size=1, max_size=40),
+       st.floats(2.0, 200.0), st.sampled_from([WALL_LEFT, WALL_RIGHT]),
+       st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0)), min_size=1,
+                max_size=8))
+def test_the_nearest_piece_is_the_whole_scans_to_the_last_bit(turns, piece_m, side, points):
+    """Points near the line (where a flight is) and far from it: the grid's answer equals
+    the scan of every piece, distance and piece index, ties to the first piece."""
+    line = BrokenLine.of(_polyline(turns, piece_m, side))
+    extent = piece_m * (len(turns) + 1)
+    for u, v in points:
+        for scale in (0.3, 1.0, 3.0):
+            n, e = u * extent * scale, v * extent * scale
+            assert line.nearest(n, e) == line._nearest_of(range(len(line.frames)), n, e)
+    # and along the path itself, a few metres off it, at every corner
+    for f in line.frames:
+        for dx in (-0.7 * piece_m, 0.0, 0.3 * piece_m, 0.5 * piece_m):
+            for dy in (-9.0, -3.0, 0.5, 4.0, 25.0):
+                n, e = f.wall2ned(dx, dy)
+                assert line.nearest(n, e) == line._nearest_of(range(len(line.frames)), n, e)
+
+
+def test_a_long_curved_lines_nearest_costs_the_same_as_a_short_ones():
+    """Cost per tick must not grow with the layout (issue 14): the pieces tried for a
+    point beside a 400-piece curve are as few as beside a 4-piece one."""
+    for pieces in (4, 400):
+        line = BrokenLine.of(_polyline([-0.5] * (pieces - 1), 5.0, WALL_RIGHT))
+        tried = [len(line._cells.get((math.floor(n / PIECE_CELL_M), math.floor(e / PIECE_CELL_M)),
+                                     line._unbounded))
+                 for f in line.frames for n, e in [f.wall2ned(2.5, 3.0)]]
+        assert max(tried) <= 20, (pieces, max(tried))

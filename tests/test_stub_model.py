@@ -8,6 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from sitl_stub.autopilot import TRANSITIONS, Autopilot, Ev, IllegalModeTransition, Mode
+from sitl_stub.config import SimConfig, StubScenario, _piece_blocks, _pieces
 from sitl_stub.sensor import BeaconSensor
 from sitl_stub.vehicle import PointMass, VelocityCommand
 
@@ -132,3 +133,36 @@ def test_the_stubs_stream_parser_loses_only_bad_frames(items, cuts):
         if i >= len(stream):
             break
     assert [int(m.param1) for m in got if m.get_type() == "COMMAND_LONG"] == want
+
+
+# --- the stub's truth on a broken line: its grid finds what the whole scan finds ----------
+@given(st.lists(st.sampled_from([-20.0, -3.0, -0.5, 0.0, 1.0, 10.0, 45.0, 165.0, -170.0]),
+                min_size=1, max_size=40),
+       st.floats(2.0, 200.0), st.sampled_from([1, -1]),
+       st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0)), min_size=1,
+                max_size=6))
+def test_the_truths_nearest_piece_is_the_whole_scans(turns, piece_m, side, points):
+    beacons, walls, n, e, az = [], [], 0.0, 0.0, 0.0
+    for turn in (0.0, *turns):
+        az += math.radians(turn)
+        for j in range(2):                       # two beacons a piece
+            beacons.append((len(beacons) + 1, n + j * 0.5 * piece_m * math.cos(az),
+                            e + j * 0.5 * piece_m * math.sin(az)))
+            walls.append(az)
+        n, e = n + piece_m * math.cos(az), e + piece_m * math.sin(az)
+    pieces = _pieces(beacons, walls)
+    sc = StubScenario(tuple(beacons), (0.0, -1.0, -2.0), 0.0, 2.0, 1.2, SimConfig(), 0.0, side,
+                      ("link", None), pieces, _piece_blocks(pieces))
+    extent = piece_m * (len(turns) + 1)
+    probes = [(u * extent * s, v * extent * s) for u, v in points for s in (0.2, 1.0, 3.0)]
+    probes += [(pn + dn, pe + de) for pn, pe, *_ in pieces for dn in (-4.0, 0.3, 7.0)
+               for de in (-6.0, 2.0)]
+    for pn, pe, a, lo, hi in pieces:   # along each piece, beside it (a hairpin's other run)
+        for x in (lo, 0.5 * (lo + hi), hi) if math.isfinite(lo + hi) else (0.0, 0.5 * piece_m):
+            for y in (-9.0, -2.0, 1.0, 6.0):
+                probes.append((pn + x * math.cos(a) - y * math.sin(a),
+                               pe + x * math.sin(a) + y * math.cos(a)))
+    for pn, pe in probes:
+        best, a_best = sc._nearest(pieces, range(len(pieces)), pn, pe)
+        heading = (side * (a_best - 0.3) + math.pi) % (2 * math.pi) - math.pi
+        assert sc.wall(pn, pe, 0.3) == (best, heading)

@@ -18,7 +18,7 @@ vehicle's right (``s = -1`` on its left):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 WALL_RIGHT = 1
 WALL_LEFT = -1
@@ -141,6 +141,10 @@ class BrokenLine:
     frames: tuple[WallFrame, ...]
     #: each piece's along-track extent in its own frame, m (x_lo, x_hi)
     bounds: tuple[tuple[float, float], ...]
+    #: the pieces that can be nearest to a point of each grid cell (see :meth:`nearest`):
+    #: cell -> piece indices, ascending; ``_unbounded`` for a cell not listed
+    _cells: dict = field(default_factory=dict, compare=False, repr=False)
+    _unbounded: tuple[int, ...] = field(default=(), compare=False, repr=False)
 
     @classmethod
     def of(cls, frames) -> BrokenLine:
@@ -159,7 +163,8 @@ class BrokenLine:
             corner = (a.origin_ned_m[0] + t * ua[0], a.origin_ned_m[1] + t * ua[1])
             hi[p] = a.ned2wall(*corner)[0]
             lo[p + 1] = b.ned2wall(*corner)[0]
-        return cls(frames, tuple(zip(lo, hi, strict=True)))
+        bounds = tuple(zip(lo, hi, strict=True))
+        return cls(frames, bounds, *_piece_cells(frames, bounds))
 
     def clearance_m(self, north_m: float, east_m: float) -> float:
         """Signed distance from the line, m: positive on the vehicle's side. Past a
@@ -168,19 +173,72 @@ class BrokenLine:
         return self.nearest(north_m, east_m)[0]
 
     def nearest(self, north_m: float, east_m: float) -> tuple[float, int]:
-        """(:meth:`clearance_m`, the index of the piece it is measured to)."""
-        xy = [f.ned2wall(north_m, east_m) for f in self.frames]
+        """(:meth:`clearance_m`, the index of the piece it is measured to: the first of the
+        nearest). The pieces tried are those of the point's grid cell, so the cost does not
+        grow with the line's length."""
+        frames = self.frames
+        if len(frames) == 1:               # a straight line (every tick of most flights)
+            y = frames[0].ned2wall(north_m, east_m)[1]
+            return (y if abs(y) < math.inf else math.inf), 0
+        # the pieces that can be nearest: those indexed near this cell and the unbounded
+        # ones; when none is within PIECE_REACH_M, any may be (see _piece_cells)
+        near = self._cells.get((math.floor(north_m / PIECE_CELL_M),
+                                math.floor(east_m / PIECE_CELL_M)), self._unbounded)
+        best, piece = self._nearest_of(near, north_m, east_m)
+        if not abs(best) <= PIECE_REACH_M:
+            best, piece = self._nearest_of(range(len(frames)), north_m, east_m)
+        return best, piece
+
+    def _nearest_of(self, pieces, north_m: float, east_m: float) -> tuple[float, int]:
+        """:meth:`nearest` over ``pieces`` (indices, ascending): the first of the nearest."""
+        frames, bounds = self.frames, self.bounds
         best, piece = math.inf, 0
-        for p, ((x, y), (lo, hi)) in enumerate(zip(xy, self.bounds, strict=True)):
+        for p in pieces:
+            x, y = frames[p].ned2wall(north_m, east_m)
+            lo, hi = bounds[p]
             if lo <= x <= hi:
                 d = y
-            else:
+            else:       # to the corner, on the vehicle's side if it is for either piece
                 q = p - 1 if x < lo else p + 1
-                d = math.copysign(math.hypot(x - (lo if x < lo else hi), y),
-                                  max(y, xy[q][1]) if 0 <= q < len(xy) else y)
+                d = math.copysign(math.hypot(x - (lo if x < lo else hi), y), max(
+                    y, frames[q].ned2wall(north_m, east_m)[1]) if 0 <= q < len(frames) else y)
             if abs(d) < abs(best):
                 best, piece = d, p
         return best, piece
+
+
+#: the grid of a broken line's pieces, m: a cell lists every bounded piece within
+#: PIECE_REACH_M of any of its points, so a point nearer than that to some piece finds the
+#: nearest among its cell's (and the unbounded ones), at a cost that does not grow with the
+#: layout; a point farther from every piece than that tries the whole line
+PIECE_CELL_M = 10.0
+PIECE_REACH_M = 10.0
+
+
+def _piece_cells(frames, bounds) -> tuple[dict, tuple[int, ...]]:
+    """(cell -> the pieces to try for a point in it, the unbounded pieces): a cell lists,
+    ascending, the unbounded pieces (the two ends, a piece between parallel neighbours) and
+    every bounded piece that comes within ``PIECE_REACH_M`` of some point of the cell (a
+    superset: a cell is taken by its centre's distance to the piece, plus half the cell's
+    diagonal)."""
+    unbounded = tuple(p for p, (lo, hi) in enumerate(bounds)
+                      if not (math.isfinite(lo) and math.isfinite(hi)))
+    cells: dict = {}
+    slack = PIECE_REACH_M + PIECE_CELL_M * math.sqrt(0.5)
+    for p, (f, (lo, hi)) in enumerate(zip(frames, bounds, strict=True)):
+        if p in unbounded:
+            continue
+        a, b = f.wall2ned(lo, 0.0), f.wall2ned(hi, 0.0)
+        i0 = math.floor((min(a[0], b[0]) - slack) / PIECE_CELL_M)
+        i1 = math.floor((max(a[0], b[0]) + slack) / PIECE_CELL_M)
+        j0 = math.floor((min(a[1], b[1]) - slack) / PIECE_CELL_M)
+        j1 = math.floor((max(a[1], b[1]) + slack) / PIECE_CELL_M)
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                x, y = f.ned2wall((i + 0.5) * PIECE_CELL_M, (j + 0.5) * PIECE_CELL_M)
+                if math.hypot(x - min(max(x, lo), hi), y) <= slack:
+                    cells.setdefault((i, j), set()).add(p)
+    return {k: tuple(sorted(v.union(unbounded))) for k, v in cells.items()}, unbounded
 
 
 def relative_bearing(

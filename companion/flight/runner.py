@@ -20,6 +20,7 @@ from companion.adapters.link import (
     MASK_VEL_YAWRATE,
     Ack,
     Attitude,
+    Bearing,
     Heartbeat,
     MavLink,
     ModeReport,
@@ -354,8 +355,11 @@ class Companion:
                 if self._stalled(self.clock()):
                     continue                      # what was read is the stall's backlog
                 ticked = False
+                feed = self.source.feed
                 for rec in records:
-                    self.source.feed(rec)
+                    feed(rec)
+                    if rec.__class__ is Bearing:      # most records: the source's alone
+                        continue
                     if isinstance(rec, Attitude):
                         self.att = rec
                         self._att_wall_s = self.clock()
