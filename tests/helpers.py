@@ -67,6 +67,26 @@ def bent_case(bend_deg: float, before: int = 5, after: int = 5, speed_m_s: float
     return doc
 
 
+def curved_case(n: int, bend_deg: float, every: int = 5, speed_m_s: float = 5.0,
+                **sections) -> dict:
+    """Case 1's first beacon, then ``n`` beacons 5 m apart along a wall that turns by
+    ``bend_deg`` (positive: away from the vehicle) every ``every`` beacons: a curved
+    tunnel made of straight pieces; ids cycle through 0..49."""
+    doc = case1(**sections)
+    beacons, north, east, az = [], 7.0, 0.0, 0.0
+    for i in range(n):
+        if i and i % every == 0:
+            az += bend_deg
+        if i:
+            north += 5.0 * math.cos(math.radians(az))
+            east += 5.0 * math.sin(math.radians(az))
+        beacons.append({"id": i % 50, "north_m": round(north, 9), "east_m": round(east, 9),
+                        "wall_deg": az})
+    doc["beacons"] = beacons
+    doc["vehicle"]["speed_m_s"] = speed_m_s
+    return doc
+
+
 def write_yaml(tmp_path: Path, doc, name: str = "scenario.yaml") -> Path:
     path = tmp_path / name
     path.write_text(doc if isinstance(doc, str) else yaml.safe_dump(doc, sort_keys=False))
