@@ -63,11 +63,6 @@ SLOW_STREAMS_HZ = {
                   "EXTENDED_SYS_STATE": 0.0, "POSITION_TARGET_LOCAL_NED": 0.0,
                   "CURRENT_MODE": 0.5},
 }
-#: the reports (position, status, the controller's target) go out right after a tick's
-#: datagram, in a second one: a companion answers the tick without waiting for them. A mode
-#: (CURRENT_MODE) and text go with the tick, as the HEARTBEAT does
-LATE_STREAMS = frozenset(("SYS_STATUS", "GLOBAL_POSITION_INT", "HOME_POSITION",
-                          "EXTENDED_SYS_STATE", "POSITION_TARGET_LOCAL_NED"))
 #: ArduPilot does not know CURRENT_MODE (SET_MESSAGE_INTERVAL for it: DENIED)
 PX4_ONLY_STREAMS = ("CURRENT_MODE",)
 #: PX4's vehicle_status, which CURRENT_MODE reports, is published at 2 Hz and at once on a
@@ -604,13 +599,12 @@ class Stub:
         if "ATTITUDE" not in off:
             out.write(enc.attitude(t_ms, 0.0, 0.0, self.est_yaw, 0.0, 0.0, v.yaw_rate))
 
-    def slow_streams(self, late: bool) -> None:
-        """The slow streams due at this tick (on the nearest tick to their period): the
-        ``LATE_STREAMS`` (``late``), or the others."""
+    def slow_streams(self) -> None:
+        """The slow streams due at this tick (on the nearest tick to their period)."""
         t = self.t_s
         for name, slot in self.slow.items():
             period, due = slot
-            if period <= 0.0 or t < due - 0.5 * self.tel_dt or (name in LATE_STREAMS) != late:
+            if period <= 0.0 or t < due - 0.5 * self.tel_dt:
                 continue
             slot[1] = due + period if due + period > t else t + period
             if name == "GLOBAL_POSITION_INT":         # at the tick rate: packed directly
@@ -719,12 +713,10 @@ class Stub:
                 self._hb_state = state      # ArduCopter: a change is announced at once
                 self.heartbeat()
             self.telemetry()
-            self.slow_streams(late=False)
+            self.slow_streams()
             if ap.messages:
                 self.flush_text()
-            self.out.flush()      # the tick goes out as one datagram, answered at once;
-            self.slow_streams(late=True)    # the reports follow in a second one
-            self.out.flush()
+            self.out.flush()      # the tick goes out as one datagram
             side_readings = self._side_pending is not None
             if side_readings:
                 # then the camera's readings: a companion answers them at once, stamped with
