@@ -80,6 +80,10 @@ class GuidanceConfig:
     track_ki_1_s2: float = 1.0
     min_clearance_m: float = 0.0
     bias_window_s: float = 1.0
+    #: the share of a corner's turn the course takes at the switch onto the new piece
+    #: (0: the course carries on, the heading turned by the corner, as the law per piece
+    #: flies it; 1: the course snaps to the new wall), see docs/long-paths.md
+    corner_turn_fraction: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -555,7 +559,7 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
     _check_keys(node, path, {"fov_deg", "initial_heading_deg", "desired_clearance_m",
                              "final_heading_fraction", "yaw_gain_1_s", "beacon_timeout_s",
                              "course_ki_1_s", "track_gain_1_s", "track_ki_1_s2",
-                             "min_clearance_m", "bias_window_s"})
+                             "min_clearance_m", "bias_window_s", "corner_turn_fraction"})
     fov_rad = math.radians(_number(node, "fov_deg", path, lo=0.0, hi=90.0))
     fraction = _number(node, "final_heading_fraction", path, 0.01, lo=0.0, hi=1.0)
     yaw_gain = _number(node, "yaw_gain_1_s", path, 4.0, lo=0.0, hi=100.0)
@@ -585,7 +589,9 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
         raise ConfigError(f"{path}.min_clearance_m", f"must be below the start clearance "
                           f"{layout.start_y_m:.3f} m", min_clearance)
     bias_window = _number(node, "bias_window_s", path, 1.0, lo=0.0, hi=30.0, lo_open=False)
-    tail = (course_ki, *track, min_clearance, bias_window)
+    corner_turn = _number(node, "corner_turn_fraction", path, 0.0, lo=0.0, hi=1.0,
+                          lo_open=False, hi_open=False)
+    tail = (course_ki, *track, min_clearance, bias_window, corner_turn)
     if has_heading:
         heading_deg = _number(node, "initial_heading_deg", path, lo=-90.0, hi=90.0)
         alpha1 = math.radians(heading_deg)
@@ -765,7 +771,8 @@ def flight_model(sc: Scenario, max_time_s: float | None = None) -> FlightModel:
         beacon_timeout_s=g.beacon_timeout_s, course_ki_1_s=g.course_ki_1_s,
         track_gain_1_s=g.track_gain_1_s, track_ki_1_s2=g.track_ki_1_s2,
         min_clearance_m=g.min_clearance_m, bias_window_s=g.bias_window_s,
-        lead_tau_s=v.velocity_tau_s, tick_s=1.0 / rate, substeps=round(phys / rate),
+        corner_turn_fraction=g.corner_turn_fraction, lead_tau_s=v.velocity_tau_s,
+        tick_s=1.0 / rate, substeps=round(phys / rate),
         sensor_ticks=round(rate / sens),
         sensor_fov_rad=math.radians(_number(sim, "sensor_fov_deg", path,
                                             math.degrees(g.fov_rad) + 10.0, lo=0.0, hi=180.0)),

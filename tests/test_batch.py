@@ -141,6 +141,12 @@ def test_a_corner_and_a_long_sliding_window():
     refs, res = run_both(bent_case(30.0), disp, 4, 11)
     assert_same(refs, res)
     assert any(r.outcome == "completed" and r.segments >= 9 for r in refs)
+    # turning 0.75 of the corner at the switch (guidance.corner_turn_fraction): the same
+    turned = bent_case(30.0, guidance={"fov_deg": 70, "initial_heading_deg": 20,
+                                       "corner_turn_fraction": 0.75})
+    refs_t, res_t = run_both(turned, disp, 4, 11)
+    assert_same(refs_t, res_t)
+    assert [r.final_clearance_m for r in refs_t] != [r.final_clearance_m for r in refs]
     doc = case1()
     doc["beacons"] = [{"id": i + 1, "north_m": 7.0 + 5.0 * i, "east_m": 0.0} for i in range(24)]
     doc["sim"] = {"sensor_max_targets": 4}

@@ -13,7 +13,7 @@ from companion.core.geometry import BrokenLine, WallFrame
 from companion.core.guidance import BearingSample, EventKind, Phase, SequentialPN
 from companion.core.plan import plan_scenario
 from companion.errors import ConfigError
-from tests.helpers import bent_case, run_cli, simulate, write_yaml
+from tests.helpers import bent_case, curved_case, long_case, run_cli, simulate, write_yaml
 
 
 def test_pieces_and_their_frames():
@@ -135,3 +135,52 @@ def test_plan_chains_across_a_corner_and_the_stub_agrees(tmp_path, bend_deg):
     got = [s["clearance_m"] for s in d["switches"]]
     want = [s.clearance_m for s in plan.segments]
     assert got == pytest.approx(want, rel=0.02)
+
+
+def test_a_corner_turn_fraction_turns_that_share_of_the_corner_at_the_switch():
+    """guidance.corner_turn_fraction: at the switch onto a piece turned 30 deg, the course
+    turns by that share of 30 deg at once (the heading in the new frame keeps the rest);
+    0 is the course carried on, as above."""
+    a = WallFrame((0.0, 0.0), 0.0, 1)
+    b = WallFrame((10.0, 0.0), math.radians(30.0), 1)
+    for fraction in (0.0, 0.75, 1.0):
+        core = SequentialPN(a, [0, 1], math.radians(70.0), initial_alpha_rad=0.0,
+                            frames=(a, b), corner_turn_fraction=fraction)
+        core.step(BearingSample(0.0, 0.0, {0: math.radians(10.0), 1: math.radians(20.0)}))
+        c = core.step(BearingSample(0.02, 0.0, {0: math.radians(71.0), 1: math.radians(40.0)}))
+        assert c.active_beacon == 1
+        assert c.alpha_rad == pytest.approx(math.radians(30.0) * (1.0 - fraction), abs=1e-12)
+        assert c.course_rad == pytest.approx(math.radians(30.0) * fraction, abs=1e-12)
+    with pytest.raises(ValueError, match="corner_turn_fraction"):
+        SequentialPN(a, [0, 1], math.radians(70.0), corner_turn_fraction=1.5)
+
+
+def test_on_a_curve_a_corner_turn_fraction_holds_the_clearance(tmp_path):
+    """A wall curving toward the vehicle by 2 deg every 25 m (six bends): with the course
+    carried on, the clearance falls by about 0.08 m a degree; turning 0.75 of each corner
+    at the switch holds it within 3 % of the straight wall's, and the stub agrees with the
+    closed form at every switch."""
+    straight = plan_scenario(parse_scenario(long_case(35))).final_clearance_m
+    carried = plan_scenario(parse_scenario(curved_case(35, -2.0))).final_clearance_m
+    assert carried < straight - 0.6
+    doc = curved_case(35, -2.0, guidance={"fov_deg": 70, "initial_heading_deg": 20,
+                                          "corner_turn_fraction": 0.75})
+    path = write_yaml(tmp_path, doc)
+    plan = plan_scenario(load_scenario(path))
+    assert len(plan.segments) == 35 and not plan.open_reason
+    assert plan.final_clearance_m == pytest.approx(straight, rel=0.03)
+    r, d = simulate(path)
+    assert d["outcome"] == "completed", r.stderr
+    assert [s["clearance_m"] for s in d["switches"]] == pytest.approx(
+        [s.clearance_m for s in plan.segments], rel=0.02)
+
+
+def test_a_corner_turn_fraction_takes_0_to_1_and_nothing_else(tmp_path):
+    for fraction, code in ((0.0, 0), (1.0, 0), (1.2, 2), (-0.1, 2), ("most", 2)):
+        doc = bent_case(15.0, guidance={"fov_deg": 70, "initial_heading_deg": 20,
+                                        "corner_turn_fraction": fraction})
+        r = run_cli("plan", str(write_yaml(tmp_path, doc)))
+        assert r.returncode == code, (fraction, r.stderr)
+        assert "Traceback" not in r.stderr
+        if code:
+            assert "guidance.corner_turn_fraction" in r.stderr

@@ -401,8 +401,9 @@ class _Batch:
                 s["phase"] = np.where(halted, HALTED, s["phase"])
                 ok = ok & ~halted
                 turn = turn & ~halted
-                s["alpha"] = np.where(turn, _wrap(s["alpha"] + side * (a_new - s["az"])),
-                                      s["alpha"])
+                carry = 1.0 - m.corner_turn_fraction
+                s["alpha"] = np.where(turn, _wrap(s["alpha"] + carry * side
+                                                  * (a_new - s["az"])), s["alpha"])
                 s["az"] = np.where(turn, a_new, s["az"])
         if not ok.any():
             return ok, halted

@@ -235,12 +235,14 @@ class SequentialPN:
                  "_phase", "_index", "_segment", "_gain", "_alpha_ki", "_theta_ki",
                  "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
                  "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i",
-                 "_index_of", "_seen", "_skipped", "_next_seen_s", "_frames", "_cornered")
+                 "_index_of", "_seen", "_skipped", "_next_seen_s", "_frames", "_cornered",
+                 "_corner_carry")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
                  rate_filter_tau_s: float = 0.05, course_ki_1_s: float = 2.0,
-                 initial_alpha_rad: float | None = None, frames=None):
+                 initial_alpha_rad: float | None = None, frames=None,
+                 corner_turn_fraction: float = 0.0):
         if not 0.0 < sigma_max_rad < HALF_PI:
             raise ValueError("sigma_max_rad must be in (0, pi/2)")
         self._frame = frame
@@ -255,6 +257,10 @@ class SequentialPN:
         self._timeout = beacon_timeout_s
         self._tau = rate_filter_tau_s
         self._course_ki = course_ki_1_s
+        if not 0.0 <= corner_turn_fraction <= 1.0:
+            raise ValueError("corner_turn_fraction must be in [0, 1]")
+        #: the share of a corner's turn carried in the heading (the rest turns the course)
+        self._corner_carry = 1.0 - corner_turn_fraction
         self._course_fix = 0.0    # course-loop correction, rad
         self._course_t = NAN      # time of the last course measurement used
         self._phase = Phase.READY
@@ -333,8 +339,10 @@ class SequentialPN:
                         self._index = i
                         self._go(Trigger.UNFLYABLE)
                         return False
-                    # the course is the same in both frames: carry the heading over
-                    self._alpha = wrap_pi(self._alpha + self._side * (a_new - self._azimuth))
+                    # the heading in the new frame: the course carried on, but for the
+                    # share of the turn it takes at once (corner_turn_fraction)
+                    self._alpha = wrap_pi(self._alpha + self._corner_carry * self._side
+                                          * (a_new - self._azimuth))
                     self._azimuth = a_new
                     self._cornered = True
                 theta = self._theta(sample.yaw_rad, b)

@@ -65,7 +65,8 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
 
     On a broken line (beacons with ``wall_deg``) each piece is chained in its own wall
     frame, from where the last segment of the piece before it ends: the position carried
-    over, the heading turned by the corner (the course does not change). A segment whose
+    over, the heading turned by the corner but for the share of the turn the course takes
+    at once (``guidance.corner_turn_fraction``; 0: the course does not change). A segment whose
     beacon is not in view when it should begin (look angle outside (0, fov)), or is behind
     the vehicle or past the wall in its frame, is not in closed form: the rows stop there
     and ``open_reason`` says why.
@@ -92,7 +93,9 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
         if state is not None:
             n, e, alpha_prev, a_prev = state
             x0, y0 = frame.ned2wall(n, e)
-            alpha1 = float(wrap_pi(alpha_prev + frame.side * (frame.azimuth_rad - a_prev)))
+            carry = 1.0 - scenario.guidance.corner_turn_fraction
+            alpha1 = float(wrap_pi(alpha_prev + carry * frame.side
+                                   * (frame.azimuth_rad - a_prev)))
             bs = [b for b in scenario.beacons[first:end] if b.id not in skip_beacons]
             if not bs:
                 continue

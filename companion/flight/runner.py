@@ -848,7 +848,8 @@ class Companion:
         self.core = SequentialPN(self.frame, range(len(self.index)), g.fov_rad, frames=frames,
                                  yaw_gain_1_s=g.yaw_gain_1_s, beacon_timeout_s=g.beacon_timeout_s,
                                  course_ki_1_s=g.course_ki_1_s,
-                                 initial_alpha_rad=g.initial_heading_rad)   # from rest
+                                 initial_alpha_rad=g.initial_heading_rad,   # from rest
+                                 corner_turn_fraction=g.corner_turn_fraction)
         self.track = TrackHold(g.track_gain_1_s, g.track_ki_1_s2, start_ne_m=reference_start(
             self.frame, g.initial_heading_rad, self.start_ned_m[:2], self.pos.pos_ned_m[:2]))
         self.result.guide_start_t_s = t

@@ -1,5 +1,7 @@
 """How a curved wall moves the clearance: `plan` (the closed form, corner by corner) of a
-200-beacon curve of straight pieces, a bend every fifth beacon, against the straight line.
+200-beacon curve of straight pieces, a bend every fifth beacon, against the straight line,
+with the course carried on at each corner and with 0.75 of each turn taken at the switch
+(`guidance.corner_turn_fraction`).
 
 The table of docs/long-paths.md ("On a curve the clearance is not held"). Run:
 ``.venv/bin/python -m tests.benchmarks.sweep_curves [N_BEACONS]``
@@ -15,20 +17,26 @@ from companion.core.plan import plan_scenario
 from tests.helpers import curved_case, long_case
 
 BENDS_DEG = (2.0, 1.0, 0.5, -0.5, -1.0, -2.0)
+#: the course carried on at a corner (the law per piece), and 0.75 of the turn at the switch
+FRACTIONS = (0.0, 0.75)
 
 
 def main(n: int = 200) -> None:
     straight = plan_scenario(parse_scenario(long_case(n))).final_clearance_m
     print(f"{n} beacons 5 m apart, a bend every 5: straight line {straight:.3f} m")
-    for bend in BENDS_DEG:
-        p = plan_scenario(parse_scenario(curved_case(n, bend)))
-        flown = len(p.segments)
-        turn = bend * ((flown - 1) // 5)
-        final = p.final_clearance_m
-        per_deg = (final - straight) / turn if turn else math.nan
-        note = "" if flown == n else f" (closed form stops after segment {flown})"
-        print(f"bend {bend:+.1f} deg: total turn {turn:+.1f} deg, final clearance {final:.3f} m, "
-              f"{per_deg:+.3f} m per degree of turn{note}")
+    for fraction in FRACTIONS:
+        print(f"guidance.corner_turn_fraction {fraction:g}:")
+        guidance = {"fov_deg": 70, "initial_heading_deg": 20,
+                    "corner_turn_fraction": fraction}
+        for bend in BENDS_DEG:
+            p = plan_scenario(parse_scenario(curved_case(n, bend, guidance=guidance)))
+            flown = len(p.segments)
+            turn = bend * ((flown - 1) // 5)
+            final = p.final_clearance_m
+            per_deg = (final - straight) / turn if turn else math.nan
+            note = "" if flown == n else f" (closed form stops after segment {flown})"
+            print(f"  bend {bend:+.1f} deg: total turn {turn:+.1f} deg, final clearance "
+                  f"{final:.3f} m, {per_deg:+.3f} m per degree of turn{note}")
 
 
 if __name__ == "__main__":
