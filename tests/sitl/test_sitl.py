@@ -20,6 +20,7 @@ import pytest
 import yaml
 
 from companion.config import load_scenario
+from companion.core.geometry import BrokenLine
 from companion.core.plan import plan_scenario
 from tests.sitl.autopilots import ROOT, ArduCopterSitl, Px4Sih, fly, wait_for
 
@@ -55,6 +56,25 @@ def _scenario(ap, tmp_path: Path, **guidance) -> Path:
     return path
 
 
+def _bent(path: Path, bend_deg: float, after: int = 5) -> Path:
+    """The scenario at ``path`` with its wall turning by ``bend_deg`` (positive: away from
+    the vehicle) at its last beacon and ``after`` more beacons 5 m apart beyond the corner."""
+    doc = yaml.safe_load(path.read_text())
+    beacons = doc["beacons"]
+    a0 = math.atan2(beacons[-1]["east_m"] - beacons[0]["east_m"],
+                    beacons[-1]["north_m"] - beacons[0]["north_m"])
+    for b in beacons:
+        b["wall_deg"] = math.degrees(a0)
+    a = a0 + math.radians(bend_deg)
+    n0, e0 = beacons[-1]["north_m"], beacons[-1]["east_m"]
+    last_id = beacons[-1]["id"]
+    beacons += [{"id": last_id + k, "north_m": round(n0 + 5.0 * k * math.cos(a), 9),
+                 "east_m": round(e0 + 5.0 * k * math.sin(a), 9),
+                 "wall_deg": math.degrees(a)} for k in range(1, after + 1)]
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
 def _keep(name: str, what: str, flight, rec) -> None:
     """With ``SITL_RECORD_DIR`` set, keep the flight there for a closer look."""
     folder = os.environ.get("SITL_RECORD_DIR")
@@ -65,12 +85,13 @@ def _keep(name: str, what: str, flight, rec) -> None:
 def _summary(name, k, flight, rec, scenario_path):
     """Guide start offset, final clearance, least clearance (the estimate's), as a dict."""
     sc = load_scenario(scenario_path)
-    frame = sc.frame
     t_guide, t_end = flight.boot_time("guide"), flight.boot_time("complete")
     assert t_guide is not None and t_end is not None, flight.stderr
 
+    line = BrokenLine.of(sc.frames)      # a straight line, or the pieces of a bent one
+
     def clearance(row):
-        return frame.ned2wall(row[2], row[3])[1]
+        return line.clearance_m(row[2], row[3])
 
     start = rec.at(t_guide)
     guided = rec.between(t_guide, t_end)
@@ -99,6 +120,25 @@ def test_the_shipped_scenario_holds_the_plan(name, k, tmp_path):
     assert s["final_clearance_m"] == pytest.approx(s["plan_m"], rel=tolerance), s
     if name == "px4":
         assert s["least_clearance_m"] > s["start_clearance_m"] - DIP_TOLERANCE_M, s
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.75])
+@pytest.mark.parametrize("name", ["px4", "ardupilot"])
+def test_a_corner_holds_the_plan(name, fraction, tmp_path):
+    """The shipped scenario with its wall turning 20 deg away from the vehicle at the last
+    beacon, five beacons beyond: the closed form across the corner
+    (``guidance.corner_turn_fraction`` 0, the course carried on, and 0.75) within the
+    autopilot's tolerance, measured to the nearest piece."""
+    ap, tolerance = _autopilot(name)
+    path = _bent(_scenario(ap, tmp_path, corner_turn_fraction=fraction), 20.0)
+    with ap:
+        flight = fly(ap, path)
+        rec = ap.recorder.rec
+    _keep(name, f"corner{fraction:g}", flight, rec)
+    assert flight.returncode == 0, flight.stderr
+    s = _summary(name, f"corner {fraction:g}", flight, rec, path)
+    assert s["start_off_m"] < START_TOLERANCE_M, s
+    assert s["final_clearance_m"] == pytest.approx(s["plan_m"], rel=tolerance), s
 
 
 @pytest.mark.parametrize("name", ["px4", "ardupilot"])
