@@ -79,3 +79,13 @@ def test_records_benchmarks_measure_the_log_and_both_lenses():
     c = bench_records.bench_camera(frames=3)
     assert c["pinhole_markers"] >= 4 and c["fisheye_markers"] == 5   # one pinhole marker hides
     assert c["pinhole_fps"] > 0.0 and c["fisheye_fps"] > 0.0
+
+
+def test_long_path_benchmarks_time_the_nearest_piece_and_plot_the_curves(capsys):
+    from tests.benchmarks import bench_long, sweep_curves
+    straight = bench_long.nearest_piece_us(0, 0.0, n=20)
+    curve = bench_long.nearest_piece_us(2, 0.2, n=40)
+    assert all(0.0 < us < 5e3 for us in (*straight, *curve))
+    sweep_curves.main(30)
+    out = capsys.readouterr().out
+    assert "corner_turn_fraction 0.75" in out and out.count("per degree of turn") == 12

@@ -27,7 +27,7 @@ from companion.core.guidance import BearingSample, SequentialPN
 from sitl_stub.sensor import BeaconSensor
 from sitl_stub.wire import FrameEncoder
 from tests.benchmarks import bench_simulate
-from tests.helpers import ROOT, long_case
+from tests.helpers import ROOT, curved_case, long_case
 
 #: what a 921,600-baud serial link carries: 10 bits a byte on the wire
 LINK_BYTES_S = 921_600 / 10
@@ -106,7 +106,34 @@ def plan_long(n: int = 1000) -> float:
         return time.perf_counter() - t0
 
 
+def nearest_piece_us(pieces_every: int, bend_deg: float, n: int = 200) -> tuple[float, float]:
+    """Microseconds (median) of the safety floor's nearest piece (the companion's
+    ``BrokenLine.nearest``) and the stub truth's (``StubScenario.wall``), for a point 3 m
+    beside the middle of a curve of ``n`` beacons turning ``bend_deg`` every
+    ``pieces_every`` beacons (``pieces_every`` 0: a straight line)."""
+    import timeit
+
+    from companion.core.geometry import BrokenLine
+    from sitl_stub.config import load as load_stub
+    doc = curved_case(n, bend_deg, every=pieces_every) if pieces_every else long_case(n)
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "curve.yaml"
+        path.write_text(yaml.safe_dump(doc, sort_keys=False))
+        line, stub = BrokenLine.of(parse_scenario(doc).frames), load_stub(str(path))
+    mid = line.frames[len(line.frames) // 2]
+    n_m, e_m = mid.wall2ned(1.0, 3.0)
+    out = []
+    for fn in (lambda: line.nearest(n_m, e_m), lambda: stub.wall(n_m, e_m, 0.1)):
+        out.append(statistics.median(timeit.repeat(fn, number=200, repeat=15)) / 200 * 1e6)
+    return out[0], out[1]
+
+
 def main(runs: int = 5) -> None:
+    for every, bend, what in ((0, 0.0, "a straight line"), (5, 1.0, "40 pieces"),
+                              (2, 0.2, "100 pieces")):
+        comp, stub = nearest_piece_us(every, bend)
+        print(f"nearest piece, 200 beacons, {what}: companion {comp:.1f} us, stub {stub:.1f} us"
+              " (target: flat in the layout)")
     cost = bench_tick_cost()
     for who in ("companion", "stub"):
         a, b = cost[5][f"{who}_us"], cost[505][f"{who}_us"]
