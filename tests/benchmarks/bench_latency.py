@@ -3,7 +3,7 @@
 Target: median <= 0.5 ms, 99th percentile <= 2 ms. The companion is the real
 ``beacon-companion run`` process. Two figures per condition:
 
-- *own*: the companion's run summary, from the kernel's arrival stamp (SIOCGSTAMPNS) of the
+- *own*: the companion's run summary, from the kernel's arrival stamp (SO_TIMESTAMPNS) of the
   datagram that prompted each setpoint to just after that setpoint's ``sendto``; this is
   the target's definition, and what a flight on real hardware prints too;
 - *relay* (where a relay in this process forwards every datagram): from just before the
