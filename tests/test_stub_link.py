@@ -137,7 +137,11 @@ def test_offboard_loss_failsafe_each_action(tmp_path, stub_factory, mav_client, 
 @pytest.mark.parametrize("resume", [True, False])
 def test_return_to_offboard_when_stream_resumes(tmp_path, stub_factory, mav_client, resume):
     c = mav_client
-    _start(tmp_path, stub_factory, c, {"offboard_resume": resume})
+    # in real time once the stream stops (not 20 x): at 20 x the vehicle had landed and
+    # disarmed within half a second of RTL, before a client slowed by a loaded machine
+    # answered again (seen once in CI)
+    _start(tmp_path, stub_factory, c, {"offboard_resume": resume},
+           extra=("--lockstep", "--speed", "1"))
     _into_offboard(c)
     c.answer = None
     assert c.pump(10.0, lambda: c.mode == "RTL")     # PX4 SITL's default: Return (no RC)
@@ -152,7 +156,10 @@ def test_return_to_offboard_when_stream_resumes(tmp_path, stub_factory, mav_clie
 
 def test_arming_rules_on_the_ground(tmp_path, stub_factory, mav_client):
     c = mav_client
-    _start(tmp_path, stub_factory, c, {"start_airborne": False})
+    # 5 x, not 20 x: at 20 x (1,000 datagrams a second) a client slowed by a loaded machine
+    # fell behind its socket's buffer and lost a HEARTBEAT (seen once: disarm seen at 12 s)
+    _start(tmp_path, stub_factory, c, {"start_airborne": False},
+           extra=("--lockstep", "--speed", "5"))
     assert c.pump(2.0, lambda: c.obs.last_pos is not None)
     assert not c.armed and c.obs.last_pos.z == pytest.approx(0.0)
     c.set_mode("OFFBOARD")      # accepted on the ground even without a stream (PX4 does)
@@ -170,7 +177,10 @@ def test_arming_rules_on_the_ground(tmp_path, stub_factory, mav_client):
 
 def test_takeoff_and_land_commands(tmp_path, stub_factory, mav_client):
     c = mav_client
-    _start(tmp_path, stub_factory, c, {"start_airborne": False})
+    # 5 x, not 20 x: at 20 x (1,000 datagrams a second) a client slowed by a loaded machine
+    # fell behind its socket's buffer and lost a HEARTBEAT (seen once: disarm seen at 12 s)
+    _start(tmp_path, stub_factory, c, {"start_airborne": False},
+           extra=("--lockstep", "--speed", "5"))
     c.command(ARM, 1.0)
     assert c.pump(3.0, lambda: c.armed and c.obs.last_pos is not None)
     c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 2.0)
