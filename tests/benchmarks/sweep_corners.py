@@ -7,7 +7,8 @@ For each bend: the closed form (`plan`, per piece) and a flight against the stub
 "Flies" means completed, every beacon in order, never under the start's clearance;
 "converged" that the heading at the end is within 10 % of the bend too (five segments
 after the corner). Run:
-``.venv/bin/python -m tests.benchmarks.sweep_corners [FOV_DEG ...]``
+``.venv/bin/python -m tests.benchmarks.sweep_corners [--turn FRACTION] [FOV_DEG ...]``
+(``--turn``: ``guidance.corner_turn_fraction``, default 0).
 """
 
 from __future__ import annotations
@@ -29,8 +30,9 @@ BENDS_DEG = (-40, -35, -30, -25, -20, -15, -10, -5, 5, 10, 15, 20, 30, 40, 45, 5
              80, 90)
 
 
-def fly(bend_deg: float, fov_deg: float, folder: Path) -> dict:
-    doc = bent_case(bend_deg, guidance={"fov_deg": fov_deg, "initial_heading_deg": 20})
+def fly(bend_deg: float, fov_deg: float, folder: Path, turn: float = 0.0) -> dict:
+    doc = bent_case(bend_deg, guidance={"fov_deg": fov_deg, "initial_heading_deg": 20,
+                                        "corner_turn_fraction": turn})
     path = folder / f"bend_{bend_deg:+g}_{fov_deg:g}.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     plan = plan_scenario(load_scenario(path))
@@ -54,11 +56,12 @@ def fly(bend_deg: float, fov_deg: float, folder: Path) -> dict:
             "converged": flew and abs(d["final_heading_deg"]) < 0.1 * abs(bend_deg)}
 
 
-def main(*fovs: float) -> None:
+def main(*fovs: float, turn: float = 0.0) -> None:
     for fov in fovs or (70.0,):
         with tempfile.TemporaryDirectory() as d:
-            results = [fly(b, fov, Path(d)) for b in BENDS_DEG]
-        print(f"fov {fov:g} deg, beacons 5 m apart, alpha_1i 20 deg, 2 m/s:")
+            results = [fly(b, fov, Path(d), turn) for b in BENDS_DEG]
+        print(f"fov {fov:g} deg, beacons 5 m apart, alpha_1i 20 deg, 2 m/s,"
+              f" corner_turn_fraction {turn:g}:")
         print("  bend deg  outcome            heading at end  least clearance  final (plan)"
               "       flies  converged")
         for x in results:
@@ -75,4 +78,8 @@ def main(*fovs: float) -> None:
 
 
 if __name__ == "__main__":
-    main(*(float(a) for a in sys.argv[1:]))
+    args = sys.argv[1:]
+    fraction = 0.0
+    if args[:1] == ["--turn"]:
+        fraction, args = float(args[1]), args[2:]
+    main(*(float(a) for a in args), turn=fraction)

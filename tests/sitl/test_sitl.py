@@ -56,21 +56,24 @@ def _scenario(ap, tmp_path: Path, **guidance) -> Path:
     return path
 
 
-def _bent(path: Path, bend_deg: float, after: int = 5) -> Path:
-    """The scenario at ``path`` with its wall turning by ``bend_deg`` (positive: away from
-    the vehicle) at its last beacon and ``after`` more beacons 5 m apart beyond the corner."""
+def _bent(path: Path, *turns_deg: float) -> Path:
+    """The scenario at ``path`` with one more beacon 5 m on for each of ``turns_deg``, the
+    wall turning by it (positive: away from the vehicle) at the beacon before: ``20, 0, 0,
+    0, 0`` is a 20 deg corner at the last beacon with five beacons beyond, ``4, 4, 4`` a
+    curve."""
     doc = yaml.safe_load(path.read_text())
     beacons = doc["beacons"]
-    a0 = math.atan2(beacons[-1]["east_m"] - beacons[0]["east_m"],
-                    beacons[-1]["north_m"] - beacons[0]["north_m"])
+    a = math.atan2(beacons[-1]["east_m"] - beacons[0]["east_m"],
+                   beacons[-1]["north_m"] - beacons[0]["north_m"])
     for b in beacons:
-        b["wall_deg"] = math.degrees(a0)
-    a = a0 + math.radians(bend_deg)
-    n0, e0 = beacons[-1]["north_m"], beacons[-1]["east_m"]
-    last_id = beacons[-1]["id"]
-    beacons += [{"id": last_id + k, "north_m": round(n0 + 5.0 * k * math.cos(a), 9),
-                 "east_m": round(e0 + 5.0 * k * math.sin(a), 9),
-                 "wall_deg": math.degrees(a)} for k in range(1, after + 1)]
+        b["wall_deg"] = math.degrees(a)
+    for turn in turns_deg:
+        a += math.radians(turn)
+        last = beacons[-1]
+        beacons.append({"id": last["id"] + 1,
+                        "north_m": round(last["north_m"] + 5.0 * math.cos(a), 9),
+                        "east_m": round(last["east_m"] + 5.0 * math.sin(a), 9),
+                        "wall_deg": math.degrees(a)})
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
 
@@ -122,21 +125,28 @@ def test_the_shipped_scenario_holds_the_plan(name, k, tmp_path):
         assert s["least_clearance_m"] > s["start_clearance_m"] - DIP_TOLERANCE_M, s
 
 
+#: the walls beyond the shipped scenario's last beacon: a turn per beacon 5 m on
+WALLS = {"corner+20": (20.0, 0.0, 0.0, 0.0, 0.0),     # away from the vehicle
+         "corner-20": (-20.0, 0.0, 0.0, 0.0, 0.0),    # toward it
+         "curve+40": (5.0,) * 8 + (0.0, 0.0)}        # 40 deg over eight beacons
+
+
 @pytest.mark.parametrize("fraction", [0.0, 0.75])
+@pytest.mark.parametrize("wall", list(WALLS))
 @pytest.mark.parametrize("name", ["px4", "ardupilot"])
-def test_a_corner_holds_the_plan(name, fraction, tmp_path):
-    """The shipped scenario with its wall turning 20 deg away from the vehicle at the last
-    beacon, five beacons beyond: the closed form across the corner
+def test_a_corner_holds_the_plan(name, wall, fraction, tmp_path):
+    """The shipped scenario with its wall turning at the last beacon (a corner either way,
+    or a curve), beacons 5 m apart beyond: the closed form across the corners
     (``guidance.corner_turn_fraction`` 0, the course carried on, and 0.75) within the
     autopilot's tolerance, measured to the nearest piece."""
     ap, tolerance = _autopilot(name)
-    path = _bent(_scenario(ap, tmp_path, corner_turn_fraction=fraction), 20.0)
+    path = _bent(_scenario(ap, tmp_path, corner_turn_fraction=fraction), *WALLS[wall])
     with ap:
         flight = fly(ap, path)
         rec = ap.recorder.rec
-    _keep(name, f"corner{fraction:g}", flight, rec)
+    _keep(name, f"{wall}_{fraction:g}", flight, rec)
     assert flight.returncode == 0, flight.stderr
-    s = _summary(name, f"corner {fraction:g}", flight, rec, path)
+    s = _summary(name, f"{wall} {fraction:g}", flight, rec, path)
     assert s["start_off_m"] < START_TOLERANCE_M, s
     assert s["final_clearance_m"] == pytest.approx(s["plan_m"], rel=tolerance), s
 
