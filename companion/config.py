@@ -25,6 +25,7 @@ from typing import Any
 from companion.adapters import files
 from companion.core.analysis import ClearanceOutOfRange, Layout, design_initial_heading
 from companion.core.beacon_index import BeaconIndex
+from companion.core.corners import turn_fractions
 from companion.core.flight_model import Dispersion, FlightModel
 from companion.core.geometry import WallFrame, wrap_pi
 from companion.errors import ConfigError
@@ -82,8 +83,9 @@ class GuidanceConfig:
     bias_window_s: float = 1.0
     #: the share of a corner's turn the course takes at the switch onto the new piece
     #: (0: the course carries on, the heading turned by the corner, as the law per piece
-    #: flies it; 1: the course snaps to the new wall), see docs/long-paths.md
-    corner_turn_fraction: float = 0.0
+    #: flies it; 1: the course snaps to the new wall); None ("auto"): chosen per corner in
+    #: closed form (companion.core.corners), see docs/long-paths.md
+    corner_turn_fraction: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -262,6 +264,22 @@ class Scenario:
         """One wall frame per piece of the beacon line (see :func:`pieces`)."""
         return _piece_frames(self.beacons, (self.vehicle.start_north_m,
                                             self.vehicle.start_east_m))
+
+    def piece_turn_fractions(self) -> tuple[float, ...]:
+        """Each piece's share of the turn at the corner onto it (``guidance.
+        corner_turn_fraction``, or chosen per corner when it is "auto"; see
+        :func:`companion.core.corners.turn_fractions`)."""
+        g = self.guidance
+        return turn_fractions(self.frames, [[(b.north_m, b.east_m) for b in self.beacons[a:z]]
+                                            for a, z in pieces(self.beacons)],
+                              (self.vehicle.start_north_m, self.vehicle.start_east_m),
+                              g.initial_heading_rad, g.fov_rad, g.corner_turn_fraction)
+
+    def place_turn_fractions(self) -> tuple[float, ...]:
+        """:meth:`piece_turn_fractions` by place (each beacon its piece's)."""
+        fractions = self.piece_turn_fractions()
+        return tuple(fractions[k] for k, (a, z) in enumerate(pieces(self.beacons))
+                     for _ in range(a, z))
 
     def place_frames(self) -> tuple[WallFrame, ...]:
         """The wall frame of each beacon's piece, by place."""
@@ -589,8 +607,15 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
         raise ConfigError(f"{path}.min_clearance_m", f"must be below the start clearance "
                           f"{layout.start_y_m:.3f} m", min_clearance)
     bias_window = _number(node, "bias_window_s", path, 1.0, lo=0.0, hi=30.0, lo_open=False)
-    corner_turn = _number(node, "corner_turn_fraction", path, 0.0, lo=0.0, hi=1.0,
-                          lo_open=False, hi_open=False)
+    corner_turn = node.get("corner_turn_fraction", "auto")
+    if corner_turn == "auto":
+        corner_turn = None
+    elif isinstance(corner_turn, str):
+        raise ConfigError(f"{path}.corner_turn_fraction", 'must be "auto" or a number in '
+                          '[0, 1]', corner_turn)
+    else:
+        corner_turn = _number(node, "corner_turn_fraction", path, lo=0.0, hi=1.0,
+                              lo_open=False, hi_open=False)
     tail = (course_ki, *track, min_clearance, bias_window, corner_turn)
     if has_heading:
         heading_deg = _number(node, "initial_heading_deg", path, lo=-90.0, hi=90.0)
@@ -771,7 +796,7 @@ def flight_model(sc: Scenario, max_time_s: float | None = None) -> FlightModel:
         beacon_timeout_s=g.beacon_timeout_s, course_ki_1_s=g.course_ki_1_s,
         track_gain_1_s=g.track_gain_1_s, track_ki_1_s2=g.track_ki_1_s2,
         min_clearance_m=g.min_clearance_m, bias_window_s=g.bias_window_s,
-        corner_turn_fraction=g.corner_turn_fraction, lead_tau_s=v.velocity_tau_s,
+        corner_turn_fractions=sc.place_turn_fractions(), lead_tau_s=v.velocity_tau_s,
         tick_s=1.0 / rate, substeps=round(phys / rate),
         sensor_ticks=round(rate / sens),
         sensor_fov_rad=math.radians(_number(sim, "sensor_fov_deg", path,

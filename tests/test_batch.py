@@ -15,7 +15,7 @@ from companion.config import flight_model, parse_scenario
 from companion.core.batch import fly_batch
 from companion.core.flight_model import Dispersion, SampleDraws, draw_flights
 from companion.core.reference import OUTCOMES, as_arrays, fly_references
-from tests.helpers import bent_case, case1
+from tests.helpers import bent_case, case1, curved_case
 
 TOL = 1e-9
 
@@ -134,19 +134,23 @@ def test_failed_flights_are_flights_too():
 
 
 def test_a_corner_and_a_long_sliding_window():
-    """Across a 30 deg corner (the core carries the heading into the new frame), and a
-    layout longer than the camera reports (its window slides with the active beacon)."""
+    """Across a 30 deg corner (the core carries the heading into the new frame:
+    corner_turn_fraction 0), across the corners of a curve each turning its own share
+    (the default, "auto": a fraction per piece), and a layout longer than the camera
+    reports (its window slides with the active beacon)."""
     disp = Dispersion(bearing_noise_rad=math.radians(0.3), dropout=0.05,
                       beacon_failure_probability=0.1)
-    refs, res = run_both(bent_case(30.0), disp, 4, 11)
+    carried = bent_case(30.0, guidance={"fov_deg": 70, "initial_heading_deg": 20,
+                                        "corner_turn_fraction": 0.0})
+    refs, res = run_both(carried, disp, 4, 11)
     assert_same(refs, res)
     assert any(r.outcome == "completed" and r.segments >= 9 for r in refs)
-    # turning 0.75 of the corner at the switch (guidance.corner_turn_fraction): the same
-    turned = bent_case(30.0, guidance={"fov_deg": 70, "initial_heading_deg": 20,
-                                       "corner_turn_fraction": 0.75})
-    refs_t, res_t = run_both(turned, disp, 4, 11)
+    curve = curved_case(13, 6.0, every=3, speed_m_s=2.0)
+    fractions = set(parse_scenario(curve).piece_turn_fractions()[1:])
+    assert len(fractions) == 4 and min(fractions) > 0.5            # one of its own each
+    refs_t, res_t = run_both(curve, disp, 4, 11)
     assert_same(refs_t, res_t)
-    assert [r.final_clearance_m for r in refs_t] != [r.final_clearance_m for r in refs]
+    assert any(r.outcome == "completed" and r.segments >= 12 for r in refs_t)
     doc = case1()
     doc["beacons"] = [{"id": i + 1, "north_m": 7.0 + 5.0 * i, "east_m": 0.0} for i in range(24)]
     doc["sim"] = {"sensor_max_targets": 4}

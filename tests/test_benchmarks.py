@@ -88,4 +88,5 @@ def test_long_path_benchmarks_time_the_nearest_piece_and_plot_the_curves(capsys)
     assert all(0.0 < us < 5e3 for us in (*straight, *curve))
     sweep_curves.main(30)
     out = capsys.readouterr().out
-    assert "corner_turn_fraction 0.75" in out and out.count("per degree of turn") == 12
+    assert "corner_turn_fraction 0.75" in out and "corner_turn_fraction auto" in out
+    assert out.count("per degree of turn") == 18

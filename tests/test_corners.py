@@ -7,8 +7,11 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from companion.config import load_scenario, parse_scenario, pieces
+from companion.core.corners import corner_heading_rad
 from companion.core.geometry import BrokenLine, WallFrame
 from companion.core.guidance import BearingSample, EventKind, Phase, SequentialPN
 from companion.core.plan import plan_scenario
@@ -157,26 +160,63 @@ def test_a_corner_turn_fraction_turns_that_share_of_the_corner_at_the_switch():
 
 def test_on_a_curve_a_corner_turn_fraction_holds_the_clearance(tmp_path):
     """A wall curving toward the vehicle by 2 deg every 25 m (six bends): with the course
-    carried on, the clearance falls by about 0.08 m a degree; turning 0.75 of each corner
-    at the switch holds it within 3 % of the straight wall's, and the stub agrees with the
-    closed form at every switch."""
+    carried on (0), the clearance falls by about 0.08 m a degree; turning 0.75 of each
+    corner at the switch holds it within 3 % of the straight wall's, each corner's own share
+    (the default, "auto") within 0.2 %, and the stub agrees with the closed form at every
+    switch."""
     straight = plan_scenario(parse_scenario(long_case(35))).final_clearance_m
-    carried = plan_scenario(parse_scenario(curved_case(35, -2.0))).final_clearance_m
-    assert carried < straight - 0.6
-    doc = curved_case(35, -2.0, guidance={"fov_deg": 70, "initial_heading_deg": 20,
-                                          "corner_turn_fraction": 0.75})
-    path = write_yaml(tmp_path, doc)
-    plan = plan_scenario(load_scenario(path))
-    assert len(plan.segments) == 35 and not plan.open_reason
-    assert plan.final_clearance_m == pytest.approx(straight, rel=0.03)
-    r, d = simulate(path)
-    assert d["outcome"] == "completed", r.stderr
-    assert [s["clearance_m"] for s in d["switches"]] == pytest.approx(
-        [s.clearance_m for s in plan.segments], rel=0.02)
+
+    def curve(fraction):
+        return curved_case(35, -2.0, guidance={"fov_deg": 70, "initial_heading_deg": 20,
+                                               "corner_turn_fraction": fraction})
+
+    assert plan_scenario(parse_scenario(curve(0.0))).final_clearance_m < straight - 0.6
+    for fraction, rel in ((0.75, 0.03), ("auto", 0.002)):
+        path = write_yaml(tmp_path, curve(fraction))
+        plan = plan_scenario(load_scenario(path))
+        assert len(plan.segments) == 35 and not plan.open_reason
+        assert plan.final_clearance_m == pytest.approx(straight, rel=rel)
+        r, d = simulate(path)
+        assert d["outcome"] == "completed", r.stderr
+        assert [s["clearance_m"] for s in d["switches"]] == pytest.approx(
+            [s.clearance_m for s in plan.segments], rel=0.02)
+    assert parse_scenario(curved_case(35, -2.0)).guidance.corner_turn_fraction is None
+
+
+@settings(max_examples=25, deadline=None)
+@given(bend_deg=st.floats(-30.0, 60.0).filter(lambda b: abs(b) > 1.0),
+       fov_deg=st.floats(50.0, 70.0))
+def test_each_corners_own_share_gives_the_straight_walls_clearance_back(bend_deg, fov_deg):
+    """"auto": after a single corner of -30..+60 deg (a field of view of 50-70 deg) and 40
+    beacons beyond it, the closed form ends where a straight wall of as many beacons does,
+    within 1 mm; no single share does that for all of them (0.6-0.93 is needed)."""
+    guidance = {"fov_deg": fov_deg, "initial_heading_deg": 20}
+    straight = plan_scenario(parse_scenario(long_case(45, speed_m_s=2.0, guidance=guidance)))
+    plan = plan_scenario(parse_scenario(bent_case(bend_deg, after=40, guidance=guidance)))
+    assume(not plan.open_reason)
+    assert plan.final_clearance_m == pytest.approx(straight.final_clearance_m, abs=1e-3)
+
+
+def test_a_corner_turns_the_short_way_round():
+    """A wall along 170 deg turning to -170 deg turns by +20 deg, not -340: the heading in
+    the new frame, the core's and the closed form's alike."""
+    assert corner_heading_rad(0.0, 1, math.radians(170.0), math.radians(-170.0), 0.5) == \
+        pytest.approx(math.radians(10.0))
+    a = WallFrame((0.0, 0.0), math.radians(170.0), 1)
+    b = WallFrame((-10.0, 0.0), math.radians(-170.0), 1)
+    core = SequentialPN(a, [0, 1], math.radians(70.0), initial_alpha_rad=0.0,
+                        frames=(a, b), corner_turn_fraction=0.5)
+    yaw = math.radians(170.0)
+    core.step(BearingSample(0.0, yaw, {0: math.radians(10.0)}))
+    c = core.step(BearingSample(0.02, yaw, {0: math.radians(71.0), 1: math.radians(30.0)}))
+    assert c.active_beacon == 1 and c.alpha_rad == pytest.approx(math.radians(10.0))
+    assert c.course_rad == pytest.approx(math.radians(180.0), abs=1e-12) or \
+        c.course_rad == pytest.approx(math.radians(-180.0), abs=1e-12)
 
 
 def test_a_corner_turn_fraction_takes_0_to_1_and_nothing_else(tmp_path):
-    for fraction, code in ((0.0, 0), (1.0, 0), (1.2, 2), (-0.1, 2), ("most", 2)):
+    for fraction, code in ((0.0, 0), (1.0, 0), ("auto", 0), (1.2, 2), (-0.1, 2), ("most", 2),
+                           (None, 2)):
         doc = bent_case(15.0, guidance={"fov_deg": 70, "initial_heading_deg": 20,
                                         "corner_turn_fraction": fraction})
         r = run_cli("plan", str(write_yaml(tmp_path, doc)))

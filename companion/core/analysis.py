@@ -126,24 +126,69 @@ def chain(layout: Layout, alpha1_rad, sigma_max_rad=None, n_segments: int | None
     y = np.full(alpha.shape, float(layout.start_y_m))
     rows: dict[str, list[np.ndarray]] = {k: [] for k in Chain.__dataclass_fields__}
     for k in range(n):
-        dx = xs[k] - x
-        r_i = np.hypot(dx, y)                                   # eq. 8
-        th_i = np.arctan2(-y, dx)                               # eq. 25
-        gain = alpha / (HALF_PI + th_i)                         # eq. 9
-        look_i = alpha - th_i
-        r_f = r_i * (sin_sm / np.sin(look_i)) ** (1.0 / (gain - 1.0))   # eq. 6
-        a_f = (gain * sm - (alpha - gain * th_i)) / (gain - 1.0)        # eq. 15
-        th_f = a_f - sm                                         # eq. 11
-        beta = (HALF_PI - sm) / (HALF_PI - look_i)              # eq. 23
-        d_f = -r_f * np.sin(th_f)                               # eq. 45
-        x_f = xs[k] - r_f * np.cos(th_f)
-        for name, val in (("gain", gain), ("alpha_i_rad", alpha), ("theta_i_rad", th_i),
-                          ("range_i_m", r_i), ("alpha_f_rad", a_f), ("theta_f_rad", th_f),
-                          ("range_f_m", r_f), ("beta", beta), ("clearance_m", d_f),
-                          ("x_f_m", x_f)):
+        seg = _segment(xs[k], x, y, alpha, sm, sin_sm)
+        for name, val in zip(Chain.__dataclass_fields__, seg, strict=True):
             rows[name].append(val)
-        x, y, alpha = x_f, d_f, a_f                             # eq. 19
+        x, y, alpha = seg[9], seg[8], seg[4]                    # eq. 19
     return Chain(**{k: np.stack(v) for k, v in rows.items()})
+
+
+def _segment(beacon_x_m, x, y, alpha, sm, sin_sm):
+    """One segment of the chain from (x, y, alpha), in :class:`Chain`'s field order."""
+    dx = beacon_x_m - x
+    r_i = np.hypot(dx, y)                                       # eq. 8
+    th_i = np.arctan2(-y, dx)                                   # eq. 25
+    gain = alpha / (HALF_PI + th_i)                             # eq. 9
+    look_i = alpha - th_i
+    r_f = r_i * (sin_sm / np.sin(look_i)) ** (1.0 / (gain - 1.0))   # eq. 6
+    a_f = (gain * sm - (alpha - gain * th_i)) / (gain - 1.0)        # eq. 15
+    th_f = a_f - sm                                             # eq. 11
+    beta = (HALF_PI - sm) / (HALF_PI - look_i)                  # eq. 23
+    d_f = -r_f * np.sin(th_f)                                   # eq. 45
+    x_f = beacon_x_m - r_f * np.cos(th_f)
+    return gain, alpha, th_i, r_i, a_f, th_f, r_f, beta, d_f, x_f
+
+
+def converged_clearance_m(layout: Layout, alpha1_rad, spacing_m: float | None = None,
+                          tolerance_rad: float = 1e-10, max_segments: int = 1000):
+    """The clearance the chain converges to: the layout's beacons, then more beyond the
+    last at ``spacing_m`` (default: the last two's) until the heading is within
+    ``tolerance_rad`` of the wall's, vectorised over ``alpha1_rad``.
+
+    Parameters
+    ----------
+    layout : Layout
+    alpha1_rad : float or array_like
+        Initial heading, radians.
+    spacing_m : float, optional
+        Spacing of the beacons beyond the layout's (needed for a one-beacon layout).
+    tolerance_rad : float
+        Stop once every |alpha| is under this, radians.
+    max_segments : int
+        Or after this many segments.
+
+    Returns
+    -------
+    ndarray
+        Clearance, metres; NaN where the chain breaks down (a segment starting with its
+        beacon out of view).
+    """
+    xs = list(layout.beacon_x_m)
+    step = (xs[-1] - xs[-2]) if spacing_m is None else float(spacing_m)
+    alpha = np.asarray(alpha1_rad, dtype=float)
+    sm = np.full(alpha.shape, float(layout.sigma_max_rad))
+    sin_sm = np.sin(sm)
+    x = np.full(alpha.shape, float(layout.start_x_m))
+    y = np.full(alpha.shape, float(layout.start_y_m))
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for k in range(max_segments):
+            bx = xs[k] if k < len(xs) else xs[-1] + (k - len(xs) + 1) * step
+            seg = _segment(bx, x, y, alpha, sm, sin_sm)
+            x, y, alpha = seg[9], seg[8], seg[4]
+            a = np.abs(alpha)
+            if k + 1 >= len(xs) and not (a[np.isfinite(a)] >= tolerance_rad).any():
+                break
+    return np.where(np.isfinite(alpha), y, np.nan)
 
 
 def n_min(beta1, beta2, final_heading_fraction: float = 0.01):

@@ -176,6 +176,7 @@ class _Batch:
             fail_t[place] = t
         self.fail_t = fail_t
         self.az_place = np.array([f.azimuth_rad for f in model.beacon_frames])
+        self.turn_place = np.array(model.corner_turn_fractions or (0.0,) * b, dtype=float)
         self.any_failures = bool(model.failures)
         self.zero_anchor = np.zeros(n, dtype=int)
         self.cornered = model.cornered
@@ -391,7 +392,8 @@ class _Batch:
         halted = np.zeros(self.n, dtype=bool)
         side = m.side
         if self.cornered and ok.any():
-            a_new = self.az_place[np.minimum(i, self.n_b - 1)]
+            place = np.minimum(i, self.n_b - 1)
+            a_new = self.az_place[place]
             turn = ok & (a_new != s["az"])
             if turn.any():
                 theta_c = _wrap(side * (a_new - yaw - b))
@@ -401,9 +403,10 @@ class _Batch:
                 s["phase"] = np.where(halted, HALTED, s["phase"])
                 ok = ok & ~halted
                 turn = turn & ~halted
-                carry = 1.0 - m.corner_turn_fraction
-                s["alpha"] = np.where(turn, _wrap(s["alpha"] + carry * side
-                                                  * (a_new - s["az"])), s["alpha"])
+                # as companion.core.corners.corner_heading_rad
+                across = _wrap(a_new - s["az"])
+                s["alpha"] = np.where(turn, _wrap(s["alpha"] + (1.0 - self.turn_place[place])
+                                                  * side * across), s["alpha"])
                 s["az"] = np.where(turn, a_new, s["az"])
         if not ok.any():
             return ok, halted

@@ -145,7 +145,8 @@ class FlightModel:
     sensor_timeout_s: float = 0.5
     hold_max_s: float = 3.0
     max_time_s: float = 600.0
-    corner_turn_fraction: float = 0.0         # guidance.corner_turn_fraction
+    #: each place's piece's share of the turn at the corner onto it (empty: none)
+    corner_turn_fractions: tuple[float, ...] = ()
     line: BrokenLine = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

@@ -23,9 +23,10 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from companion.core.corners import corner_heading_rad
 from companion.core.geometry import WallFrame, wrap_pi
 
 HALF_PI = 0.5 * math.pi
@@ -220,8 +221,9 @@ class SequentialPN:
     frames : sequence of WallFrame, optional
         A broken beacon line: each beacon's piece's wall frame (same side). A switch onto a
         beacon of another piece is a corner: the heading is carried into the new frame
-        (the course does not change), and that segment's gain (eq. 9) is taken there, so
-        the heading converges to the new wall. A beacon across a corner that is behind the
+        (the course does not change but for ``corner_turn_fraction`` of the turn), and
+        that segment's gain (eq. 9) is taken there, so the heading converges to the new
+        wall. A beacon across a corner that is behind the
         vehicle or past the wall in its frame (theta outside (-90, 0) deg) cannot be flown:
         the core halts (``Phase.HALTED``, an ``UNFLYABLE`` event) and holds its heading.
     initial_alpha_rad : float or None
@@ -229,6 +231,11 @@ class SequentialPN:
         sample (its course, else its yaw). A companion that starts guidance from rest gives
         the configured alpha_1i: from rest the velocity setpoint sets the course, and the
         nose, aligned only within a tolerance, does not.
+    corner_turn_fraction : float or sequence of float
+        The share of a corner's turn the course takes at the switch onto the new piece
+        (:func:`~companion.core.corners.corner_heading_rad`), 0..1: one for every corner,
+        or one per beacon (the corner onto that beacon's piece;
+        ``Scenario.place_turn_fractions``).
     """
 
     __slots__ = ("_frame", "_ids", "_sigma_max", "_yaw_gain", "_timeout", "_tau",
@@ -236,13 +243,13 @@ class SequentialPN:
                  "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
                  "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i",
                  "_index_of", "_seen", "_skipped", "_next_seen_s", "_frames", "_cornered",
-                 "_corner_carry")
+                 "_corner_turn")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
                  rate_filter_tau_s: float = 0.05, course_ki_1_s: float = 2.0,
                  initial_alpha_rad: float | None = None, frames=None,
-                 corner_turn_fraction: float = 0.0):
+                 corner_turn_fraction: float | Sequence[float] = 0.0):
         if not 0.0 < sigma_max_rad < HALF_PI:
             raise ValueError("sigma_max_rad must be in (0, pi/2)")
         self._frame = frame
@@ -257,10 +264,12 @@ class SequentialPN:
         self._timeout = beacon_timeout_s
         self._tau = rate_filter_tau_s
         self._course_ki = course_ki_1_s
-        if not 0.0 <= corner_turn_fraction <= 1.0:
-            raise ValueError("corner_turn_fraction must be in [0, 1]")
-        #: the share of a corner's turn carried in the heading (the rest turns the course)
-        self._corner_carry = 1.0 - corner_turn_fraction
+        turn = (tuple(corner_turn_fraction) if isinstance(corner_turn_fraction, Sequence)
+                else (corner_turn_fraction,) * len(self._ids))
+        if len(turn) != len(self._ids) or not all(0.0 <= f <= 1.0 for f in turn):
+            raise ValueError("corner_turn_fraction must be in [0, 1], one or one per beacon")
+        #: by beacon: the share of the turn the course takes at a corner onto it
+        self._corner_turn = turn
         self._course_fix = 0.0    # course-loop correction, rad
         self._course_t = NAN      # time of the last course measurement used
         self._phase = Phase.READY
@@ -341,8 +350,8 @@ class SequentialPN:
                         return False
                     # the heading in the new frame: the course carried on, but for the
                     # share of the turn it takes at once (corner_turn_fraction)
-                    self._alpha = wrap_pi(self._alpha + self._corner_carry * self._side
-                                          * (a_new - self._azimuth))
+                    self._alpha = corner_heading_rad(self._alpha, self._side, self._azimuth,
+                                                     a_new, self._corner_turn[i])
                     self._azimuth = a_new
                     self._cornered = True
                 theta = self._theta(sample.yaw_rad, b)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from companion.config import Scenario, pieces
 from companion.core.analysis import HALF_PI, Layout, chain, n_min, segments_to_heading_fraction
-from companion.core.geometry import wrap_pi
+from companion.core.corners import corner_heading_rad
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,7 +66,8 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
     On a broken line (beacons with ``wall_deg``) each piece is chained in its own wall
     frame, from where the last segment of the piece before it ends: the position carried
     over, the heading turned by the corner but for the share of the turn the course takes
-    at once (``guidance.corner_turn_fraction``; 0: the course does not change). A segment whose
+    at once (``guidance.corner_turn_fraction``, or each corner's own: ``Scenario.
+    piece_turn_fractions``; 0: the course does not change). A segment whose
     beacon is not in view when it should begin (look angle outside (0, fov)), or is behind
     the vehicle or past the wall in its frame, is not in closed form: the rows stop there
     and ``open_reason`` says why.
@@ -89,13 +90,14 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
     layout = scenario.layout.without(skip_beacons)
     first_layout, reason = layout, ""
     state = None                                   # (north, east, alpha) at a corner
-    for (first, end), frame in zip(pieces(scenario.beacons), frames, strict=True):
+    fractions = scenario.piece_turn_fractions()
+    for (first, end), frame, fraction in zip(pieces(scenario.beacons), frames, fractions,
+                                             strict=True):
         if state is not None:
             n, e, alpha_prev, a_prev = state
             x0, y0 = frame.ned2wall(n, e)
-            carry = 1.0 - scenario.guidance.corner_turn_fraction
-            alpha1 = float(wrap_pi(alpha_prev + carry * frame.side
-                                   * (frame.azimuth_rad - a_prev)))
+            alpha1 = corner_heading_rad(alpha_prev, frame.side, a_prev, frame.azimuth_rad,
+                                        fraction)
             bs = [b for b in scenario.beacons[first:end] if b.id not in skip_beacons]
             if not bs:
                 continue
@@ -103,14 +105,19 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
                             tuple(frame.ned2wall(b.north_m, b.east_m)[0] for b in bs),
                             x0, y0, fov)
             theta = layout.theta1_rad
-            look = alpha1 - theta
             if not (-HALF_PI < theta < 0.0 and y0 > 0.0):
                 reason = (f"beacon {bs[0].id} is behind the vehicle or past the wall in its "
                           f"piece's frame at the corner (theta {deg(theta):.1f} deg)")
                 break
-            if not 0.0 < look < fov:
-                reason = (f"beacon {bs[0].id} is out of view at the corner (look angle "
-                          f"{deg(look):.1f} deg, fov {deg(fov):g})")
+            # in view from the course flown into the corner (where the flight acquires it)
+            # and from the course the segment starts on
+            carried = corner_heading_rad(alpha_prev, frame.side, a_prev, frame.azimuth_rad, 0.0)
+            for look in (carried - theta, alpha1 - theta):
+                if not 0.0 < look < fov:
+                    reason = (f"beacon {bs[0].id} is out of view at the corner (look angle "
+                              f"{deg(look):.1f} deg, fov {deg(fov):g})")
+                    break
+            if reason:
                 break
         c = chain(layout, alpha1)
         k0 = len(rows)

@@ -166,6 +166,8 @@ class Companion:
         self.stop_signal: int | None = None
         self.frame = scenario.frame           # the first piece's (where guidance begins)
         self._line = BrokenLine.of(scenario.frames)     # the whole line, for the floor
+        #: each corner's share of the turn, solved here (a few ms a corner), not in flight
+        self._turn_fractions = scenario.place_turn_fractions()
         self.core: SequentialPN | None = None
         self.alt_target_m = scenario.vehicle.start_altitude_m
         self.yaw_target_rad = self.frame.wall2ned_angle(scenario.guidance.initial_heading_rad)
@@ -849,7 +851,7 @@ class Companion:
                                  yaw_gain_1_s=g.yaw_gain_1_s, beacon_timeout_s=g.beacon_timeout_s,
                                  course_ki_1_s=g.course_ki_1_s,
                                  initial_alpha_rad=g.initial_heading_rad,   # from rest
-                                 corner_turn_fraction=g.corner_turn_fraction)
+                                 corner_turn_fraction=self._turn_fractions)
         self.track = TrackHold(g.track_gain_1_s, g.track_ki_1_s2, start_ne_m=reference_start(
             self.frame, g.initial_heading_rad, self.start_ned_m[:2], self.pos.pos_ned_m[:2]))
         self.result.guide_start_t_s = t

@@ -8,7 +8,7 @@ For each bend: the closed form (`plan`, per piece) and a flight against the stub
 "converged" that the heading at the end is within 10 % of the bend too (five segments
 after the corner). Run:
 ``.venv/bin/python -m tests.benchmarks.sweep_corners [--turn FRACTION] [FOV_DEG ...]``
-(``--turn``: ``guidance.corner_turn_fraction``, default 0).
+(``--turn``: ``guidance.corner_turn_fraction``, a number or ``auto``, the default).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ BENDS_DEG = (-40, -35, -30, -25, -20, -15, -10, -5, 5, 10, 15, 20, 30, 40, 45, 5
              80, 90)
 
 
-def fly(bend_deg: float, fov_deg: float, folder: Path, turn: float = 0.0) -> dict:
+def fly(bend_deg: float, fov_deg: float, folder: Path, turn: float | str = "auto") -> dict:
     doc = bent_case(bend_deg, guidance={"fov_deg": fov_deg, "initial_heading_deg": 20,
                                         "corner_turn_fraction": turn})
     path = folder / f"bend_{bend_deg:+g}_{fov_deg:g}.yaml"
@@ -56,12 +56,12 @@ def fly(bend_deg: float, fov_deg: float, folder: Path, turn: float = 0.0) -> dic
             "converged": flew and abs(d["final_heading_deg"]) < 0.1 * abs(bend_deg)}
 
 
-def main(*fovs: float, turn: float = 0.0) -> None:
+def main(*fovs: float, turn: float | str = "auto") -> None:
     for fov in fovs or (70.0,):
         with tempfile.TemporaryDirectory() as d:
             results = [fly(b, fov, Path(d), turn) for b in BENDS_DEG]
         print(f"fov {fov:g} deg, beacons 5 m apart, alpha_1i 20 deg, 2 m/s,"
-              f" corner_turn_fraction {turn:g}:")
+              f" corner_turn_fraction {turn}:")
         print("  bend deg  outcome            heading at end  least clearance  final (plan)"
               "       flies  converged")
         for x in results:
@@ -79,7 +79,7 @@ def main(*fovs: float, turn: float = 0.0) -> None:
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    fraction = 0.0
+    fraction: float | str = "auto"
     if args[:1] == ["--turn"]:
-        fraction, args = float(args[1]), args[2:]
+        fraction, args = (args[1] if args[1] == "auto" else float(args[1])), args[2:]
     main(*(float(a) for a in args), turn=fraction)

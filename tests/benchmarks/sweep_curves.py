@@ -1,7 +1,7 @@
 """How a curved wall moves the clearance: `plan` (the closed form, corner by corner) of a
 200-beacon curve of straight pieces, a bend every fifth beacon, against the straight line,
-with the course carried on at each corner and with 0.75 of each turn taken at the switch
-(`guidance.corner_turn_fraction`).
+with the course carried on at each corner, with 0.75 of each turn taken at the switch, and
+with each corner's own share (`guidance.corner_turn_fraction`: 0, 0.75, auto).
 
 The table of docs/long-paths.md ("On a curve the clearance is not held"). Run:
 ``.venv/bin/python -m tests.benchmarks.sweep_curves [N_BEACONS]``
@@ -17,15 +17,16 @@ from companion.core.plan import plan_scenario
 from tests.helpers import curved_case, long_case
 
 BENDS_DEG = (2.0, 1.0, 0.5, -0.5, -1.0, -2.0)
-#: the course carried on at a corner (the law per piece), and 0.75 of the turn at the switch
-FRACTIONS = (0.0, 0.75)
+#: the course carried on at a corner (the law per piece), 0.75 of the turn at the switch,
+#: each corner's own share (the default)
+FRACTIONS = (0.0, 0.75, "auto")
 
 
 def main(n: int = 200) -> None:
     straight = plan_scenario(parse_scenario(long_case(n))).final_clearance_m
     print(f"{n} beacons 5 m apart, a bend every 5: straight line {straight:.3f} m")
     for fraction in FRACTIONS:
-        print(f"guidance.corner_turn_fraction {fraction:g}:")
+        print(f"guidance.corner_turn_fraction {fraction}:")
         guidance = {"fov_deg": 70, "initial_heading_deg": 20,
                     "corner_turn_fraction": fraction}
         for bend in BENDS_DEG:

@@ -131,22 +131,22 @@ WALLS = {"corner+20": (20.0, 0.0, 0.0, 0.0, 0.0),     # away from the vehicle
          "curve+40": (5.0,) * 8 + (0.0, 0.0)}        # 40 deg over eight beacons
 
 
-@pytest.mark.parametrize("fraction", [0.0, 0.75])
+@pytest.mark.parametrize("fraction", [0.0, 0.75, "auto"])
 @pytest.mark.parametrize("wall", list(WALLS))
 @pytest.mark.parametrize("name", ["px4", "ardupilot"])
 def test_a_corner_holds_the_plan(name, wall, fraction, tmp_path):
     """The shipped scenario with its wall turning at the last beacon (a corner either way,
     or a curve), beacons 5 m apart beyond: the closed form across the corners
-    (``guidance.corner_turn_fraction`` 0, the course carried on, and 0.75) within the
-    autopilot's tolerance, measured to the nearest piece."""
+    (``guidance.corner_turn_fraction`` 0, the course carried on, 0.75, and each corner's
+    own, the default) within the autopilot's tolerance, measured to the nearest piece."""
     ap, tolerance = _autopilot(name)
     path = _bent(_scenario(ap, tmp_path, corner_turn_fraction=fraction), *WALLS[wall])
     with ap:
         flight = fly(ap, path)
         rec = ap.recorder.rec
-    _keep(name, f"{wall}_{fraction:g}", flight, rec)
+    _keep(name, f"{wall}_{fraction}", flight, rec)
     assert flight.returncode == 0, flight.stderr
-    s = _summary(name, f"{wall} {fraction:g}", flight, rec, path)
+    s = _summary(name, f"{wall} {fraction}", flight, rec, path)
     assert s["start_off_m"] < START_TOLERANCE_M, s
     assert s["final_clearance_m"] == pytest.approx(s["plan_m"], rel=tolerance), s
 
