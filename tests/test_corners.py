@@ -100,6 +100,12 @@ def test_a_bend_and_a_corner_fly_against_the_stub(tmp_path, bend_deg, heading_to
     ids = [b["id"] for b in doc["beacons"]]
     assert [s["from_beacon"] for s in d["switches"]] == ids
     assert "corner: beacon 5 -> 6" in r.stderr
+    # the share of the turn the course took, as `plan` says it chose it
+    f = parse_scenario(doc).piece_turn_fractions()[1]
+    assert f"the course taking {f:.3f} of the turn" in r.stderr
+    p = run_cli("plan", str(tmp_path / "scenario.yaml"))
+    assert (f"corner onto beacon 6: the wall turns {bend_deg:+.1f} deg (+: away from the "
+            f"vehicle); the course takes {f:.3f} of it at the switch (auto") in p.stdout
     assert abs(d["final_heading_deg"]) < heading_tol_deg
     rows = (tmp_path / "truth.csv").read_text().splitlines()
     col = rows[0].split(",").index("clearance_m")

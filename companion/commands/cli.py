@@ -14,12 +14,15 @@ import math
 import sys
 
 from companion.adapters import files
-from companion.config import load_scenario
+from companion.config import load_scenario, pieces
 from companion.core.analysis import MAX_CHAIN_SEGMENTS, ClearanceOutOfRange, design_initial_heading
+from companion.core.geometry import wrap_pi
 from companion.errors import CompanionError, ConfigError
 
 #: `plan` prints every segment up to this many, then a summary (--all: every one)
 PLAN_FULL_TABLE = 20
+#: more corners than this are summarised in one line
+PLAN_FULL_CORNERS = 10
 #: truth rows kept for `simulate --plot` (evenly thinned: a 1 km flight has 10,000)
 PLOT_ROWS = 20_000
 
@@ -63,6 +66,7 @@ def cmd_plan(args) -> int:
     if len(shown) < n:
         print(f"({len(shown)} of {n} segments: the first, the last and every tenth; --all "
               "for all)")
+    _print_corners(scenario)
     if plan.open_reason:                             # a broken line, past a corner
         cut = len(plan.segments)
         print(f"segments {cut + 1}-{len(scenario.beacons)} (from beacon "
@@ -71,6 +75,26 @@ def cmd_plan(args) -> int:
     print(f"n_min (eq. 42): {plan.n_min}   final clearance: {plan.final_clearance_m:.4f} m")
     print(_convergence_line(plan, len(plan.segments), g.final_heading_fraction))
     return 0
+
+
+def _print_corners(scenario) -> None:
+    """A broken line's corners: the wall's turn and the share of it the course takes at the
+    switch (each one's, or a range when there are many)."""
+    fractions = scenario.piece_turn_fractions()[1:]
+    if not fractions:
+        return
+    how = ("auto: each corner's own, to keep the first piece's clearance"
+           if scenario.guidance.corner_turn_fraction is None else "guidance.corner_turn_fraction")
+    frames, firsts = scenario.frames, [a for a, _ in pieces(scenario.beacons)]
+    if len(fractions) > PLAN_FULL_CORNERS:
+        print(f"{len(fractions)} corners: the course takes {min(fractions):.3f}-"
+              f"{max(fractions):.3f} of each turn at the switch ({how})")
+        return
+    for k, f in enumerate(fractions, start=1):
+        turn = math.degrees(wrap_pi(frames[k].azimuth_rad - frames[k - 1].azimuth_rad))
+        print(f"corner onto beacon {scenario.beacons[firsts[k]].id}: the wall turns "
+              f"{frames[k].side * turn:+.1f} deg (+: away from the vehicle); the course takes "
+              f"{f:.3f} of it at the switch ({how})")
 
 
 def _convergence_line(plan, n_beacons: int, fraction: float) -> str:

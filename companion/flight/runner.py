@@ -900,8 +900,11 @@ class Companion:
             was, now = self._id(ev.from_beacon), self._id(ev.to_beacon)
             if ev.kind in (EventKind.SEGMENT_SWITCH, EventKind.COMPLETE):
                 self.result.switches.append(SwitchRecord(t, was, now))
+            turn = (f", the course taking {self._turn_fractions[ev.to_beacon]:.3f} of the turn"
+                    if ev.kind is EventKind.CORNER else "")
             self.log(f"[t={t:9.3f} s] {ev.kind.value}: beacon {was} -> {now}, segment "
-                     f"{ev.segment}, N={cmd.gain:.4f}, alpha {math.degrees(cmd.alpha_rad):.3f} deg")
+                     f"{ev.segment}, N={cmd.gain:.4f}, alpha {math.degrees(cmd.alpha_rad):.3f} deg"
+                     f"{turn}")
         self.result.final_alpha_rad = cmd.alpha_rad
         if cmd.done:
             self._hold_here()
