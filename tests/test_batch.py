@@ -85,6 +85,17 @@ def scenarios(draw):
         doc["sim"]["sensor_blackout"] = [{"start_s": a, "end_s": a + draw(st.floats(0.1, 4.0))}]
     if draw(st.booleans()):
         doc["sim"]["sensor_rate_hz"] = 25
+    if draw(st.booleans()):             # a corner after beacon c, each corner's own share
+        c = draw(st.integers(2, n_b - 1))
+        a = math.radians(draw(st.floats(-20.0, 40.0)))
+        bs = doc["beacons"]
+        for b in bs:
+            b["wall_deg"] = 0.0
+        for k, b in enumerate(bs[c:], start=1):
+            b["north_m"] = bs[c - 1]["north_m"] + spacing * k * math.cos(a)
+            b["east_m"] = spacing * k * math.sin(a)
+            b["wall_deg"] = math.degrees(a)
+        doc["guidance"]["corner_turn_fraction"] = draw(st.sampled_from([0.0, 0.5, "auto"]))
     return doc
 
 
