@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from companion.config import flight_model, parse_scenario
-from companion.core.batch import fly_batch
+from companion.core.batch import _Line, fly_batch
 from companion.core.flight_model import Dispersion, SampleDraws, draw_flights
 from companion.core.reference import OUTCOMES, as_arrays, fly_references
 from tests.helpers import bent_case, case1, curved_case
@@ -168,3 +168,24 @@ def test_a_corner_and_a_long_sliding_window():
     refs, res = run_both(doc, disp, 4, 5)
     assert_same(refs, res)
     assert max(r.segments for r in refs) > 20
+
+
+@settings(max_examples=20, deadline=None)
+@given(n=st.integers(40, 49), bend_deg=st.floats(-6.0, 6.0).filter(lambda b: abs(b) > 0.5),
+       every=st.integers(1, 5), seed=st.integers(0, 2**32 - 1))
+def test_the_batch_finds_the_nearest_piece_as_the_scalar_line_does(n, bend_deg, every, seed):
+    """On a curve of many pieces the batch tries only each point's grid cell's pieces (or
+    every piece, beyond the reach): the clearance and the piece's azimuth are the scalar
+    BrokenLine's, near the line and far from it (the piece exactly; the distance to a
+    corner within an ulp or two: numpy's hypot is not math's)."""
+    model = flight_model(parse_scenario(curved_case(n, bend_deg, every=every)))
+    line = _Line(model)
+    assert line.grid is not None
+    rng = np.random.default_rng(seed)
+    (n_lo, e_lo), (n_hi, e_hi) = np.min(model.beacons_ne_m, 0), np.max(model.beacons_ne_m, 0)
+    pn = rng.uniform(n_lo - 30.0, n_hi + 30.0, 400)
+    pe = rng.uniform(e_lo - 30.0, e_hi + 30.0, 400)
+    got, az = line.nearest(pn, pe)
+    want = [model.line.nearest(a, b) for a, b in zip(pn, pe, strict=True)]
+    np.testing.assert_allclose(got, [w[0] for w in want], rtol=1e-14, atol=0.0)
+    np.testing.assert_array_equal(az, [model.line.frames[w[1]].azimuth_rad for w in want])

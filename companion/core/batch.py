@@ -29,6 +29,7 @@ from companion.core.flight_model import (
     noise_sigma_rad,
     rest_times,
 )
+from companion.core.geometry import PIECE_CELL_M, PIECE_REACH_M
 from companion.core.guidance import (
     COURSE_MIN_SPEED_FRACTION,
     HALF_PI,
@@ -53,6 +54,8 @@ GUIDE, HOLD = 0, 1
 RATE_FILTER_TAU_S = 0.05
 #: compact the arrays when this share of their flights has ended
 COMPACT_SHARE = 0.2
+#: a broken line of more pieces than this is searched through its grid (see _Line)
+GRID_MIN_PIECES = 6
 OUTCOME = {name: k for k, name in enumerate(OUTCOMES)}
 #: the core's state (the last two are only read)
 CORE_KEYS = ("phase", "index", "segment", "gain", "alpha_ki", "theta_ki", "alpha",
@@ -93,7 +96,11 @@ class BatchResult:
 
 
 class _Line:
-    """BrokenLine.nearest on arrays: clearance and the nearest piece's azimuth."""
+    """BrokenLine.nearest on arrays: clearance and the nearest piece's azimuth. With more
+    pieces than :data:`GRID_MIN_PIECES`, each flight tries only the pieces its grid cell
+    lists (the line's own grid: the same pieces, in the same order, as the scalar
+    ``BrokenLine.nearest``), and the flights nearer no piece than ``PIECE_REACH_M`` every
+    piece: the cost follows the cell, not the line's length."""
 
     def __init__(self, model: FlightModel):
         line = model.line
@@ -101,8 +108,59 @@ class _Line:
         self.pieces = [(f.origin_ned_m[0], f.origin_ned_m[1], math.cos(f.azimuth_rad),
                         math.sin(f.azimuth_rad), f.azimuth_rad, lo, hi)
                        for f, (lo, hi) in zip(line.frames, line.bounds, strict=True)]
+        self.grid = None
+        if len(self.pieces) > GRID_MIN_PIECES:
+            cells = line._cells
+            i0 = min(i for i, _ in cells)
+            j0 = min(j for _, j in cells)
+            shape = (max(i for i, _ in cells) - i0 + 1, max(j for _, j in cells) - j0 + 1)
+            k = max(len(line._unbounded), *(len(v) for v in cells.values()))
+            table = np.full(shape + (k,), -1)
+            table[:, :, :len(line._unbounded)] = line._unbounded     # a cell not listed
+            for (i, j), near in cells.items():
+                table[i - i0, j - j0] = -1
+                table[i - i0, j - j0, :len(near)] = near
+            cols = np.array(self.pieces).T          # (7, pieces): n0, e0, un, ue, az, lo, hi
+            self.grid = (i0, j0, table, cols, np.array(line._unbounded + (-1,) * (
+                k - len(line._unbounded))))
 
     def nearest(self, n, e):
+        if self.grid is None:
+            return self._scan(n, e)
+        i0, j0, table, (n0, e0, un, ue, az_p, lo_p, hi_p), unbounded = self.grid
+        s, last = self.side, len(self.pieces) - 1
+        ci = np.floor(n / PIECE_CELL_M).astype(int) - i0
+        cj = np.floor(e / PIECE_CELL_M).astype(int) - j0
+        on = (ci >= 0) & (ci < table.shape[0]) & (cj >= 0) & (cj < table.shape[1])
+        cand = np.where(on[:, None], table[np.clip(ci, 0, table.shape[0] - 1),
+                                           np.clip(cj, 0, table.shape[1] - 1)], unbounded)
+        best = np.full(n.shape, math.inf)
+        az = np.full(n.shape, self.pieces[0][4])
+        for k in range(table.shape[2]):
+            p = cand[:, k]
+            valid = p >= 0
+            p = np.maximum(p, 0)
+            rn, re = n - n0[p], e - e0[p]
+            x, y = un[p] * rn + ue[p] * re, s * (ue[p] * rn - un[p] * re)
+            lo, hi = lo_p[p], hi_p[p]
+            below = x < lo
+            q = np.where(below, p - 1, p + 1)
+            has_q = (q >= 0) & (q <= last)
+            q = np.clip(q, 0, last)
+            y_q = s * (ue[q] * (n - n0[q]) - un[q] * (e - e0[q]))
+            with np.errstate(invalid="ignore"):
+                d_out = np.copysign(np.hypot(x - np.where(below, lo, hi), y),
+                                    np.where(has_q, np.maximum(y, y_q), y))
+            d = np.where((lo <= x) & (x <= hi), y, d_out)
+            closer = valid & (np.abs(d) < np.abs(best))
+            best = np.where(closer, d, best)
+            az = np.where(closer, az_p[p], az)
+        far = ~(np.abs(best) <= PIECE_REACH_M)
+        if far.any():                       # nearer no piece than the reach: every piece
+            best[far], az[far] = self._scan(n[far], e[far])
+        return best, az
+
+    def _scan(self, n, e):
         s = self.side
         xy = []
         for n0, e0, un, ue, _a, _lo, _hi in self.pieces:
