@@ -125,10 +125,14 @@ def test_the_shipped_scenario_holds_the_plan(name, k, tmp_path):
         assert s["least_clearance_m"] > s["start_clearance_m"] - DIP_TOLERANCE_M, s
 
 
-#: the walls beyond the shipped scenario's last beacon: a turn per beacon 5 m on
-WALLS = {"corner+20": (20.0, 0.0, 0.0, 0.0, 0.0),     # away from the vehicle
-         "corner-20": (-20.0, 0.0, 0.0, 0.0, 0.0),    # toward it
-         "curve+40": (5.0,) * 8 + (0.0, 0.0)}        # 40 deg over eight beacons
+#: the walls beyond the shipped scenario's last beacon: a turn per beacon 5 m on; the mild
+#: ones flown with three corner_turn_fraction settings, the sharp ones with the default
+MILD = {"corner+20": (20.0, 0.0, 0.0, 0.0, 0.0),      # away from the vehicle
+        "corner-20": (-20.0, 0.0, 0.0, 0.0, 0.0),     # toward it
+        "curve+40": (5.0,) * 8 + (0.0, 0.0)}         # 40 deg over eight beacons
+WALLS = {**MILD,
+         "corner+45": (45.0, 0.0, 0.0, 0.0, 0.0),
+         "corner-35": (-35.0, 0.0, 0.0, 0.0, 0.0)}   # the sharpest the stub flies toward
 
 
 #: PX4 SIH flies the corner toward the vehicle with the course carried on (fraction 0, no
@@ -138,7 +142,7 @@ WALLS = {"corner+20": (20.0, 0.0, 0.0, 0.0, 0.0),     # away from the vehicle
 #: not asserted; docs/long-paths.md records it.
 CORNER_CASES = [pytest.param(name, wall, fraction, id=f"{name}-{wall}-{fraction}")
                 for name in ("px4", "ardupilot") for wall in WALLS
-                for fraction in (0.0, 0.75, "auto")
+                for fraction in ((0.0, 0.75, "auto") if wall in MILD else ("auto",))
                 if (name, wall, fraction) != ("px4", "corner-20", 0.0)]
 
 
