@@ -230,3 +230,30 @@ def test_a_corner_turn_fraction_takes_0_to_1_and_nothing_else(tmp_path):
         assert "Traceback" not in r.stderr
         if code:
             assert "guidance.corner_turn_fraction" in r.stderr
+
+
+def test_a_broken_lines_flight_is_plotted_unrolled_in_its_pieces_frames(tmp_path):
+    """`simulate --plot` across a corner draws what flew: the line unrolled (the beacons 5 m
+    apart along it), the clearance to the nearest piece (the stub's own truth), the heading
+    and the look angle in the active beacon's piece's frame (the law's: inside the field of
+    view, converging to the new wall), the closed form mapped piece by piece."""
+    from companion.commands.cli import _companion_factory
+    from companion.commands.plot import flight_series
+    from companion.flight.simulate import simulate as fly
+
+    sc = load_scenario(write_yaml(tmp_path, bent_case(20.0)))
+    plan = plan_scenario(sc)
+    report = fly(sc, _companion_factory(sc, lambda line: None), keep_rows=100_000)
+    assert report.outcome == "completed"
+    series = flight_series(sc, report, plan)
+    assert series["beacon_along"] == pytest.approx([5.0 * k for k in range(10)], abs=1e-9)
+    rows = [r for r in report.truth if r["mode"] == "OFFBOARD"]
+    assert series["clearance"] == pytest.approx([float(r["clearance_m"]) for r in rows],
+                                                abs=1e-6)
+    fov = math.degrees(sc.guidance.fov_rad)
+    assert all(-1.0 < a < fov + 1.0 for a in series["look"])
+    moving = [a for a, k in zip(series["alpha"], series["segment"], strict=True) if 1 <= k < 10]
+    assert max(abs(a) for a in moving[-20:]) < 0.2          # the new wall's heading
+    assert max(abs(a) for a in moving) < 25.0
+    assert series["plan_clearance"][-1] == pytest.approx(plan.final_clearance_m, abs=1e-6)
+    assert series["plan_along"][-1] > 40.0

@@ -8,6 +8,8 @@ from __future__ import annotations
 import bisect
 import math
 
+from companion.config import pieces
+from companion.core.geometry import BrokenLine, wrap_pi
 from companion.errors import ConfigError
 
 
@@ -43,29 +45,99 @@ def _places(scenario, switches) -> list[int]:
     return out
 
 
-def plot_flight(scenario, report, path: str, plan=None) -> None:
-    """Write a 2x2 figure of the flight in ``report`` (truth rows from the stub, thinned) to
-    ``path``: the trajectory with the beacons, heading and clearance, and the look angle to
-    the active beacon. A flight over ``LONG_FLIGHT_M`` along the wall (a tunnel, a bridge)
-    is drawn against the distance along it, its trajectory's clearance axis stretched."""
-    plt = pyplot()
-    frame = scenario.frame
+class _Unrolled:
+    """The beacon line unrolled: a point's distance along it (its nearest piece's along-track
+    position, the pieces laid end to end from the first beacon) and its clearance (to that
+    piece); on a straight line the wall frame's x and y."""
+
+    def __init__(self, scenario):
+        self.frames = scenario.frames
+        self.line = BrokenLine.of(self.frames)
+        self.offset = [0.0]
+        for (_lo, hi), (lo_next, _hi) in zip(self.line.bounds, self.line.bounds[1:],
+                                             strict=False):
+            self.offset.append(self.offset[-1] + hi - lo_next)
+        #: each place's piece
+        self.piece = [k for k, (a, b) in enumerate(pieces(scenario.beacons)) for _ in range(a, b)]
+        self.broken = len(self.frames) > 1
+
+    def at(self, north_m: float, east_m: float) -> tuple[float, float, int]:
+        """(distance along the line, clearance, nearest piece) of a point, m."""
+        d, p = self.line.nearest(north_m, east_m)
+        lo, hi = self.line.bounds[p]
+        x = self.frames[p].ned2wall(north_m, east_m)[0]
+        return self.offset[p] + min(max(x, lo), hi), d, p
+
+
+def flight_series(scenario, report, plan=None) -> dict:
+    """What :func:`plot_flight` draws, as lists: for every guided row ``t`` (s from the
+    first), ``along`` (distance along the beacon line, m) and ``clearance`` (to its nearest
+    piece, m), ``alpha`` (deg, in the wall frame of the active beacon's piece: the law's
+    heading), ``segment``; ``look`` and ``look_along`` (the look angle to the active beacon,
+    deg, where there is one); ``beacon_along``; and with a plan its closed form, each point
+    of a segment mapped from that segment's piece: ``plan_along``, ``plan_clearance``,
+    ``plan_alpha``, ``plan_t``."""
+    path = _Unrolled(scenario)
+    frames, side, speed = path.frames, scenario.frame.side, scenario.vehicle.speed_m_s
     rows = [r for r in report.truth if r["mode"] == "OFFBOARD"]
     t0 = float(rows[0]["t_s"]) if rows else 0.0
     sw_t = [report.guide_start_t_s + s["t_s"] for s in report.switches]
-    ts, xs, ys, head, seg = [], [], [], [], []
+    active = _places(scenario, report.switches)
+    bxy = [frames[path.piece[i]].ned2wall(b.north_m, b.east_m)
+           for i, b in enumerate(scenario.beacons)]
+    out = {k: [] for k in ("t", "along", "clearance", "alpha", "segment", "look", "look_along")}
     for r in rows:
-        t = float(r["t_s"])
-        x, y = frame.ned2wall(float(r["north_m"]), float(r["east_m"]))
-        ts.append(t - t0)
-        xs.append(x)
-        ys.append(y)
-        head.append(float(r["heading_deg"]))
-        seg.append(bisect.bisect_right(sw_t, t))
-    bx = [frame.ned2wall(b.north_m, b.east_m)[0] for b in scenario.beacons]
+        t, n, e = float(r["t_s"]), float(r["north_m"]), float(r["east_m"])
+        s_m, d_m, near = path.at(n, e)
+        k = bisect.bisect_right(sw_t, t)
+        f = frames[path.piece[active[k]]] if k < len(active) else frames[near]
+        vn, ve = float(r.get("vn_m_s", 0.0)), float(r.get("ve_m_s", 0.0))
+        if math.hypot(vn, ve) >= 0.1 * speed:   # the stub's truth: the course over ground
+            alpha = math.degrees(f.ned2wall_angle(math.atan2(ve, vn)))
+        else:                       # a replayed log, or slow: the heading from its nearest piece
+            alpha = math.degrees(wrap_pi(math.radians(float(r["heading_deg"]))
+                                         + side * (f.azimuth_rad - frames[near].azimuth_rad)))
+        for key, v in (("t", t - t0), ("along", s_m), ("clearance", d_m), ("alpha", alpha),
+                       ("segment", k)):
+            out[key].append(v)
+        if k < len(active):
+            x, y = f.ned2wall(n, e)
+            out["look"].append(alpha - math.degrees(math.atan2(-y, bxy[active[k]][0] - x)))
+            out["look_along"].append(s_m)
+    out["beacon_along"] = [path.offset[path.piece[i]] + x for i, (x, _) in enumerate(bxy)]
+    if plan is not None and plan.segments:        # the closed form, each segment in its piece
+        from companion.core.plan import closed_form_path
+
+        samples = 60
+        xs, ys, al, ts = closed_form_path(plan, {b.id: x for b, (x, _) in zip(
+            scenario.beacons, bxy, strict=True)}, scenario.vehicle.speed_m_s, samples)
+        for key in ("plan_along", "plan_clearance", "plan_alpha", "plan_t"):
+            out[key] = []
+        for j, (x, y, a, t) in enumerate(zip(xs, ys, al, ts, strict=True)):
+            f = frames[path.piece[min(j // samples, len(path.piece) - 1)]]
+            s_m, d_m, _ = path.at(*f.wall2ned(x, y))
+            out["plan_along"].append(s_m)
+            out["plan_clearance"].append(d_m)
+            out["plan_alpha"].append(a)
+            out["plan_t"].append(t)
+    return out
+
+
+def plot_flight(scenario, report, path: str, plan=None) -> None:
+    """Write a 2x2 figure of the flight in ``report`` (truth rows from the stub, thinned) to
+    ``path``: the trajectory with the beacons, heading and clearance, and the look angle to
+    the active beacon (:func:`flight_series`; a broken line unrolled, the heading in the
+    active beacon's piece's frame). A flight over ``LONG_FLIGHT_M`` along the wall (a tunnel,
+    a bridge) is drawn against the distance along it, its trajectory's clearance axis
+    stretched."""
+    plt = pyplot()
+    series = flight_series(scenario, report, plan)
+    xs, ys, ts, head, seg = (series[k] for k in ("along", "clearance", "t", "alpha", "segment"))
     active = _places(scenario, report.switches)
     long = bool(xs) and max(xs) - min(xs) > LONG_FLIGHT_M
-    along, along_label = (xs, "x along wall, m") if long else (ts, "t, s")
+    x_label = "distance along the beacon line, m" if len(scenario.frames) > 1 else (
+        "x along wall, m")
+    along, along_label = (xs, x_label) if long else (ts, "t, s")
     fig, ax = plt.subplots(2, 2, figsize=(14 if long else 11, 7))
     runs = []                                # (segment, first row, end row): contiguous
     for i, k in enumerate(seg):
@@ -82,28 +154,22 @@ def plot_flight(scenario, report, path: str, plan=None) -> None:
         ax[0][0].plot(xs[a:b], ys[a:b], label=label)
         ax[0][1].plot(along[a:b], head[a:b])
         ax[1][0].plot(along[a:b], ys[a:b])
-    if plan is not None and plan.segments and not long:     # the closed form, dashed
-        from companion.core.plan import closed_form_path
-
-        px, py, pa, pt = closed_form_path(plan, {b.id: x for b, x in zip(
-            scenario.beacons, bx, strict=True)}, scenario.vehicle.speed_m_s)
-        ax[0][0].plot(px, py, "k--", lw=1, label="closed form")
-        ax[0][1].plot(pt, pa, "k--", lw=1)
-        ax[1][0].plot(pt, py, "k--", lw=1)
+    if "plan_along" in series and not long:        # the closed form, dashed
+        ax[0][0].plot(series["plan_along"], series["plan_clearance"], "k--", lw=1,
+                      label="closed form")
+        ax[0][1].plot(series["plan_t"], series["plan_alpha"], "k--", lw=1)
+        ax[1][0].plot(series["plan_t"], series["plan_clearance"], "k--", lw=1)
+    bx = series["beacon_along"]
     ax[0][0].plot(bx, [0.0] * len(bx), "k^", ms=3 if long else 6, label="beacons")
-    ax[0][0].set(xlabel="x along wall, m", ylabel="y clearance, m",
+    ax[0][0].set(xlabel=x_label, ylabel="y clearance, m",
                  title="trajectory" + (" (clearance axis stretched)" if long else ""))
     if legend:
         ax[0][0].legend(fontsize=7)
     ax[0][1].set(xlabel=along_label, ylabel="heading alpha, deg")
     ax[1][0].set(xlabel=along_label, ylabel="clearance d, m")
-    # look angle to the active beacon of each segment, from the truth
-    lt, look = [], []
-    for u, x, y, h, k in zip(along, xs, ys, head, seg, strict=True):
-        if k < len(active):
-            lt.append(u)
-            look.append(h - math.degrees(math.atan2(-y, bx[active[k]] - x)))
-    ax[1][1].plot(lt, look, lw=0.8 if long else 1.5)
+    look_at = series["look_along"] if long else [
+        t for t, k in zip(ts, seg, strict=True) if k < len(active)]
+    ax[1][1].plot(look_at, series["look"], lw=0.8 if long else 1.5)
     ax[1][1].axhline(math.degrees(scenario.guidance.fov_rad), color="r", ls="--")
     ax[1][1].set(xlabel=along_label, ylabel="look angle to active beacon, deg")
     fig.tight_layout()
@@ -115,24 +181,29 @@ def plot_montecarlo(scenario, summary, tracks, plan, path: str) -> None:
     """Histograms of the completed flights' final clearance and heading, and a fan of the
     first flights' trajectories with the beacons and the closed form's switch points."""
     plt = pyplot()
-    frame = scenario.frame
+    line = _Unrolled(scenario)
     fig = plt.figure(figsize=(12, 7))
     fan = fig.add_subplot(2, 1, 1)
     for tr in tracks:
         if len(tr):
-            xy = [frame.ned2wall(n, e) for n, e in tr[:, 1:3]]
-            fan.plot([p[0] for p in xy], [p[1] for p in xy], lw=0.6, alpha=0.5, color="C0")
-    bx = [frame.ned2wall(b.north_m, b.east_m)[0] for b in scenario.beacons]
-    fan.plot(bx, [0.0] * len(bx), "k^", label="beacons")
-    px, py = [scenario.layout.start_x_m], [scenario.layout.start_y_m]
-    for s in plan.segments:                   # where each segment ends, in closed form
+            sd = [line.at(n, e) for n, e in tr[:, 1:3]]
+            fan.plot([p[0] for p in sd], [p[1] for p in sd], lw=0.6, alpha=0.5, color="C0")
+    bxy = [line.frames[line.piece[i]].ned2wall(b.north_m, b.east_m)
+           for i, b in enumerate(scenario.beacons)]
+    fan.plot([line.offset[line.piece[i]] + x for i, (x, _) in enumerate(bxy)],
+             [0.0] * len(bxy), "k^", label="beacons")
+    start = line.at(scenario.vehicle.start_north_m, scenario.vehicle.start_east_m)
+    px, py = [start[0]], [start[1]]
+    for k, s in enumerate(plan.segments):     # where each segment ends, in closed form
         th = math.radians(s.theta_f_deg)
-        x_b = bx[[b.id for b in scenario.beacons].index(s.beacon_id)]
-        px.append(x_b - s.range_f_m * math.cos(th))
-        py.append(-s.range_f_m * math.sin(th))
+        f = line.frames[line.piece[min(k, len(line.piece) - 1)]]
+        x_b = bxy[k][0] if k < len(bxy) else bxy[-1][0]
+        end = line.at(*f.wall2ned(x_b - s.range_f_m * math.cos(th), -s.range_f_m * math.sin(th)))
+        px.append(end[0])
+        py.append(end[1])
     fan.plot(px, py, "r.--", lw=1.2, label="closed form (switch points)")
-    fan.set(xlabel="x along wall, m", ylabel="y clearance, m",
-            title=f"{len(tracks)} of {summary.runs} flights")
+    fan.set(xlabel="distance along the beacon line, m" if line.broken else "x along wall, m",
+            ylabel="y clearance, m", title=f"{len(tracks)} of {summary.runs} flights")
     fan.legend(fontsize=8)
     for k, (key, label) in enumerate((("final_clearance_m", "final clearance, m"),
                                       ("final_heading_deg", "final heading, deg"))):

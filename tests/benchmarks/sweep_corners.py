@@ -4,7 +4,8 @@ Case 1's first five beacons (5 m apart, the wall on the right, alpha_1i 20 deg),
 wall turns by each bend (positive: away from the vehicle) and five more beacons follow.
 For each bend: the closed form (`plan`, per piece) and a flight against the stub
 (`simulate`): the outcome, the heading left at the last beacon, and the least clearance.
-"Flies" means completed, every beacon in order, never under the start's clearance;
+"Flies" means completed, every beacon in order, never under the start's clearance; "across
+corner" is the least clearance from beacon 4 on (the corner's transient);
 "converged" that the heading at the end is within 10 % of the bend too (five segments
 after the corner). Run:
 ``.venv/bin/python -m tests.benchmarks.sweep_corners [--turn FRACTION] [FOV_DEG ...]``
@@ -44,11 +45,16 @@ def fly(bend_deg: float, fov_deg: float, folder: Path, turn: float | str = "auto
     with truth.open(newline="") as f:
         rows = [row for row in csv.DictReader(f) if row["mode"] == "OFFBOARD"]
     least = min((float(row["clearance_m"]) for row in rows), default=float("nan"))
+    # across the corner: from beacon 4 on (the corner is beacon 5, 5 m on, the wall north)
+    corner_n = doc["beacons"][3]["north_m"]
+    across = min((float(row["clearance_m"]) for row in rows
+                  if float(row["north_m"]) >= corner_n), default=float("nan"))
     ids = [b["id"] for b in doc["beacons"]]
     flew = (d["outcome"] == "completed" and [s["from_beacon"] for s in d["switches"]] == ids
             and least > 0.99)
     return {"bend_deg": bend_deg, "fov_deg": fov_deg, "outcome": d["outcome"],
             "final_heading_deg": d["final_heading_deg"], "least_clearance_m": least,
+            "least_across_corner_m": across,
             "final_clearance_m": d["final_clearance_m"],
             "plan": "closed form" if not plan.open_reason else "not in closed form",
             "plan_final_clearance_m": plan.final_clearance_m if not plan.open_reason else None,
@@ -62,13 +68,14 @@ def main(*fovs: float, turn: float | str = "auto") -> None:
             results = [fly(b, fov, Path(d), turn) for b in BENDS_DEG]
         print(f"fov {fov:g} deg, beacons 5 m apart, alpha_1i 20 deg, 2 m/s,"
               f" corner_turn_fraction {turn}:")
-        print("  bend deg  outcome            heading at end  least clearance  final (plan)"
-              "       flies  converged")
+        print("  bend deg  outcome            heading at end  least clearance  across corner"
+              "  final (plan)       flies  converged")
         for x in results:
             plan = (f"{x['plan_final_clearance_m']:.2f}" if x["plan_final_clearance_m"]
                     is not None else "-")
             print(f"  {x['bend_deg']:+8g}  {x['outcome']:<17}  {x['final_heading_deg']:+9.2f} deg"
-                  f"  {x['least_clearance_m']:10.2f} m  {x['final_clearance_m']:6.2f} ({plan:>5})"
+                  f"  {x['least_clearance_m']:10.2f} m  {x['least_across_corner_m']:10.2f} m"
+                  f"  {x['final_clearance_m']:6.2f} ({plan:>5})"
                   f"  {'yes' if x['flies'] else 'no':>5}  {'yes' if x['converged'] else 'no'}")
         for key in ("flies", "converged"):
             away = [x["bend_deg"] for x in results if x[key] and x["bend_deg"] > 0]
