@@ -74,13 +74,32 @@ def test_active_beacon_lost_mid_segment_switches_to_next_in_view():
 
 
 def test_nothing_in_view_searches_with_heading_held_then_acquires():
-    core = _core()
+    """Nothing in view: the heading held. The first beacon is waited for
+    ``beacon_timeout_s`` from the first sample; after that the first in view is taken
+    (the paper's Case 3: beacon 1 failed)."""
+    core = _core(beacon_timeout_s=0.2)
     p = (0.0, -1.0)
     c = core.step(_sample(p, YAW0, 0.0, []))
     assert c.phase is Phase.SEARCHING and c.active_beacon is None
     assert c.course_rad == pytest.approx(YAW0) and c.yaw_rate_rad_s == pytest.approx(0.0)
     c = core.step(_sample(p, YAW0, 0.02, [2]))
+    assert c.phase is Phase.SEARCHING and c.active_beacon is None
+    c = core.step(_sample(p, YAW0, 0.21, [2]))
     assert c.phase is Phase.TRACKING and c.active_beacon == 2
+    assert core.skipped == ((1, False),)
+
+
+def test_a_dropout_of_the_first_beacon_in_the_first_sample_does_not_skip_it():
+    """Beacon 1 missing from the first sample only (a camera frame without it): the core
+    waits for it, and the flight is the one the layout promises, from beacon 1 (before,
+    it started from beacon 2: in 4.4 % of Monte Carlo flights of case 1 with 5 % dropout,
+    each ending 1.2 m farther out)."""
+    core = _core(beacon_timeout_s=0.2)
+    p = (0.0, -1.0)
+    c = core.step(_sample(p, YAW0, 0.0, [2, 3, 4]))
+    assert c.phase is Phase.SEARCHING and c.active_beacon is None
+    c = core.step(_sample(p, YAW0, 0.02, BEACONS))
+    assert c.phase is Phase.TRACKING and c.active_beacon == 1 and not core.skipped
 
 
 def test_last_beacon_lost_completes():

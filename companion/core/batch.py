@@ -59,7 +59,8 @@ GRID_MIN_PIECES = 6
 OUTCOME = {name: k for k, name in enumerate(OUTCOMES)}
 #: the core's state (the last two are only read)
 CORE_KEYS = ("phase", "index", "segment", "gain", "alpha_ki", "theta_ki", "alpha",
-             "last_seen", "next_seen", "az", "seen", "skipped_seen", "cur_b", "cur_anchor")
+             "last_seen", "next_seen", "first_t", "az", "seen", "skipped_seen", "cur_b",
+             "cur_anchor")
 #: the camera's ring of samples: (depth, flights, ...) arrays
 BUFFERS = ("buf_t", "buf_tm", "buf_anchor", "buf_b", "buf_full")
 
@@ -262,7 +263,7 @@ class _Batch:
         s["index"] = np.full(n, -1)
         s["segment"] = np.zeros(n, dtype=int)
         for k in ("gain", "alpha_ki", "theta_ki", "alpha", "last_seen", "prev_t",
-                  "prev_course", "course_t", "next_seen"):
+                  "prev_course", "course_t", "next_seen", "first_t"):
             s[k] = nan.copy()
         s["rate_ff"], s["course_fix"] = np.zeros(n), np.zeros(n)
         s["az"] = np.full(n, model.frames[0].azimuth_rad)
@@ -445,7 +446,9 @@ class _Batch:
         rows = np.arange(self.n)
         i = s["cur_anchor"] + first
         b = b_all[first, rows]
-        wait = g & (start == s["index"] + 1) & (t - s["next_seen"] <= m.beacon_timeout_s)
+        wait = g & (start == s["index"] + 1) & (
+            (t - s["next_seen"] <= m.beacon_timeout_s)
+            | ((s["index"] < 0) & (t - s["first_t"] <= m.beacon_timeout_s)))   # the first
         ok = has & ~(wait & (i > start))
         halted = np.zeros(self.n, dtype=bool)
         side = m.side
@@ -610,6 +613,7 @@ class _Batch:
         ready = phase0 == READY
         if ready.any():
             s["alpha"] = np.where(ready, m.alpha_1i_rad, s["alpha"])
+            s["first_t"] = np.where(ready, t, s["first_t"])
             ok, halted = self._acquire(ready, np.zeros(self.n, dtype=int), t, yaw, inview,
                                        places, b_all, events)
             s["phase"] = np.where(ready & ~ok & ~halted, SEARCHING, s["phase"])
@@ -780,7 +784,8 @@ class _Batch:
         for kind, mask, prev in events:
             for r in np.nonzero(mask)[0]:
                 to = None if kind == "complete" else int(s["index"][r])
-                self.switches[s["id"][r]].append((t, int(prev[r]), to, s["pn"][r], s["pe"][r],
+                was = int(prev[r]) if prev[r] >= 0 else None    # the first, after a search
+                self.switches[s["id"][r]].append((t, was, to, s["pn"][r], s["pe"][r],
                                                   s["alpha"][r]))
 
     def _physics(self, k: int) -> None:

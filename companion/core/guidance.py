@@ -243,7 +243,7 @@ class SequentialPN:
                  "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
                  "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i",
                  "_index_of", "_seen", "_skipped", "_next_seen_s", "_frames", "_cornered",
-                 "_corner_turn")
+                 "_corner_turn", "_first_t")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
@@ -288,6 +288,7 @@ class SequentialPN:
         self._seen: set[int] = set()          # indices ever seen in view
         self._skipped: list[int] = []         # indices passed over by a switch
         self._next_seen_s = NAN               # the next beacon last in view (time)
+        self._first_t = NAN                   # the first sample's time
         #: the wall frame of each beacon's piece (a broken line), or None: one straight line
         self._frames = None if frames is None else tuple(frames)
         if self._frames is not None and (len(self._frames) != len(self._ids) or any(
@@ -328,11 +329,14 @@ class SequentialPN:
         reported ids are looked at, in sequence order: the cost is the sample's, not the
         layout's. The next beacon, if it was in view within ``beacon_timeout_s``, is waited
         for rather than passed over: one sample without it (a dropout, a misread marker)
-        must not skip it. One not seen lately (the paper's Case 3, a failed beacon) is
-        skipped at once."""
+        must not skip it; nor the first beacon for ``beacon_timeout_s`` from the first
+        sample (no history yet: a dropout in the first sample would fly a different flight
+        from the second beacon, 1.2 m farther out in case 1). One not seen lately (the
+        paper's Case 3, a failed beacon) is skipped at once, the first after that wait."""
         bearings, index_of = sample.bearings_rad, self._index_of
-        wait = (start == self._index + 1
-                and sample.t_s - self._next_seen_s <= self._timeout)     # nan: False
+        wait = (start == self._index + 1                                  # nan: False
+                and (sample.t_s - self._next_seen_s <= self._timeout
+                     or (self._index < 0 and sample.t_s - self._first_t <= self._timeout)))
         for i in sorted(i for bid in bearings
                         if (i := index_of.get(bid)) is not None and i >= start):
             b = bearings.get(self._ids[i])
@@ -422,6 +426,7 @@ class SequentialPN:
                     if i == nxt:
                         self._next_seen_s = sample.t_s
         if phase is Phase.READY:
+            self._first_t = sample.t_s
             if self._alpha_1i is not None:
                 self._alpha = self._alpha_1i
             else:
