@@ -223,9 +223,9 @@ class SequentialPN:
         beacon of another piece is a corner: the heading is carried into the new frame
         (the course does not change but for ``corner_turn_fraction`` of the turn), and
         that segment's gain (eq. 9) is taken there, so the heading converges to the new
-        wall. A beacon across a corner that is behind the
-        vehicle or past the wall in its frame (theta outside (-90, 0) deg) cannot be flown:
-        the core halts (``Phase.HALTED``, an ``UNFLYABLE`` event) and holds its heading.
+        wall. A beacon across a corner that is behind the vehicle or past the wall in its
+        frame (theta outside (-90, 0) deg) cannot be flown: the core halts
+        (``Phase.HALTED``, an ``UNFLYABLE`` event) and holds its heading.
     initial_alpha_rad : float or None
         The heading the first segment starts from (alpha_1i). None: measured from the first
         sample (its course, else its yaw). A companion that starts guidance from rest gives
