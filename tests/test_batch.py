@@ -189,3 +189,24 @@ def test_the_batch_finds_the_nearest_piece_as_the_scalar_line_does(n, bend_deg, 
     want = [model.line.nearest(a, b) for a, b in zip(pn, pe, strict=True)]
     np.testing.assert_allclose(got, [w[0] for w in want], rtol=1e-14, atol=0.0)
     np.testing.assert_array_equal(az, [model.line.frames[w[1]].azimuth_rad for w in want])
+
+
+def test_a_dropout_in_the_first_sample_does_not_start_the_flight_from_beacon_2():
+    """A 30 % dropout: about a third of the flights miss beacon 1 in their first sample.
+    Every one still flies beacon 1 first (the core waits beacon_timeout_s for it), and so
+    every flight flies every beacon: none ends as if beacon 1 had failed."""
+    model = flight_model(parse_scenario(case1()))
+    disp = Dispersion(dropout=0.3)
+    rng = np.random.default_rng(7)
+    params = draw_flights(model, disp, rng, 300)
+    res = fly_batch(model, disp, params, SampleDraws([rng], [300], model.window, False, True),
+                    record=True)
+    searched = 0
+    for sw in res.switches:                    # (t, from place, to place, ...) per switch
+        if sw[0][1] is None:                   # a search first: its acquisition, of place 0
+            searched += 1
+            assert sw[0][2] == 0
+            sw = sw[1:]
+        assert [s[1] for s in sw] == [0, 1, 2, 3, 4]
+    assert 50 < searched < 150
+    assert (res.segments == 5).all()
