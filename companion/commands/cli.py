@@ -66,7 +66,7 @@ def cmd_plan(args) -> int:
     if len(shown) < n:
         print(f"({len(shown)} of {n} segments: the first, the last and every tenth; --all "
               "for all)")
-    _print_corners(scenario)
+    _print_corners(scenario, plan.turn_fractions)
     if plan.open_reason:                             # a broken line, past a corner
         cut = len(plan.segments)
         print(f"segments {cut + 1}-{len(scenario.beacons)} (from beacon "
@@ -77,10 +77,10 @@ def cmd_plan(args) -> int:
     return 0
 
 
-def _print_corners(scenario) -> None:
+def _print_corners(scenario, turn_fractions) -> None:
     """A broken line's corners: the wall's turn and the share of it the course takes at the
-    switch (each one's, or a range when there are many)."""
-    fractions = scenario.piece_turn_fractions()[1:]
+    switch (the plan's ``turn_fractions``: each one's, or a range when there are many)."""
+    fractions = turn_fractions[1:]
     if not fractions:
         return
     how = ("auto: each corner's own, to keep the first piece's clearance"

@@ -46,6 +46,8 @@ class FlightPlan:
     #: a broken line: why the segments after the last row are not in closed form ("" when
     #: every segment is)
     open_reason: str = ""
+    #: each piece's share of the turn at the corner onto it, as flown (the first's is 0)
+    turn_fractions: tuple[float, ...] = (0.0,)
 
     def to_json(self) -> dict:
         """The ``plan --json`` document (keys fixed by the CLI contract)."""
@@ -137,7 +139,8 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
                scenario.guidance.final_heading_fraction)
     needed = segments_to_heading_fraction(first_layout, alpha1,
                                           scenario.guidance.final_heading_fraction)
-    return FlightPlan(deg(alpha1), int(nm), rows[-1].clearance_m, tuple(rows), needed, reason)
+    return FlightPlan(deg(alpha1), int(nm), rows[-1].clearance_m, tuple(rows), needed, reason,
+                      fractions)
 
 
 def closed_form_path(plan: FlightPlan, beacon_x_m: dict, speed_m_s: float,
