@@ -25,7 +25,7 @@ from typing import Any
 from companion.adapters import files
 from companion.core.analysis import ClearanceOutOfRange, Layout, design_initial_heading
 from companion.core.beacon_index import BeaconIndex
-from companion.core.corners import turn_fractions
+from companion.core.corners import CornerTurn, corner_schedule, course_steps_rad
 from companion.core.flight_model import Dispersion, FlightModel
 from companion.core.geometry import WallFrame, wrap_pi
 from companion.errors import ConfigError
@@ -265,21 +265,23 @@ class Scenario:
         return _piece_frames(self.beacons, (self.vehicle.start_north_m,
                                             self.vehicle.start_east_m))
 
-    def piece_turn_fractions(self) -> tuple[float, ...]:
-        """Each piece's share of the turn at the corner onto it (``guidance.
-        corner_turn_fraction``, or chosen per corner when it is "auto"; see
-        :func:`companion.core.corners.turn_fractions`)."""
+    def corner_schedule(self) -> tuple[CornerTurn, ...]:
+        """Every corner's share of its turn and the switch where the course takes it
+        (``guidance.corner_turn_fraction``, or chosen per corner when it is "auto"; see
+        :func:`companion.core.corners.corner_schedule`)."""
         g = self.guidance
-        return turn_fractions(self.frames, [[(b.north_m, b.east_m) for b in self.beacons[a:z]]
-                                            for a, z in pieces(self.beacons)],
-                              (self.vehicle.start_north_m, self.vehicle.start_east_m),
-                              g.initial_heading_rad, g.fov_rad, g.corner_turn_fraction)
+        return corner_schedule(self.frames,
+                               [[(b.north_m, b.east_m) for b in self.beacons[a:z]]
+                                for a, z in pieces(self.beacons)],
+                               (self.vehicle.start_north_m, self.vehicle.start_east_m),
+                               g.initial_heading_rad, g.fov_rad, g.corner_turn_fraction)
 
-    def place_turn_fractions(self) -> tuple[float, ...]:
-        """:meth:`piece_turn_fractions` by place (each beacon its piece's)."""
-        fractions = self.piece_turn_fractions()
-        return tuple(fractions[k] for k, (a, z) in enumerate(pieces(self.beacons))
-                     for _ in range(a, z))
+    def place_course_steps(self, corners: tuple[CornerTurn, ...] | None = None
+                           ) -> tuple[float, ...]:
+        """The course's step at the switch onto each place, radians (of ``corners``, by
+        default :meth:`corner_schedule`)."""
+        return course_steps_rad(self.corner_schedule() if corners is None else corners,
+                                len(self.beacons))
 
     def place_frames(self) -> tuple[WallFrame, ...]:
         """The wall frame of each beacon's piece, by place."""
@@ -796,7 +798,7 @@ def flight_model(sc: Scenario, max_time_s: float | None = None) -> FlightModel:
         beacon_timeout_s=g.beacon_timeout_s, course_ki_1_s=g.course_ki_1_s,
         track_gain_1_s=g.track_gain_1_s, track_ki_1_s2=g.track_ki_1_s2,
         min_clearance_m=g.min_clearance_m, bias_window_s=g.bias_window_s,
-        corner_turn_fractions=sc.place_turn_fractions(), lead_tau_s=v.velocity_tau_s,
+        course_steps_rad=sc.place_course_steps(), lead_tau_s=v.velocity_tau_s,
         tick_s=1.0 / rate, substeps=round(phys / rate),
         sensor_ticks=round(rate / sens),
         sensor_fov_rad=math.radians(_number(sim, "sensor_fov_deg", path,

@@ -157,8 +157,9 @@ def test_a_corner_and_a_long_sliding_window():
     assert_same(refs, res)
     assert any(r.outcome == "completed" and r.segments >= 9 for r in refs)
     curve = curved_case(13, 6.0, every=3, speed_m_s=2.0)
-    fractions = set(parse_scenario(curve).piece_turn_fractions()[1:])
-    assert len(fractions) == 4 and min(fractions) > 0.5            # one of its own each
+    corners = parse_scenario(curve).corner_schedule()
+    assert len({c.share for c in corners}) == 4 and min(c.share for c in corners) > 0.5
+    assert any(c.deferred for c in corners)            # some taken at the next switch
     refs_t, res_t = run_both(curve, disp, 4, 11)
     assert_same(refs_t, res_t)
     assert any(r.outcome == "completed" and r.segments >= 12 for r in refs_t)

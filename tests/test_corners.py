@@ -11,10 +11,11 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from companion.config import load_scenario, parse_scenario, pieces
-from companion.core.corners import corner_heading_rad
+from companion.core import corners
+from companion.core.corners import switch_heading_rad
 from companion.core.geometry import BrokenLine, WallFrame
 from companion.core.guidance import BearingSample, EventKind, Phase, SequentialPN
-from companion.core.plan import plan_scenario
+from companion.core.plan import closed_form_path, plan_scenario
 from companion.errors import ConfigError
 from tests.helpers import bent_case, curved_case, long_case, run_cli, simulate, write_yaml
 
@@ -100,18 +101,30 @@ def test_a_bend_and_a_corner_fly_against_the_stub(tmp_path, bend_deg, heading_to
     ids = [b["id"] for b in doc["beacons"]]
     assert [s["from_beacon"] for s in d["switches"]] == ids
     assert "corner: beacon 5 -> 6" in r.stderr
-    # the share of the turn the course took, as `plan` says it chose it
-    f = parse_scenario(doc).piece_turn_fractions()[1]
-    assert f"the course taking {f:.3f} of the turn" in r.stderr
+    # the share of the turn the course took, and where, as `plan` says it chose them:
+    # away from the vehicle, at the switch after the corner's
+    (corner,) = parse_scenario(doc).corner_schedule()
+    assert corner.deferred and corner.at_place == 6
+    f = corner.share
+    assert f"the course carried on; {f:.3f} of the turn at the next switch" in r.stderr
+    assert ("switch: beacon 6 -> 7, segment 7, N=" in r.stderr and f"the course taking "
+            f"{f:.3f} of the turn of the corner onto beacon 6" in r.stderr)
     p = run_cli("plan", str(tmp_path / "scenario.yaml"))
     assert (f"corner onto beacon 6: the wall turns {bend_deg:+.1f} deg (+: away from the "
-            f"vehicle); the course takes {f:.3f} of it at the switch (auto") in p.stdout
+            f"vehicle); the course carried across the switch, then takes {f:.3f} of it at "
+            f"the next (onto beacon 7) (auto") in p.stdout
     assert abs(d["final_heading_deg"]) < heading_tol_deg
     rows = (tmp_path / "truth.csv").read_text().splitlines()
-    col = rows[0].split(",").index("clearance_m")
-    mode = rows[0].split(",").index("mode")
-    guided = [float(x.split(",")[col]) for x in rows[1:] if x.split(",")[mode] == "OFFBOARD"]
-    assert min(guided) > 0.99
+    head = rows[0].split(",")
+    col, mode, north = head.index("clearance_m"), head.index("mode"), head.index("north_m")
+    guided = [x.split(",") for x in rows[1:] if x.split(",")[mode] == "OFFBOARD"]
+    assert min(float(x[col]) for x in guided) > 0.99
+    # no cutting toward the corner: from beacon 4 on, never more than 0.05 m nearer the
+    # line than at the switch onto the corner's beacon (a share taken at that switch dipped
+    # 1.0 m at 45 deg)
+    at_switch = next(s["clearance_m"] for s in d["switches"] if s["to_beacon"] == 6)
+    across = min(float(x[col]) for x in guided if float(x[north]) >= doc["beacons"][3]["north_m"])
+    assert across > at_switch - 0.05, (across, at_switch)
 
 
 @pytest.mark.parametrize(("bend_deg", "outcome", "why"), [
@@ -146,22 +159,23 @@ def test_plan_chains_across_a_corner_and_the_stub_agrees(tmp_path, bend_deg):
     assert got == pytest.approx(want, rel=0.02)
 
 
-def test_a_corner_turn_fraction_turns_that_share_of_the_corner_at_the_switch():
-    """guidance.corner_turn_fraction: at the switch onto a piece turned 30 deg, the course
-    turns by that share of 30 deg at once (the heading in the new frame keeps the rest);
-    0 is the course carried on, as above."""
+def test_a_course_step_turns_that_share_of_the_corner_at_the_switch():
+    """A share of a corner's turn is a step of the course at a switch: onto a piece turned
+    30 deg, a step of f * 30 deg turns the course by it at once (the heading in the new
+    frame keeps the rest); 0 is the course carried on, as above."""
     a = WallFrame((0.0, 0.0), 0.0, 1)
     b = WallFrame((10.0, 0.0), math.radians(30.0), 1)
     for fraction in (0.0, 0.75, 1.0):
         core = SequentialPN(a, [0, 1], math.radians(70.0), initial_alpha_rad=0.0,
-                            frames=(a, b), corner_turn_fraction=fraction)
+                            frames=(a, b),
+                            course_steps_rad=(0.0, fraction * math.radians(30.0)))
         core.step(BearingSample(0.0, 0.0, {0: math.radians(10.0), 1: math.radians(20.0)}))
         c = core.step(BearingSample(0.02, 0.0, {0: math.radians(71.0), 1: math.radians(40.0)}))
         assert c.active_beacon == 1
         assert c.alpha_rad == pytest.approx(math.radians(30.0) * (1.0 - fraction), abs=1e-12)
         assert c.course_rad == pytest.approx(math.radians(30.0) * fraction, abs=1e-12)
-    with pytest.raises(ValueError, match="corner_turn_fraction"):
-        SequentialPN(a, [0, 1], math.radians(70.0), corner_turn_fraction=1.5)
+    with pytest.raises(ValueError, match="course_steps_rad"):
+        SequentialPN(a, [0, 1], math.radians(70.0), course_steps_rad=(0.0,))
 
 
 def test_on_a_curve_a_corner_turn_fraction_holds_the_clearance(tmp_path):
@@ -203,15 +217,77 @@ def test_each_corners_own_share_gives_the_straight_walls_clearance_back(bend_deg
     assert plan.final_clearance_m == pytest.approx(straight.final_clearance_m, abs=1e-3)
 
 
+def _closed_form_least_m(sc, plan, from_segment: int, samples: int = 60) -> float:
+    """The least distance from the broken line along the plan's closed-form path from
+    segment ``from_segment`` on (each segment in its beacon's piece's frame), metres."""
+    frames = sc.place_frames()
+    bx = {b.id: f.ned2wall(b.north_m, b.east_m)[0] for b, f in zip(sc.beacons, frames,
+                                                                    strict=True)}
+    xs, ys, _, _ = closed_form_path(plan, bx, sc.vehicle.speed_m_s, samples)
+    place = {b.id: p for p, b in enumerate(sc.beacons)}
+    line = BrokenLine.of(sc.frames)
+    return min(line.clearance_m(*frames[place[plan.segments[j // samples].beacon_id]]
+                                .wall2ned(x, y))
+               for j, (x, y) in enumerate(zip(xs, ys, strict=True))
+               if j // samples + 1 >= from_segment)
+
+
+@settings(max_examples=25, deadline=None)
+@given(bend_deg=st.floats(2.0, 45.0), fov_deg=st.floats(65.0, 70.0))
+def test_across_a_corner_away_from_the_vehicle_the_course_turns_past_it(bend_deg, fov_deg):
+    """"auto" at a corner away from the vehicle: the course is carried across the corner's
+    switch (which comes before the corner) and takes its share at the next one, so the
+    closed-form path comes no nearer the line than at that switch but for 2 mm per degree of
+    the corner (taking the share at the corner's switch cut toward the corner by about
+    20 mm per degree), and still ends where the straight wall does."""
+    guidance = {"fov_deg": fov_deg, "initial_heading_deg": 20}
+    sc = parse_scenario(bent_case(bend_deg, guidance=guidance))
+    (corner,) = sc.corner_schedule()
+    assert corner.deferred and corner.at_place == corner.place + 1 == 6
+    assert sc.place_course_steps()[6] == pytest.approx(corner.share * math.radians(bend_deg))
+    plan = plan_scenario(sc)
+    assert not plan.open_reason
+    dip = plan.segments[4].clearance_m - _closed_form_least_m(sc, plan, 6)
+    assert dip < 0.002 * bend_deg
+    straight = plan_scenario(parse_scenario(long_case(10, speed_m_s=2.0, guidance=guidance)))
+    assert plan.final_clearance_m == pytest.approx(straight.final_clearance_m, rel=0.01)
+
+
+@pytest.mark.parametrize(("fov_deg", "bend_deg"), [(70, 20), (70, 60), (60, 45), (50, 20),
+                                                 (50, 45)])
+def test_auto_takes_the_share_where_the_path_comes_least_near_the_line(monkeypatch, fov_deg,
+                                                                       bend_deg):
+    """Of the two switches (the corner's, the next), auto takes the one whose closed-form
+    path comes least near the line: never nearer than the share taken at the corner's
+    switch. With a 50 deg field of view at 45 deg that is the corner's own switch (carried
+    across it, the course would come 0.06 m nearer)."""
+    guidance = {"fov_deg": fov_deg, "initial_heading_deg": 20}
+    sc = parse_scenario(bent_case(bend_deg, guidance=guidance))
+    auto = _closed_form_least_m(sc, plan_scenario(sc), 6)
+    (corner,) = sc.corner_schedule()
+    monkeypatch.setattr(corners, "_deferred", lambda *a: None)
+    (at_switch,) = sc.corner_schedule()
+    assert not at_switch.deferred
+    assert auto >= _closed_form_least_m(sc, plan_scenario(sc), 6) - 1e-12
+    assert corner.deferred is not ((fov_deg, bend_deg) == (50, 45))
+
+
+def test_toward_the_vehicle_the_share_is_taken_at_the_corners_switch():
+    """A corner toward the vehicle does not dip when the course turns at its switch; carried
+    across it, the course would close on the new wall."""
+    (corner,) = parse_scenario(bent_case(-20.0)).corner_schedule()
+    assert not corner.deferred and 0.5 < corner.share < 1.0
+
+
 def test_a_corner_turns_the_short_way_round():
     """A wall along 170 deg turning to -170 deg turns by +20 deg, not -340: the heading in
     the new frame, the core's and the closed form's alike."""
-    assert corner_heading_rad(0.0, 1, math.radians(170.0), math.radians(-170.0), 0.5) == \
-        pytest.approx(math.radians(10.0))
+    assert switch_heading_rad(0.0, 1, math.radians(170.0), math.radians(-170.0),
+                              math.radians(10.0)) == pytest.approx(math.radians(10.0))
     a = WallFrame((0.0, 0.0), math.radians(170.0), 1)
     b = WallFrame((-10.0, 0.0), math.radians(-170.0), 1)
     core = SequentialPN(a, [0, 1], math.radians(70.0), initial_alpha_rad=0.0,
-                        frames=(a, b), corner_turn_fraction=0.5)
+                        frames=(a, b), course_steps_rad=(0.0, math.radians(10.0)))
     yaw = math.radians(170.0)
     core.step(BearingSample(0.0, yaw, {0: math.radians(10.0)}))
     c = core.step(BearingSample(0.02, yaw, {0: math.radians(71.0), 1: math.radians(30.0)}))

@@ -16,7 +16,6 @@ import sys
 from companion.adapters import files
 from companion.config import load_scenario, pieces
 from companion.core.analysis import MAX_CHAIN_SEGMENTS, ClearanceOutOfRange, design_initial_heading
-from companion.core.geometry import wrap_pi
 from companion.errors import CompanionError, ConfigError
 
 #: `plan` prints every segment up to this many, then a summary (--all: every one)
@@ -66,35 +65,44 @@ def cmd_plan(args) -> int:
     if len(shown) < n:
         print(f"({len(shown)} of {n} segments: the first, the last and every tenth; --all "
               "for all)")
-    _print_corners(scenario, plan.turn_fractions)
+    _print_corners(scenario, plan.corners)
     if plan.open_reason:                             # a broken line, past a corner
         cut = len(plan.segments)
         print(f"segments {cut + 1}-{len(scenario.beacons)} (from beacon "
-              f"{scenario.beacons[cut].id}, across the corner): not in closed form: "
+              f"{scenario.beacons[cut].id}, {_across(scenario, cut)}): not in closed form: "
               f"{plan.open_reason}")
     print(f"n_min (eq. 42): {plan.n_min}   final clearance: {plan.final_clearance_m:.4f} m")
     print(_convergence_line(plan, len(plan.segments), g.final_heading_fraction))
     return 0
 
 
-def _print_corners(scenario, turn_fractions) -> None:
-    """A broken line's corners: the wall's turn and the share of it the course takes at the
-    switch (the plan's ``turn_fractions``: each one's, or a range when there are many)."""
-    fractions = turn_fractions[1:]
-    if not fractions:
+def _across(scenario, place: int) -> str:
+    """Where the closed form stops: across a corner, or at a switch after one."""
+    return ("across the corner" if place in {a for a, _ in pieces(scenario.beacons)}
+            else "after the corner")
+
+
+def _print_corners(scenario, corners) -> None:
+    """A broken line's corners: the wall's turn, the share of it the course takes and at
+    which switch (the plan's ``corners``: each one, or a summary when there are many)."""
+    if not corners:
         return
     how = ("auto: each corner's own, to keep the first piece's clearance"
            if scenario.guidance.corner_turn_fraction is None else "guidance.corner_turn_fraction")
-    frames, firsts = scenario.frames, [a for a, _ in pieces(scenario.beacons)]
-    if len(fractions) > PLAN_FULL_CORNERS:
-        print(f"{len(fractions)} corners: the course takes {min(fractions):.3f}-"
-              f"{max(fractions):.3f} of each turn at the switch ({how})")
+    ids = [b.id for b in scenario.beacons]
+    if len(corners) > PLAN_FULL_CORNERS:
+        shares = [c.share for c in corners]
+        later = sum(c.deferred for c in corners)
+        print(f"{len(corners)} corners: the course takes {min(shares):.3f}-{max(shares):.3f} "
+              f"of each turn, {len(corners) - later} at the corner's switch, {later} at the "
+              f"next ({how})")
         return
-    for k, f in enumerate(fractions, start=1):
-        turn = math.degrees(wrap_pi(frames[k].azimuth_rad - frames[k - 1].azimuth_rad))
-        print(f"corner onto beacon {scenario.beacons[firsts[k]].id}: the wall turns "
-              f"{frames[k].side * turn:+.1f} deg (+: away from the vehicle); the course takes "
-              f"{f:.3f} of it at the switch ({how})")
+    for c in corners:
+        when = (f"carried across the switch, then takes {c.share:.3f} of it at the next "
+                f"(onto beacon {ids[c.at_place]})" if c.deferred
+                else f"takes {c.share:.3f} of it at the switch")
+        print(f"corner onto beacon {ids[c.place]}: the wall turns {math.degrees(c.turn_rad):+.1f}"
+              f" deg (+: away from the vehicle); the course {when} ({how})")
 
 
 def _convergence_line(plan, n_beacons: int, fraction: float) -> str:

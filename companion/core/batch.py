@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.core.corners import steps_between
 from companion.core.flight_model import (
     HOLD_GAIN_1_S,
     MAX_XY_SPEED_M_S,
@@ -235,7 +236,9 @@ class _Batch:
             fail_t[place] = t
         self.fail_t = fail_t
         self.az_place = np.array([f.azimuth_rad for f in model.beacon_frames])
-        self.turn_place = np.array(model.corner_turn_fractions or (0.0,) * b, dtype=float)
+        self.steps = model.course_steps_rad or (0.0,) * b        # by place, rad
+        self.step_place = np.array(self.steps, dtype=float)
+        self.any_steps = bool(np.any(self.step_place != 0.0))
         self.any_failures = bool(model.failures)
         self.zero_anchor = np.zeros(n, dtype=int)
         self.cornered = model.cornered
@@ -452,7 +455,7 @@ class _Batch:
         ok = has & ~(wait & (i > start))
         halted = np.zeros(self.n, dtype=bool)
         side = m.side
-        if self.cornered and ok.any():
+        if (self.cornered or self.any_steps) and ok.any():
             place = np.minimum(i, self.n_b - 1)
             a_new = self.az_place[place]
             turn = ok & (a_new != s["az"])
@@ -464,11 +467,17 @@ class _Batch:
                 s["phase"] = np.where(halted, HALTED, s["phase"])
                 ok = ok & ~halted
                 turn = turn & ~halted
-                # as companion.core.corners.corner_heading_rad
-                across = _wrap(a_new - s["az"])
-                s["alpha"] = np.where(turn, _wrap(s["alpha"] + (1.0 - self.turn_place[place])
-                                                  * side * across), s["alpha"])
-                s["az"] = np.where(turn, a_new, s["az"])
+            # the course's step at the switch (those of beacons passed over too)
+            step = np.where(ok, self.step_place[place], 0.0)
+            for r in np.nonzero(ok & (i > start))[0]:
+                step[r] = steps_between(self.steps, int(start[r]), int(i[r]))
+            move = ok & (turn | (step != 0.0))
+            if move.any():
+                # as companion.core.corners.switch_heading_rad
+                a_to = np.where(move, a_new, s["az"])
+                s["alpha"] = np.where(move, _wrap(s["alpha"] + side * _wrap(a_to - s["az"])
+                                                  - step), s["alpha"])
+                s["az"] = a_to
         if not ok.any():
             return ok, halted
         theta = _wrap(side * (s["az"] - yaw - b))

@@ -1,29 +1,40 @@
 # Charter: the course at a corner of a broken beacon line. The heading carried into the new
-# piece's frame (one formula for the core, the plan and the batch) and each corner's share
-# of the turn chosen in closed form so the clearance the first piece promised is held (an
-# Algorithm 1 at every corner). Pure: no I/O; angles in radians.
+# piece's frame and the course's steps at the switches (one formula for the core, the plan
+# and the batch), and each corner's share of the turn, when and where it is taken, chosen in
+# closed form so the clearance the first piece promised is held (an Algorithm 1 at every
+# corner). Pure: no I/O; angles in radians.
 """Corners of a broken beacon line: the heading across one, and how much of it to turn.
 
-The law runs per straight piece in that piece's wall frame. At the switch onto a beacon of
-the next piece the wall-frame heading is ``alpha' = alpha + (1 - f) s (A' - A)``: ``f = 0``
-carries the course on (the heading turned by the whole corner), ``f = 1`` snaps the course
-to the new wall. No constant ``f`` holds the clearance: over corners of -30 to +60 deg and
-fields of view of 50 to 70 deg (beacons 5 m apart, case 1's start) the ``f`` that gives the
-straight wall's clearance back runs from 0.6 to 0.93. :func:`turn_fractions` therefore
-chooses it per corner: the ``f`` whose closed-form flight on the new piece, continued
-straight at its spacing, converges to the clearance the first piece converges to. The
-corners are chained in order from the designed start, as ``plan`` chains them; the flight
-applies each piece's ``f`` to the heading it actually has at the switch.
+The law runs per straight piece in that piece's wall frame. At the switch onto a beacon the
+wall-frame heading is ``alpha' = alpha + s wrap(A' - A) - step``: the course carried on
+(turned by the whole corner, when the switch crosses one) less the course's *step* at that
+switch. A corner's share ``f`` of its turn is a step of ``f s wrap(A' - A)``: ``f = 0``
+carries the course on, ``f = 1`` snaps it to the new wall. No constant ``f`` holds the
+clearance: over corners of -30 to +60 deg and fields of view of 50 to 70 deg (beacons 5 m
+apart, case 1's start) the ``f`` that gives the straight wall's clearance back runs from 0.6
+to 0.93. :func:`corner_schedule` therefore chooses it per corner: the ``f`` whose closed-form
+flight on the new piece, continued straight at its spacing, converges to the clearance the
+first piece converges to.
+
+*When* it is taken matters too. The switch onto the corner's beacon comes before the
+vehicle reaches the corner, so a course that turns there, at a corner away from the vehicle,
+cuts toward the corner: the clearance dipped 0.4 m at a 20 deg corner and 1.5 m at 60 deg.
+So at a corner away from the vehicle the course is carried on across the corner's switch and
+takes its share at the next one, past the corner (when the new piece has a second beacon and
+that share is in closed form); toward the vehicle the share is taken at the corner's switch,
+which does not dip. The corners are chained in order from the designed start, as ``plan``
+chains them; the flight takes each step on the heading it actually has at the switch.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core.analysis import HALF_PI, Layout, chain, converged_clearance_m
-from companion.core.geometry import WallFrame, wrap_pi
+from companion.core.analysis import HALF_PI, Chain, Layout, chain, converged_clearance_m
+from companion.core.geometry import BrokenLine, WallFrame, wrap_pi
 
 #: the share of the turn taken where a corner has no closed-form choice (its beacon out of
 #: view or behind the vehicle at the switch in the ideal flight; the flight may still fly
@@ -34,31 +45,73 @@ _GRID = 17          # points per pass; two passes, then the root between the bra
 _PASSES = 2         # two by linear interpolation: (1/16)^2 of the interval, ~1e-6 in f
 _CONVERGED_RAD = 1e-9   # the heading that counts as converged (~1e-8 m of clearance)
 _LOOK_MARGIN_RAD = 1e-6
+#: across a corner the closed-form path is measured at this many points a segment, over
+#: the first segments of the new piece, to the pieces this near the corner
+_PATH_SAMPLES = 16
+_ACROSS_SEGMENTS = 2
+_NEAR_PIECES = 2
+#: a corner's share is taken at the next switch without trying the corner's own when the
+#: path comes no nearer the line than the switch but for this, m
+_DIP_SLACK_M = 1e-3
 
 
-def corner_heading_rad(alpha_rad: float, side: float, from_azimuth_rad: float,
-                       to_azimuth_rad: float, fraction: float) -> float:
-    """The wall-frame heading in the new piece's frame at a corner.
+@dataclass(frozen=True, slots=True)
+class CornerTurn:
+    """One corner of a broken line, and how the course takes its turn."""
+
+    place: int              # the place of the new piece's first beacon
+    turn_rad: float         # the wall's turn, s wrap(A' - A): positive away from the vehicle
+    share: float            # the share of it the course takes, 0..1
+    at_place: int           # the switch where it is taken: ``place``, or ``place + 1``
+
+    @property
+    def deferred(self) -> bool:
+        """Is the share taken at the switch after the corner's?"""
+        return self.at_place != self.place
+
+
+def switch_heading_rad(alpha_rad: float, side: float, from_azimuth_rad: float,
+                       to_azimuth_rad: float, step_rad: float) -> float:
+    """The wall-frame heading after a switch.
 
     Parameters
     ----------
     alpha_rad : float
-        Heading in the old piece's frame, radians.
+        Heading in the old beacon's piece's frame, radians.
     side : float
         The wall frame's side (+1 or -1, the same for every piece).
     from_azimuth_rad, to_azimuth_rad : float
-        The old and the new piece's wall direction, radians (any branch: the turn is taken
-        the short way round).
-    fraction : float
-        The share of the turn the course takes, 0..1.
+        The old and the new beacon's pieces' wall directions, radians (any branch: a corner
+        is turned the short way round; equal within a piece).
+    step_rad : float
+        The course's step at this switch (:func:`course_steps_rad`), radians.
 
     Returns
     -------
     float
-        ``wrap(alpha + (1 - fraction) side wrap(A' - A))``, radians.
+        ``wrap(alpha + side wrap(A' - A) - step)``, radians.
     """
-    turn = wrap_pi(to_azimuth_rad - from_azimuth_rad)
-    return wrap_pi(alpha_rad + (1.0 - fraction) * side * turn)
+    return wrap_pi(alpha_rad + side * wrap_pi(to_azimuth_rad - from_azimuth_rad) - step_rad)
+
+
+def course_steps_rad(corners, n_places: int) -> tuple[float, ...]:
+    """The course's step at the switch onto each place, radians: each corner's share of its
+    turn, at the switch where it is taken."""
+    steps = [0.0] * n_places
+    for c in corners:
+        if c.at_place < n_places:
+            steps[c.at_place] += c.share * c.turn_rad
+    return tuple(steps)
+
+
+def steps_between(steps_rad, first: int, last: int) -> float:
+    """The steps of the switches onto places ``first``..``last``: a switch that passes over
+    beacons (a failed one) takes their steps too. Summed left to right, one float at a time
+    (the core and the batch simulator call this one function)."""
+    total = 0.0
+    for k in range(first, last + 1):
+        total += steps_rad[k]
+    return total
 
 
 def _spacing(xs: list[float], before_ne, first_ne) -> float:
@@ -126,10 +179,10 @@ def solve_fraction(layout: Layout, spacing_m: float, alpha_rad: float, turn_rad:
     return lo + (hi - lo) * d_lo / (d_lo - d_hi)        # d is smooth and nearly linear in f
 
 
-def turn_fractions(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_m,
-                   alpha1_rad: float, fov_rad: float, fixed: float | None = None
-                   ) -> tuple[float, ...]:
-    """Each piece's share of the turn at the corner onto it.
+def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_m,
+                    alpha1_rad: float, fov_rad: float, fixed: float | None = None
+                    ) -> tuple[CornerTurn, ...]:
+    """Every corner's share of its turn, and the switch where the course takes it.
 
     Parameters
     ----------
@@ -142,22 +195,35 @@ def turn_fractions(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_m
     alpha1_rad, fov_rad : float
         The designed initial heading and the field of view, radians.
     fixed : float or None
-        ``guidance.corner_turn_fraction`` when it is a number: every corner takes it.
-        None ("auto"): chosen per corner by :func:`solve_fraction`, chained from the start
-        in closed form, toward the clearance the first piece converges to; a corner with
-        no closed-form choice, and every corner after it, takes :data:`FALLBACK_FRACTION`.
+        ``guidance.corner_turn_fraction`` when it is a number: every corner takes it, at its
+        own switch. None ("auto"): chosen per corner by :func:`solve_fraction`, chained from
+        the start in closed form, toward the clearance the first piece converges to; at a
+        corner away from the vehicle taken at the switch after the corner's (when that is in
+        closed form); a corner with no closed-form choice, and every corner after it, takes
+        :data:`FALLBACK_FRACTION` at its own switch.
 
     Returns
     -------
-    tuple of float
-        One per piece (the first piece's is 0: it has no corner).
+    tuple of CornerTurn
+        One per corner (per piece but the first), in order.
     """
-    n = len(frames)
-    if fixed is not None or n == 1:
-        return (0.0,) + (float(fixed or 0.0),) * (n - 1)
-    out = [0.0]
+    firsts, place = [], 0
+    for bs in piece_beacons_ne_m:
+        firsts.append(place)
+        place += len(bs)
+    turns = [frames[k].side * wrap_pi(frames[k].azimuth_rad - frames[k - 1].azimuth_rad)
+             for k in range(1, len(frames))]
+    if fixed is not None or len(frames) == 1:
+        return tuple(CornerTurn(firsts[k], turns[k - 1], float(fixed or 0.0), firsts[k])
+                     for k in range(1, len(frames)))
+    out: list[CornerTurn] = []
+
+    def fallback(k0: int) -> tuple[CornerTurn, ...]:
+        return tuple(out) + tuple(CornerTurn(firsts[k], turns[k - 1], FALLBACK_FRACTION,
+                                             firsts[k]) for k in range(k0, len(frames)))
+
     n0, e0 = start_ne_m
-    target = None
+    target = math.nan
     alpha = alpha1_rad
     for k, (frame, bs) in enumerate(zip(frames, piece_beacons_ne_m, strict=True)):
         x0, y0 = frame.ned2wall(n0, e0)
@@ -167,19 +233,88 @@ def turn_fractions(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_m
         spacing = _spacing(xs, before, bs[0])
         if k == 0:
             target = float(converged_clearance_m(layout, alpha1_rad, spacing, _CONVERGED_RAD))
+            c = _chain(layout, alpha)
+        elif not math.isfinite(target):
+            return fallback(k)
         else:
-            turn = frame.side * wrap_pi(frame.azimuth_rad - frames[k - 1].azimuth_rad)
-            f = (solve_fraction(layout, spacing, alpha, turn, target)
-                 if math.isfinite(target) else None)
-            if f is None:
-                return tuple(out) + (FALLBACK_FRACTION,) * (n - k)
-            out.append(f)
-            alpha = corner_heading_rad(alpha, frame.side, frames[k - 1].azimuth_rad,
-                                       frame.azimuth_rad, f)
-        with np.errstate(all="ignore"):
-            c = chain(layout, alpha)
+            turn = turns[k - 1]
+            # across the corner only the pieces near it can be the nearest
+            line = BrokenLine.of(frames[max(0, k - _NEAR_PIECES):k + _NEAR_PIECES + 1])
+            later = _deferred(frame, line, layout, spacing, alpha + turn, turn, target) if (
+                turn > 0.0 and len(xs) >= 2) else None
+            now = None
+            # both paths start at the switch, so neither comes less near the line than the
+            # switch is: one within _DIP_SLACK_M of it cannot be bettered by more
+            if later is None or later[2] < line.clearance_m(n0, e0) - _DIP_SLACK_M:
+                f = solve_fraction(layout, spacing, alpha, turn, target)
+                if f is not None:
+                    a_now = switch_heading_rad(alpha, frame.side, frames[k - 1].azimuth_rad,
+                                               frame.azimuth_rad, f * turn)
+                    c = _chain(layout, a_now)
+                    now = (f, c, _least_clearance_m(frame, line, xs, c))
+            if later is not None and (now is None or later[2] > now[2]):
+                f, c, _least = later
+                out.append(CornerTurn(firsts[k], turn, f, firsts[k] + 1))
+            elif now is not None:
+                f, c, _least = now
+                out.append(CornerTurn(firsts[k], turn, f, firsts[k]))
+            else:
+                return fallback(k)
         x_f, y_f, alpha = float(c.x_f_m[-1]), float(c.clearance_m[-1]), float(c.alpha_f_rad[-1])
         if not all(map(math.isfinite, (x_f, y_f, alpha))):
-            return tuple(out) + (FALLBACK_FRACTION,) * (n - k - 1)
+            return fallback(k + 1)
         n0, e0 = frame.wall2ned(x_f, y_f)
     return tuple(out)
+
+
+def _chain(layout: Layout, alpha_rad: float, n_segments: int | None = None) -> Chain:
+    with np.errstate(all="ignore"):
+        return chain(layout, alpha_rad, n_segments=n_segments)
+
+
+def _least_clearance_m(frame: WallFrame, line: BrokenLine, beacon_x_m, c: Chain,
+                       segments: int = _ACROSS_SEGMENTS) -> float:
+    """The least distance from the line along a chain's closed-form path across a corner
+    (eq. 6 along its first ``segments``, :data:`_PATH_SAMPLES` points a segment), metres
+    (inf: none finite)."""
+    least = math.inf
+    u = np.linspace(0.0, 1.0, _PATH_SAMPLES)
+    for k in range(min(len(c.gain), segments)):
+        th_i, th_f, gain = float(c.theta_i_rad[k]), float(c.theta_f_rad[k]), float(c.gain[k])
+        look_i = float(c.alpha_i_rad[k]) - th_i
+        th = th_i + (th_f - th_i) * u
+        with np.errstate(all="ignore"):
+            r = float(c.range_i_m[k]) * (np.sin(look_i + (gain - 1.0) * (th - th_i))
+                                         / math.sin(look_i)) ** (1.0 / (gain - 1.0))
+        for x, y in zip((beacon_x_m[k] - r * np.cos(th)).tolist(), (-r * np.sin(th)).tolist(),
+                        strict=True):
+            if math.isfinite(x) and math.isfinite(y):
+                least = min(least, line.clearance_m(*frame.wall2ned(x, y)))
+    return least
+
+
+def _deferred(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: float,
+              carried_rad: float, turn_rad: float, target_m: float):
+    """A corner away from the vehicle, its share taken at the switch after the corner's:
+    the course carried across the first segment of the new piece (``carried_rad``, in its
+    frame), the share solved at the next switch. Returns (share, the chain of the rest of
+    the piece from that switch, the least clearance along the piece), or None when either
+    part is not in closed form."""
+    theta = layout.theta1_rad
+    look = carried_rad - theta
+    if not (-HALF_PI < theta < 0.0 and layout.start_y_m > 0.0 and 0.0 < look
+            < layout.sigma_max_rad):
+        return None
+    first = _chain(layout, carried_rad, n_segments=1)
+    x, y, alpha = float(first.x_f_m[0]), float(first.clearance_m[0]), float(first.alpha_f_rad[0])
+    if not all(map(math.isfinite, (x, y, alpha))):
+        return None
+    rest = Layout(layout.beacon_ids[1:], layout.beacon_x_m[1:], x, y, layout.sigma_max_rad)
+    # solve_fraction's heading is alpha' + (1 - f) turn: from alpha - turn, alpha - f turn
+    f = solve_fraction(rest, spacing_m, alpha - turn_rad, turn_rad, target_m)
+    if f is None:
+        return None
+    c = _chain(rest, switch_heading_rad(alpha, 1.0, 0.0, 0.0, f * turn_rad))
+    least = min(_least_clearance_m(frame, line, layout.beacon_x_m, first),
+                _least_clearance_m(frame, line, rest.beacon_x_m, c, _ACROSS_SEGMENTS - 1))
+    return f, c, least

@@ -145,8 +145,9 @@ class FlightModel:
     sensor_timeout_s: float = 0.5
     hold_max_s: float = 3.0
     max_time_s: float = 600.0
-    #: each place's piece's share of the turn at the corner onto it (empty: none)
-    corner_turn_fractions: tuple[float, ...] = ()
+    #: the course's step at the switch onto each place, rad (empty: none;
+    #: companion.core.corners.course_steps_rad)
+    course_steps_rad: tuple[float, ...] = ()
     line: BrokenLine = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

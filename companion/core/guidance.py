@@ -26,7 +26,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from companion.core.corners import corner_heading_rad
+from companion.core.corners import steps_between, switch_heading_rad
 from companion.core.geometry import WallFrame, wrap_pi
 
 HALF_PI = 0.5 * math.pi
@@ -221,7 +221,7 @@ class SequentialPN:
     frames : sequence of WallFrame, optional
         A broken beacon line: each beacon's piece's wall frame (same side). A switch onto a
         beacon of another piece is a corner: the heading is carried into the new frame
-        (the course does not change but for ``corner_turn_fraction`` of the turn), and
+        (the course does not change but for its step at that switch), and
         that segment's gain (eq. 9) is taken there, so the heading converges to the new
         wall. A beacon across a corner that is behind the vehicle or past the wall in its
         frame (theta outside (-90, 0) deg) cannot be flown: the core halts
@@ -231,11 +231,13 @@ class SequentialPN:
         sample (its course, else its yaw). A companion that starts guidance from rest gives
         the configured alpha_1i: from rest the velocity setpoint sets the course, and the
         nose, aligned only within a tolerance, does not.
-    corner_turn_fraction : float or sequence of float
-        The share of a corner's turn the course takes at the switch onto the new piece
-        (:func:`~companion.core.corners.corner_heading_rad`), 0..1: one for every corner,
-        or one per beacon (the corner onto that beacon's piece;
-        ``Scenario.place_turn_fractions``).
+    course_steps_rad : sequence of float, optional
+        One per beacon: the course's step at the switch onto it, radians (a corner's share
+        of its turn, at the corner's switch or the one after it;
+        :func:`~companion.core.corners.course_steps_rad`, ``Scenario.place_course_steps``).
+        The heading after a switch is
+        :func:`~companion.core.corners.switch_heading_rad`. None: no steps (the course
+        carried across every corner).
     """
 
     __slots__ = ("_frame", "_ids", "_sigma_max", "_yaw_gain", "_timeout", "_tau",
@@ -243,13 +245,13 @@ class SequentialPN:
                  "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
                  "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i",
                  "_index_of", "_seen", "_skipped", "_next_seen_s", "_frames", "_cornered",
-                 "_corner_turn", "_first_t")
+                 "_steps", "_first_t")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
                  rate_filter_tau_s: float = 0.05, course_ki_1_s: float = 2.0,
                  initial_alpha_rad: float | None = None, frames=None,
-                 corner_turn_fraction: float | Sequence[float] = 0.0):
+                 course_steps_rad: Sequence[float] | None = None):
         if not 0.0 < sigma_max_rad < HALF_PI:
             raise ValueError("sigma_max_rad must be in (0, pi/2)")
         self._frame = frame
@@ -264,12 +266,12 @@ class SequentialPN:
         self._timeout = beacon_timeout_s
         self._tau = rate_filter_tau_s
         self._course_ki = course_ki_1_s
-        turn = (tuple(corner_turn_fraction) if isinstance(corner_turn_fraction, Sequence)
-                else (corner_turn_fraction,) * len(self._ids))
-        if len(turn) != len(self._ids) or not all(0.0 <= f <= 1.0 for f in turn):
-            raise ValueError("corner_turn_fraction must be in [0, 1], one or one per beacon")
-        #: by beacon: the share of the turn the course takes at a corner onto it
-        self._corner_turn = turn
+        steps = (0.0,) * len(self._ids) if course_steps_rad is None else tuple(
+            map(float, course_steps_rad))
+        if len(steps) != len(self._ids) or not all(abs(x) <= math.pi for x in steps):
+            raise ValueError("course_steps_rad: one per beacon, each in [-pi, pi]")
+        #: by beacon: the course's step at the switch onto it, rad
+        self._steps = steps
         self._course_fix = 0.0    # course-loop correction, rad
         self._course_t = NAN      # time of the last course measurement used
         self._phase = Phase.READY
@@ -345,19 +347,22 @@ class SequentialPN:
                     return False
                 self._cornered = False
                 frames = self._frames
-                if frames is not None and frames[i].azimuth_rad != self._azimuth:
+                a_new = self._azimuth
+                if frames is not None and frames[i].azimuth_rad != a_new:
                     a_new = frames[i].azimuth_rad
                     theta = wrap_pi(self._side * (a_new - sample.yaw_rad - b))
                     if not (-HALF_PI < theta < 0.0 and self._side * b > 0.0):
                         self._index = i
                         self._go(Trigger.UNFLYABLE)
                         return False
-                    # the heading in the new frame: the course carried on, but for the
-                    # share of the turn it takes at once (corner_turn_fraction)
-                    self._alpha = corner_heading_rad(self._alpha, self._side, self._azimuth,
-                                                     a_new, self._corner_turn[i])
-                    self._azimuth = a_new
                     self._cornered = True
+                # the heading in the new frame: the course carried on, but for its step at
+                # this switch (a corner's share of its turn; those of beacons passed over)
+                step = self._steps[i] if i == start else steps_between(self._steps, start, i)
+                if self._cornered or step != 0.0:
+                    self._alpha = switch_heading_rad(self._alpha, self._side, self._azimuth,
+                                                     a_new, step)
+                    self._azimuth = a_new
                 theta = self._theta(sample.yaw_rad, b)
                 self._skipped.extend(range(start, i))
                 self._index = i

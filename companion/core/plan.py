@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from companion.config import Scenario, pieces
 from companion.core.analysis import HALF_PI, Layout, chain, n_min, segments_to_heading_fraction
-from companion.core.corners import corner_heading_rad
+from companion.core.corners import CornerTurn, steps_between, switch_heading_rad
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,8 +46,8 @@ class FlightPlan:
     #: a broken line: why the segments after the last row are not in closed form ("" when
     #: every segment is)
     open_reason: str = ""
-    #: each piece's share of the turn at the corner onto it, as flown (the first's is 0)
-    turn_fractions: tuple[float, ...] = (0.0,)
+    #: every corner's share of its turn and the switch where it is taken, as flown
+    corners: tuple[CornerTurn, ...] = ()
 
     def to_json(self) -> dict:
         """The ``plan --json`` document (keys fixed by the CLI contract)."""
@@ -67,12 +67,13 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
 
     On a broken line (beacons with ``wall_deg``) each piece is chained in its own wall
     frame, from where the last segment of the piece before it ends: the position carried
-    over, the heading turned by the corner but for the share of the turn the course takes
-    at once (``guidance.corner_turn_fraction``, or each corner's own: ``Scenario.
-    piece_turn_fractions``; 0: the course does not change). A segment whose
-    beacon is not in view when it should begin (look angle outside (0, fov)), or is behind
-    the vehicle or past the wall in its frame, is not in closed form: the rows stop there
-    and ``open_reason`` says why.
+    over, the heading turned by the corner but for the course's step at the switch (a
+    corner's share of its turn, ``guidance.corner_turn_fraction`` or each corner's own:
+    ``Scenario.corner_schedule``; at a corner away from the vehicle, by default, taken at
+    the next switch, where the chain is cut again). A segment whose beacon is not in view
+    when it should begin (look angle outside (0, fov)), or is behind the vehicle or past the
+    wall in its frame, is not in closed form: the rows stop there and ``open_reason`` says
+    why.
 
     Parameters
     ----------
@@ -91,48 +92,59 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
     frames = scenario.frames
     layout = scenario.layout.without(skip_beacons)
     first_layout, reason = layout, ""
-    state = None                                   # (north, east, alpha) at a corner
-    fractions = scenario.piece_turn_fractions()
-    for (first, end), frame, fraction in zip(pieces(scenario.beacons), frames, fractions,
-                                             strict=True):
-        if state is not None:
-            n, e, alpha_prev, a_prev = state
-            x0, y0 = frame.ned2wall(n, e)
-            alpha1 = corner_heading_rad(alpha_prev, frame.side, a_prev, frame.azimuth_rad,
-                                        fraction)
-            bs = [b for b in scenario.beacons[first:end] if b.id not in skip_beacons]
-            if not bs:
+    state = None                          # (north, east, alpha, azimuth) at the last switch
+    corners = scenario.corner_schedule()
+    steps = scenario.place_course_steps(corners)
+    last = -1                             # the place of the last beacon chained
+    for (first, end), frame in zip(pieces(scenario.beacons), frames, strict=True):
+        # a run: the piece, cut where the course steps inside it (a deferred share)
+        cuts = [first, *(p for p in range(first + 1, end) if steps[p] != 0.0), end]
+        for a, z in zip(cuts[:-1], cuts[1:], strict=True):
+            run = [(p, b) for p, b in enumerate(scenario.beacons[a:z], start=a)
+                   if b.id not in skip_beacons]
+            if not run:
                 continue
-            layout = Layout(tuple(b.id for b in bs),
-                            tuple(frame.ned2wall(b.north_m, b.east_m)[0] for b in bs),
-                            x0, y0, fov)
-            theta = layout.theta1_rad
-            if not (-HALF_PI < theta < 0.0 and y0 > 0.0):
-                reason = (f"beacon {bs[0].id} is behind the vehicle or past the wall in its "
-                          f"piece's frame at the corner (theta {deg(theta):.1f} deg)")
-                break
-            # in view from the course flown into the corner (where the flight acquires it)
-            # and from the course the segment starts on
-            carried = corner_heading_rad(alpha_prev, frame.side, a_prev, frame.azimuth_rad, 0.0)
-            for look in (carried - theta, alpha1 - theta):
-                if not 0.0 < look < fov:
-                    reason = (f"beacon {bs[0].id} is out of view at the corner (look angle "
-                              f"{deg(look):.1f} deg, fov {deg(fov):g})")
+            bs = [b for _, b in run]
+            if state is not None:
+                n, e, alpha_prev, a_prev = state
+                x0, y0 = frame.ned2wall(n, e)
+                where = "the corner" if a_prev != frame.azimuth_rad else "the switch"
+                alpha1 = switch_heading_rad(alpha_prev, frame.side, a_prev, frame.azimuth_rad,
+                                            steps_between(steps, last + 1, run[0][0]))
+                layout = Layout(tuple(b.id for b in bs),
+                                tuple(frame.ned2wall(b.north_m, b.east_m)[0] for b in bs),
+                                x0, y0, fov)
+                theta = layout.theta1_rad
+                if not (-HALF_PI < theta < 0.0 and y0 > 0.0):
+                    reason = (f"beacon {bs[0].id} is behind the vehicle or past the wall in "
+                              f"its piece's frame at {where} (theta {deg(theta):.1f} deg)")
                     break
-            if reason:
-                break
-        c = chain(layout, alpha1)
-        k0 = len(rows)
-        rows += [
-            SegmentPlan(k0 + k + 1, bid, float(c.gain[k]), deg(c.alpha_i_rad[k]),
-                        deg(c.theta_i_rad[k]), float(c.range_i_m[k]), deg(c.alpha_f_rad[k]),
-                        deg(c.theta_f_rad[k]), float(c.range_f_m[k]), float(c.beta[k]),
-                        float(c.clearance_m[k]))
-            for k, bid in enumerate(layout.beacon_ids)
-        ]
-        x_f, y_f = float(c.x_f_m[-1]), float(c.clearance_m[-1])
-        n, e = frame.wall2ned(x_f, y_f)
-        state = (n, e, float(c.alpha_f_rad[-1]), frame.azimuth_rad)
+                # in view from the course flown into the switch (where the flight acquires
+                # it) and from the course the segment starts on
+                carried = switch_heading_rad(alpha_prev, frame.side, a_prev, frame.azimuth_rad,
+                                             0.0)
+                for look in (carried - theta, alpha1 - theta):
+                    if not 0.0 < look < fov:
+                        reason = (f"beacon {bs[0].id} is out of view at {where} (look angle "
+                                  f"{deg(look):.1f} deg, fov {deg(fov):g})")
+                        break
+                if reason:
+                    break
+            c = chain(layout, alpha1)
+            k0 = len(rows)
+            rows += [
+                SegmentPlan(k0 + k + 1, bid, float(c.gain[k]), deg(c.alpha_i_rad[k]),
+                            deg(c.theta_i_rad[k]), float(c.range_i_m[k]), deg(c.alpha_f_rad[k]),
+                            deg(c.theta_f_rad[k]), float(c.range_f_m[k]), float(c.beta[k]),
+                            float(c.clearance_m[k]))
+                for k, bid in enumerate(layout.beacon_ids)
+            ]
+            x_f, y_f = float(c.x_f_m[-1]), float(c.clearance_m[-1])
+            n, e = frame.wall2ned(x_f, y_f)
+            state = (n, e, float(c.alpha_f_rad[-1]), frame.azimuth_rad)
+            last = run[-1][0]
+        if reason:
+            break
     alpha1 = scenario.guidance.initial_heading_rad
     c1 = chain(first_layout, alpha1)
     nm = n_min(float(c1.beta[0]), float(c1.beta[1]) if len(c1.beta) > 1 else float(c1.beta[0]),
@@ -140,7 +152,7 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
     needed = segments_to_heading_fraction(first_layout, alpha1,
                                           scenario.guidance.final_heading_fraction)
     return FlightPlan(deg(alpha1), int(nm), rows[-1].clearance_m, tuple(rows), needed, reason,
-                      fractions)
+                      corners)
 
 
 def closed_form_path(plan: FlightPlan, beacon_x_m: dict, speed_m_s: float,

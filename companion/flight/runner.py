@@ -117,6 +117,22 @@ class FlightResult:
     answer_latency: LatencyLog = field(default_factory=LatencyLog)
 
 
+def _step_notes(corners, ids) -> dict:
+    """What the flight log says of the course at each corner: (event kind, place) -> the
+    line's tail (the share taken at the corner's switch, or carried to the next one)."""
+    notes = {}
+    for c in corners:
+        if c.deferred:
+            notes[(EventKind.CORNER, c.place)] = (
+                f", the course carried on; {c.share:.3f} of the turn at the next switch")
+            notes[(EventKind.SEGMENT_SWITCH, c.at_place)] = (
+                f", the course taking {c.share:.3f} of the turn of the corner onto beacon "
+                f"{ids[c.place]}")
+        else:
+            notes[(EventKind.CORNER, c.place)] = f", the course taking {c.share:.3f} of the turn"
+    return notes
+
+
 def _result_name(result: int) -> str:
     entry = M.enums["MAV_RESULT"].get(result)
     return entry.name if entry else str(result)
@@ -167,7 +183,10 @@ class Companion:
         self.frame = scenario.frame           # the first piece's (where guidance begins)
         self._line = BrokenLine.of(scenario.frames)     # the whole line, for the floor
         #: each corner's share of the turn, solved here (a few ms a corner), not in flight
-        self._turn_fractions = scenario.place_turn_fractions()
+        corners = scenario.corner_schedule()
+        #: the course's step at the switch onto each place, and what the log says of it
+        self._steps = scenario.place_course_steps(corners)
+        self._step_notes = _step_notes(corners, [b.id for b in scenario.beacons])
         self.core: SequentialPN | None = None
         self.alt_target_m = scenario.vehicle.start_altitude_m
         self.yaw_target_rad = self.frame.wall2ned_angle(scenario.guidance.initial_heading_rad)
@@ -851,7 +870,7 @@ class Companion:
                                  yaw_gain_1_s=g.yaw_gain_1_s, beacon_timeout_s=g.beacon_timeout_s,
                                  course_ki_1_s=g.course_ki_1_s,
                                  initial_alpha_rad=g.initial_heading_rad,   # from rest
-                                 corner_turn_fraction=self._turn_fractions)
+                                 course_steps_rad=self._steps)
         self.track = TrackHold(g.track_gain_1_s, g.track_ki_1_s2, start_ne_m=reference_start(
             self.frame, g.initial_heading_rad, self.start_ned_m[:2], self.pos.pos_ned_m[:2]))
         self.result.guide_start_t_s = t
@@ -900,8 +919,8 @@ class Companion:
             was, now = self._id(ev.from_beacon), self._id(ev.to_beacon)
             if ev.kind in (EventKind.SEGMENT_SWITCH, EventKind.COMPLETE):
                 self.result.switches.append(SwitchRecord(t, was, now))
-            turn = (f", the course taking {self._turn_fractions[ev.to_beacon]:.3f} of the turn"
-                    if ev.kind is EventKind.CORNER else "")
+            turn = (self._step_notes.get((ev.kind, ev.to_beacon), "")
+                    if ev.kind in (EventKind.CORNER, EventKind.SEGMENT_SWITCH) else "")
             self.log(f"[t={t:9.3f} s] {ev.kind.value}: beacon {was} -> {now}, segment "
                      f"{ev.segment}, N={cmd.gain:.4f}, alpha {math.degrees(cmd.alpha_rad):.3f} deg"
                      f"{turn}")

@@ -36,6 +36,10 @@ START_TOLERANCE_M = 0.2
 #: track in the first half second of a segment while the hold still drifts ~0.02 m/s toward
 #: the wall: dips of 0-0.033 m were seen in 9 flights (docs/real-autopilots.md)
 DIP_TOLERANCE_M = 0.05
+#: ... and from a corner's switch on, with corner_turn_fraction auto (the stub: 0.04 m at a
+#: 45 deg corner away from the vehicle, where a share taken at the corner's switch dipped
+#: 1.0 m, ArduCopter SITL 1.1 m)
+CORNER_DIP_TOLERANCE_M = 0.15
 
 
 def _autopilot(name: str):
@@ -104,6 +108,10 @@ def _summary(name, k, flight, rec, scenario_path):
            "final_clearance_m": clearance(rec.at(t_end)),
            "least_clearance_m": min(clearance(r) for r in guided),
            "plan_m": plan_scenario(sc).final_clearance_m}
+    t_corner = flight.boot_time("corner")
+    if t_corner is not None:          # across the first corner: from its switch on
+        out["corner_clearance_m"] = clearance(rec.at(t_corner))
+        out["across_corner_m"] = min(clearance(r) for r in rec.between(t_corner, t_end))
     print(f"\nSITL {name} flight {k}: " + ", ".join(f"{key} {v:.3f}" for key, v in out.items()))
     return out
 
@@ -162,6 +170,12 @@ def test_a_corner_holds_the_plan(name, wall, fraction, tmp_path):
     s = _summary(name, f"{wall} {fraction}", flight, rec, path)
     assert s["start_off_m"] < START_TOLERANCE_M, s
     assert s["final_clearance_m"] == pytest.approx(s["plan_m"], rel=tolerance), s
+    if fraction == "auto" and wall.startswith("corner"):
+        # no cutting toward a corner: the course takes its share where the closed-form
+        # path comes least near the line (past a corner away from the vehicle). (On the
+        # curve, pieces of one beacon each, every share is taken at its corner's switch:
+        # the closed form dips 0.12 m over its 40 deg.)
+        assert s["across_corner_m"] > s["corner_clearance_m"] - CORNER_DIP_TOLERANCE_M, s
 
 
 @pytest.mark.parametrize("name", ["px4", "ardupilot"])
