@@ -25,7 +25,7 @@ from typing import Any
 from companion.adapters import files
 from companion.core.analysis import ClearanceOutOfRange, Layout, design_initial_heading
 from companion.core.beacon_index import BeaconIndex
-from companion.core.corners import CornerTurn, corner_schedule, course_steps_rad
+from companion.core.corners import CornerTurn, corner_schedule, course_steps_rad, skip_steps_rad
 from companion.core.flight_model import Dispersion, FlightModel
 from companion.core.geometry import WallFrame, wrap_pi
 from companion.errors import ConfigError
@@ -282,6 +282,12 @@ class Scenario:
         default :meth:`corner_schedule`)."""
         return course_steps_rad(self.corner_schedule() if corners is None else corners,
                                 len(self.beacons))
+
+    def skip_course_steps(self, corners: tuple[CornerTurn, ...] | None = None
+                          ) -> dict[tuple[int, int], float]:
+        """The course's step at a switch that passes over one beacon of a corner, by (from
+        place, onto place), radians (:func:`companion.core.corners.skip_steps_rad`)."""
+        return skip_steps_rad(self.corner_schedule() if corners is None else corners)
 
     def place_frames(self) -> tuple[WallFrame, ...]:
         """The wall frame of each beacon's piece, by place."""
@@ -790,6 +796,8 @@ def flight_model(sc: Scenario, max_time_s: float | None = None) -> FlightModel:
         length = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(pts, pts[1:], strict=False))
         max_time_s = 3.0 * length / v.speed_m_s + 30.0
     frames = sc.frames
+    corners = sc.corner_schedule()
+    skips = sc.skip_course_steps(corners)
     return FlightModel(
         beacons_ne_m=tuple((b.north_m, b.east_m) for b in sc.beacons),
         beacon_frames=sc.place_frames(), frames=frames,
@@ -798,7 +806,9 @@ def flight_model(sc: Scenario, max_time_s: float | None = None) -> FlightModel:
         beacon_timeout_s=g.beacon_timeout_s, course_ki_1_s=g.course_ki_1_s,
         track_gain_1_s=g.track_gain_1_s, track_ki_1_s2=g.track_ki_1_s2,
         min_clearance_m=g.min_clearance_m, bias_window_s=g.bias_window_s,
-        course_steps_rad=sc.place_course_steps(), lead_tau_s=v.velocity_tau_s,
+        course_steps_rad=sc.place_course_steps(corners),
+        skip_steps_rad=tuple((a, b, x) for (a, b), x in sorted(skips.items())),
+        lead_tau_s=v.velocity_tau_s,
         tick_s=1.0 / rate, substeps=round(phys / rate),
         sensor_ticks=round(rate / sens),
         sensor_fov_rad=math.radians(_number(sim, "sensor_fov_deg", path,

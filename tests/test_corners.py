@@ -272,6 +272,31 @@ def test_auto_takes_the_share_where_the_path_comes_least_near_the_line(monkeypat
     assert corner.deferred is not ((fov_deg, bend_deg) == (50, 45))
 
 
+@pytest.mark.parametrize("bend_deg", [20.0, 45.0])
+def test_a_failed_beacon_of_the_corner_takes_a_share_solved_for_it(tmp_path, bend_deg):
+    """The paper's Case 3 at a corner away from the vehicle: with the corner's first beacon
+    (6) or the one after it (7, where the share is taken) failed, the switch passes over it
+    from where it would have switched onto it, and takes the share solved for the beacon it
+    lands on (``CornerTurn.if_skipped``): the flight ends within 1 % of the clearance with
+    none failed (the share meant for the failed beacon ended 0.5 m nearer the wall with 7
+    failed, 0.5 m farther with 6). Against the stub too, with 7 failed."""
+    doc = bent_case(bend_deg)
+    sc = parse_scenario(doc)
+    (corner,) = sc.corner_schedule()
+    assert [p for p, _ in corner.if_skipped] == [5, 6]
+    whole = plan_scenario(sc).final_clearance_m
+    for failed in (6, 7):
+        plan = plan_scenario(sc, frozenset({failed}))
+        assert not plan.open_reason and len(plan.segments) == 9
+        assert plan.final_clearance_m == pytest.approx(whole, rel=0.01), failed
+    doc["sim"] = {**doc.get("sim", {}), "failed_beacons": [7]}
+    r, d = simulate(write_yaml(tmp_path, doc))
+    assert d["outcome"] == "completed", r.stderr
+    assert [s["from_beacon"] for s in d["switches"]] == [1, 2, 3, 4, 5, 6, 8, 9, 10]
+    assert d["final_clearance_m"] == pytest.approx(
+        plan_scenario(sc, frozenset({7})).final_clearance_m, rel=0.02)
+
+
 def test_toward_the_vehicle_the_share_is_taken_at_the_corners_switch():
     """A corner toward the vehicle does not dip when the course turns at its switch; carried
     across it, the course would close on the new wall."""

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core.corners import steps_between
+from companion.core.corners import switch_step_rad
 from companion.core.flight_model import (
     HOLD_GAIN_1_S,
     MAX_XY_SPEED_M_S,
@@ -237,6 +237,7 @@ class _Batch:
         self.fail_t = fail_t
         self.az_place = np.array([f.azimuth_rad for f in model.beacon_frames])
         self.steps = model.course_steps_rad or (0.0,) * b        # by place, rad
+        self.skip_steps = {(p, q): x for p, q, x in model.skip_steps_rad}
         self.step_place = np.array(self.steps, dtype=float)
         self.any_steps = bool(np.any(self.step_place != 0.0))
         self.any_failures = bool(model.failures)
@@ -470,7 +471,7 @@ class _Batch:
             # the course's step at the switch (those of beacons passed over too)
             step = np.where(ok, self.step_place[place], 0.0)
             for r in np.nonzero(ok & (i > start))[0]:
-                step[r] = steps_between(self.steps, int(start[r]), int(i[r]))
+                step[r] = switch_step_rad(self.steps, self.skip_steps, int(start[r]), int(i[r]))
             move = ok & (turn | (step != 0.0))
             if move.any():
                 # as companion.core.corners.switch_heading_rad

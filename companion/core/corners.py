@@ -63,6 +63,10 @@ class CornerTurn:
     turn_rad: float         # the wall's turn, s wrap(A' - A): positive away from the vehicle
     share: float            # the share of it the course takes, 0..1
     at_place: int           # the switch where it is taken: ``place``, or ``place + 1``
+    #: (a place, the share): when the switch passes over that one beacon of the corner (a
+    #: failed beacon), the share taken at the switch onto the one after it instead, solved
+    #: for that beacon (the vehicle switches where it would have)
+    if_skipped: tuple[tuple[int, float], ...] = ()
 
     @property
     def deferred(self) -> bool:
@@ -104,6 +108,23 @@ def course_steps_rad(corners, n_places: int) -> tuple[float, ...]:
     return tuple(steps)
 
 
+def skip_steps_rad(corners) -> dict[tuple[int, int], float]:
+    """(from place, onto place) -> the course's step at a switch that passes over the one
+    beacon between (:attr:`CornerTurn.if_skipped`), radians."""
+    return {(p, p + 1): share * c.turn_rad for c in corners for p, share in c.if_skipped}
+
+
+def switch_step_rad(steps_rad, skips, first: int, last: int) -> float:
+    """The course's step at the switch onto place ``last`` when the next beacon was place
+    ``first`` (``first < last``: the beacons between were passed over): a corner's own
+    share for passing over one of its beacons (``skips``, :func:`skip_steps_rad`), else
+    every step between (:func:`steps_between`)."""
+    if last == first:
+        return steps_rad[last]
+    step = skips.get((first, last))
+    return steps_between(steps_rad, first, last) if step is None else step
+
+
 def steps_between(steps_rad, first: int, last: int) -> float:
     """The steps of the switches onto places ``first``..``last``: a switch that passes over
     beacons (a failed one) takes their steps too. Summed left to right, one float at a time
@@ -123,7 +144,7 @@ def _spacing(xs: list[float], before_ne, first_ne) -> float:
 
 
 def solve_fraction(layout: Layout, spacing_m: float, alpha_rad: float, turn_rad: float,
-                   target_m: float) -> float | None:
+                   target_m: float, passes: int = _PASSES) -> float | None:
     """The share of a corner's turn whose flight on the new piece converges to a clearance.
 
     Parameters
@@ -139,6 +160,9 @@ def solve_fraction(layout: Layout, spacing_m: float, alpha_rad: float, turn_rad:
         ``alpha_rad + (1 - f) turn_rad``.
     target_m : float
         Clearance to converge to, metres.
+    passes : int
+        Grid passes before the linear root (one: ~1e-4 in ``f``, for the shares of a flight
+        that passed over a beacon).
 
     Returns
     -------
@@ -163,7 +187,7 @@ def solve_fraction(layout: Layout, spacing_m: float, alpha_rad: float, turn_rad:
     lo, hi = lo + _LOOK_MARGIN_RAD * width, hi - _LOOK_MARGIN_RAD * width
     if not lo < hi:
         return None
-    for _ in range(_PASSES):
+    for _ in range(passes):
         f = np.linspace(lo, hi, _GRID)
         d = converged_clearance_m(layout, alpha_rad + (1.0 - f) * turn_rad, spacing_m,
                                   _CONVERGED_RAD) - target_m
@@ -252,12 +276,24 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
                                                frame.azimuth_rad, f * turn)
                     c = _chain(layout, a_now)
                     now = (f, c, _least_clearance_m(frame, line, xs, c))
+            # a failed corner beacon: the switch onto the one after it takes a share
+            # solved for it (the vehicle switches where it would have onto the first)
+            first_off = _without_first(layout)
+            f_off = (solve_fraction(first_off, spacing, alpha, turn, target, passes=1)
+                     if first_off is not None else None)
+            skipped = () if f_off is None else ((firsts[k], f_off),)
             if later is not None and (now is None or later[2] > now[2]):
-                f, c, _least = later
-                out.append(CornerTurn(firsts[k], turn, f, firsts[k] + 1))
+                f, c, _least, rest, a_rest = later
+                second_off = _without_first(rest)
+                f_off = (solve_fraction(second_off, spacing, a_rest - turn, turn, target,
+                                        passes=1)
+                         if second_off is not None else None)
+                if f_off is not None:
+                    skipped += ((firsts[k] + 1, f_off),)
+                out.append(CornerTurn(firsts[k], turn, f, firsts[k] + 1, skipped))
             elif now is not None:
                 f, c, _least = now
-                out.append(CornerTurn(firsts[k], turn, f, firsts[k]))
+                out.append(CornerTurn(firsts[k], turn, f, firsts[k], skipped))
             else:
                 return fallback(k)
         x_f, y_f, alpha = float(c.x_f_m[-1]), float(c.clearance_m[-1]), float(c.alpha_f_rad[-1])
@@ -265,6 +301,14 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
             return fallback(k + 1)
         n0, e0 = frame.wall2ned(x_f, y_f)
     return tuple(out)
+
+
+def _without_first(layout: Layout) -> Layout | None:
+    """The layout from the same start without its first beacon (None: it has one)."""
+    if len(layout.beacon_x_m) < 2:
+        return None
+    return Layout(layout.beacon_ids[1:], layout.beacon_x_m[1:], layout.start_x_m,
+                  layout.start_y_m, layout.sigma_max_rad)
 
 
 def _chain(layout: Layout, alpha_rad: float, n_segments: int | None = None) -> Chain:
@@ -298,8 +342,9 @@ def _deferred(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: flo
     """A corner away from the vehicle, its share taken at the switch after the corner's:
     the course carried across the first segment of the new piece (``carried_rad``, in its
     frame), the share solved at the next switch. Returns (share, the chain of the rest of
-    the piece from that switch, the least clearance along the piece), or None when either
-    part is not in closed form."""
+    the piece from that switch, the least clearance along the piece, the rest of the piece
+    as a layout, the heading at that switch before the step), or None when either part is
+    not in closed form."""
     theta = layout.theta1_rad
     look = carried_rad - theta
     if not (-HALF_PI < theta < 0.0 and layout.start_y_m > 0.0 and 0.0 < look
@@ -317,4 +362,4 @@ def _deferred(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: flo
     c = _chain(rest, switch_heading_rad(alpha, 1.0, 0.0, 0.0, f * turn_rad))
     least = min(_least_clearance_m(frame, line, layout.beacon_x_m, first),
                 _least_clearance_m(frame, line, rest.beacon_x_m, c, _ACROSS_SEGMENTS - 1))
-    return f, c, least
+    return f, c, least, rest, alpha

@@ -148,6 +148,9 @@ class FlightModel:
     #: the course's step at the switch onto each place, rad (empty: none;
     #: companion.core.corners.course_steps_rad)
     course_steps_rad: tuple[float, ...] = ()
+    #: (from place, onto place, rad): the step at a switch passing over one beacon of a
+    #: corner (companion.core.corners.skip_steps_rad)
+    skip_steps_rad: tuple[tuple[int, int, float], ...] = ()
     line: BrokenLine = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

@@ -26,7 +26,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from companion.core.corners import steps_between, switch_heading_rad
+from companion.core.corners import switch_heading_rad, switch_step_rad
 from companion.core.geometry import WallFrame, wrap_pi
 
 HALF_PI = 0.5 * math.pi
@@ -238,6 +238,10 @@ class SequentialPN:
         The heading after a switch is
         :func:`~companion.core.corners.switch_heading_rad`. None: no steps (the course
         carried across every corner).
+    skip_steps_rad : mapping, optional
+        (from place, onto place) -> the step at a switch that passes over the one beacon
+        between, radians (``Scenario.skip_course_steps``); other switches that pass over
+        beacons take all their steps.
     """
 
     __slots__ = ("_frame", "_ids", "_sigma_max", "_yaw_gain", "_timeout", "_tau",
@@ -245,13 +249,14 @@ class SequentialPN:
                  "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
                  "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i",
                  "_index_of", "_seen", "_skipped", "_next_seen_s", "_frames", "_cornered",
-                 "_steps", "_first_t")
+                 "_steps", "_skip_steps", "_first_t")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
                  rate_filter_tau_s: float = 0.05, course_ki_1_s: float = 2.0,
                  initial_alpha_rad: float | None = None, frames=None,
-                 course_steps_rad: Sequence[float] | None = None):
+                 course_steps_rad: Sequence[float] | None = None,
+                 skip_steps_rad: Mapping[tuple[int, int], float] | None = None):
         if not 0.0 < sigma_max_rad < HALF_PI:
             raise ValueError("sigma_max_rad must be in (0, pi/2)")
         self._frame = frame
@@ -272,6 +277,7 @@ class SequentialPN:
             raise ValueError("course_steps_rad: one per beacon, each in [-pi, pi]")
         #: by beacon: the course's step at the switch onto it, rad
         self._steps = steps
+        self._skip_steps = dict(skip_steps_rad or {})
         self._course_fix = 0.0    # course-loop correction, rad
         self._course_t = NAN      # time of the last course measurement used
         self._phase = Phase.READY
@@ -358,7 +364,8 @@ class SequentialPN:
                     self._cornered = True
                 # the heading in the new frame: the course carried on, but for its step at
                 # this switch (a corner's share of its turn; those of beacons passed over)
-                step = self._steps[i] if i == start else steps_between(self._steps, start, i)
+                step = self._steps[i] if i == start else switch_step_rad(
+                    self._steps, self._skip_steps, start, i)
                 if self._cornered or step != 0.0:
                     self._alpha = switch_heading_rad(self._alpha, self._side, self._azimuth,
                                                      a_new, step)

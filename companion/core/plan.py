@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from companion.config import Scenario, pieces
 from companion.core.analysis import HALF_PI, Layout, chain, n_min, segments_to_heading_fraction
-from companion.core.corners import CornerTurn, steps_between, switch_heading_rad
+from companion.core.corners import CornerTurn, switch_heading_rad, switch_step_rad
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,6 +95,7 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
     state = None                          # (north, east, alpha, azimuth) at the last switch
     corners = scenario.corner_schedule()
     steps = scenario.place_course_steps(corners)
+    skips = scenario.skip_course_steps(corners)
     last = -1                             # the place of the last beacon chained
     for (first, end), frame in zip(pieces(scenario.beacons), frames, strict=True):
         # a run: the piece, cut where the course steps inside it (a deferred share)
@@ -110,7 +111,8 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
                 x0, y0 = frame.ned2wall(n, e)
                 where = "the corner" if a_prev != frame.azimuth_rad else "the switch"
                 alpha1 = switch_heading_rad(alpha_prev, frame.side, a_prev, frame.azimuth_rad,
-                                            steps_between(steps, last + 1, run[0][0]))
+                                            switch_step_rad(steps, skips, last + 1,
+                                                            run[0][0]))
                 layout = Layout(tuple(b.id for b in bs),
                                 tuple(frame.ned2wall(b.north_m, b.east_m)[0] for b in bs),
                                 x0, y0, fov)

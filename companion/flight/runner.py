@@ -186,6 +186,7 @@ class Companion:
         corners = scenario.corner_schedule()
         #: the course's step at the switch onto each place, and what the log says of it
         self._steps = scenario.place_course_steps(corners)
+        self._skip_steps = scenario.skip_course_steps(corners)
         self._step_notes = _step_notes(corners, [b.id for b in scenario.beacons])
         self.core: SequentialPN | None = None
         self.alt_target_m = scenario.vehicle.start_altitude_m
@@ -870,7 +871,8 @@ class Companion:
                                  yaw_gain_1_s=g.yaw_gain_1_s, beacon_timeout_s=g.beacon_timeout_s,
                                  course_ki_1_s=g.course_ki_1_s,
                                  initial_alpha_rad=g.initial_heading_rad,   # from rest
-                                 course_steps_rad=self._steps)
+                                 course_steps_rad=self._steps,
+                                 skip_steps_rad=self._skip_steps)
         self.track = TrackHold(g.track_gain_1_s, g.track_ki_1_s2, start_ne_m=reference_start(
             self.frame, g.initial_heading_rad, self.start_ned_m[:2], self.pos.pos_ned_m[:2]))
         self.result.guide_start_t_s = t
