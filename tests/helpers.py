@@ -168,3 +168,21 @@ def stop(*procs):
         if p.poll() is None:
             p.kill()
         p.communicate(timeout=10)
+
+
+def closed_form_least_m(sc, plan, from_segment: int, samples: int = 60) -> float:
+    """The least distance from the broken line along the plan's closed-form path from
+    segment ``from_segment`` on (each segment in its beacon's piece's frame), metres."""
+    from companion.core.geometry import BrokenLine
+    from companion.core.plan import closed_form_path
+
+    frames = sc.place_frames()
+    bx = {b.id: f.ned2wall(b.north_m, b.east_m)[0] for b, f in zip(sc.beacons, frames,
+                                                                    strict=True)}
+    xs, ys, _, _ = closed_form_path(plan, bx, sc.vehicle.speed_m_s, samples)
+    place = {b.id: p for p, b in enumerate(sc.beacons)}
+    line = BrokenLine.of(sc.frames)
+    return min(line.clearance_m(*frames[place[plan.segments[j // samples].beacon_id]]
+                                .wall2ned(x, y))
+               for j, (x, y) in enumerate(zip(xs, ys, strict=True))
+               if j // samples + 1 >= from_segment)

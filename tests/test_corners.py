@@ -15,9 +15,17 @@ from companion.core import corners
 from companion.core.corners import switch_heading_rad
 from companion.core.geometry import BrokenLine, WallFrame
 from companion.core.guidance import BearingSample, EventKind, Phase, SequentialPN
-from companion.core.plan import closed_form_path, plan_scenario
+from companion.core.plan import plan_scenario
 from companion.errors import ConfigError
-from tests.helpers import bent_case, curved_case, long_case, run_cli, simulate, write_yaml
+from tests.helpers import (
+    bent_case,
+    closed_form_least_m,
+    curved_case,
+    long_case,
+    run_cli,
+    simulate,
+    write_yaml,
+)
 
 
 def test_pieces_and_their_frames():
@@ -217,21 +225,6 @@ def test_each_corners_own_share_gives_the_straight_walls_clearance_back(bend_deg
     assert plan.final_clearance_m == pytest.approx(straight.final_clearance_m, abs=1e-3)
 
 
-def _closed_form_least_m(sc, plan, from_segment: int, samples: int = 60) -> float:
-    """The least distance from the broken line along the plan's closed-form path from
-    segment ``from_segment`` on (each segment in its beacon's piece's frame), metres."""
-    frames = sc.place_frames()
-    bx = {b.id: f.ned2wall(b.north_m, b.east_m)[0] for b, f in zip(sc.beacons, frames,
-                                                                    strict=True)}
-    xs, ys, _, _ = closed_form_path(plan, bx, sc.vehicle.speed_m_s, samples)
-    place = {b.id: p for p, b in enumerate(sc.beacons)}
-    line = BrokenLine.of(sc.frames)
-    return min(line.clearance_m(*frames[place[plan.segments[j // samples].beacon_id]]
-                                .wall2ned(x, y))
-               for j, (x, y) in enumerate(zip(xs, ys, strict=True))
-               if j // samples + 1 >= from_segment)
-
-
 @settings(max_examples=25, deadline=None)
 @given(bend_deg=st.floats(2.0, 45.0), fov_deg=st.floats(65.0, 70.0))
 def test_across_a_corner_away_from_the_vehicle_the_course_turns_past_it(bend_deg, fov_deg):
@@ -247,7 +240,7 @@ def test_across_a_corner_away_from_the_vehicle_the_course_turns_past_it(bend_deg
     assert sc.place_course_steps()[6] == pytest.approx(corner.share * math.radians(bend_deg))
     plan = plan_scenario(sc)
     assert not plan.open_reason
-    dip = plan.segments[4].clearance_m - _closed_form_least_m(sc, plan, 6)
+    dip = plan.segments[4].clearance_m - closed_form_least_m(sc, plan, 6)
     assert dip < 0.002 * bend_deg
     straight = plan_scenario(parse_scenario(long_case(10, speed_m_s=2.0, guidance=guidance)))
     assert plan.final_clearance_m == pytest.approx(straight.final_clearance_m, rel=0.01)
@@ -263,12 +256,12 @@ def test_auto_takes_the_share_where_the_path_comes_least_near_the_line(monkeypat
     across it, the course would come 0.06 m nearer)."""
     guidance = {"fov_deg": fov_deg, "initial_heading_deg": 20}
     sc = parse_scenario(bent_case(bend_deg, guidance=guidance))
-    auto = _closed_form_least_m(sc, plan_scenario(sc), 6)
+    auto = closed_form_least_m(sc, plan_scenario(sc), 6)
     (corner,) = sc.corner_schedule()
     monkeypatch.setattr(corners, "_deferred", lambda *a: None)
     (at_switch,) = sc.corner_schedule()
     assert not at_switch.deferred
-    assert auto >= _closed_form_least_m(sc, plan_scenario(sc), 6) - 1e-12
+    assert auto >= closed_form_least_m(sc, plan_scenario(sc), 6) - 1e-12
     assert corner.deferred is not ((fov_deg, bend_deg) == (50, 45))
 
 

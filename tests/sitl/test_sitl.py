@@ -22,6 +22,7 @@ import yaml
 from companion.config import load_scenario
 from companion.core.geometry import BrokenLine
 from companion.core.plan import plan_scenario
+from tests.helpers import closed_form_least_m
 from tests.sitl.autopilots import ROOT, ArduCopterSitl, Px4Sih, fly, wait_for
 
 pytestmark = pytest.mark.sitl
@@ -36,10 +37,10 @@ START_TOLERANCE_M = 0.2
 #: track in the first half second of a segment while the hold still drifts ~0.02 m/s toward
 #: the wall: dips of 0-0.033 m were seen in 9 flights (docs/real-autopilots.md)
 DIP_TOLERANCE_M = 0.05
-#: ... and from a corner's switch on, with corner_turn_fraction auto (the stub: 0.04 m at a
-#: 45 deg corner away from the vehicle, where a share taken at the corner's switch dipped
-#: 1.0 m, ArduCopter SITL 1.1 m)
-CORNER_DIP_TOLERANCE_M = 0.15
+#: from a corner's switch on, the least clearance may fall under the closed form's path's
+#: by this (session 13, auto: PX4 0.12-0.24 m under it at every corner, toward the vehicle
+#: too; ArduCopter within 0.01 m but 0.155 m at the 35 deg corner toward it)
+CORNER_TOLERANCE_M = {"px4": 0.3, "ardupilot": 0.2}
 
 
 def _autopilot(name: str):
@@ -112,6 +113,8 @@ def _summary(name, k, flight, rec, scenario_path):
     if t_corner is not None:          # across the first corner: from its switch on
         out["corner_clearance_m"] = clearance(rec.at(t_corner))
         out["across_corner_m"] = min(clearance(r) for r in rec.between(t_corner, t_end))
+        out["plan_across_m"] = closed_form_least_m(sc, plan_scenario(sc),
+                                                   sc.corner_schedule()[0].place + 1)
     print(f"\nSITL {name} flight {k}: " + ", ".join(f"{key} {v:.3f}" for key, v in out.items()))
     return out
 
@@ -170,12 +173,11 @@ def test_a_corner_holds_the_plan(name, wall, fraction, tmp_path):
     s = _summary(name, f"{wall} {fraction}", flight, rec, path)
     assert s["start_off_m"] < START_TOLERANCE_M, s
     assert s["final_clearance_m"] == pytest.approx(s["plan_m"], rel=tolerance), s
-    if fraction == "auto" and wall.startswith("corner"):
-        # no cutting toward a corner: the course takes its share where the closed-form
-        # path comes least near the line (past a corner away from the vehicle). (On the
-        # curve, pieces of one beacon each, every share is taken at its corner's switch:
-        # the closed form dips 0.12 m over its 40 deg.)
-        assert s["across_corner_m"] > s["corner_clearance_m"] - CORNER_DIP_TOLERANCE_M, s
+    if fraction == "auto":
+        # across the corner no nearer the line than the closed form's path comes (auto takes
+        # each share where that path comes least near it: past a corner away from the
+        # vehicle), but for the autopilot's own response
+        assert s["across_corner_m"] > s["plan_across_m"] - CORNER_TOLERANCE_M[name], s
 
 
 @pytest.mark.parametrize("name", ["px4", "ardupilot"])
