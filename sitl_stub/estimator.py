@@ -11,8 +11,9 @@ track (``../shared/sitl/README.md``). The model:
 
 - the autopilot's controller asks for a velocity ``v_ap`` (the setpoint, or its position
   loop on the *estimated* position); it drives the *estimated* velocity there, so the true
-  vehicle is asked for ``v_ap - e_v``, reached through a first-order lag ``velocity_tau_s``
-  with a horizontal acceleration limit ``max_accel_m_s2``;
+  vehicle is asked for ``v_ap - e_v`` and answers ``dead_time_s`` late, through a
+  first-order lag ``velocity_tau_s`` with a horizontal acceleration limit
+  ``max_accel_m_s2`` (the yaw rate answers as late);
 - estimated velocity = true + e_v, e_v = ``vel_bias_ne_m_s`` + a first-order Gauss-Markov
   process per axis (``vel_error_sigma_m_s``, ``vel_error_tau_s``) + white noise at each
   telemetry sample (``vel_noise_sigma_m_s``);
@@ -39,6 +40,7 @@ class VehicleModel:
     name: str = "ideal"
     velocity_tau_s: float = 0.0
     max_accel_m_s2: float = math.inf
+    dead_time_s: float = 0.0
     vel_bias_ne_m_s: tuple[float, float] = (0.0, 0.0)
     vel_error_sigma_m_s: float = 0.0
     vel_error_tau_s: float = 1.0
@@ -70,14 +72,18 @@ PRESETS: dict[str, VehicleModel] = {
                             vel_error_sigma_m_s=0.20, vel_error_tau_s=3.0,
                             pos_error_sigma_m=0.22, pos_error_tau_s=30.0,
                             yaw_error_sigma_deg=7.0),
-    # ArduCopter (master, July 2025) SITL, --model +, copter.parm: lag 0.43 s (0.2 s dead
-    # time not modelled), acceleration limit 2.25 m/s^2 (the 2 m/s flight), a velocity
+    # ArduCopter (master, July 2025) SITL, --model +, copter.parm: lag 0.43 s after a 0.2 s
+    # dead time, acceleration limit 2.25 m/s^2 (the 2 m/s flight), a velocity
     # estimate 0.023 m/s off its own position track in every flight (on the ground too),
     # position within 1-2 cm, yaw +1.5 deg in every flight.
     "arducopter": VehicleModel("arducopter", velocity_tau_s=0.43, max_accel_m_s2=2.25,
+                               dead_time_s=0.2,
                                vel_bias_ne_m_s=(-0.015, 0.018), pos_error_sigma_m=0.01,
                                pos_error_tau_s=10.0, yaw_offset_deg=1.5),
 }
+
+#: the longest dead time a vehicle may have, s
+MAX_DEAD_TIME_S = 1.0
 
 #: the fields ``sim.vehicle`` may override, with their bounds (lo, hi), for the loader
 OVERRIDABLE = tuple(f.name for f in fields(VehicleModel) if f.name != "name")
@@ -181,8 +187,10 @@ def model_from(node, path: str = "sim.vehicle") -> VehicleModel:
               and (math.isfinite(value) or (key == "max_accel_m_s2" and value == math.inf))
               and (value >= 0.0 or key == "yaw_offset_deg"))
         if not ok or (key.endswith("_tau_s") and key != "velocity_tau_s" and value <= 0.0) or (
-                key == "max_accel_m_s2" and value <= 0.0):
+                key == "max_accel_m_s2" and value <= 0.0) or (key == "dead_time_s"
+                                                               and value > MAX_DEAD_TIME_S):
             raise ValueError(f"{path}.{key}", "must be a number >= 0 (yaw_offset_deg: any; "
-                             "time constants of the errors and the acceleration limit > 0)")
+                             "time constants of the errors and the acceleration limit > 0; "
+                             f"dead_time_s at most {MAX_DEAD_TIME_S:g})")
         changes[key] = float(value)
     return replace(PRESETS[name], **changes)

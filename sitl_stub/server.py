@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import math
@@ -216,6 +217,9 @@ class Stub:
         self.est = Estimator(model, sim.seed)
         self._ap_vel_ne = (math.nan, math.nan)   # last horizontal velocity the autopilot wanted
         self._ideal = model.ideal         # then the truth is the estimate: no conversion
+        #: the vehicle answers its commands this many physics steps late (its dead time)
+        self._late = collections.deque([VelocityCommand((0.0, 0.0, 0.0), 0.0)]
+                                       * round(model.dead_time_s / self.dt))
         personality = ArduCopter if sim.autopilot == "ardupilot" else Autopilot
         self.ap = personality(start if sim.start_airborne else scenario.start_ned_m,
                               sim.start_airborne, loss_timeout_s=sim.offboard_loss_timeout_s,
@@ -697,7 +701,11 @@ class Stub:
             est_pos = self.est_pos
             ap.supervise(self.t_s, est_pos, sim.pilot_takeover_s)
             cmd = ap.command(est_pos, self.est_yaw)
-            v.step(cmd if self._ideal else self._fly_estimate(cmd), self.dt)
+            flown = cmd if self._ideal else self._fly_estimate(cmd)
+            if self._late:                # a dead time: the command of dead_time_s ago
+                self._late.append(flown)
+                flown = self._late.popleft()
+            v.step(flown, self.dt)
             if not self._ideal:
                 self.est.step(self.dt)
             self.step_n += 1

@@ -132,3 +132,67 @@ def test_a_bad_vehicle_says_which_key(node, where):
 def test_a_preset_with_a_field_changed():
     model = model_from({"preset": "px4_sih", "vel_error_sigma_m_s": 0.1})
     assert model.vel_error_sigma_m_s == 0.1 and model.velocity_tau_s == PRESETS["px4_sih"].velocity_tau_s
+
+
+def test_a_dead_time_delays_the_vehicles_answer(tmp_path):
+    """``dead_time_s``: the vehicle answers a command that late. From rest, the first
+    velocity setpoint of a flight moves the true vehicle ``dead_time_s`` after it is set,
+    not at once (the ideal vehicle with only the dead time added)."""
+    firsts = {}
+    for dead in (0.0, 0.2):
+        doc = yaml.safe_load((ROOT / "config" / "paper_case1.yaml").read_text())
+        doc.setdefault("sim", {})["vehicle"] = {"preset": "ideal", "dead_time_s": dead}
+        truth = tmp_path / f"dead_{dead}.csv"
+        r, d = simulate(write_yaml(tmp_path, doc, f"dead_{dead}.yaml"), "--truth", str(truth))
+        assert d["outcome"] == "completed", r.stderr
+        with open(truth, newline="") as f:
+            rows = list(csv.DictReader(f))
+        t_sp = next(float(x["t_s"]) for x in rows if x["sp_vx_m_s"] not in ("", "nan")
+                    and math.hypot(float(x["sp_vx_m_s"]), float(x["sp_vy_m_s"])) > 0.5)
+        t_move = next(float(x["t_s"]) for x in rows
+                      if math.hypot(float(x["vn_m_s"]), float(x["ve_m_s"])) > 0.5)
+        firsts[dead] = t_move - t_sp
+    assert firsts[0.0] == pytest.approx(0.0, abs=0.021)
+    assert firsts[0.2] == pytest.approx(0.2, abs=0.021)
+
+
+def test_the_arducopter_preset_rounds_a_large_course_step_as_arducopter_sitl_did(tmp_path):
+    """At a 35 deg corner toward the vehicle the course steps by 34 deg at one switch;
+    ArduCopter SITL answered 0.2 s late and came 0.152 and 0.155 m nearer the line than the
+    closed form (session 13, tests/sitl::test_a_corner_holds_the_plan, docs/long-paths.md).
+    The arducopter preset, with its dead time, does the same within 0.05 m (without it: 0.02
+    m)."""
+    from companion.config import load_scenario
+    from companion.core.geometry import BrokenLine
+    from companion.core.plan import plan_scenario
+    from tests.helpers import closed_form_least_m
+
+    doc = yaml.safe_load((ROOT / "config" / "ardupilot_sitl.yaml").read_text())
+    doc["sim"]["vehicle"] = "arducopter"
+    beacons = doc["beacons"]
+    wall = math.atan2(beacons[-1]["east_m"] - beacons[0]["east_m"],
+                      beacons[-1]["north_m"] - beacons[0]["north_m"])
+    for b in beacons:
+        b["wall_deg"] = math.degrees(wall)
+    for turn in (-35.0, 0.0, 0.0, 0.0, 0.0):      # as the SITL test's _bent
+        wall += math.radians(turn)
+        last = beacons[-1]
+        beacons.append({"id": last["id"] + 1,
+                        "north_m": round(last["north_m"] + 5.0 * math.cos(wall), 9),
+                        "east_m": round(last["east_m"] + 5.0 * math.sin(wall), 9),
+                        "wall_deg": math.degrees(wall)})
+    path = write_yaml(tmp_path, doc)
+    sc = load_scenario(path)
+    (corner,) = sc.corner_schedule()
+    truth = tmp_path / "truth.csv"
+    r, d = simulate(path, "--truth", str(truth))
+    assert d["outcome"] == "completed", r.stderr
+    t_corner = next(s["t_s"] for s in d["switches"]
+                    if s["to_beacon"] == sc.beacons[corner.place].id)
+    line = BrokenLine.of(sc.frames)
+    with open(truth, newline="") as f:
+        across = min(line.clearance_m(float(x["est_north_m"]), float(x["est_east_m"]))
+                     for x in csv.DictReader(f) if float(x["t_s"]) >= t_corner
+                     and x["mode"] == "GUIDED")
+    under = closed_form_least_m(sc, plan_scenario(sc), corner.place + 1) - across
+    assert under == pytest.approx(0.153, abs=0.05)
