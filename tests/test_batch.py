@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from companion.config import flight_model, parse_scenario
@@ -174,6 +174,7 @@ def test_a_corner_and_a_long_sliding_window():
 @settings(max_examples=20, deadline=None)
 @given(n=st.integers(40, 49), bend_deg=st.floats(-6.0, 6.0).filter(lambda b: abs(b) > 0.5),
        every=st.integers(1, 5), seed=st.integers(0, 2**32 - 1))
+@example(n=40, bend_deg=-5.393039070286882, every=1, seed=3)     # a tie at an outer corner
 def test_the_batch_finds_the_nearest_piece_as_the_scalar_line_does(n, bend_deg, every, seed):
     """On a curve of many pieces the batch tries only each point's grid cell's pieces (or
     every piece, beyond the reach): the clearance and the piece's azimuth are the scalar

@@ -30,7 +30,7 @@ from companion.core.flight_model import (
     noise_sigma_rad,
     rest_times,
 )
-from companion.core.geometry import PIECE_CELL_M, PIECE_REACH_M
+from companion.core.geometry import PIECE_CELL_M, PIECE_REACH_M, PIECE_TIE_M
 from companion.core.guidance import (
     COURSE_MIN_SPEED_FRACTION,
     HALF_PI,
@@ -154,7 +154,7 @@ class _Line:
                 d_out = np.copysign(np.hypot(x - np.where(below, lo, hi), y),
                                     np.where(has_q, np.maximum(y, y_q), y))
             d = np.where((lo <= x) & (x <= hi), y, d_out)
-            closer = valid & (np.abs(d) < np.abs(best))
+            closer = valid & (np.abs(d) < np.abs(best) - PIECE_TIE_M)
             best = np.where(closer, d, best)
             az = np.where(closer, az_p[p], az)
         far = ~(np.abs(best) <= PIECE_REACH_M)
@@ -186,7 +186,7 @@ class _Line:
                 if p == last:
                     d_out = np.where(~below, np.copysign(np.hypot(x - end, y), y), d_out)
                 d = np.where(inside, y, d_out)
-            closer = np.abs(d) < np.abs(best)
+            closer = np.abs(d) < np.abs(best) - PIECE_TIE_M
             best = np.where(closer, d, best)
             az = np.where(closer, a, az)
         return best, az

@@ -202,7 +202,7 @@ class BrokenLine:
                 q = p - 1 if x < lo else p + 1
                 d = math.copysign(math.hypot(x - (lo if x < lo else hi), y), max(
                     y, frames[q].ned2wall(north_m, east_m)[1]) if 0 <= q < len(frames) else y)
-            if abs(d) < abs(best):
+            if abs(d) < abs(best) - PIECE_TIE_M:      # a tie: the first
                 best, piece = d, p
         return best, piece
 
@@ -213,6 +213,10 @@ class BrokenLine:
 #: layout; a point farther from every piece than that tries the whole line
 PIECE_CELL_M = 10.0
 PIECE_REACH_M = 10.0
+#: two pieces whose distances differ by less than this are a tie, and the first is the
+#: nearest (outside an outer corner both are the distance to the corner, equal but for the
+#: rounding of hypot, which differs between math and numpy)
+PIECE_TIE_M = 1e-9
 
 
 def _piece_cells(frames, bounds) -> tuple[dict, tuple[int, ...]]:
