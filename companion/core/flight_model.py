@@ -193,7 +193,7 @@ def lag_step(tau_s, dt_s):
     (E = exp(-dt/tau), Q = tau (1 - E); tau = 0: E = Q = 0, x follows u at once). Works on
     floats and arrays alike."""
     tau = np.asarray(tau_s, dtype=float)
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):     # a tau of 1e-310: E = 0
         e = np.where(tau > 0.0, np.exp(-dt_s / np.where(tau > 0.0, tau, 1.0)), 0.0)
     q = np.where(tau > 0.0, tau * (1.0 - e), 0.0)
     return e, q
