@@ -276,7 +276,7 @@ def test_a_failed_beacon_of_the_corner_takes_a_share_solved_for_it(tmp_path, ben
     doc = bent_case(bend_deg)
     sc = parse_scenario(doc)
     (corner,) = sc.corner_schedule()
-    assert [p for p, _ in corner.if_skipped] == [5, 6]
+    assert [p for p, _ in corner.if_skipped] == [5, 6]       # not 4: not handled (docs)
     whole = plan_scenario(sc).final_clearance_m
     for failed in (6, 7):
         plan = plan_scenario(sc, frozenset({failed}))
@@ -288,6 +288,24 @@ def test_a_failed_beacon_of_the_corner_takes_a_share_solved_for_it(tmp_path, ben
     assert [s["from_beacon"] for s in d["switches"]] == [1, 2, 3, 4, 5, 6, 8, 9, 10]
     assert d["final_clearance_m"] == pytest.approx(
         plan_scenario(sc, frozenset({7})).final_clearance_m, rel=0.02)
+
+
+def test_a_failed_beacon_before_a_corner_toward_the_vehicle(tmp_path):
+    """The beacon before a corner toward the vehicle failed: the switch that crosses the
+    corner comes where the one onto the failed beacon would have, earlier; the share solved
+    for that switch keeps the clearance within 1 % (the share meant for the corner's own
+    switch ended 1.6 m farther out). Against the stub too."""
+    doc = bent_case(-20.0)
+    sc = parse_scenario(doc)
+    (corner,) = sc.corner_schedule()
+    assert corner.if_skipped[0][0] == 4 and not corner.deferred
+    plan = plan_scenario(sc, frozenset({5}))
+    assert plan.final_clearance_m == pytest.approx(plan_scenario(sc).final_clearance_m, rel=0.01)
+    doc["sim"] = {**doc.get("sim", {}), "failed_beacons": [5]}
+    r, d = simulate(write_yaml(tmp_path, doc))
+    assert d["outcome"] == "completed", r.stderr
+    assert [s["from_beacon"] for s in d["switches"]] == [1, 2, 3, 4, 6, 7, 8, 9, 10]
+    assert d["final_clearance_m"] == pytest.approx(plan.final_clearance_m, rel=0.02)
 
 
 def test_toward_the_vehicle_the_share_is_taken_at_the_corners_switch():

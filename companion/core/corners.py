@@ -63,9 +63,10 @@ class CornerTurn:
     turn_rad: float         # the wall's turn, s wrap(A' - A): positive away from the vehicle
     share: float            # the share of it the course takes, 0..1
     at_place: int           # the switch where it is taken: ``place``, or ``place + 1``
-    #: (a place, the share): when the switch passes over that one beacon of the corner (a
-    #: failed beacon), the share taken at the switch onto the one after it instead, solved
-    #: for that beacon (the vehicle switches where it would have)
+    #: (a place, the share): when the switch passes over that one beacon (a failed beacon:
+    #: the corner's first, the one where a deferred share is taken, or the one before the
+    #: corner), the share taken at the switch onto the one after it instead, solved for the
+    #: flight that does so
     if_skipped: tuple[tuple[int, float], ...] = ()
 
     @property
@@ -249,6 +250,8 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
     n0, e0 = start_ne_m
     target = math.nan
     alpha = alpha1_rad
+    before_last = None        # (north, east, heading) where the switch onto a piece's last
+                              # beacon is: a flight that passes over that beacon crosses here
     for k, (frame, bs) in enumerate(zip(frames, piece_beacons_ne_m, strict=True)):
         x0, y0 = frame.ned2wall(n0, e0)
         xs = [frame.ned2wall(nb, eb)[0] for nb, eb in bs]
@@ -293,6 +296,14 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
                 out.append(CornerTurn(firsts[k], turn, f, firsts[k] + 1, skipped))
             elif now is not None:
                 f, c, _least = now
+                if before_last is not None:       # the beacon before the corner failed
+                    nb, eb, a_b = before_last
+                    xb, yb = frame.ned2wall(nb, eb)
+                    f_off = solve_fraction(Layout(layout.beacon_ids, layout.beacon_x_m, xb, yb,
+                                                  fov_rad), spacing, a_b, turn, target,
+                                           passes=1)
+                    if f_off is not None:
+                        skipped = ((firsts[k] - 1, f_off),) + skipped
                 out.append(CornerTurn(firsts[k], turn, f, firsts[k], skipped))
             else:
                 return fallback(k)
@@ -300,6 +311,14 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
         if not all(map(math.isfinite, (x_f, y_f, alpha))):
             return fallback(k + 1)
         n0, e0 = frame.wall2ned(x_f, y_f)
+        # the switch onto the piece's last beacon, when it is within the piece (not across a
+        # corner, nor before a step): there a flight that passes over that beacon crosses
+        before_last = None
+        if len(c.gain) >= 2 and len(xs) >= 2:
+            xb, yb, ab = (float(c.x_f_m[-2]), float(c.clearance_m[-2]),
+                          float(c.alpha_f_rad[-2]))
+            if all(map(math.isfinite, (xb, yb, ab))):
+                before_last = (*frame.wall2ned(xb, yb), ab)
     return tuple(out)
 
 
