@@ -186,3 +186,23 @@ def closed_form_least_m(sc, plan, from_segment: int, samples: int = 60) -> float
                                 .wall2ned(x, y))
                for j, (x, y) in enumerate(zip(xs, ys, strict=True))
                if j // samples + 1 >= from_segment)
+
+
+def extend_wall(doc: dict, *turns_deg: float) -> dict:
+    """``doc`` (a scenario, changed in place and returned) with one more beacon 5 m on for
+    each of ``turns_deg``, the wall turning by it (positive: away from the vehicle) at the
+    beacon before: ``20, 0, 0, 0, 0`` is a 20 deg corner at the last beacon with five
+    beacons beyond, ``4, 4, 4`` a curve. Every beacon gets its ``wall_deg``."""
+    beacons = doc["beacons"]
+    a = math.atan2(beacons[-1]["east_m"] - beacons[0]["east_m"],
+                   beacons[-1]["north_m"] - beacons[0]["north_m"])
+    for b in beacons:
+        b["wall_deg"] = math.degrees(a)
+    for turn in turns_deg:
+        a += math.radians(turn)
+        last = beacons[-1]
+        beacons.append({"id": last["id"] + 1,
+                        "north_m": round(last["north_m"] + 5.0 * math.cos(a), 9),
+                        "east_m": round(last["east_m"] + 5.0 * math.sin(a), 9),
+                        "wall_deg": math.degrees(a)})
+    return doc

@@ -165,23 +165,11 @@ def test_the_arducopter_preset_rounds_a_large_course_step_as_arducopter_sitl_did
     from companion.config import load_scenario
     from companion.core.geometry import BrokenLine
     from companion.core.plan import plan_scenario
-    from tests.helpers import closed_form_least_m
+    from tests.helpers import closed_form_least_m, extend_wall
 
     doc = yaml.safe_load((ROOT / "config" / "ardupilot_sitl.yaml").read_text())
     doc["sim"]["vehicle"] = "arducopter"
-    beacons = doc["beacons"]
-    wall = math.atan2(beacons[-1]["east_m"] - beacons[0]["east_m"],
-                      beacons[-1]["north_m"] - beacons[0]["north_m"])
-    for b in beacons:
-        b["wall_deg"] = math.degrees(wall)
-    for turn in (-35.0, 0.0, 0.0, 0.0, 0.0):      # as the SITL test's _bent
-        wall += math.radians(turn)
-        last = beacons[-1]
-        beacons.append({"id": last["id"] + 1,
-                        "north_m": round(last["north_m"] + 5.0 * math.cos(wall), 9),
-                        "east_m": round(last["east_m"] + 5.0 * math.sin(wall), 9),
-                        "wall_deg": math.degrees(wall)})
-    path = write_yaml(tmp_path, doc)
+    path = write_yaml(tmp_path, extend_wall(doc, -35.0, 0.0, 0.0, 0.0, 0.0))   # as in tests/sitl
     sc = load_scenario(path)
     (corner,) = sc.corner_schedule()
     truth = tmp_path / "truth.csv"

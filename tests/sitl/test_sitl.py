@@ -22,7 +22,7 @@ import yaml
 from companion.config import load_scenario
 from companion.core.geometry import BrokenLine
 from companion.core.plan import plan_scenario
-from tests.helpers import closed_form_least_m
+from tests.helpers import closed_form_least_m, extend_wall
 from tests.sitl.autopilots import ROOT, ArduCopterSitl, Px4Sih, fly, wait_for
 
 pytestmark = pytest.mark.sitl
@@ -62,23 +62,9 @@ def _scenario(ap, tmp_path: Path, **guidance) -> Path:
 
 
 def _bent(path: Path, *turns_deg: float) -> Path:
-    """The scenario at ``path`` with one more beacon 5 m on for each of ``turns_deg``, the
-    wall turning by it (positive: away from the vehicle) at the beacon before: ``20, 0, 0,
-    0, 0`` is a 20 deg corner at the last beacon with five beacons beyond, ``4, 4, 4`` a
-    curve."""
-    doc = yaml.safe_load(path.read_text())
-    beacons = doc["beacons"]
-    a = math.atan2(beacons[-1]["east_m"] - beacons[0]["east_m"],
-                   beacons[-1]["north_m"] - beacons[0]["north_m"])
-    for b in beacons:
-        b["wall_deg"] = math.degrees(a)
-    for turn in turns_deg:
-        a += math.radians(turn)
-        last = beacons[-1]
-        beacons.append({"id": last["id"] + 1,
-                        "north_m": round(last["north_m"] + 5.0 * math.cos(a), 9),
-                        "east_m": round(last["east_m"] + 5.0 * math.sin(a), 9),
-                        "wall_deg": math.degrees(a)})
+    """The scenario at ``path`` with one more beacon 5 m on for each of ``turns_deg``
+    (:func:`tests.helpers.extend_wall`)."""
+    doc = extend_wall(yaml.safe_load(path.read_text()), *turns_deg)
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
 
