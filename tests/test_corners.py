@@ -110,17 +110,20 @@ def test_a_bend_and_a_corner_fly_against_the_stub(tmp_path, bend_deg, heading_to
     assert [s["from_beacon"] for s in d["switches"]] == ids
     assert "corner: beacon 5 -> 6" in r.stderr
     # the share of the turn the course took, and where, as `plan` says it chose them:
-    # away from the vehicle, at the switch after the corner's
+    # away from the vehicle, at the switch after the corner's, and a small step at the
+    # corner's switch too (carried whole, the path would dip 0.046 m at 45 deg)
     (corner,) = parse_scenario(doc).corner_schedule()
-    assert corner.deferred and corner.at_place == 6
-    f = corner.share
-    assert f"the course carried on; {f:.3f} of the turn at the next switch" in r.stderr
+    assert corner.deferred and corner.at_place == 6 and -0.1 < corner.early_share < 0.0
+    f, e = corner.share, corner.early_share
+    now = f"taking {e:+.3f} of the turn" if e else "carried on"
+    assert f"the course {now}; {f:.3f} of the turn at the next switch" in r.stderr
     assert ("switch: beacon 6 -> 7, segment 7, N=" in r.stderr and f"the course taking "
             f"{f:.3f} of the turn of the corner onto beacon 6" in r.stderr)
     p = run_cli("plan", str(tmp_path / "scenario.yaml"))
+    when = (f"takes {e:+.3f} of it at the switch and {f:.3f} at the next" if e else
+            f"carried across the switch, then takes {f:.3f} of it at the next")
     assert (f"corner onto beacon 6: the wall turns {bend_deg:+.1f} deg (+: away from the "
-            f"vehicle); the course carried across the switch, then takes {f:.3f} of it at "
-            f"the next (onto beacon 7) (auto") in p.stdout
+            f"vehicle); the course {when} (onto beacon 7) (auto") in p.stdout
     assert abs(d["final_heading_deg"]) < heading_tol_deg
     rows = (tmp_path / "truth.csv").read_text().splitlines()
     head = rows[0].split(",")
@@ -229,19 +232,23 @@ def test_each_corners_own_share_gives_the_straight_walls_clearance_back(bend_deg
 @given(bend_deg=st.floats(2.0, 45.0), fov_deg=st.floats(65.0, 70.0))
 def test_across_a_corner_away_from_the_vehicle_the_course_turns_past_it(bend_deg, fov_deg):
     """"auto" at a corner away from the vehicle: the course is carried across the corner's
-    switch (which comes before the corner) and takes its share at the next one, so the
-    closed-form path comes no nearer the line than at that switch but for 2 mm per degree of
-    the corner (taking the share at the corner's switch cut toward the corner by about
-    20 mm per degree), and still ends where the straight wall does."""
+    switch (which comes before the corner) but for a small early step, and takes the rest
+    of its share at the next one, so the closed-form path comes no nearer the line than at
+    that switch but for 10 mm (taking the share at the corner's switch cut toward the corner
+    by about 20 mm per degree; carried across with no early step, 2 mm per degree), and
+    still ends where the straight wall does."""
     guidance = {"fov_deg": fov_deg, "initial_heading_deg": 20}
     sc = parse_scenario(bent_case(bend_deg, guidance=guidance))
     (corner,) = sc.corner_schedule()
     assert corner.deferred and corner.at_place == corner.place + 1 == 6
-    assert sc.place_course_steps()[6] == pytest.approx(corner.share * math.radians(bend_deg))
+    steps = sc.place_course_steps()
+    assert steps[6] == pytest.approx(corner.share * math.radians(bend_deg))
+    assert steps[5] == pytest.approx(corner.early_share * math.radians(bend_deg))
+    assert abs(corner.early_share) < 0.2
     plan = plan_scenario(sc)
     assert not plan.open_reason
     dip = plan.segments[4].clearance_m - closed_form_least_m(sc, plan, 6)
-    assert dip < 0.002 * bend_deg
+    assert dip < 0.01
     straight = plan_scenario(parse_scenario(long_case(10, speed_m_s=2.0, guidance=guidance)))
     assert plan.final_clearance_m == pytest.approx(straight.final_clearance_m, rel=0.01)
 
@@ -250,19 +257,26 @@ def test_across_a_corner_away_from_the_vehicle_the_course_turns_past_it(bend_deg
                                                  (50, 45)])
 def test_auto_takes_the_share_where_the_path_comes_least_near_the_line(monkeypatch, fov_deg,
                                                                        bend_deg):
-    """Of the two switches (the corner's, the next), auto takes the one whose closed-form
-    path comes least near the line: never nearer than the share taken at the corner's
-    switch. With a 50 deg field of view at 45 deg that is the corner's own switch (carried
-    across it, the course would come 0.06 m nearer)."""
+    """Of the schedules (the share at the corner's switch, at the next, or split between
+    them), auto takes the one whose closed-form path comes least near the line: never
+    nearer than the share taken at the corner's switch, nor than the share carried whole
+    to the next switch. Where the carried path dips (a sharp corner, a narrow field of
+    view) the split keeps it farther out: at 50 deg, 45 deg, 3.09 m against 2.07 m at the
+    corner's switch and 2.00 m carried."""
     guidance = {"fov_deg": fov_deg, "initial_heading_deg": 20}
     sc = parse_scenario(bent_case(bend_deg, guidance=guidance))
     auto = closed_form_least_m(sc, plan_scenario(sc), 6)
     (corner,) = sc.corner_schedule()
-    monkeypatch.setattr(corners, "_deferred", lambda *a: None)
+    assert corner.deferred
+    monkeypatch.setattr(corners, "_best_split", lambda *a, **k: None)
+    carried = closed_form_least_m(sc, plan_scenario(sc), 6)
+    assert auto >= carried - 1e-12
+    monkeypatch.setattr(corners, "_deferred", lambda *a, **k: None)
     (at_switch,) = sc.corner_schedule()
     assert not at_switch.deferred
     assert auto >= closed_form_least_m(sc, plan_scenario(sc), 6) - 1e-12
-    assert corner.deferred is not ((fov_deg, bend_deg) == (50, 45))
+    if (fov_deg, bend_deg) == (50, 45):
+        assert auto > 3.0 > 2.1 > carried
 
 
 @pytest.mark.parametrize("bend_deg", [20.0, 45.0])

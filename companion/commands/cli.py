@@ -91,16 +91,22 @@ def _print_corners(scenario, corners) -> None:
            if scenario.guidance.corner_turn_fraction is None else "guidance.corner_turn_fraction")
     ids = [b.id for b in scenario.beacons]
     if len(corners) > PLAN_FULL_CORNERS:
-        shares = [c.share for c in corners]
+        shares = [c.share + c.early_share for c in corners]
         later = sum(c.deferred for c in corners)
+        split = sum(c.deferred and c.early_share != 0.0 for c in corners)
         print(f"{len(corners)} corners: the course takes {min(shares):.3f}-{max(shares):.3f} "
               f"of each turn, {len(corners) - later} at the corner's switch, {later} at the "
-              f"next ({how})")
+              f"next ({split} of them split with the corner's switch) ({how})")
         return
     for c in corners:
-        when = (f"carried across the switch, then takes {c.share:.3f} of it at the next "
-                f"(onto beacon {ids[c.at_place]})" if c.deferred
-                else f"takes {c.share:.3f} of it at the switch")
+        if c.deferred and c.early_share:
+            when = (f"takes {c.early_share:+.3f} of it at the switch and {c.share:.3f} at the "
+                    f"next (onto beacon {ids[c.at_place]})")
+        elif c.deferred:
+            when = (f"carried across the switch, then takes {c.share:.3f} of it at the next "
+                    f"(onto beacon {ids[c.at_place]})")
+        else:
+            when = f"takes {c.share:.3f} of it at the switch"
         print(f"corner onto beacon {ids[c.place]}: the wall turns {math.degrees(c.turn_rad):+.1f}"
               f" deg (+: away from the vehicle); the course {when} ({how})")
 

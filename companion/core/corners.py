@@ -22,8 +22,13 @@ cuts toward the corner: the clearance dipped 0.4 m at a 20 deg corner and 1.5 m 
 So at a corner away from the vehicle the course is carried on across the corner's switch and
 takes its share at the next one, past the corner (when the new piece has a second beacon and
 that share is in closed form); toward the vehicle the share is taken at the corner's switch,
-which does not dip. The corners are chained in order from the designed start, as ``plan``
-chains them; the flight takes each step on the heading it actually has at the switch.
+which does not dip. Where the path carried across the corner still comes nearer the line
+than the switch (a sharp corner, a narrow field of view: the law's own turn onto the
+corner's beacon cuts it), the corner's switch takes a small step too (an *early share*, of
+either sign) and the next switch the rest, the early share chosen so the closed-form path
+across the corner comes least near the line. The corners are chained in order from the
+designed start, as ``plan`` chains them; the flight takes each step on the heading it
+actually has at the switch.
 """
 
 from __future__ import annotations
@@ -46,13 +51,29 @@ _PASSES = 2         # two by linear interpolation: (1/16)^2 of the interval, ~1e
 _CONVERGED_RAD = 1e-9   # the heading that counts as converged (~1e-8 m of clearance)
 _LOOK_MARGIN_RAD = 1e-6
 #: across a corner the closed-form path is measured at this many points a segment, over
-#: the first segments of the new piece, to the pieces this near the corner
+#: the first segments of the new piece, to the pieces this near the corner; where an early
+#: share is searched for, at the finer count (the coarse one aliases millimetres of the
+#: path's least into the search's choice)
 _PATH_SAMPLES = 16
+_FINE_PATH_SAMPLES = 64
 _ACROSS_SEGMENTS = 2
 _NEAR_PIECES = 2
 #: a corner's share is taken at the next switch without trying the corner's own when the
 #: path comes no nearer the line than the switch but for this, m
 _DIP_SLACK_M = 1e-3
+#: the early share's search (a corner away whose carried path dips): the interval, as a
+#: share of the turn (negative: a step away from the new wall), a grid over it, and golden
+#: section steps around the grid's best
+_EARLY_RANGE = (-0.5, 1.0)
+_EARLY_GRID = 9
+_EARLY_REFINE = 8
+#: the early step keeps the corner's beacon this far inside the field of view, radians
+_EARLY_LOOK_MARGIN_RAD = math.radians(5.0)
+#: a split's second share must be a root: its flight converges this near the target, m
+_SPLIT_TARGET_M = 1e-3
+#: ... and the early share is searched for only when the carried path dips more than this
+#: under the switch (less is not worth a second step, nor the search's 20-60 ms a corner)
+_SPLIT_MIN_DIP_M = 5e-3
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,13 +82,16 @@ class CornerTurn:
 
     place: int              # the place of the new piece's first beacon
     turn_rad: float         # the wall's turn, s wrap(A' - A): positive away from the vehicle
-    share: float            # the share of it the course takes, 0..1
+    share: float            # the share of it the course takes at ``at_place``, 0..1
     at_place: int           # the switch where it is taken: ``place``, or ``place + 1``
     #: (a place, the share): when the switch passes over that one beacon (a failed beacon:
     #: the corner's first, the one where a deferred share is taken, or the one before the
     #: corner), the share taken at the switch onto the one after it instead, solved for the
     #: flight that does so
     if_skipped: tuple[tuple[int, float], ...] = ()
+    #: a deferred share's early part: the share taken at the corner's own switch (negative:
+    #: a step away from the new wall), the rest (``share``) at the next
+    early_share: float = 0.0
 
     @property
     def deferred(self) -> bool:
@@ -104,6 +128,8 @@ def course_steps_rad(corners, n_places: int) -> tuple[float, ...]:
     turn, at the switch where it is taken."""
     steps = [0.0] * n_places
     for c in corners:
+        if c.early_share and c.place < n_places:
+            steps[c.place] += c.early_share * c.turn_rad
         if c.at_place < n_places:
             steps[c.at_place] += c.share * c.turn_rad
     return tuple(steps)
@@ -267,18 +293,31 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
             turn = turns[k - 1]
             # across the corner only the pieces near it can be the nearest
             line = BrokenLine.of(frames[max(0, k - _NEAR_PIECES):k + _NEAR_PIECES + 1])
-            later = _deferred(frame, line, layout, spacing, alpha + turn, turn, target) if (
-                turn > 0.0 and len(xs) >= 2) else None
+            away = turn > 0.0 and len(xs) >= 2
+            later = _deferred(frame, line, layout, spacing, alpha, turn, target) if away else None
             now = None
-            # both paths start at the switch, so neither comes less near the line than the
+            # every path starts at the switch, so none comes less near the line than the
             # switch is: one within _DIP_SLACK_M of it cannot be bettered by more
-            if later is None or later[2] < line.clearance_m(n0, e0) - _DIP_SLACK_M:
+            at_switch = line.clearance_m(n0, e0)
+            samples = _PATH_SAMPLES
+            if away and (later is None or later[2] < at_switch - _SPLIT_MIN_DIP_M):
+                samples = _FINE_PATH_SAMPLES         # every path measured finely from here
+                if later is not None:
+                    later = _deferred(frame, line, layout, spacing, alpha, turn, target,
+                                      samples=samples)
+                split = _best_split(frame, line, layout, spacing, alpha, turn, target,
+                                    at_switch - _DIP_SLACK_M)
+                # a split is a second step: worth it only for more than the slack
+                if split is not None and (later is None
+                                          or split[2] > later[2] + _DIP_SLACK_M):
+                    later = split
+            if later is None or later[2] < at_switch - _DIP_SLACK_M:
                 f = solve_fraction(layout, spacing, alpha, turn, target)
                 if f is not None:
                     a_now = switch_heading_rad(alpha, frame.side, frames[k - 1].azimuth_rad,
                                                frame.azimuth_rad, f * turn)
                     c = _chain(layout, a_now)
-                    now = (f, c, _least_clearance_m(frame, line, xs, c))
+                    now = (f, c, _least_clearance_m(frame, line, xs, c, samples=samples))
             # a failed corner beacon: the switch onto the one after it takes a share
             # solved for it (the vehicle switches where it would have onto the first)
             first_off = _without_first(layout)
@@ -286,14 +325,14 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
                      if first_off is not None else None)
             skipped = () if f_off is None else ((firsts[k], f_off),)
             if later is not None and (now is None or later[2] > now[2]):
-                f, c, _least, rest, a_rest = later
+                f, c, _least, rest, a_rest, early = later
                 second_off = _without_first(rest)
                 f_off = (solve_fraction(second_off, spacing, a_rest - turn, turn, target,
                                         passes=1)
                          if second_off is not None else None)
                 if f_off is not None:
                     skipped += ((firsts[k] + 1, f_off),)
-                out.append(CornerTurn(firsts[k], turn, f, firsts[k] + 1, skipped))
+                out.append(CornerTurn(firsts[k], turn, f, firsts[k] + 1, skipped, early))
             elif now is not None:
                 f, c, _least = now
                 if before_last is not None:       # the beacon before the corner failed
@@ -336,12 +375,13 @@ def _chain(layout: Layout, alpha_rad: float, n_segments: int | None = None) -> C
 
 
 def _least_clearance_m(frame: WallFrame, line: BrokenLine, beacon_x_m, c: Chain,
-                       segments: int = _ACROSS_SEGMENTS) -> float:
+                       segments: int = _ACROSS_SEGMENTS, samples: int = _PATH_SAMPLES
+                       ) -> float:
     """The least distance from the line along a chain's closed-form path across a corner
-    (eq. 6 along its first ``segments``, :data:`_PATH_SAMPLES` points a segment), metres
+    (eq. 6 along its first ``segments``, ``samples`` points a segment), metres
     (inf: none finite)."""
     least = math.inf
-    u = np.linspace(0.0, 1.0, _PATH_SAMPLES)
+    u = np.linspace(0.0, 1.0, samples)
     for k in range(min(len(c.gain), segments)):
         th_i, th_f, gain = float(c.theta_i_rad[k]), float(c.theta_f_rad[k]), float(c.gain[k])
         look_i = float(c.alpha_i_rad[k]) - th_i
@@ -357,19 +397,45 @@ def _least_clearance_m(frame: WallFrame, line: BrokenLine, beacon_x_m, c: Chain,
 
 
 def _deferred(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: float,
-              carried_rad: float, turn_rad: float, target_m: float):
+              alpha_rad: float, turn_rad: float, target_m: float, early: float = 0.0,
+              root_only: bool = False, samples: int = _PATH_SAMPLES):
     """A corner away from the vehicle, its share taken at the switch after the corner's:
-    the course carried across the first segment of the new piece (``carried_rad``, in its
-    frame), the share solved at the next switch. Returns (share, the chain of the rest of
-    the piece from that switch, the least clearance along the piece, the rest of the piece
-    as a layout, the heading at that switch before the step), or None when either part is
-    not in closed form."""
-    theta = layout.theta1_rad
-    look = carried_rad - theta
-    if not (-HALF_PI < theta < 0.0 and layout.start_y_m > 0.0 and 0.0 < look
-            < layout.sigma_max_rad):
+    the course carried across the first segment of the new piece but for an ``early`` share
+    of the turn taken at the corner's switch, the rest solved at the next switch.
+
+    Parameters
+    ----------
+    frame, line : WallFrame, BrokenLine
+        The new piece's frame, and the pieces near the corner.
+    layout : Layout
+        The new piece in its frame, from the vehicle's place at the corner's switch.
+    spacing_m : float
+    alpha_rad : float
+        The heading at the corner's switch, in the old frame, radians.
+    turn_rad, target_m : float
+    early : float
+        The share taken at the corner's switch (0: the course carried on).
+    root_only : bool
+        None unless the rest's share is a root (its flight converges to the target).
+    samples : int
+        Points a segment where the path is measured.
+
+    Returns
+    -------
+    tuple or None
+        (the rest's share, the chain of the rest of the piece from the next switch, the
+        least clearance across the corner, the rest of the piece as a layout, the heading at
+        that switch before its step, ``early``), or None when a part is not in closed form
+        (the corner's beacon must be in view from the course carried into the switch, where
+        the flight acquires it, and from the stepped one).
+    """
+    theta, fov = layout.theta1_rad, layout.sigma_max_rad
+    carried = alpha_rad + turn_rad
+    stepped = carried - early * turn_rad
+    if not (-HALF_PI < theta < 0.0 and layout.start_y_m > 0.0 and 0.0 < carried - theta < fov
+            and 0.0 < stepped - theta < fov):
         return None
-    first = _chain(layout, carried_rad, n_segments=1)
+    first = _chain(layout, stepped, n_segments=1)
     x, y, alpha = float(first.x_f_m[0]), float(first.clearance_m[0]), float(first.alpha_f_rad[0])
     if not all(map(math.isfinite, (x, y, alpha))):
         return None
@@ -378,7 +444,74 @@ def _deferred(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: flo
     f = solve_fraction(rest, spacing_m, alpha - turn_rad, turn_rad, target_m)
     if f is None:
         return None
-    c = _chain(rest, switch_heading_rad(alpha, 1.0, 0.0, 0.0, f * turn_rad))
-    least = min(_least_clearance_m(frame, line, layout.beacon_x_m, first),
-                _least_clearance_m(frame, line, rest.beacon_x_m, c, _ACROSS_SEGMENTS - 1))
-    return f, c, least, rest, alpha
+    a_rest = switch_heading_rad(alpha, 1.0, 0.0, 0.0, f * turn_rad)
+    if root_only:
+        with np.errstate(all="ignore"):
+            miss = converged_clearance_m(rest, a_rest, spacing_m, _CONVERGED_RAD) - target_m
+        if not abs(float(miss)) <= _SPLIT_TARGET_M:
+            return None
+    c = _chain(rest, a_rest)
+    least = min(_least_clearance_m(frame, line, layout.beacon_x_m, first, 1, samples),
+                _least_clearance_m(frame, line, rest.beacon_x_m, c, _ACROSS_SEGMENTS - 1,
+                                   samples))
+    return f, c, least, rest, alpha, early
+
+
+def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: float,
+                alpha_rad: float, turn_rad: float, target_m: float, cap_m: float):
+    """The deferred share with the early share whose closed-form path across the corner
+    comes least near the line, as :func:`_deferred` returns it, or None.
+
+    A grid over the early shares that keep the corner's beacon in view (only splits whose
+    rest converges to the target), then around its best: where some early share keeps the
+    path as far from the line as the switch is (``cap_m``, no path can do better), the
+    smallest such share (bisection toward 0: the least step that does not dip), else
+    golden-section steps to the best.
+    """
+    c0 = alpha_rad + turn_rad - layout.theta1_rad      # the look from the carried course
+    margin = _EARLY_LOOK_MARGIN_RAD
+    lo = max(_EARLY_RANGE[0], (c0 - layout.sigma_max_rad + margin) / turn_rad)
+    hi = min(_EARLY_RANGE[1], (c0 - margin) / turn_rad)
+    if not lo < hi:
+        return None
+    memo: dict[float, tuple | None] = {}
+
+    def score(e: float) -> float:
+        if e not in memo:
+            memo[e] = _deferred(frame, line, layout, spacing_m, alpha_rad, turn_rad, target_m,
+                                e, root_only=True, samples=_FINE_PATH_SAMPLES)
+        got = memo[e]
+        return -math.inf if got is None else min(got[2], cap_m)
+
+    grid = sorted({*(float(e) for e in np.linspace(lo, hi, _EARLY_GRID)),
+                   *((0.0,) if lo < 0.0 < hi else ())})
+    scores = [score(e) for e in grid]
+    best = max(scores)
+    if best == -math.inf:
+        return None
+    if best >= cap_m:
+        # the plateau's edge nearest 0: between the capped share nearest 0 and the next
+        # share toward 0 (one that dips, or 0 itself)
+        on = min((e for e, x in zip(grid, scores, strict=True) if x >= cap_m), key=abs)
+        toward = [e for e in grid if abs(e) < abs(on) and (e <= 0.0) == (on <= 0.0)]
+        if toward:
+            off = max(toward, key=abs)
+            for _ in range(_EARLY_REFINE):
+                mid = 0.5 * (on + off)
+                if score(mid) >= cap_m:
+                    on = mid
+                else:
+                    off = mid
+        return memo[on]
+    j = scores.index(best)
+    a, b = grid[max(j - 1, 0)], grid[min(j + 1, len(grid) - 1)]
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    u, v = b - g * (b - a), a + g * (b - a)
+    for _ in range(_EARLY_REFINE):
+        if score(u) >= score(v):
+            b, v = v, u
+            u = b - g * (b - a)
+        else:
+            a, u = u, v
+            v = a + g * (b - a)
+    return memo[max(memo, key=score)]

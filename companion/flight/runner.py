@@ -123,8 +123,10 @@ def _step_notes(corners, ids) -> dict:
     notes = {}
     for c in corners:
         if c.deferred:
+            now = (f"taking {c.early_share:+.3f} of the turn" if c.early_share
+                   else "carried on")
             notes[(EventKind.CORNER, c.place)] = (
-                f", the course carried on; {c.share:.3f} of the turn at the next switch")
+                f", the course {now}; {c.share:.3f} of the turn at the next switch")
             notes[(EventKind.SEGMENT_SWITCH, c.at_place)] = (
                 f", the course taking {c.share:.3f} of the turn of the corner onto beacon "
                 f"{ids[c.place]}")
