@@ -7,6 +7,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from companion.config import Scenario, pieces
 from companion.core.analysis import HALF_PI, Layout, chain, n_min, segments_to_heading_fraction
 from companion.core.corners import CornerTurn, switch_heading_rad, switch_step_rad
@@ -132,7 +134,8 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
                         break
                 if reason:
                     break
-            c = chain(layout, alpha1)
+            with np.errstate(all="ignore"):   # a segment out of closed form: nan, said below
+                c = chain(layout, alpha1)
             k0 = len(rows)
             rows += [
                 SegmentPlan(k0 + k + 1, bid, float(c.gain[k]), deg(c.alpha_i_rad[k]),
@@ -148,7 +151,8 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
         if reason:
             break
     alpha1 = scenario.guidance.initial_heading_rad
-    c1 = chain(first_layout, alpha1)
+    with np.errstate(all="ignore"):
+        c1 = chain(first_layout, alpha1)
     nm = n_min(float(c1.beta[0]), float(c1.beta[1]) if len(c1.beta) > 1 else float(c1.beta[0]),
                scenario.guidance.final_heading_fraction)
     needed = segments_to_heading_fraction(first_layout, alpha1,
