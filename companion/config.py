@@ -25,7 +25,13 @@ from typing import Any
 from companion.adapters import files
 from companion.core.analysis import ClearanceOutOfRange, Layout, design_initial_heading
 from companion.core.beacon_index import BeaconIndex
-from companion.core.corners import CornerTurn, corner_schedule, course_steps_rad, skip_steps_rad
+from companion.core.corners import (
+    CornerTurn,
+    after_skip_steps_rad,
+    corner_schedule,
+    course_steps_rad,
+    skip_steps_rad,
+)
 from companion.core.flight_model import Dispersion, FlightModel
 from companion.core.geometry import WallFrame, wrap_pi
 from companion.errors import ConfigError
@@ -288,6 +294,13 @@ class Scenario:
         """The course's step at a switch that passes over one beacon of a corner, by (from
         place, onto place), radians (:func:`companion.core.corners.skip_steps_rad`)."""
         return skip_steps_rad(self.corner_schedule() if corners is None else corners)
+
+    def after_skip_course_steps(self, corners: tuple[CornerTurn, ...] | None = None
+                                ) -> dict[tuple[int, int], float]:
+        """The course's step at a switch onto a place after one that passed over a failed
+        beacon of a corner, by (place passed over, onto place), radians
+        (:func:`companion.core.corners.after_skip_steps_rad`)."""
+        return after_skip_steps_rad(self.corner_schedule() if corners is None else corners)
 
     def place_frames(self) -> tuple[WallFrame, ...]:
         """The wall frame of each beacon's piece, by place."""
@@ -798,6 +811,7 @@ def flight_model(sc: Scenario, max_time_s: float | None = None) -> FlightModel:
     frames = sc.frames
     corners = sc.corner_schedule()
     skips = sc.skip_course_steps(corners)
+    after = sc.after_skip_course_steps(corners)
     return FlightModel(
         beacons_ne_m=tuple((b.north_m, b.east_m) for b in sc.beacons),
         beacon_frames=sc.place_frames(), frames=frames,
@@ -808,6 +822,7 @@ def flight_model(sc: Scenario, max_time_s: float | None = None) -> FlightModel:
         min_clearance_m=g.min_clearance_m, bias_window_s=g.bias_window_s,
         course_steps_rad=sc.place_course_steps(corners),
         skip_steps_rad=tuple((a, b, x) for (a, b), x in sorted(skips.items())),
+        after_skip_steps_rad=tuple((a, b, x) for (a, b), x in sorted(after.items())),
         lead_tau_s=v.velocity_tau_s,
         tick_s=1.0 / rate, substeps=round(phys / rate),
         sensor_ticks=round(rate / sens),

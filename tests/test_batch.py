@@ -8,12 +8,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from companion.config import flight_model, parse_scenario
 from companion.core.batch import _Line, fly_batch
 from companion.core.flight_model import Dispersion, SampleDraws, draw_flights
+from companion.core.plan import plan_scenario
 from companion.core.reference import OUTCOMES, as_arrays, fly_references
 from tests.helpers import bent_case, case1, curved_case
 
@@ -169,6 +171,26 @@ def test_a_corner_and_a_long_sliding_window():
     refs, res = run_both(doc, disp, 4, 5)
     assert_same(refs, res)
     assert max(r.segments for r in refs) > 20
+
+
+@pytest.mark.parametrize(("bend_deg", "failed"), [(20.0, 5), (20.0, 6), (45.0, 6)])
+def test_a_failed_beacon_at_a_corner_takes_its_split_in_the_batch_too(bend_deg, failed):
+    """A failed beacon at a corner away from the vehicle: the crossing's early share and the
+    step after it (``CornerTurn.after_skip``) in the batch as in the scalar core, flight for
+    flight; and the flights end where the closed form says."""
+    doc = bent_case(bend_deg, guidance={"fov_deg": 70, "initial_heading_deg": 20})
+    doc["sim"] = {"failed_beacons": [failed]}
+    sc = parse_scenario(doc)
+    assert any(p == failed - 1 for c in sc.corner_schedule() for p, _q, _x in c.after_skip)
+    disp = Dispersion(bearing_noise_rad=math.radians(0.2), dropout=0.03)
+    refs, res = run_both(doc, disp, 4, 7)
+    assert_same(refs, res)
+    plan = plan_scenario(sc, frozenset({failed}))
+    # (flight 4 of seed 7 loses the beacon after the failed one to a dropout at the
+    # crossing tick: the core waits a tick for it rather than passing over it too)
+    for r in refs:
+        assert r.outcome == "completed" and r.segments == 9
+        assert r.final_clearance_m == pytest.approx(plan.final_clearance_m, rel=0.03)
 
 
 @settings(max_examples=20, deadline=None)

@@ -279,29 +279,65 @@ def test_auto_takes_the_share_where_the_path_comes_least_near_the_line(monkeypat
         assert auto > 3.0 > 2.1 > carried
 
 
-@pytest.mark.parametrize("bend_deg", [20.0, 45.0])
-def test_a_failed_beacon_of_the_corner_takes_a_share_solved_for_it(tmp_path, bend_deg):
-    """The paper's Case 3 at a corner away from the vehicle: with the corner's first beacon
-    (6) or the one after it (7, where the share is taken) failed, the switch passes over it
-    from where it would have switched onto it, and takes the share solved for the beacon it
-    lands on (``CornerTurn.if_skipped``): the flight ends within 1 % of the clearance with
-    none failed (the share meant for the failed beacon ended 0.5 m nearer the wall with 7
-    failed, 0.5 m farther with 6). Against the stub too, with 7 failed."""
-    doc = bent_case(bend_deg)
+def _truth_least_m(truth, line, t_from_s: float, mode: str = "OFFBOARD") -> float:
+    """The least true distance from the line in a stub's --truth CSV from ``t_from_s`` on."""
+    import csv
+    with open(truth, newline="") as f:
+        return min(line.clearance_m(float(x["north_m"]), float(x["east_m"]))
+                   for x in csv.DictReader(f) if float(x["t_s"]) >= t_from_s
+                   and x["mode"] == mode)
+
+
+@pytest.mark.parametrize(("bend_deg", "failed"), [(20.0, 5), (20.0, 6), (45.0, 6)])
+def test_a_failed_beacon_at_a_corner_away_takes_a_split_solved_for_it(tmp_path, bend_deg,
+                                                                       failed):
+    """The paper's Case 3 at a corner away from the vehicle. Every failed beacon moves the
+    switch that crosses the corner: with the corner's first beacon (6) failed it comes where
+    the switch onto 6 would have, before the corner; with the one before the corner (5)
+    failed, a segment earlier still. The crossing takes an early share solved for that
+    flight (``CornerTurn.if_skipped``) and the switch after it the rest
+    (``CornerTurn.after_skip``): in closed form the flight never comes nearer the line than
+    with none failed, but for 10 mm (taking the corner's whole share at the crossing, it
+    came 0.41 m nearer at 20 deg with 6 failed, 1.22 m at 45 deg; with 5 failed it converged
+    0.45 m nearer the wall), and converges to the same clearance within 1 %. Against the stub
+    too."""
+    doc = bent_case(bend_deg, after=10)
     sc = parse_scenario(doc)
     (corner,) = sc.corner_schedule()
-    assert [p for p, _ in corner.if_skipped] == [5, 6]       # not 4: not handled (docs)
-    whole = plan_scenario(sc).final_clearance_m
-    for failed in (6, 7):
-        plan = plan_scenario(sc, frozenset({failed}))
-        assert not plan.open_reason and len(plan.segments) == 9
-        assert plan.final_clearance_m == pytest.approx(whole, rel=0.01), failed
-    doc["sim"] = {**doc.get("sim", {}), "failed_beacons": [7]}
-    r, d = simulate(write_yaml(tmp_path, doc))
+    places = {p for p, _ in corner.if_skipped}
+    assert {5, 6} <= places and (4 in places) is (bend_deg == 20.0)   # 45: 6 behind then
+    assert {(p, q) for p, q, _ in corner.after_skip} == (
+        {(4, 6), (5, 7)} if bend_deg == 20.0 else {(5, 7)})
+    whole = plan_scenario(sc)
+    plan = plan_scenario(sc, frozenset({failed}))
+    assert not plan.open_reason and len(plan.segments) == 14
+    assert plan.final_clearance_m == pytest.approx(whole.final_clearance_m, rel=0.01)
+    assert closed_form_least_m(sc, plan, 4) > closed_form_least_m(sc, whole, 4) - 0.01
+    doc["sim"] = {**doc.get("sim", {}), "failed_beacons": [failed]}
+    truth = tmp_path / "truth.csv"
+    r, d = simulate(write_yaml(tmp_path, doc), "--truth", str(truth))
     assert d["outcome"] == "completed", r.stderr
-    assert [s["from_beacon"] for s in d["switches"]] == [1, 2, 3, 4, 5, 6, 8, 9, 10]
-    assert d["final_clearance_m"] == pytest.approx(
-        plan_scenario(sc, frozenset({7})).final_clearance_m, rel=0.02)
+    ids = [b["id"] for b in doc["beacons"]]
+    assert [s["from_beacon"] for s in d["switches"]] == [i for i in ids if i != failed]
+    assert d["final_clearance_m"] == pytest.approx(plan.final_clearance_m, rel=0.02)
+    # the log says the steps the flight took, not the corner's plan for a flight with none
+    crossing = f"switch: beacon {failed - 1} -> {failed + 1}, segment {failed}"
+    assert crossing in r.stderr and "(a beacon passed over here)" in r.stderr
+    assert (f"switch: beacon {failed + 1} -> {failed + 2}" in r.stderr
+            and "(a beacon passed over at the switch before)" in r.stderr)
+    t_4 = next(s["t_s"] for s in d["switches"] if s["to_beacon"] == 4)
+    assert _truth_least_m(truth, BrokenLine.of(sc.frames), t_4) > (
+        closed_form_least_m(sc, plan, 4) - 0.05)
+
+
+def test_a_step_after_a_switch_that_passed_over_one_beacon():
+    """``switch_step_rad``: the step of ``after`` only at a switch that passes over none,
+    after one that passed over that beacon alone; else the place's own."""
+    steps, after = (0.0, 0.1, 0.2, 0.3), {(1, 3): 0.5}
+    assert corners.switch_step_rad(steps, {}, 3, 3, after, 1) == 0.5
+    assert corners.switch_step_rad(steps, {}, 3, 3, after, -1) == 0.3
+    assert corners.switch_step_rad(steps, {}, 3, 3, after, 2) == 0.3
+    assert corners.switch_step_rad(steps, {}, 2, 3, after, 1) == pytest.approx(0.5)  # 2 + 3
 
 
 def test_a_failed_beacon_before_a_corner_toward_the_vehicle(tmp_path):

@@ -114,6 +114,24 @@ def test_the_nearest_piece_is_the_whole_scans_to_the_last_bit(turns, piece_m, si
                 assert line.nearest(n, e) == line._nearest_of(range(len(line.frames)), n, e)
 
 
+@given(st.lists(st.sampled_from([-20.0, -5.0, 0.0, 3.0, 15.0, 40.0, 165.0]), min_size=1,
+                max_size=5),
+       st.floats(2.0, 50.0), st.sampled_from([WALL_LEFT, WALL_RIGHT]),
+       st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0)), min_size=1,
+                max_size=20))
+def test_many_points_at_once_are_each_points_clearance(turns, piece_m, side, points):
+    """``clearances_m`` (numpy, the corner schedule's paths) is ``clearance_m`` point by
+    point, within an ulp or two (numpy's hypot is not math's)."""
+    import numpy as np
+    line = BrokenLine.of(_polyline(turns, piece_m, side))
+    extent = piece_m * (len(turns) + 1)
+    n = np.array([u * extent for u, _ in points])
+    e = np.array([v * extent for _, v in points])
+    got = line.clearances_m(n, e)
+    want = [line.clearance_m(a, b) for a, b in zip(n.tolist(), e.tolist(), strict=True)]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+
+
 def test_a_long_curved_lines_nearest_costs_the_same_as_a_short_ones():
     """Cost per tick must not grow with the layout (issue 14): the pieces tried for a
     point beside a 400-piece curve are as few as beside a 4-piece one."""

@@ -102,6 +102,23 @@ def test_a_dropout_of_the_first_beacon_in_the_first_sample_does_not_skip_it():
     assert c.phase is Phase.TRACKING and c.active_beacon == 1 and not core.skipped
 
 
+def test_a_dropout_of_the_beacon_after_a_failed_one_does_not_skip_it_too():
+    """Beacon 2 failed (never reported); as the switch from beacon 1 passes over it, beacon
+    3 is missing from that one sample (a dropout) while 4 is in view: the core waits for 3,
+    which was in view a moment ago, instead of passing over it too (it used to: the flight
+    ended beacon_skipped, 3 named as seen, in one of four batch flights at 3 % dropout)."""
+    core = _core(beacon_timeout_s=0.2)
+    p = (0.0, -1.0)
+    c = core.step(_sample(p, YAW0, 0.0, [1, 3, 4]))
+    assert c.active_beacon == 1
+    core.step(_sample(p, YAW0, 0.02, [1, 3, 4]))
+    at_fov = {1: FRAME.look2bearing(math.radians(71.0)), 4: bearing(p, YAW0, BEACONS[4])}
+    c = core.step(BearingSample(0.04, YAW0, at_fov))
+    assert c.phase is Phase.SEARCHING and c.active_beacon == 1
+    c = core.step(_sample(p, YAW0, 0.06, [3, 4]))
+    assert c.active_beacon == 3 and core.skipped == ((2, False),)
+
+
 def test_last_beacon_lost_completes():
     core = SequentialPN(FRAME, [1, 2], SIGMA70, beacon_timeout_s=0.1)
     p = (0.0, -1.0)

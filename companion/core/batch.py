@@ -60,8 +60,9 @@ GRID_MIN_PIECES = 6
 OUTCOME = {name: k for k, name in enumerate(OUTCOMES)}
 #: the core's state (the last two are only read)
 CORE_KEYS = ("phase", "index", "segment", "gain", "alpha_ki", "theta_ki", "alpha",
-             "last_seen", "next_seen", "first_t", "az", "seen", "skipped_seen", "cur_b",
-             "cur_anchor")
+             "last_seen", "next_seen", "next2_seen", "first_t", "az", "seen", "skipped_seen",
+             "passed",
+             "cur_b", "cur_anchor")
 #: the camera's ring of samples: (depth, flights, ...) arrays
 BUFFERS = ("buf_t", "buf_tm", "buf_anchor", "buf_b", "buf_full")
 
@@ -238,6 +239,7 @@ class _Batch:
         self.az_place = np.array([f.azimuth_rad for f in model.beacon_frames])
         self.steps = model.course_steps_rad or (0.0,) * b        # by place, rad
         self.skip_steps = {(p, q): x for p, q, x in model.skip_steps_rad}
+        self.after_steps = {(p, q): x for p, q, x in model.after_skip_steps_rad}
         self.step_place = np.array(self.steps, dtype=float)
         self.any_steps = bool(np.any(self.step_place != 0.0))
         self.any_failures = bool(model.failures)
@@ -267,12 +269,13 @@ class _Batch:
         s["index"] = np.full(n, -1)
         s["segment"] = np.zeros(n, dtype=int)
         for k in ("gain", "alpha_ki", "theta_ki", "alpha", "last_seen", "prev_t",
-                  "prev_course", "course_t", "next_seen", "first_t"):
+                  "prev_course", "course_t", "next_seen", "next2_seen", "first_t"):
             s[k] = nan.copy()
         s["rate_ff"], s["course_fix"] = np.zeros(n), np.zeros(n)
         s["az"] = np.full(n, model.frames[0].azimuth_rad)
         s["seen"] = np.zeros((b, n), dtype=bool)     # ever in view (see _core)
         s["skipped_seen"] = np.zeros(n, dtype=bool)
+        s["passed"] = np.full(n, -1)                 # the place the last switch passed over
         # the cross-track hold (TrackHold, started by track.reference_start)
         s["ref_n"], s["ref_e"] = reference_start(model.frames[0], model.alpha_1i_rad,
                                                  model.start_ne_m, (s["pn"], s["pe"]))
@@ -453,7 +456,9 @@ class _Batch:
         wait = g & (start == s["index"] + 1) & (
             (t - s["next_seen"] <= m.beacon_timeout_s)
             | ((s["index"] < 0) & (t - s["first_t"] <= m.beacon_timeout_s)))   # the first
-        ok = has & ~(wait & (i > start))
+        # the one after a next beacon never seen, in view lately: waited for too
+        wait2 = g & (start == s["index"] + 1) & (t - s["next2_seen"] <= m.beacon_timeout_s)
+        ok = has & ~(wait & (i > start)) & ~(wait2 & (i > start + 1))
         halted = np.zeros(self.n, dtype=bool)
         side = m.side
         if (self.cornered or self.any_steps) and ok.any():
@@ -472,6 +477,10 @@ class _Batch:
             step = np.where(ok, self.step_place[place], 0.0)
             for r in np.nonzero(ok & (i > start))[0]:
                 step[r] = switch_step_rad(self.steps, self.skip_steps, int(start[r]), int(i[r]))
+            if self.after_steps:            # after a switch that passed over one beacon
+                for r in np.nonzero(ok & (i == start) & (s["passed"] >= 0))[0]:
+                    step[r] = switch_step_rad(self.steps, self.skip_steps, int(start[r]),
+                                              int(i[r]), self.after_steps, int(s["passed"][r]))
             move = ok & (turn | (step != 0.0))
             if move.any():
                 # as companion.core.corners.switch_heading_rad
@@ -485,6 +494,7 @@ class _Batch:
         for r in np.nonzero(ok & (i > start))[0]:          # beacons passed over (rare)
             if s["seen"][start[r]:i[r], r].any():
                 s["skipped_seen"][r] = True
+        s["passed"] = np.where(ok, np.where(i == start + 1, start, -1), s["passed"])
         s["index"] = np.where(ok, i, s["index"])
         s["segment"] = s["segment"] + ok
         s["alpha_ki"] = np.where(ok, s["alpha"], s["alpha_ki"])
@@ -493,6 +503,7 @@ class _Batch:
             s["gain"] = np.where(ok, -s["alpha"] / (-HALF_PI - theta), s["gain"])
         s["last_seen"] = np.where(ok, t, s["last_seen"])
         s["next_seen"] = np.where(ok, np.nan, s["next_seen"])
+        s["next2_seen"] = np.where(ok, np.nan, s["next2_seen"])
         s["phase"] = np.where(ok, TRACKING, s["phase"])
         return ok, halted
 
@@ -523,6 +534,8 @@ class _Batch:
         index = s["index"]
         rows = np.arange(self.n)
         nxt = index + 1
+        # the next beacon never in view (before this sample): the one after it is tracked too
+        unseen = (nxt < self.n_b) & ~s["seen"][np.minimum(nxt, self.n_b - 1), rows]
         if m.sliding:
             places = s["cur_anchor"] + self.slot[:, None]
             upd = g & inview & (places > index)
@@ -531,6 +544,8 @@ class _Batch:
                 s["seen"][places[c, r], r] = True
                 hit = (upd & (places == nxt)).any(axis=0)
                 s["next_seen"] = np.where(hit, t, s["next_seen"])
+                hit2 = unseen & (upd & (places == nxt + 1)).any(axis=0)
+                s["next2_seen"] = np.where(hit2, t, s["next2_seen"])
             k_act = index - s["cur_anchor"]
         else:                                   # slot = place
             # "ever in view" stands for SequentialPN's "in view while after the active
@@ -539,6 +554,9 @@ class _Batch:
             np.logical_or(s["seen"], inview, out=s["seen"], where=g)
             hit = g & (nxt < self.n_b) & inview[np.minimum(nxt, self.n_b - 1), rows]
             s["next_seen"] = np.where(hit, t, s["next_seen"])
+            hit2 = g & unseen & (nxt + 1 < self.n_b) & inview[
+                np.minimum(nxt + 1, self.n_b - 1), rows]
+            s["next2_seen"] = np.where(hit2, t, s["next2_seen"])
             k_act = index
         in_win = (k_act >= 0) & (k_act < self.w)
         b_act = np.where(in_win, b_all[np.clip(k_act, 0, self.w - 1), rows], np.nan)

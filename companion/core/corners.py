@@ -71,9 +71,19 @@ _EARLY_REFINE = 8
 _EARLY_LOOK_MARGIN_RAD = math.radians(5.0)
 #: a split's second share must be a root: its flight converges this near the target, m
 _SPLIT_TARGET_M = 1e-3
+#: (while searching, with the rest's share solved in one grid pass: this near)
+_SEARCH_TARGET_M = 1e-2
 #: ... and the early share is searched for only when the carried path dips more than this
 #: under the switch (less is not worth a second step, nor the search's 20-60 ms a corner)
 _SPLIT_MIN_DIP_M = 5e-3
+#: a failed beacon at a corner away from the vehicle (the corner's first, or the one
+#: before it) gets a split of its own from this turn on (under it, the corner's share
+#: taken at the crossing, 2 cm per degree of the turn nearer the line: not worth 3-30 ms a
+#: corner on a long gentle curve), and the rest's share may turn the course this far past
+#: the new wall's direction (a share of the turn): the switch that crosses the corner comes
+#: a segment early, and the course flown across it stays out farther
+_FAILED_SPLIT_MIN_TURN_RAD = math.radians(5.0)
+_FAILED_MOST = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,6 +102,11 @@ class CornerTurn:
     #: a deferred share's early part: the share taken at the corner's own switch (negative:
     #: a step away from the new wall), the rest (``share``) at the next
     early_share: float = 0.0
+    #: (a place p, a place q, the share): the switch onto q, when the switch before it
+    #: passed over p alone (a failed beacon: the corner's first, or the one before the
+    #: corner), takes this share instead of q's own step; solved, with p's entry in
+    #: ``if_skipped``, for the flight that passes over p
+    after_skip: tuple[tuple[int, int, float], ...] = ()
 
     @property
     def deferred(self) -> bool:
@@ -141,12 +156,24 @@ def skip_steps_rad(corners) -> dict[tuple[int, int], float]:
     return {(p, p + 1): share * c.turn_rad for c in corners for p, share in c.if_skipped}
 
 
-def switch_step_rad(steps_rad, skips, first: int, last: int) -> float:
+def after_skip_steps_rad(corners) -> dict[tuple[int, int], float]:
+    """(place passed over, onto place) -> the course's step at the switch onto a place when
+    the switch before it passed over that one beacon (:attr:`CornerTurn.after_skip`),
+    radians."""
+    return {(p, q): share * c.turn_rad for c in corners for p, q, share in c.after_skip}
+
+
+def switch_step_rad(steps_rad, skips, first: int, last: int, after=None,
+                    passed: int = -1) -> float:
     """The course's step at the switch onto place ``last`` when the next beacon was place
     ``first`` (``first < last``: the beacons between were passed over): a corner's own
     share for passing over one of its beacons (``skips``, :func:`skip_steps_rad`), else
-    every step between (:func:`steps_between`)."""
+    every step between (:func:`steps_between`). A switch that passes over none, after one
+    that passed over place ``passed`` alone, takes ``after[(passed, last)]`` where there is
+    one (:func:`after_skip_steps_rad`)."""
     if last == first:
+        if after and passed >= 0:
+            return after.get((passed, last), steps_rad[last])
         return steps_rad[last]
     step = skips.get((first, last))
     return steps_between(steps_rad, first, last) if step is None else step
@@ -171,7 +198,7 @@ def _spacing(xs: list[float], before_ne, first_ne) -> float:
 
 
 def solve_fraction(layout: Layout, spacing_m: float, alpha_rad: float, turn_rad: float,
-                   target_m: float, passes: int = _PASSES) -> float | None:
+                   target_m: float, passes: int = _PASSES, most: float = 1.0) -> float | None:
     """The share of a corner's turn whose flight on the new piece converges to a clearance.
 
     Parameters
@@ -190,11 +217,14 @@ def solve_fraction(layout: Layout, spacing_m: float, alpha_rad: float, turn_rad:
     passes : int
         Grid passes before the linear root (one: ~1e-4 in ``f``, for the shares of a flight
         that passed over a beacon).
+    most : float
+        The largest share tried (1: the course snapped to the new wall; more turns it past
+        the wall's direction, toward the wall).
 
     Returns
     -------
     float or None
-        ``f`` in [0, 1]: the root when there is one, else the end of the feasible interval
+        ``f`` in [0, most]: the root when there is one, else the end of the feasible interval
         nearest the target; None when the piece does not start in closed form (its first
         beacon behind the vehicle, or out of view from the course carried into the corner).
     """
@@ -206,7 +236,7 @@ def solve_fraction(layout: Layout, spacing_m: float, alpha_rad: float, turn_rad:
     c0, fov = alpha_rad + turn_rad - theta, layout.sigma_max_rad
     if not 0.0 < c0 < fov:
         return None
-    lo, hi = 0.0, 1.0
+    lo, hi = 0.0, most
     if turn_rad != 0.0:
         a, b = (c0 - fov) / turn_rad, c0 / turn_rad
         lo, hi = max(lo, min(a, b)), min(hi, max(a, b))
@@ -326,13 +356,39 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
             skipped = () if f_off is None else ((firsts[k], f_off),)
             if later is not None and (now is None or later[2] > now[2]):
                 f, c, _least, rest, a_rest, early = later
+                after: tuple[tuple[int, int, float], ...] = ()
+                if turn >= _FAILED_SPLIT_MIN_TURN_RAD:
+                    # a failed corner beacon: the switch onto the one after it comes before
+                    # the corner; it takes an early share too, and the switch after it the
+                    # rest (with a piece of three beacons or more: that switch is the
+                    # piece's own)
+                    got = (_failed_split(frame, line, first_off, spacing, alpha, turn, target,
+                                         early, at_switch)
+                           if first_off is not None and len(xs) >= 3 else None)
+                    if got is not None:
+                        skipped = ((firsts[k], got[5]),)
+                        after += ((firsts[k], firsts[k] + 2, got[0]),)
+                    # the beacon before the corner failed: the switch onto the corner's
+                    # beacon comes where the one onto it would have, earlier
+                    if before_last is not None:
+                        nb, eb, a_b = before_last
+                        xb, yb = frame.ned2wall(nb, eb)
+                        got = _failed_split(frame, line, Layout(layout.beacon_ids,
+                                                                layout.beacon_x_m, xb, yb,
+                                                                fov_rad),
+                                            spacing, a_b, turn, target, early,
+                                            line.clearance_m(nb, eb))
+                        if got is not None:
+                            skipped = ((firsts[k] - 1, got[5]),) + skipped
+                            after = ((firsts[k] - 1, firsts[k] + 1, got[0]),) + after
                 second_off = _without_first(rest)
                 f_off = (solve_fraction(second_off, spacing, a_rest - turn, turn, target,
                                         passes=1)
                          if second_off is not None else None)
                 if f_off is not None:
                     skipped += ((firsts[k] + 1, f_off),)
-                out.append(CornerTurn(firsts[k], turn, f, firsts[k] + 1, skipped, early))
+                out.append(CornerTurn(firsts[k], turn, f, firsts[k] + 1, skipped, early,
+                                      after))
             elif now is not None:
                 f, c, _least = now
                 if before_last is not None:       # the beacon before the corner failed
@@ -389,16 +445,17 @@ def _least_clearance_m(frame: WallFrame, line: BrokenLine, beacon_x_m, c: Chain,
         with np.errstate(all="ignore"):
             r = float(c.range_i_m[k]) * (np.sin(look_i + (gain - 1.0) * (th - th_i))
                                          / math.sin(look_i)) ** (1.0 / (gain - 1.0))
-        for x, y in zip((beacon_x_m[k] - r * np.cos(th)).tolist(), (-r * np.sin(th)).tolist(),
-                        strict=True):
-            if math.isfinite(x) and math.isfinite(y):
-                least = min(least, line.clearance_m(*frame.wall2ned(x, y)))
+        x, y = beacon_x_m[k] - r * np.cos(th), -r * np.sin(th)
+        ok = np.isfinite(x) & np.isfinite(y)
+        if ok.any():
+            least = min(least, float(line.clearances_m(*frame.wall2ned(x[ok], y[ok])).min()))
     return least
 
 
 def _deferred(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: float,
               alpha_rad: float, turn_rad: float, target_m: float, early: float = 0.0,
-              root_only: bool = False, samples: int = _PATH_SAMPLES):
+              root_only: bool = False, samples: int = _PATH_SAMPLES, most: float = 1.0,
+              passes: int = _PASSES, root_tol_m: float = _SPLIT_TARGET_M):
     """A corner away from the vehicle, its share taken at the switch after the corner's:
     the course carried across the first segment of the new piece but for an ``early`` share
     of the turn taken at the corner's switch, the rest solved at the next switch.
@@ -416,9 +473,12 @@ def _deferred(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: flo
     early : float
         The share taken at the corner's switch (0: the course carried on).
     root_only : bool
-        None unless the rest's share is a root (its flight converges to the target).
+        None unless the rest's share is a root (its flight converges to the target within
+        ``root_tol_m``).
     samples : int
         Points a segment where the path is measured.
+    most, passes : float, int
+        The largest share tried for the rest, and the grid passes (:func:`solve_fraction`).
 
     Returns
     -------
@@ -441,14 +501,14 @@ def _deferred(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: flo
         return None
     rest = Layout(layout.beacon_ids[1:], layout.beacon_x_m[1:], x, y, layout.sigma_max_rad)
     # solve_fraction's heading is alpha' + (1 - f) turn: from alpha - turn, alpha - f turn
-    f = solve_fraction(rest, spacing_m, alpha - turn_rad, turn_rad, target_m)
+    f = solve_fraction(rest, spacing_m, alpha - turn_rad, turn_rad, target_m, passes, most)
     if f is None:
         return None
     a_rest = switch_heading_rad(alpha, 1.0, 0.0, 0.0, f * turn_rad)
     if root_only:
         with np.errstate(all="ignore"):
             miss = converged_clearance_m(rest, a_rest, spacing_m, _CONVERGED_RAD) - target_m
-        if not abs(float(miss)) <= _SPLIT_TARGET_M:
+        if not abs(float(miss)) <= root_tol_m:
             return None
     c = _chain(rest, a_rest)
     least = min(_least_clearance_m(frame, line, layout.beacon_x_m, first, 1, samples),
@@ -458,7 +518,8 @@ def _deferred(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: flo
 
 
 def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: float,
-                alpha_rad: float, turn_rad: float, target_m: float, cap_m: float):
+                alpha_rad: float, turn_rad: float, target_m: float, cap_m: float,
+                most: float = 1.0):
     """The deferred share with the early share whose closed-form path across the corner
     comes least near the line, as :func:`_deferred` returns it, or None.
 
@@ -466,7 +527,7 @@ def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: f
     rest converges to the target), then around its best: where some early share keeps the
     path as far from the line as the switch is (``cap_m``, no path can do better), the
     smallest such share (bisection toward 0: the least step that does not dip), else
-    golden-section steps to the best.
+    golden-section steps to the best. ``most``: the largest share tried for the rest.
     """
     c0 = alpha_rad + turn_rad - layout.theta1_rad      # the look from the carried course
     margin = _EARLY_LOOK_MARGIN_RAD
@@ -479,9 +540,15 @@ def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: f
     def score(e: float) -> float:
         if e not in memo:
             memo[e] = _deferred(frame, line, layout, spacing_m, alpha_rad, turn_rad, target_m,
-                                e, root_only=True, samples=_FINE_PATH_SAMPLES)
+                                e, root_only=True, samples=_FINE_PATH_SAMPLES, most=most,
+                                passes=1, root_tol_m=_SEARCH_TARGET_M)
         got = memo[e]
         return -math.inf if got is None else min(got[2], cap_m)
+
+    def _final(e: float):       # the search solves the rest's share in one pass; this in full
+        got = _deferred(frame, line, layout, spacing_m, alpha_rad, turn_rad, target_m, e,
+                        root_only=True, samples=_FINE_PATH_SAMPLES, most=most)
+        return memo[e] if got is None else got
 
     grid = sorted({*(float(e) for e in np.linspace(lo, hi, _EARLY_GRID)),
                    *((0.0,) if lo < 0.0 < hi else ())})
@@ -502,7 +569,7 @@ def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: f
                     on = mid
                 else:
                     off = mid
-        return memo[on]
+        return _final(on)
     j = scores.index(best)
     a, b = grid[max(j - 1, 0)], grid[min(j + 1, len(grid) - 1)]
     g = (math.sqrt(5.0) - 1.0) / 2.0
@@ -514,4 +581,23 @@ def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: f
         else:
             a, u = u, v
             v = a + g * (b - a)
-    return memo[max(memo, key=score)]
+    return _final(max(memo, key=score))
+
+
+def _failed_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: float,
+                  alpha_rad: float, turn_rad: float, target_m: float, early: float,
+                  crossing_m: float):
+    """A flight that passes over a failed beacon at a corner away from the vehicle: from the
+    switch that crosses the corner (``layout``, from there; ``alpha_rad``, the heading
+    then, in the old frame; ``crossing_m``, its clearance) an early share there and the
+    rest at the next switch, as :func:`_deferred` returns it: the corner's own early share
+    when its path does not dip, else :func:`_best_split`'s, whichever comes less near the
+    line; None when neither is in closed form."""
+    first = _deferred(frame, line, layout, spacing_m, alpha_rad, turn_rad, target_m, early,
+                      root_only=True, most=_FAILED_MOST)
+    if first is not None and first[2] >= crossing_m - _SPLIT_MIN_DIP_M:
+        return first
+    best = _best_split(frame, line, layout, spacing_m, alpha_rad, turn_rad, target_m,
+                       crossing_m - _DIP_SLACK_M, most=_FAILED_MOST)
+    got = [x for x in (first, best) if x is not None]
+    return max(got, key=lambda x: x[2]) if got else None

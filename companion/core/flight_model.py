@@ -151,6 +151,9 @@ class FlightModel:
     #: (from place, onto place, rad): the step at a switch passing over one beacon of a
     #: corner (companion.core.corners.skip_steps_rad)
     skip_steps_rad: tuple[tuple[int, int, float], ...] = ()
+    #: (place passed over, onto place, rad): the step at a switch onto that place after one
+    #: that passed over that beacon alone (companion.core.corners.after_skip_steps_rad)
+    after_skip_steps_rad: tuple[tuple[int, int, float], ...] = ()
     line: BrokenLine = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

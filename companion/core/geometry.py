@@ -20,6 +20,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 WALL_RIGHT = 1
 WALL_LEFT = -1
 
@@ -188,6 +190,28 @@ class BrokenLine:
         if not abs(best) <= PIECE_REACH_M:
             best, piece = self._nearest_of(range(len(frames)), north_m, east_m)
         return best, piece
+
+    def clearances_m(self, north_m, east_m):
+        """:meth:`clearance_m` of many points at once (numpy arrays of north and east, m),
+        trying every piece: for a short line (a corner's neighbourhood), whose cost grows
+        with its pieces. Non-finite points give nan or inf."""
+        n, e = np.asarray(north_m, dtype=float), np.asarray(east_m, dtype=float)
+        xy = [f.ned2wall(n, e) for f in self.frames]
+        last = len(xy) - 1
+        best = np.full(n.shape, math.inf)
+        with np.errstate(invalid="ignore"):
+            for p, ((x, y), (lo, hi)) in enumerate(zip(xy, self.bounds, strict=True)):
+                if lo == -math.inf and hi == math.inf:
+                    d = y
+                else:       # as _nearest_of: to the corner, past the piece's end
+                    below = x < lo
+                    q_y = np.where(below, xy[p - 1][1] if p > 0 else y,
+                                   xy[p + 1][1] if p < last else y)
+                    d_out = np.copysign(np.hypot(x - np.where(below, lo, hi), y),
+                                        np.maximum(y, q_y))
+                    d = np.where((lo <= x) & (x <= hi), y, d_out)
+                best = np.where(np.abs(d) < np.abs(best) - PIECE_TIE_M, d, best)
+        return best
 
     def _nearest_of(self, pieces, north_m: float, east_m: float) -> tuple[float, int]:
         """:meth:`nearest` over ``pieces`` (indices, ascending): the first of the nearest."""

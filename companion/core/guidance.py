@@ -242,21 +242,28 @@ class SequentialPN:
         (from place, onto place) -> the step at a switch that passes over the one beacon
         between, radians (``Scenario.skip_course_steps``); other switches that pass over
         beacons take all their steps.
+    after_skip_steps_rad : mapping, optional
+        (place passed over, onto place) -> the step at a switch onto that place when the
+        switch before it passed over that one beacon, radians
+        (``Scenario.after_skip_course_steps``, :func:`~companion.core.corners.switch_step_rad`).
     """
 
     __slots__ = ("_frame", "_ids", "_sigma_max", "_yaw_gain", "_timeout", "_tau",
                  "_phase", "_index", "_segment", "_gain", "_alpha_ki", "_theta_ki",
                  "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
                  "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i",
-                 "_index_of", "_seen", "_skipped", "_next_seen_s", "_frames", "_cornered",
-                 "_steps", "_skip_steps", "_first_t")
+                 "_index_of", "_seen", "_skipped", "_next_seen_s", "_after_next_seen_s",
+                 "_frames", "_cornered",
+                 "_steps", "_skip_steps", "_after_steps", "_passed", "_last_step",
+                 "_first_t")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
                  rate_filter_tau_s: float = 0.05, course_ki_1_s: float = 2.0,
                  initial_alpha_rad: float | None = None, frames=None,
                  course_steps_rad: Sequence[float] | None = None,
-                 skip_steps_rad: Mapping[tuple[int, int], float] | None = None):
+                 skip_steps_rad: Mapping[tuple[int, int], float] | None = None,
+                 after_skip_steps_rad: Mapping[tuple[int, int], float] | None = None):
         if not 0.0 < sigma_max_rad < HALF_PI:
             raise ValueError("sigma_max_rad must be in (0, pi/2)")
         self._frame = frame
@@ -278,6 +285,9 @@ class SequentialPN:
         #: by beacon: the course's step at the switch onto it, rad
         self._steps = steps
         self._skip_steps = dict(skip_steps_rad or {})
+        self._after_steps = dict(after_skip_steps_rad or {})
+        self._passed = -1         # the place the last switch passed over, if only that one
+        self._last_step = 0.0     # the course's step at the last switch, rad
         self._course_fix = 0.0    # course-loop correction, rad
         self._course_t = NAN      # time of the last course measurement used
         self._phase = Phase.READY
@@ -296,6 +306,7 @@ class SequentialPN:
         self._seen: set[int] = set()          # indices ever seen in view
         self._skipped: list[int] = []         # indices passed over by a switch
         self._next_seen_s = NAN               # the next beacon last in view (time)
+        self._after_next_seen_s = NAN         # the one after it, while the next is unseen
         self._first_t = NAN                   # the first sample's time
         #: the wall frame of each beacon's piece (a broken line), or None: one straight line
         self._frames = None if frames is None else tuple(frames)
@@ -313,6 +324,12 @@ class SequentialPN:
     def active_beacon(self) -> int | None:
         """Id of the active beacon, or None."""
         return self._ids[self._index] if self._index >= 0 else None
+
+    @property
+    def last_step_rad(self) -> float:
+        """The course's step at the last switch (a corner's share, or the share for a
+        beacon passed over), radians: what the flight log reports."""
+        return self._last_step
 
     @property
     def skipped(self) -> tuple[tuple[int, bool], ...]:
@@ -340,16 +357,21 @@ class SequentialPN:
         must not skip it; nor the first beacon for ``beacon_timeout_s`` from the first
         sample (no history yet: a dropout in the first sample would fly a different flight
         from the second beacon, 1.2 m farther out in case 1). One not seen lately (the
-        paper's Case 3, a failed beacon) is skipped at once, the first after that wait."""
+        paper's Case 3, a failed beacon) is skipped at once, the first after that wait; and
+        the one after a next beacon never seen, if it was in view within ``beacon_timeout_s``,
+        is waited for too (a dropout of it as the failed one is passed over must not skip it
+        as well)."""
         bearings, index_of = sample.bearings_rad, self._index_of
-        wait = (start == self._index + 1                                  # nan: False
+        nxt = start == self._index + 1
+        wait = (nxt                                                       # nan: False
                 and (sample.t_s - self._next_seen_s <= self._timeout
                      or (self._index < 0 and sample.t_s - self._first_t <= self._timeout)))
+        wait2 = nxt and sample.t_s - self._after_next_seen_s <= self._timeout
         for i in sorted(i for bid in bearings
                         if (i := index_of.get(bid)) is not None and i >= start):
             b = bearings.get(self._ids[i])
             if b is not None and abs(self._side * b) < self._sigma_max:
-                if wait and i > start:
+                if (wait and i > start) or (wait2 and i > start + 1):
                     return False
                 self._cornered = False
                 frames = self._frames
@@ -364,14 +386,16 @@ class SequentialPN:
                     self._cornered = True
                 # the heading in the new frame: the course carried on, but for its step at
                 # this switch (a corner's share of its turn; those of beacons passed over)
-                step = self._steps[i] if i == start else switch_step_rad(
-                    self._steps, self._skip_steps, start, i)
+                step = self._steps[i] if i == start and self._passed < 0 else switch_step_rad(
+                    self._steps, self._skip_steps, start, i, self._after_steps, self._passed)
+                self._last_step = step
                 if self._cornered or step != 0.0:
                     self._alpha = switch_heading_rad(self._alpha, self._side, self._azimuth,
                                                      a_new, step)
                     self._azimuth = a_new
                 theta = self._theta(sample.yaw_rad, b)
                 self._skipped.extend(range(start, i))
+                self._passed = start if i == start + 1 else -1
                 self._index = i
                 self._segment += 1
                 self._alpha_ki = self._alpha
@@ -379,6 +403,7 @@ class SequentialPN:
                 self._gain = -self._alpha / (-HALF_PI - theta)        # eq. 9
                 self._last_seen_s = sample.t_s
                 self._next_seen_s = NAN
+                self._after_next_seen_s = NAN
                 self._go(Trigger.ACQUIRED)
                 return True
         return False
@@ -429,14 +454,18 @@ class SequentialPN:
         look = NAN
         bearings, index_of, seen = sample.bearings_rad, self._index_of, self._seen
         nxt = self._index + 1
+        # the one after the next too, while the next has never been in view (failed?)
+        after = nxt + 1 if nxt not in seen else -1
         for bid in bearings:                # ids reported; a beacon is read once seen, but
             i = index_of.get(bid)           # the next one at every sample
-            if i is not None and i > self._index and (i not in seen or i == nxt):
+            if i is not None and i > self._index and (i not in seen or i in (nxt, after)):
                 b = bearings.get(bid)
                 if b is not None and abs(self._side * b) < self._sigma_max:
                     seen.add(i)
                     if i == nxt:
                         self._next_seen_s = sample.t_s
+                    elif i == after:
+                        self._after_next_seen_s = sample.t_s
         if phase is Phase.READY:
             self._first_t = sample.t_s
             if self._alpha_1i is not None:

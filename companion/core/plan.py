@@ -98,10 +98,16 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
     corners = scenario.corner_schedule()
     steps = scenario.place_course_steps(corners)
     skips = scenario.skip_course_steps(corners)
+    after = scenario.after_skip_course_steps(corners)
+    skipped = {p for p, b in enumerate(scenario.beacons) if b.id in skip_beacons}
+    after_cuts = {q for p, q in after if p in skipped}
     last = -1                             # the place of the last beacon chained
+    before = -1                           # ... and of the one chained before it
     for (first, end), frame in zip(pieces(scenario.beacons), frames, strict=True):
-        # a run: the piece, cut where the course steps inside it (a deferred share)
-        cuts = [first, *(p for p in range(first + 1, end) if steps[p] != 0.0), end]
+        # a run: the piece, cut where the course steps inside it (a deferred share, or a
+        # step after a switch that passed over a failed beacon)
+        cuts = [first, *(p for p in range(first + 1, end)
+                         if steps[p] != 0.0 or p in after_cuts), end]
         for a, z in zip(cuts[:-1], cuts[1:], strict=True):
             run = [(p, b) for p, b in enumerate(scenario.beacons[a:z], start=a)
                    if b.id not in skip_beacons]
@@ -112,9 +118,10 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
                 n, e, alpha_prev, a_prev = state
                 x0, y0 = frame.ned2wall(n, e)
                 where = "the corner" if a_prev != frame.azimuth_rad else "the switch"
+                passed = before + 1 if last - before == 2 else -1   # by the switch onto last
                 alpha1 = switch_heading_rad(alpha_prev, frame.side, a_prev, frame.azimuth_rad,
                                             switch_step_rad(steps, skips, last + 1,
-                                                            run[0][0]))
+                                                            run[0][0], after, passed))
                 layout = Layout(tuple(b.id for b in bs),
                                 tuple(frame.ned2wall(b.north_m, b.east_m)[0] for b in bs),
                                 x0, y0, fov)
@@ -147,6 +154,7 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
             x_f, y_f = float(c.x_f_m[-1]), float(c.clearance_m[-1])
             n, e = frame.wall2ned(x_f, y_f)
             state = (n, e, float(c.alpha_f_rad[-1]), frame.azimuth_rad)
+            before = run[-2][0] if len(run) >= 2 else last
             last = run[-1][0]
         if reason:
             break

@@ -136,7 +136,9 @@ def fly_reference(model: FlightModel, disp: Dispersion, params: FlightParams, i:
                         yaw_gain_1_s=model.yaw_gain_1_s, beacon_timeout_s=model.beacon_timeout_s,
                         course_ki_1_s=model.course_ki_1_s, initial_alpha_rad=model.alpha_1i_rad,
                         course_steps_rad=model.course_steps_rad or None,
-                        skip_steps_rad={(a, b): x for a, b, x in model.skip_steps_rad})
+                        skip_steps_rad={(a, b): x for a, b, x in model.skip_steps_rad},
+                        after_skip_steps_rad={(a, b): x
+                                              for a, b, x in model.after_skip_steps_rad})
     start = (float(params.start_n_m[i]), float(params.start_e_m[i]))
     track = TrackHold(model.track_gain_1_s, model.track_ki_1_s2, start_ne_m=reference_start(
         model.frames[0], model.alpha_1i_rad, model.start_ne_m, start))

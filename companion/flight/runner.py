@@ -189,7 +189,9 @@ class Companion:
         #: the course's step at the switch onto each place, and what the log says of it
         self._steps = scenario.place_course_steps(corners)
         self._skip_steps = scenario.skip_course_steps(corners)
+        self._after_steps = scenario.after_skip_course_steps(corners)
         self._step_notes = _step_notes(corners, [b.id for b in scenario.beacons])
+        self._passed_before = False     # did the last switch pass over a beacon (the log)
         self.core: SequentialPN | None = None
         self.alt_target_m = scenario.vehicle.start_altitude_m
         self.yaw_target_rad = self.frame.wall2ned_angle(scenario.guidance.initial_heading_rad)
@@ -874,7 +876,8 @@ class Companion:
                                  course_ki_1_s=g.course_ki_1_s,
                                  initial_alpha_rad=g.initial_heading_rad,   # from rest
                                  course_steps_rad=self._steps,
-                                 skip_steps_rad=self._skip_steps)
+                                 skip_steps_rad=self._skip_steps,
+                                 after_skip_steps_rad=self._after_steps)
         self.track = TrackHold(g.track_gain_1_s, g.track_ki_1_s2, start_ne_m=reference_start(
             self.frame, g.initial_heading_rad, self.start_ned_m[:2], self.pos.pos_ned_m[:2]))
         self.result.guide_start_t_s = t
@@ -923,8 +926,9 @@ class Companion:
             was, now = self._id(ev.from_beacon), self._id(ev.to_beacon)
             if ev.kind in (EventKind.SEGMENT_SWITCH, EventKind.COMPLETE):
                 self.result.switches.append(SwitchRecord(t, was, now))
-            turn = (self._step_notes.get((ev.kind, ev.to_beacon), "")
-                    if ev.kind in (EventKind.CORNER, EventKind.SEGMENT_SWITCH) else "")
+            turn = ""
+            if ev.kind in (EventKind.CORNER, EventKind.SEGMENT_SWITCH):
+                turn = self._step_note(ev)
             self.log(f"[t={t:9.3f} s] {ev.kind.value}: beacon {was} -> {now}, segment "
                      f"{ev.segment}, N={cmd.gain:.4f}, alpha {math.degrees(cmd.alpha_rad):.3f} deg"
                      f"{turn}")
@@ -957,6 +961,23 @@ class Companion:
                        cmd.yaw_rate_rad_s, body=True)
         else:
             self._send(t, (vn, ve), self._z_hold_m, cmd.yaw_rate_rad_s)
+
+    def _step_note(self, ev) -> str:
+        """What the log line of a switch (or its corner) says of the course's step: the
+        corner's plan (:func:`_step_notes`), or, where this switch or the one before it
+        passed over a beacon (the schedule's shares for a failed beacon), the step taken."""
+        passed = (ev.from_beacon is not None and ev.to_beacon is not None
+                  and ev.to_beacon - ev.from_beacon >= 2)
+        after = self._passed_before
+        if ev.kind is EventKind.SEGMENT_SWITCH:
+            self._passed_before = passed
+        if not (passed or after):
+            return self._step_notes.get((ev.kind, ev.to_beacon), "")
+        step = self.core.last_step_rad
+        if ev.kind is EventKind.CORNER or step == 0.0:
+            return ""
+        return (f", the course stepping {math.degrees(step):+.3f} deg (a beacon "
+                f"{'passed over here' if passed else 'passed over at the switch before'})")
 
     def _id(self, place: int | None) -> int | None:
         """The id the sensor reports for the beacon at ``place`` (None for None)."""
