@@ -330,6 +330,21 @@ def test_a_failed_beacon_at_a_corner_away_takes_a_split_solved_for_it(tmp_path, 
         closed_form_least_m(sc, plan, 4) - 0.05)
 
 
+@pytest.mark.parametrize("bend_deg", [20.0, 45.0])
+def test_two_failed_beacons_at_a_corner_keep_the_course_out(bend_deg):
+    """The corner's first beacon (6) and its third (8) failed: nothing is solved for that
+    flight, and the second switch that passes over a beacon takes the steps between, as if
+    the first had not failed: the course stays out from the wall (it ends 6.4 m and 12 m
+    out), never nearer the line than with none failed; the step solved for beacon 8's
+    switch, taken at beacon 9's instead, ended 1.5 m and 1.2 m from the wall."""
+    sc = parse_scenario(bent_case(bend_deg, after=10))
+    whole = plan_scenario(sc)
+    plan = plan_scenario(sc, frozenset({6, 8}))
+    assert not plan.open_reason
+    assert plan.final_clearance_m > whole.final_clearance_m + 1.0
+    assert closed_form_least_m(sc, plan, 4) > closed_form_least_m(sc, whole, 4) - 0.01
+
+
 def test_a_step_after_a_switch_that_passed_over_one_beacon():
     """``switch_step_rad``: the step of ``after`` only at a switch that passes over none,
     after one that passed over that beacon alone; else the place's own."""

@@ -170,7 +170,11 @@ def switch_step_rad(steps_rad, skips, first: int, last: int, after=None,
     share for passing over one of its beacons (``skips``, :func:`skip_steps_rad`), else
     every step between (:func:`steps_between`). A switch that passes over none, after one
     that passed over place ``passed`` alone, takes ``after[(passed, last)]`` where there is
-    one (:func:`after_skip_steps_rad`)."""
+    one (:func:`after_skip_steps_rad`). One that passes over beacons after such a switch (a
+    second failed beacon near a corner, for which nothing was solved) takes the steps
+    between, as if the first had not failed: the course stays out from the wall (a 45 deg
+    corner, its first and third beacons failed: 11 m out at the end; the step meant for the
+    third taken at the fourth's switch instead would end 1.2 m from the wall)."""
     if last == first:
         if after and passed >= 0:
             return after.get((passed, last), steps_rad[last])
