@@ -134,6 +134,8 @@ class SensorConfig:
     #: the sensor's greatest range, m: no beacon farther is seen (and the stub's sensor,
     #: ``sim.sensor_range_m``, reports none by default)
     range_m: float = 30.0
+    #: ids the virtual camera never sees (the paper's Case 3 on an autopilot's SITL)
+    virtual_failed_beacons: tuple[int, ...] = ()
 
 
 #: the ids of cv2.aruco's predefined dictionaries (the camera's marker id is the beacon id)
@@ -308,6 +310,11 @@ class Scenario:
         return tuple(frames[k] for k, (a, b) in enumerate(pieces(self.beacons))
                      for _ in range(a, b))
 
+    def virtual_failed_places(self) -> frozenset[int]:
+        """The places of ``sensor.virtual_failed_beacons`` (every beacon with such an id)."""
+        failed = set(self.sensor.virtual_failed_beacons)
+        return frozenset(p for p, b in enumerate(self.beacons) if b.id in failed)
+
     def beacon_index(self) -> BeaconIndex:
         """Reported ids to places in the sequence, with the sensor's range."""
         return BeaconIndex([b.id for b in self.beacons],
@@ -478,6 +485,10 @@ def _check_ids(beacons, sensor: SensorConfig) -> None:
     sensor, which sees no farther than ``range_m``, never sees two of them from one place,
     and a reported id names one beacon (the nearest ahead with it,
     :class:`companion.core.beacon_index.BeaconIndex`)."""
+    ids = {b.id for b in beacons}
+    for k, bid in enumerate(sensor.virtual_failed_beacons):
+        if bid not in ids:
+            raise ConfigError(f"sensor.virtual_failed_beacons[{k}]", "is not a beacon id", bid)
     bounds = ID_RANGE[sensor.source]
     by_id: dict[int, list[int]] = {}
     for i, b in enumerate(beacons):
@@ -563,9 +574,17 @@ def _sensor(node: Any) -> SensorConfig:
     node = _mapping(node, "sensor")
     path = "sensor"
     _check_keys(node, path, {"source", "url", "timeout_s", "hold_max_s", "allow_from",
-                             "gate_deg", "range_m"})
+                             "gate_deg", "range_m", "virtual_failed_beacons"})
     d = SensorConfig()
     source = _choice(node, "source", path, ("mavlink", "udp_json", "virtual"), d.source)
+    failed = node.get("virtual_failed_beacons") or []
+    if not isinstance(failed, list) or not all(
+            isinstance(x, int) and not isinstance(x, bool) for x in failed):
+        raise ConfigError("sensor.virtual_failed_beacons", "must be a list of beacon ids",
+                          failed)
+    if failed and source != "virtual":
+        raise ConfigError("sensor.virtual_failed_beacons", "is only for sensor.source "
+                          "virtual (a real sensor's failed beacon simply is not seen)", failed)
     url = _string(node, "url", path, d.url)
     if source == "udp_json" and url is None:
         raise ConfigError("sensor.url", "is required with source udp_json (e.g. udp:127.0.0.1:14600)")
@@ -578,6 +597,7 @@ def _sensor(node: Any) -> SensorConfig:
         gate_rad=(None if "gate_deg" in node and node["gate_deg"] is None else math.radians(
             _number(node, "gate_deg", path, 25.0, lo=0.0, hi=180.0, hi_open=False))),
         range_m=_number(node, "range_m", path, d.range_m, lo=0.0, hi=10000.0),
+        virtual_failed_beacons=tuple(failed),
     )
 
 

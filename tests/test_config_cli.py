@@ -64,6 +64,12 @@ CASES = [
      "guidance.course_ki_1_s: must be in [0, 20)"),
     ("bad mavlink frame", _bad([("mavlink", {"frame": "global"})]),
      "mavlink.frame: must be one of local_ned, body_ned, got 'global'"),
+    ("virtual failed beacon not a beacon", _bad([("sensor", {"source": "virtual",
+                                                             "virtual_failed_beacons": [9]})]),
+     "sensor.virtual_failed_beacons[0]: is not a beacon id, got 9"),
+    ("virtual failed beacons on a real sensor", _bad([("sensor", {
+        "virtual_failed_beacons": [2]})]),
+     "sensor.virtual_failed_beacons: is only for sensor.source virtual"),
 ]
 
 

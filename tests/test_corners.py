@@ -330,6 +330,20 @@ def test_a_failed_beacon_at_a_corner_away_takes_a_split_solved_for_it(tmp_path, 
         closed_form_least_m(sc, plan, 4) - 0.05)
 
 
+def test_a_virtual_failed_beacon_flies_as_the_stubs_failed_one(tmp_path):
+    """``sensor.virtual_failed_beacons`` (the virtual camera never sees it), flown against
+    the stub: the same flight as ``sim.failed_beacons``, every beacon but it in order, ending
+    where the closed form without it does; the form the SITL test flies it in."""
+    doc = bent_case(20.0, after=10, sensor={"source": "virtual", "virtual_failed_beacons": [6]})
+    sc = parse_scenario(doc)
+    r, d = simulate(write_yaml(tmp_path, doc))
+    assert d["outcome"] == "completed" and "skipped beacon 6, never seen" in r.stderr, r.stderr
+    ids = [b["id"] for b in doc["beacons"]]
+    assert [s["from_beacon"] for s in d["switches"]] == [i for i in ids if i != 6]
+    assert d["final_clearance_m"] == pytest.approx(
+        plan_scenario(sc, frozenset({6})).final_clearance_m, rel=0.02)
+
+
 @pytest.mark.parametrize("bend_deg", [20.0, 45.0])
 def test_two_failed_beacons_at_a_corner_keep_the_course_out(bend_deg):
     """The corner's first beacon (6) and its third (8) failed: nothing is solved for that

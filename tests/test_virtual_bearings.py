@@ -62,3 +62,15 @@ def test_a_stale_position_gives_no_bearings():
     assert src.samples == 15                     # up to the age of 0.29 s
     assert src.sample(1.6, 0.5)[0] == 1.01 + 0.02 * 14
     assert src.sample(2.0, 0.5) is None
+
+
+def test_a_virtual_failed_beacon_is_never_seen():
+    """``sensor.virtual_failed_beacons``: the paper's Case 3 on an autopilot's SITL. The
+    failed place is never reported; the others are, as without it."""
+    whole, failed = VirtualBearings(INDEX, 1.5), VirtualBearings(INDEX, 1.5, frozenset({1}))
+    for src in (whole, failed):
+        src.feed(Position(1.0, (0.0, -1.0, -2.0), (0.0, 0.0, 0.0)))
+        src.feed(Attitude(1.0, 0.0, 0.0))
+    got, want = failed.sample(1.0, 0.5)[1], whole.sample(1.0, 0.5)[1]
+    assert 2 in want and set(got) == set(want) - {2}
+    assert all(got[b] == want[b] for b in got)

@@ -180,12 +180,15 @@ class VirtualBearings(MavlinkBearings):
         The layout: ids, positions (north, east, m), range.
     half_fov_rad : float
         The virtual camera's half-angle (guidance fov + 10 deg, like the stub's camera).
+    failed_places : frozenset of int
+        Beacons it never sees (``sensor.virtual_failed_beacons``: the paper's Case 3).
     """
 
-    def __init__(self, index, half_fov_rad: float):
+    def __init__(self, index, half_fov_rad: float, failed_places: frozenset[int] = frozenset()):
         super().__init__()
         self.index = index
         self.half_fov = half_fov_rad
+        self.failed = failed_places
         self._pos: Position | None = None
 
     def feed(self, rec) -> None:
@@ -200,7 +203,10 @@ class VirtualBearings(MavlinkBearings):
             e = p.pos_ned_m[1] + p.vel_ned_m_s[1] * dt
             out = {}
             index, range_m = self.index, self.index.range_m
+            failed = self.failed
             for i in range(self.anchor, index.reach(self.anchor) + 1):
+                if failed and i in failed:
+                    continue
                 bn, be = index.ne_m[i]
                 if math.hypot(bn - n, be - e) > range_m:
                     continue

@@ -160,7 +160,8 @@ def _make_source(scenario):
             raise ConfigError("sensor.url", f"cannot open: {exc}", scenario.sensor.url) from None
     if src == "virtual":
         return VirtualBearings(scenario.beacon_index(),
-                               scenario.guidance.fov_rad + math.radians(10.0))
+                               scenario.guidance.fov_rad + math.radians(10.0),
+                               scenario.virtual_failed_places())
     if scenario.sensor.url:
         from companion.adapters.link import MavLink
 

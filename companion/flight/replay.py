@@ -234,7 +234,8 @@ def replay(path) -> ReplayReport:
     link = _ReplayLink(sc, datagrams, offset, stalls)
     src = sc.sensor
     if src.source == "virtual":
-        source = VirtualBearings(sc.beacon_index(), sc.guidance.fov_rad + math.radians(10.0))
+        source = VirtualBearings(sc.beacon_index(), sc.guidance.fov_rad + math.radians(10.0),
+                                 sc.virtual_failed_places())
     elif src.source == "udp_json" or src.url:
         source = _ReplayCamera(camera, link, offset)
     else:

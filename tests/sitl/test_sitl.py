@@ -86,6 +86,8 @@ def _summary(name, k, flight, rec, scenario_path):
     assert t_guide is not None and t_end is not None, flight.stderr
 
     line = BrokenLine.of(sc.frames)      # a straight line, or the pieces of a bent one
+    skip = frozenset(sc.sensor.virtual_failed_beacons)     # the virtual camera's Case 3
+    plan = plan_scenario(sc, skip)
 
     def clearance(row):
         return line.clearance_m(row[2], row[3])
@@ -97,13 +99,15 @@ def _summary(name, k, flight, rec, scenario_path):
            "start_clearance_m": clearance(start),
            "final_clearance_m": clearance(rec.at(t_end)),
            "least_clearance_m": min(clearance(r) for r in guided),
-           "plan_m": plan_scenario(sc).final_clearance_m}
+           "plan_m": plan.final_clearance_m}
     t_corner = flight.boot_time("corner")
     if t_corner is not None:          # across the first corner: from its switch on
         out["corner_clearance_m"] = clearance(rec.at(t_corner))
         out["across_corner_m"] = min(clearance(r) for r in rec.between(t_corner, t_end))
-        out["plan_across_m"] = closed_form_least_m(sc, plan_scenario(sc),
-                                                   sc.corner_schedule()[0].place + 1)
+        # from the segment that crosses the corner (the one onto its first flown beacon)
+        place = sc.corner_schedule()[0].place
+        crossing = 1 + sum(b.id not in skip for b in sc.beacons[:place])
+        out["plan_across_m"] = closed_form_least_m(sc, plan, crossing)
     print(f"\nSITL {name} flight {k}: " + ", ".join(f"{key} {v:.3f}" for key, v in out.items()))
     return out
 
@@ -167,6 +171,33 @@ def test_a_corner_holds_the_plan(name, wall, fraction, tmp_path):
         # each share where that path comes least near it: past a corner away from the
         # vehicle), but for the autopilot's own response
         assert s["across_corner_m"] > s["plan_across_m"] - CORNER_TOLERANCE_M[name], s
+
+
+@pytest.mark.parametrize("failed", [5, 6])
+@pytest.mark.parametrize("name", ["px4", "ardupilot"])
+def test_a_failed_beacon_at_a_corner_holds_the_plan(name, failed, tmp_path):
+    """The paper's Case 3 at the 20 deg corner away from the vehicle: the virtual camera
+    never sees beacon 5 (the one before the corner) or 6 (the corner's first,
+    ``sensor.virtual_failed_beacons``). The switch that crosses the corner passes over it
+    and takes the split solved for that flight: the flight completes naming the beacon as
+    never seen, ends within the autopilot's tolerance of the closed form without it, and
+    across the corner comes no nearer the line than that closed form's path but for the
+    autopilot's own response."""
+    ap, tolerance = _autopilot(name)
+    path = _bent(_scenario(ap, tmp_path), *WALLS["corner+20"])
+    doc = yaml.safe_load(path.read_text())
+    doc["sensor"]["virtual_failed_beacons"] = [failed]
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    with ap:
+        flight = fly(ap, path)
+        rec = ap.recorder.rec
+    _keep(name, f"corner+20_failed{failed}", flight, rec)
+    assert flight.returncode == 0, flight.stderr
+    assert f"skipped beacon {failed}, never seen" in flight.stderr, flight.stderr
+    s = _summary(name, f"corner+20 failed {failed}", flight, rec, path)
+    assert s["start_off_m"] < START_TOLERANCE_M, s
+    assert s["final_clearance_m"] == pytest.approx(s["plan_m"], rel=tolerance), s
+    assert s["across_corner_m"] > s["plan_across_m"] - CORNER_TOLERANCE_M[name], s
 
 
 @pytest.mark.parametrize("name", ["px4", "ardupilot"])
