@@ -358,6 +358,14 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
             f_off = (solve_fraction(first_off, spacing, alpha, turn, target, passes=1)
                      if first_off is not None else None)
             skipped = () if f_off is None else ((firsts[k], f_off),)
+            # the beacon before the corner failed: the switch onto the corner's beacon
+            # comes where the one onto it would have, earlier (from there, in this frame)
+            from_before = None
+            if before_last is not None:
+                nb, eb, a_b = before_last
+                from_before = (Layout(layout.beacon_ids, layout.beacon_x_m,
+                                      *frame.ned2wall(nb, eb), fov_rad), a_b,
+                               line.clearance_m(nb, eb))
             if later is not None and (now is None or later[2] > now[2]):
                 f, c, _least, rest, a_rest, early = later
                 after: tuple[tuple[int, int, float], ...] = ()
@@ -372,16 +380,10 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
                     if got is not None:
                         skipped = ((firsts[k], got[5]),)
                         after += ((firsts[k], firsts[k] + 2, got[0]),)
-                    # the beacon before the corner failed: the switch onto the corner's
-                    # beacon comes where the one onto it would have, earlier
-                    if before_last is not None:
-                        nb, eb, a_b = before_last
-                        xb, yb = frame.ned2wall(nb, eb)
-                        got = _failed_split(frame, line, Layout(layout.beacon_ids,
-                                                                layout.beacon_x_m, xb, yb,
-                                                                fov_rad),
-                                            spacing, a_b, turn, target, early,
-                                            line.clearance_m(nb, eb))
+                    if from_before is not None:
+                        lay_b, a_b, crossing_m = from_before
+                        got = _failed_split(frame, line, lay_b, spacing, a_b, turn, target,
+                                            early, crossing_m)
                         if got is not None:
                             skipped = ((firsts[k] - 1, got[5]),) + skipped
                             after = ((firsts[k] - 1, firsts[k] + 1, got[0]),) + after
@@ -395,12 +397,9 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
                                       after))
             elif now is not None:
                 f, c, _least = now
-                if before_last is not None:       # the beacon before the corner failed
-                    nb, eb, a_b = before_last
-                    xb, yb = frame.ned2wall(nb, eb)
-                    f_off = solve_fraction(Layout(layout.beacon_ids, layout.beacon_x_m, xb, yb,
-                                                  fov_rad), spacing, a_b, turn, target,
-                                           passes=1)
+                if from_before is not None:       # the beacon before the corner failed
+                    lay_b, a_b, _crossing_m = from_before
+                    f_off = solve_fraction(lay_b, spacing, a_b, turn, target, passes=1)
                     if f_off is not None:
                         skipped = ((firsts[k] - 1, f_off),) + skipped
                 out.append(CornerTurn(firsts[k], turn, f, firsts[k], skipped))

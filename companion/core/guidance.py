@@ -253,9 +253,8 @@ class SequentialPN:
                  "_alpha", "_last_seen_s", "_prev_t", "_prev_course", "_rate_ff", "_side",
                  "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i",
                  "_index_of", "_seen", "_skipped", "_next_seen_s", "_after_next_seen_s",
-                 "_frames", "_cornered",
-                 "_steps", "_skip_steps", "_after_steps", "_passed", "_last_step",
-                 "_first_t")
+                 "_frames", "_cornered", "_steps", "_skip_steps", "_after_steps", "_passed",
+                 "_last_step", "_first_t")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
