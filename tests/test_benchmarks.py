@@ -86,6 +86,7 @@ def test_long_path_benchmarks_time_the_nearest_piece_and_plot_the_curves(capsys)
     straight = bench_long.nearest_piece_us(0, 0.0, n=20)
     curve = bench_long.nearest_piece_us(2, 0.2, n=40)
     assert all(0.0 < us < 5e3 for us in (*straight, *curve))
+    assert 0.0 < bench_long.plan_curve(30, 4.0) < 30.0
     sweep_curves.main(30)
     out = capsys.readouterr().out
     assert "corner_turn_fraction 0.75" in out and "corner_turn_fraction auto" in out

@@ -106,6 +106,19 @@ def plan_long(n: int = 1000) -> float:
         return time.perf_counter() - t0
 
 
+def plan_curve(n: int = 1000, bend_deg: float = 1.5) -> float:
+    """Seconds for the closed form of a curve of ``n`` beacons turning ``bend_deg`` every
+    fifth (``plan_scenario`` in this process, each corner's share solved), best of three."""
+    from companion.core.plan import plan_scenario
+    sc = parse_scenario(curved_case(n, bend_deg))
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        plan_scenario(sc)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def nearest_piece_us(pieces_every: int, bend_deg: float, n: int = 200) -> tuple[float, float]:
     """Microseconds (median) of the safety floor's nearest piece (the companion's
     ``BrokenLine.nearest``) and the stub truth's (``StubScenario.wall``), for a point 3 m
@@ -143,6 +156,8 @@ def main(runs: int = 5) -> None:
     print(f"stub camera at its cap (16 targets, 50 Hz): {bps / 1e3:.1f} KB/s of LANDING_TARGET,"
           f" {100 * bps / LINK_BYTES_S:.0f} % of a 921,600-baud link")
     print(f"plan of 1,000 beacons, the whole command: {plan_long():.2f} s (target well under 1 s)")
+    print(f"plan of a 1,000-beacon curve (1.5 deg every 5 beacons), in-process: "
+          f"{plan_curve():.2f} s")
     simulate_long(200, runs)
 
 
