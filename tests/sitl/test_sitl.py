@@ -41,8 +41,10 @@ START_TOLERANCE_M = 0.2
 #: the wall: dips of 0-0.033 m were seen in 9 flights (docs/real-autopilots.md)
 DIP_TOLERANCE_M = 0.05
 #: from a corner's switch on, the least clearance may fall under the closed form's path's
-#: by this (session 13, auto: PX4 0.12-0.24 m under it at every corner, toward the vehicle
-#: too; ArduCopter within 0.01 m but 0.155 m at the 35 deg corner toward it)
+#: by this (sessions 13-14, auto: PX4 0.07-0.27 m under it at every corner, toward the
+#: vehicle too, and as much on the straight piece before any corner: its estimate's wander,
+#: which the stub's px4_sih preset reproduces; ArduCopter within 0.01 m but 0.15 m at the
+#: 35 deg corner toward it, its 0.2 s dead time at a 34 deg course step)
 CORNER_TOLERANCE_M = {"px4": 0.3, "ardupilot": 0.2}
 
 
