@@ -68,14 +68,18 @@ def scenarios(draw):
     n_b = draw(st.integers(3, 7))
     spacing = draw(st.floats(3.0, 8.0))
     y0 = draw(st.floats(0.5, 2.0))
+    fov = draw(st.floats(50.0, 80.0))
+    # eq. 1 at the start: the look angle to beacon 1 (5 m ahead) inside (0, fov), 1 deg in
+    theta1 = math.degrees(math.atan2(y0, 5.0))
+    alpha1 = draw(st.floats(5.0, min(30.0, fov - theta1 - 1.0)))
     doc = {
         "beacons": [{"id": i + 1, "north_m": 5.0 + spacing * i, "east_m": 0.0}
                     for i in range(n_b)],
         "vehicle": {"start": {"north_m": 0.0, "east_m": -y0, "altitude_m": 2.0},
                     "speed_m_s": draw(st.floats(1.0, 3.0)),
                     "velocity_tau_s": draw(st.sampled_from([0.0, 0.2]))},
-        "guidance": {"fov_deg": draw(st.floats(50.0, 80.0)),
-                     "initial_heading_deg": draw(st.floats(5.0, 30.0)),
+        "guidance": {"fov_deg": fov,
+                     "initial_heading_deg": alpha1,
                      "course_ki_1_s": draw(st.sampled_from([0.0, 2.0])),
                      "bias_window_s": draw(st.sampled_from([0.0, 1.0]))},
         "sim": {},
