@@ -150,6 +150,16 @@ def test_failed_flights_are_flights_too():
             assert r.final_clearance_m < 0.9 and r.end_t_s == 0.0 and r.segments == 0
 
 
+def test_a_strong_wind_saturates_the_cross_track_hold_in_the_batch_too():
+    """A 1 m/s drift across a 2 m/s flight: the cross-track hold's correction reaches its
+    30 deg limit (the batch works the corrected course out as a rotation, and the limit
+    apart), and some flights end too close to the wall: the batch flies them as the
+    scalar loop does."""
+    refs, res = run_both(case1(), Dispersion(wind_m_s=1.0), 6, 5)
+    assert_same(refs, res)
+    assert {"completed", "too_close"} <= {r.outcome for r in refs}
+
+
 def test_a_corner_and_a_long_sliding_window():
     """Across a 30 deg corner (the core carries the heading into the new frame:
     corner_turn_fraction 0), across the corners of a curve each turning its own share

@@ -72,13 +72,22 @@ def _wrap(a):
     a + pi in (-2 pi, 4 pi) with two masked adds instead of a modulo (a quarter of the
     cost), else with the modulo."""
     x = a + PI
-    if not (np.fmin.reduce(x, axis=None, initial=0.0) > -TWO_PI
-            and np.fmax.reduce(x, axis=None, initial=0.0) < 2.0 * TWO_PI):     # nan: skipped
+    lo = np.fmin.reduce(x, axis=None, initial=math.inf)            # nan: skipped
+    hi = np.fmax.reduce(x, axis=None, initial=-math.inf)
+    if not (lo > -TWO_PI and hi < 2.0 * TWO_PI):
         return x % TWO_PI - PI
-    np.subtract(x, TWO_PI, out=x, where=x >= TWO_PI)
-    np.add(x, TWO_PI, out=x, where=x < 0.0)
+    if hi >= TWO_PI:                    # (most calls wrap nothing: no masked pass)
+        np.subtract(x, TWO_PI, out=x, where=x >= TWO_PI)
+    if lo < 0.0:
+        np.add(x, TWO_PI, out=x, where=x < 0.0)
     x -= PI
     return x
+
+
+def _at(a, place, rows):
+    """a[place, rows] for a (places, flights) array and rows = arange(flights): as one
+    take on the flat array (half the cost of the fancy index)."""
+    return a.reshape(-1).take(place * a.shape[-1] + rows)
 
 
 @dataclass
@@ -128,6 +137,10 @@ class _Line:
                 k - len(line._unbounded))))
 
     def nearest(self, n, e):
+        if len(self.pieces) == 1 and self.pieces[0][5:] == (-math.inf, math.inf):
+            n0, e0, un, ue, az, _lo, _hi = self.pieces[0]      # one straight wall
+            d = self.side * (ue * (n - n0) - un * (e - e0))
+            return np.where(np.isnan(d), math.inf, d), np.full(n.shape, az)
         if self.grid is None:
             return self._scan(n, e)
         i0, j0, table, (n0, e0, un, ue, az_p, lo_p, hi_p), unbounded = self.grid
@@ -245,6 +258,7 @@ class _Batch:
         self.any_failures = bool(model.failures)
         self.zero_anchor = np.zeros(n, dtype=int)
         self.cornered = model.cornered
+        self.tan_track_max = math.tan(MAX_TRACK_CORRECTION_RAD)
 
         s = {}                                     # the state, one array per quantity
         s["id"] = np.arange(n)
@@ -293,6 +307,9 @@ class _Batch:
         depth = int(math.ceil((float(np.max(s["lat"], initial=0.0)) + 1e-9)
                               / (model.sensor_ticks * model.tick_s))) + 2
         self.depth = depth
+        # every bearing the camera can report is ahead of the vehicle (see _measure)
+        self.narrow_fov = model.sensor_fov_rad + float(np.max(np.abs(s["bias"]), initial=0.0)
+                                                       ) < HALF_PI - 1e-6
         s["buf_t"] = np.full((depth, n), np.inf)
         s["buf_tm"] = np.full((depth, n), np.inf)
         s["buf_anchor"] = np.zeros((depth, n), dtype=int)
@@ -304,6 +321,11 @@ class _Batch:
         s["cur_b"] = np.full((self.w, n), np.nan)
         s["has_cur"] = np.zeros(n, dtype=bool)
         self.s = s
+        # the beacons' bounding box, each place over every flight: north low, high, east
+        # low, high (see _all_in_range)
+        self.beacon_box = (s["bn"].min(axis=1, initial=np.inf), s["bn"].max(axis=1, initial=-np.inf),
+                           s["be"].min(axis=1, initial=np.inf), s["be"].max(axis=1, initial=-np.inf))
+        self.any_failed = bool(s["failed"].any())
         self.same_latency = bool(n) and float(s["lat"].min()) == float(s["lat"].max())
         self.next_j = 0
         # the velocity bias (VelocityBias): every flight is fed at the same times, so the
@@ -353,6 +375,8 @@ class _Batch:
         span = q_t[-1] - q_t[0]
         bn = (self.s["vb_sn"] - (last[0] - first[0])) / span
         be = (self.s["vb_se"] - (last[1] - first[1])) / span
+        if not np.any(bn * bn + be * be > MAX_BIAS_M_S ** 2 * (1.0 - 1e-9)):
+            return bn, be                   # none near the limit (a cheap test first)
         size = np.hypot(bn, be)
         big = size > MAX_BIAS_M_S
         if big.any():
@@ -389,10 +413,27 @@ class _Batch:
                 z = z[lo:]
         dn = bn - s["pn"]
         de = be - s["pe"]
-        ok = ~(dn * dn + de * de > m.sensor_range_m ** 2) & ~failed & inside
+        ok = inside if self.any_failed is False else inside & ~failed
+        if not self._all_in_range(lo):
+            ok &= ~(dn * dn + de * de > m.sensor_range_m ** 2)
         if self.any_failures:
             ok &= ~(t_arr >= fail_t)
-        b = _wrap(np.arctan2(de, dn) - s["yaw"]) + s["bias"]
+        # the bearing, wrap(atan2(de, dn) - yaw), as the angle of the line of sight in the
+        # body frame: already wrapped, and (a field of view narrower than a right angle)
+        # an arctan, under half an arctan2's cost; equal to ~1e-15 rad
+        yaw = s["yaw"]
+        c, sn = np.cos(yaw), np.sin(yaw)
+        ahead = dn * c
+        ahead += de * sn
+        right = de * c
+        right -= dn * sn
+        if self.narrow_fov:                 # what is not ahead is not in view
+            ok &= ahead > 0.0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                b = np.arctan(np.divide(right, ahead, out=right), out=right)
+        else:
+            b = np.arctan2(right, ahead, out=right)
+        b += s["bias"]
         ok &= np.abs(b) < m.sensor_fov_rad
         ids = None if self.n == self.n_all else s["id"]       # compacted: by id
         if u is not None:
@@ -412,6 +453,20 @@ class _Batch:
         buf[lo:] = np.where(ok, b, np.nan)
         s["buf_full"][slot] = ok.any(axis=0)
 
+    def _all_in_range(self, lo: int) -> bool:
+        """Is every beacon from place ``lo`` in the sensor's range of every live flight
+        (so the range test can be skipped)? From the bounding boxes of the beacons (as
+        surveyed, each place over the flights) and of the flights' positions."""
+        s = self.s
+        n_lo, n_hi = s["pn"].min(), s["pn"].max()
+        e_lo, e_hi = s["pe"].min(), s["pe"].max()
+        bn_lo, bn_hi, be_lo, be_hi = (x[lo:] for x in self.beacon_box)
+        far_n = np.maximum(bn_hi - n_lo, n_hi - bn_lo)
+        far_e = np.maximum(be_hi - e_lo, e_hi - be_lo)
+        # with room for the rounding of the test itself
+        return bool(np.all((far_n * far_n + far_e * far_e) * (1.0 + 1e-9)
+                           < self.m.sensor_range_m ** 2))
+
     def _deliver(self, t: float) -> None:
         s = self.s
         if self.same_latency:            # every flight's samples arrive at the same ticks
@@ -420,9 +475,11 @@ class _Batch:
                 if not s["buf_t"][slot, 0] <= t + 1e-9:
                     return
                 take = s["buf_full"][slot]
-                np.copyto(s["cur_t"], s["buf_tm"][slot], where=take)
-                np.copyto(s["cur_anchor"], s["buf_anchor"][slot], where=take)
-                np.copyto(s["cur_b"], s["buf_b"][slot], where=take)
+                every = take.all()          # the usual case: a plain copy
+                where = True if every else take
+                np.copyto(s["cur_t"], s["buf_tm"][slot], where=where)
+                np.copyto(s["cur_anchor"], s["buf_anchor"][slot], where=where)
+                np.copyto(s["cur_b"], s["buf_b"][slot], where=where)
                 s["has_cur"] |= take
                 self.next_j += 1
             return
@@ -535,7 +592,7 @@ class _Batch:
         rows = np.arange(self.n)
         nxt = index + 1
         # the next beacon never in view (before this sample): the one after it is tracked too
-        unseen = (nxt < self.n_b) & ~s["seen"][np.minimum(nxt, self.n_b - 1), rows]
+        unseen = (nxt < self.n_b) & ~_at(s["seen"], np.minimum(nxt, self.n_b - 1), rows)
         if m.sliding:
             places = s["cur_anchor"] + self.slot[:, None]
             upd = g & inview & (places > index)
@@ -552,14 +609,14 @@ class _Batch:
             # beacon": a beacon is only passed over while it is after the active one, and
             # the active beacon only moves on, so the two agree on every beacon passed over
             np.logical_or(s["seen"], inview, out=s["seen"], where=g)
-            hit = g & (nxt < self.n_b) & inview[np.minimum(nxt, self.n_b - 1), rows]
+            hit = g & (nxt < self.n_b) & _at(inview, np.minimum(nxt, self.n_b - 1), rows)
             s["next_seen"] = np.where(hit, t, s["next_seen"])
-            hit2 = g & unseen & (nxt + 1 < self.n_b) & inview[
-                np.minimum(nxt + 1, self.n_b - 1), rows]
+            hit2 = g & unseen & (nxt + 1 < self.n_b) & _at(
+                inview, np.minimum(nxt + 1, self.n_b - 1), rows)
             s["next2_seen"] = np.where(hit2, t, s["next2_seen"])
             k_act = index
         in_win = (k_act >= 0) & (k_act < self.w)
-        b_act = np.where(in_win, b_all[np.clip(k_act, 0, self.w - 1), rows], np.nan)
+        b_act = np.where(in_win, _at(b_all, np.clip(k_act, 0, self.w - 1), rows), np.nan)
         phase0 = s["phase"]
         tracking = g & ((phase0 == TRACKING) | (phase0 == COASTING))
         absent = np.isnan(b_act)
@@ -682,9 +739,10 @@ class _Batch:
         return lambda new, old: np.where(g, new, old)
 
     def _track(self, g, t, course, pn, pe):
-        """TrackHold.step for the flights in g (the position is the tick's own). A step
-        with no time gone by (dt 0) and a position of this very tick (always newer than
-        the last one used) make TrackHold's own tests true for every flight of g."""
+        """TrackHold.step for the flights in g (the position is the tick's own): the
+        cosine and sine of the corrected course. A step with no time gone by (dt 0) and a
+        position of this very tick (always newer than the last one used) make TrackHold's
+        own tests true for every flight of g."""
         s, m = self.s, self.m
         pick = self._pick(g)
         first = g & np.isnan(s["ref_t"])
@@ -709,11 +767,19 @@ class _Batch:
         s["tvn"] = pick(m.speed_m_s * c, s["tvn"])
         s["tve"] = pick(m.speed_m_s * sn, s["tve"])
         if not (m.track_gain_1_s > 0.0 or m.track_ki_1_s2 > 0.0) or m.speed_m_s <= 0.0:
-            return course
+            return c, sn
+        # the course corrected by delta = -atan2(push, speed), at most the largest correction
+        # either way, as its cosine and sine: those of the course turned by delta (no arctan2,
+        # no second cosine and sine; equal to ~1e-16)
         push = m.track_gain_1_s * s["terr"] + s["tint"]
-        delta = np.clip(-np.arctan2(push, m.speed_m_s), -MAX_TRACK_CORRECTION_RAD,
-                        MAX_TRACK_CORRECTION_RAD)
-        return course + delta
+        v = m.speed_m_s
+        hyp = np.sqrt(push * push + v * v)
+        cos_d, sin_d = v / hyp, -push / hyp
+        wide = np.abs(push) > v * self.tan_track_max
+        if wide.any():
+            cos_d[wide] = math.cos(MAX_TRACK_CORRECTION_RAD)
+            sin_d[wide] = -np.copysign(math.sin(MAX_TRACK_CORRECTION_RAD), push[wide])
+        return c * cos_d - sn * sin_d, sn * cos_d + c * sin_d
 
     # --- the loop -----------------------------------------------------------------------
     def _end(self, mask, name_or_codes, t, clearance, heading) -> None:
@@ -783,8 +849,7 @@ class _Batch:
                 halted = g & (ph == HALTED)
                 self._end(halted, "corner_too_sharp", t, clearance, heading)
                 fly = g & ~done & ~halted
-                course = self._track(fly, t, flown, s["pn"], s["pe"])
-                c, sn = np.cos(course), np.sin(course)
+                c, sn = self._track(fly, t, flown, s["pn"], s["pe"])
                 lead = m.lead_tau_s * s["rate_ff"]
                 vn = m.speed_m_s * (c - lead * sn)
                 ve = m.speed_m_s * (sn + lead * c)
