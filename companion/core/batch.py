@@ -241,6 +241,7 @@ class _Batch:
         self.line = _Line(model)
         self.sigma_n = noise_sigma_rad(model, disp)
         self.p_drop = dropout_probability(model, disp)
+        self.sigma_n64 = np.float64(self.sigma_n)
         b = model.n_beacons
         self.n_b, self.w = b, model.window
         self.slot = np.arange(self.w)
@@ -439,7 +440,7 @@ class _Batch:
         if u is not None:
             ok &= ~((u if ids is None else u[:, ids]).astype(float) < self.p_drop)
         if z is not None:
-            b += self.sigma_n * (z if ids is None else z[:, ids]).astype(float)
+            b += np.multiply(z if ids is None else z[:, ids], self.sigma_n64)   # in float64
         if m.blackouts:
             blind = np.zeros(n, dtype=bool)
             for a, bb in m.blackouts:
@@ -600,9 +601,9 @@ class _Batch:
                 c, r = np.nonzero(upd)
                 s["seen"][places[c, r], r] = True
                 hit = (upd & (places == nxt)).any(axis=0)
-                s["next_seen"] = np.where(hit, t, s["next_seen"])
+                np.copyto(s["next_seen"], t, where=hit)       # (rare: in place)
                 hit2 = unseen & (upd & (places == nxt + 1)).any(axis=0)
-                s["next2_seen"] = np.where(hit2, t, s["next2_seen"])
+                np.copyto(s["next2_seen"], t, where=hit2)
             k_act = index - s["cur_anchor"]
         else:                                   # slot = place
             # "ever in view" stands for SequentialPN's "in view while after the active
@@ -610,13 +611,15 @@ class _Batch:
             # the active beacon only moves on, so the two agree on every beacon passed over
             np.logical_or(s["seen"], inview, out=s["seen"], where=g)
             hit = g & (nxt < self.n_b) & _at(inview, np.minimum(nxt, self.n_b - 1), rows)
-            s["next_seen"] = np.where(hit, t, s["next_seen"])
+            np.copyto(s["next_seen"], t, where=hit)       # (rare: in place)
             hit2 = g & unseen & (nxt + 1 < self.n_b) & _at(
                 inview, np.minimum(nxt + 1, self.n_b - 1), rows)
-            s["next2_seen"] = np.where(hit2, t, s["next2_seen"])
+            np.copyto(s["next2_seen"], t, where=hit2)
             k_act = index
         in_win = (k_act >= 0) & (k_act < self.w)
-        b_act = np.where(in_win, _at(b_all, np.clip(k_act, 0, self.w - 1), rows), np.nan)
+        b_act = _at(b_all, np.clip(k_act, 0, self.w - 1), rows)
+        if not in_win.all():
+            b_act[~in_win] = np.nan
         phase0 = s["phase"]
         tracking = g & ((phase0 == TRACKING) | (phase0 == COASTING))
         absent = np.isnan(b_act)
@@ -821,16 +824,17 @@ class _Batch:
             self._end(hold & ~fresh & ~self.ended & (t - s["since"] > m.hold_max_s),
                       "sensor_lost", t,
                       clearance, heading)
-            s["stage"] = np.where(hold & fresh, GUIDE, s["stage"])
+            np.copyto(s["stage"], GUIDE, where=hold & fresh)     # (rare masks: in place)
             guide = (s["stage"] == GUIDE) & ~self.ended
             close = guide & (clearance < m.min_clearance_m)
             self._end(close, "too_close", t, clearance, heading)
             guide &= ~close
             stale = guide & ~fresh
-            s["stage"] = np.where(stale, HOLD, s["stage"])
-            s["since"] = np.where(stale, t, s["since"])
-            s["hold_n"] = np.where(stale, s["pn"], s["hold_n"])
-            s["hold_e"] = np.where(stale, s["pe"], s["hold_e"])
+            if stale.any():
+                np.copyto(s["stage"], HOLD, where=stale)
+                np.copyto(s["since"], t, where=stale)
+                np.copyto(s["hold_n"], s["pn"], where=stale)
+                np.copyto(s["hold_e"], s["pe"], where=stale)
             g = guide & fresh
             if g.any():
                 course_meas = None
