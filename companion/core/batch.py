@@ -84,6 +84,32 @@ def _wrap(a):
     return x
 
 
+#: the largest turn whose cosine and sine _turned carries over by its Taylor series (to d^6
+#: and d^7: truncated by under 2e-17); a larger one (a corner, a fast turn, the first) is
+#: worked out with numpy's cosine and sine
+TURN_SERIES_MAX_RAD = 0.03
+
+
+def _turned(angle, c, s, d):
+    """The cosine and sine of ``angle``, which is an angle of cosine ``c`` and sine ``s``
+    turned by ``d`` (arrays): by the rotation through d, its cosine and sine from their
+    series, at a third of numpy's cost for the small turns of a tick; exactly where
+    ``|d|`` is larger than :data:`TURN_SERIES_MAX_RAD` (or not finite). Equal to ~1e-16
+    a step (the carried pair drifts by as much in a flight: far under the 1e-9 the batch is
+    held to)."""
+    d2 = d * d
+    cd = ((d2 * (-1.0 / 720.0) + 1.0 / 24.0) * d2 - 0.5) * d2 + 1.0
+    sd = (((d2 * (-1.0 / 5040.0) + 1.0 / 120.0) * d2 - 1.0 / 6.0) * d2 + 1.0) * d
+    c_new = c * cd - s * sd
+    s_new = s * cd + c * sd
+    with np.errstate(invalid="ignore"):
+        big = ~(np.abs(d) <= TURN_SERIES_MAX_RAD)
+    if big.any():
+        c_new[big] = np.cos(angle[big])
+        s_new[big] = np.sin(angle[big])
+    return c_new, s_new
+
+
 def _at(a, place, rows):
     """a[place, rows] for a (places, flights) array and rows = arange(flights): as one
     take on the flat array (half the cost of the fancy index)."""
@@ -278,6 +304,7 @@ class _Batch:
         s["pn"], s["pe"] = params.start_n_m.astype(float), params.start_e_m.astype(float)
         s["vn"], s["ve"] = np.zeros(n), np.zeros(n)
         s["yaw"], s["rate"] = params.yaw0_rad.astype(float), np.zeros(n)
+        s["cy"], s["sy"] = np.cos(s["yaw"]), np.sin(s["yaw"])      # carried (see _turned)
         # the core (SequentialPN)
         nan = np.full(n, np.nan)
         s["phase"] = np.full(n, READY)
@@ -298,6 +325,8 @@ class _Batch:
         s["tvn"], s["tve"] = np.zeros(n), np.zeros(n)
         s["terr"], s["tint"] = np.zeros(n), np.zeros(n)
         s["tpos_t"] = np.full(n, -np.inf)
+        # the course flown the last tick, and its cosine and sine (carried, see _turned)
+        s["c_prev"], s["cc"], s["sc"] = nan.copy(), nan.copy(), nan.copy()
         # the flight loop
         s["stage"] = np.full(n, GUIDE)
         s["since"] = np.zeros(n)
@@ -422,8 +451,7 @@ class _Batch:
         # the bearing, wrap(atan2(de, dn) - yaw), as the angle of the line of sight in the
         # body frame: already wrapped, and (a field of view narrower than a right angle)
         # an arctan, under half an arctan2's cost; equal to ~1e-15 rad
-        yaw = s["yaw"]
-        c, sn = np.cos(yaw), np.sin(yaw)
+        c, sn = s["cy"], s["sy"]                # cos and sin of the yaw
         ahead = dn * c
         ahead += de * sn
         right = de * c
@@ -755,7 +783,8 @@ class _Batch:
         s["ref_n"] = pick(s["ref_n"] + s["tvn"] * dt, s["ref_n"])
         s["ref_e"] = pick(s["ref_e"] + s["tve"] * dt, s["ref_e"])
         s["ref_t"] = pick(t, s["ref_t"])
-        c, sn = np.cos(course), np.sin(course)
+        c, sn = _turned(course, s["cc"], s["sc"], course - s["c_prev"])    # cos, sin
+        s["cc"], s["sc"], s["c_prev"] = c, sn, course
         ref_n = s["ref_n"] + s["tvn"] * (t - s["ref_t"])
         ref_e = s["ref_e"] + s["tve"] * (t - s["ref_t"])
         dn, de = pn - ref_n, pe - ref_e
@@ -927,11 +956,15 @@ class _Batch:
         vn, ve = cn + (vn - cn) * e_v, ce + (ve - ce) * e_v
         r_c = np.clip(r_cmd, -m.max_yaw_rate_rad_s, m.max_yaw_rate_rad_s)
         rate = get("rate")
-        yaw = _wrap(get("yaw") + (r_c * dt + (rate - r_c) * q_y))
+        turn = r_c * dt + (rate - r_c) * q_y
+        yaw = _wrap(get("yaw") + turn)
+        cy, sy = _turned(yaw, get("cy"), get("sy"), turn)
         rate = r_c + (rate - r_c) * e_y
         if rows is None:
             s["pn"], s["pe"], s["vn"], s["ve"], s["yaw"], s["rate"] = pn, pe, vn, ve, yaw, rate
+            s["cy"], s["sy"] = cy, sy
         else:
             for key, v in (("pn", pn), ("pe", pe), ("vn", vn), ("ve", ve), ("yaw", yaw),
+                           ("cy", cy), ("sy", sy),
                            ("rate", rate)):
                 s[key][rows] = v
