@@ -67,17 +67,18 @@ def _ticks(n_beacons: int, ticks: int):
 
 def bench_tick_cost(short: int = 5, long: int = 505, ticks: int = 100, repeats: int = 30) -> dict:
     """Median per-tick cost (us), companion and stub, with ``short`` and ``long`` beacons:
-    the same 2 s of flight (the first segment), many times over."""
-    out = {}
-    for n in (short, long):
-        stub, comp = [], []
-        for _ in range(repeats):
+    the same 2 s of flight (the first segment), many times over, the two layouts taking
+    turns (this machine's speed changes by tens of percent from one minute to the next: a
+    layout measured after the other would be measured on another machine)."""
+    got: dict = {n: ([], []) for n in (short, long)}
+    for _ in range(repeats):
+        for n in (short, long):
             s, c = _ticks(n, ticks)
-            stub += s
-            comp += c
-        out[n] = {"stub_us": statistics.median(stub) / 1e3,
-                  "companion_us": statistics.median(comp) / 1e3}
-    return out
+            got[n][0].extend(s)
+            got[n][1].extend(c)
+    return {n: {"stub_us": statistics.median(stub) / 1e3,
+                "companion_us": statistics.median(comp) / 1e3}
+            for n, (stub, comp) in got.items()}
 
 
 def landing_target_bytes_s(max_targets: int = 16, rate_hz: float = 50.0) -> float:
