@@ -68,12 +68,17 @@ BUFFERS = ("buf_t", "buf_tm", "buf_anchor", "buf_b", "buf_full")
 
 
 def _wrap(a):
-    """(a + pi) % (2 pi) - pi, to the last bit, as Python computes it on floats: for
-    a + pi in (-2 pi, 4 pi) with two masked adds instead of a modulo (a quarter of the
-    cost), else with the modulo."""
+    """a wrapped into [-pi, pi), as Python's (a + pi) % (2 pi) - pi: ``a`` itself when
+    every value is inside already (the usual case; Python's expression may differ from it
+    in the last bit), else to the last bit, for a + pi in (-2 pi, 4 pi) with two masked
+    adds instead of a modulo (a quarter of the cost), beyond with the modulo. ``a`` must be
+    the caller's own (a fresh array)."""
+    lo = np.fmin.reduce(a, axis=None, initial=math.inf)            # nan: skipped
+    hi = np.fmax.reduce(a, axis=None, initial=-math.inf)
+    if lo >= -PI and hi < PI:
+        return a
     x = a + PI
-    lo = np.fmin.reduce(x, axis=None, initial=math.inf)            # nan: skipped
-    hi = np.fmax.reduce(x, axis=None, initial=-math.inf)
+    lo, hi = lo + PI, hi + PI
     if not (lo > -TWO_PI and hi < 2.0 * TWO_PI):
         return x % TWO_PI - PI
     if hi >= TWO_PI:                    # (most calls wrap nothing: no masked pass)
@@ -356,6 +361,7 @@ class _Batch:
         self.beacon_box = (s["bn"].min(axis=1, initial=np.inf), s["bn"].max(axis=1, initial=-np.inf),
                            s["be"].min(axis=1, initial=np.inf), s["be"].max(axis=1, initial=-np.inf))
         self.any_failed = bool(s["failed"].any())
+        self.windy = bool(np.any(s["wn"]) or np.any(s["we"]))
         self.same_latency = bool(n) and float(s["lat"].min()) == float(s["lat"].max())
         self.next_j = 0
         # the velocity bias (VelocityBias): every flight is fed at the same times, so the
@@ -652,7 +658,7 @@ class _Batch:
         tracking = g & ((phase0 == TRACKING) | (phase0 == COASTING))
         absent = np.isnan(b_act)
         with np.errstate(invalid="ignore"):
-            steady = tracking & ~absent & ~(side * b_act >= sig)
+            steady = tracking & (side * b_act < sig)          # (nan: absent, not steady)
         # the active beacon missing a while (a dropout): coast, the heading held
         coast = tracking & absent & ~(t - s["last_seen"] > m.beacon_timeout_s)
         if coast.any() or (steady & (phase0 == COASTING)).any():
@@ -838,7 +844,7 @@ class _Batch:
             s = self.s
             t = k * m.tick_s
             self._deliver(t)
-            gn, ge = s["vn"] + s["wn"], s["ve"] + s["we"]
+            gn, ge = (s["vn"] + s["wn"], s["ve"] + s["we"]) if self.windy else (s["vn"], s["ve"])
             self._vb_feed(t, s["pn"], s["pe"], gn, ge)
             clearance, az_near = self.line.nearest(s["pn"], s["pe"])
             heading = (gn, ge, az_near)         # the heading, worked out for flights ending
@@ -850,10 +856,10 @@ class _Batch:
                                                     s["index"][r]))
             fresh = s["has_cur"] & (t - s["cur_t"] <= m.sensor_timeout_s)
             hold = s["stage"] == HOLD
-            self._end(hold & ~fresh & ~self.ended & (t - s["since"] > m.hold_max_s),
-                      "sensor_lost", t,
-                      clearance, heading)
-            np.copyto(s["stage"], GUIDE, where=hold & fresh)     # (rare masks: in place)
+            if hold.any():
+                self._end(hold & ~fresh & ~self.ended & (t - s["since"] > m.hold_max_s),
+                          "sensor_lost", t, clearance, heading)
+                np.copyto(s["stage"], GUIDE, where=hold & fresh)     # (rare: in place)
             guide = (s["stage"] == GUIDE) & ~self.ended
             close = guide & (clearance < m.min_clearance_m)
             self._end(close, "too_close", t, clearance, heading)
