@@ -36,6 +36,8 @@ MAX_EXTRAPOLATION_S = 0.1
 MAX_POSITION_AGE_S = 0.3
 
 _TWO_PI = 2.0 * math.pi
+_NO_POSITION = (math.nan, math.nan)
+_UNREAD = object()           # a bearing not read yet (None: read, and dropped)
 
 
 class BearingGate:
@@ -96,36 +98,48 @@ class BearingGate:
             unknown = bearings_rad.keys() - self._known
             self.dropped["unknown_beacon"] += len(unknown)
             bearings_rad = {k: v for k, v in bearings_rad.items() if k not in unknown}
-        view = GatedBearings(self, bearings_rad, t_s, yaw_rad,
-                             abs(yaw_rate_rad_s) + self._max_los_rate, position)
+        # (the view's fields set directly: no __init__ call on the per-tick path)
+        view = _new_view(GatedBearings)
+        view._gate, view._raw, view._t, view._yaw = self, bearings_rad, t_s, yaw_rad
+        view._turn = abs(yaw_rate_rad_s) + self._max_los_rate
+        view._position, view._pred, view._seen = position, None, {}
         self._t, self._out = t_s, view
         return view
 
     def _predicted(self, t_s: float, position) -> tuple[float, float]:
         """The position (n, e) at ``t_s`` from the estimate, or (nan, nan): none to use."""
         if self._gate is None or position is None:
-            return math.nan, math.nan
+            return _NO_POSITION
         pt, (n, e), (vn, ve) = position
-        age = t_s - pt
-        if not -MAX_EXTRAPOLATION_S <= age <= MAX_POSITION_AGE_S:
-            return math.nan, math.nan
-        dt = min(max(age, 0.0), MAX_EXTRAPOLATION_S)
+        dt = t_s - pt                    # the estimate's age, carried by at most the limit
+        if not -MAX_EXTRAPOLATION_S <= dt <= MAX_POSITION_AGE_S:
+            return _NO_POSITION
+        if dt < 0.0:
+            dt = 0.0
+        elif dt > MAX_EXTRAPOLATION_S:
+            dt = MAX_EXTRAPOLATION_S
         return n + vn * dt, e + ve * dt
 
-    def _judge(self, bid: int, b: float, t_s: float, yaw_rad: float, turn_rate: float,
-               pred_n: float, pred_e: float) -> bool:
-        """Is bearing ``b`` of beacon ``bid`` plausible? (Counts what is not.)"""
+    def _judge(self, view: GatedBearings, bid: int, b: float) -> bool:
+        """Is bearing ``b`` of beacon ``bid`` in ``view``'s sample plausible? (Counts what
+        is not.)"""
+        pred = view._pred
+        if pred is None:                 # the position at the sample's time: once a sample
+            pred = view._pred = self._predicted(view._t, view._position)
+        pred_n, pred_e = pred
+        t_s = view._t
         if pred_n == pred_n:             # a position to predict from
             where = self._map[bid]
-            los = math.atan2(where[1] - pred_e, where[0] - pred_n)
-            err = (b - (los - yaw_rad) + math.pi) % _TWO_PI - math.pi
+            err = (b - (math.atan2(where[1] - pred_e, where[0] - pred_n) - view._yaw)
+                   + math.pi) % _TWO_PI - math.pi
             if not abs(err) <= self._gate:
                 self.dropped["gated_position"] += 1
                 return False
         last = self._last.get(bid)
         if last is not None:
+            dt = t_s - last[0]
             turned = abs((b - last[1] + math.pi) % _TWO_PI - math.pi)
-            if not turned <= RATE_SLACK_RAD + turn_rate * max(t_s - last[0], 0.0):
+            if not turned <= RATE_SLACK_RAD + view._turn * (dt if dt > 0.0 else 0.0):
                 self.dropped["gated_rate"] += 1
                 return False
         self._last[bid] = (t_s, b)
@@ -151,17 +165,12 @@ class GatedBearings(Mapping):
 
     def get(self, bid, default=None):
         seen = self._seen
-        if bid in seen:
-            b = seen[bid]
-            return default if b is None else b
-        b = self._raw.get(bid)
-        if b is not None:
-            gate = self._gate
-            if self._pred is None:            # the position at t: once per sample
-                self._pred = gate._predicted(self._t, self._position)
-            if not gate._judge(bid, b, self._t, self._yaw, self._turn, *self._pred):
+        b = seen.get(bid, _UNREAD)
+        if b is _UNREAD:
+            b = self._raw.get(bid)
+            if b is not None and not self._gate._judge(self, bid, b):
                 b = None
-        seen[bid] = b
+            seen[bid] = b
         return default if b is None else b
 
     def __getitem__(self, bid):
@@ -187,3 +196,6 @@ class GatedBearings(Mapping):
 
     def __len__(self) -> int:
         return len(self._raw)
+
+
+_new_view = object.__new__
