@@ -7,12 +7,13 @@ from __future__ import annotations
 import collections
 import math
 import random
-from dataclasses import dataclass
+from typing import NamedTuple
 
 
-@dataclass(frozen=True, slots=True)
-class BeaconReading:
-    """One detection: beacon id, bearing (rad, clockwise +), elevation (rad), sample time."""
+class BeaconReading(NamedTuple):
+    """One detection: beacon id, bearing (rad, clockwise +), elevation (rad), sample time.
+    (Immutable, as a tuple: a sample makes one per beacon in view, at under half a frozen
+    dataclass's cost.)"""
 
     beacon_id: int
     bearing_rad: float
