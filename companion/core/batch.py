@@ -356,10 +356,14 @@ class _Batch:
         s["cur_b"] = np.full((self.w, n), np.nan)
         s["has_cur"] = np.zeros(n, dtype=bool)
         self.s = s
-        # the beacons' bounding box, each place over every flight: north low, high, east
-        # low, high (see _all_in_range)
-        self.beacon_box = (s["bn"].min(axis=1, initial=np.inf), s["bn"].max(axis=1, initial=-np.inf),
-                           s["be"].min(axis=1, initial=np.inf), s["be"].max(axis=1, initial=-np.inf))
+        # the bounding box of the beacons from each place on, over every flight: north low,
+        # high, east low, high (see _all_in_range)
+        box = [s["bn"].min(axis=1, initial=np.inf), s["bn"].max(axis=1, initial=-np.inf),
+               s["be"].min(axis=1, initial=np.inf), s["be"].max(axis=1, initial=-np.inf)]
+        box = [np.minimum.accumulate(x[::-1])[::-1] if k % 2 == 0 else
+               np.maximum.accumulate(x[::-1])[::-1] for k, x in enumerate(box)]
+        self.beacon_box = [tuple(float(x[p]) for x in box) for p in range(b)] + [
+            (math.inf, -math.inf, math.inf, -math.inf)]
         self.any_failed = bool(s["failed"].any())
         self.windy = bool(np.any(s["wn"]) or np.any(s["we"]))
         self.same_latency = bool(n) and float(s["lat"].min()) == float(s["lat"].max())
@@ -493,14 +497,14 @@ class _Batch:
         (so the range test can be skipped)? From the bounding boxes of the beacons (as
         surveyed, each place over the flights) and of the flights' positions."""
         s = self.s
-        n_lo, n_hi = s["pn"].min(), s["pn"].max()
-        e_lo, e_hi = s["pe"].min(), s["pe"].max()
-        bn_lo, bn_hi, be_lo, be_hi = (x[lo:] for x in self.beacon_box)
-        far_n = np.maximum(bn_hi - n_lo, n_hi - bn_lo)
-        far_e = np.maximum(be_hi - e_lo, e_hi - be_lo)
+        pn, pe = s["pn"], s["pe"]
+        if not len(pn):
+            return True
+        bn_lo, bn_hi, be_lo, be_hi = self.beacon_box[lo]
+        far_n = max(bn_hi - float(pn.min()), float(pn.max()) - bn_lo)
+        far_e = max(be_hi - float(pe.min()), float(pe.max()) - be_lo)
         # with room for the rounding of the test itself
-        return bool(np.all((far_n * far_n + far_e * far_e) * (1.0 + 1e-9)
-                           < self.m.sensor_range_m ** 2))
+        return (far_n * far_n + far_e * far_e) * (1.0 + 1e-9) < self.m.sensor_range_m ** 2
 
     def _deliver(self, t: float) -> None:
         s = self.s
@@ -513,7 +517,8 @@ class _Batch:
                 every = take.all()          # the usual case: a plain copy
                 where = True if every else take
                 np.copyto(s["cur_t"], s["buf_tm"][slot], where=where)
-                np.copyto(s["cur_anchor"], s["buf_anchor"][slot], where=where)
+                if self.m.sliding:              # (else every anchor is place 0)
+                    np.copyto(s["cur_anchor"], s["buf_anchor"][slot], where=where)
                 np.copyto(s["cur_b"], s["buf_b"][slot], where=where)
                 s["has_cur"] |= take
                 self.next_j += 1
