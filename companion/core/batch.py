@@ -453,7 +453,7 @@ class _Batch:
                 z = z[lo:]
         dn = bn - s["pn"]
         de = be - s["pe"]
-        ok = inside if self.any_failed is False else inside & ~failed
+        ok = inside & ~failed if self.any_failed else inside      # (inside: a fresh mask)
         if not self._all_in_range(lo):
             ok &= ~(dn * dn + de * de > m.sensor_range_m ** 2)
         if self.any_failures:
@@ -514,8 +514,7 @@ class _Batch:
                 if not s["buf_t"][slot, 0] <= t + 1e-9:
                     return
                 take = s["buf_full"][slot]
-                every = take.all()          # the usual case: a plain copy
-                where = True if every else take
+                where = True if take.all() else take      # the usual case: a plain copy
                 np.copyto(s["cur_t"], s["buf_tm"][slot], where=where)
                 if self.m.sliding:              # (else every anchor is place 0)
                     np.copyto(s["cur_anchor"], s["buf_anchor"][slot], where=where)
