@@ -98,8 +98,7 @@ class BearingGate:
             unknown = bearings_rad.keys() - self._known
             self.dropped["unknown_beacon"] += len(unknown)
             bearings_rad = {k: v for k, v in bearings_rad.items() if k not in unknown}
-        # (the view's fields set directly: no __init__ call on the per-tick path)
-        view = _new_view(GatedBearings)
+        view = _new_view(GatedBearings)              # (see GatedBearings.__slots__)
         view._gate, view._raw, view._t, view._yaw = self, bearings_rad, t_s, yaw_rad
         view._turn = abs(yaw_rate_rad_s) + self._max_los_rate
         view._position, view._pred, view._seen = position, None, {}
@@ -155,13 +154,11 @@ class GatedBearings(Mapping):
     any: what a caller reads through ``get`` is what costs.
     """
 
+    # made by BearingGate.check only, which sets every field (no __init__: it runs a tick):
+    # the gate, the reported bearings, the sample's time and yaw, the fastest a bearing can
+    # turn, the position estimate, the position predicted from it (None until first needed)
+    # and the bearings read so far (id -> bearing, or None: dropped)
     __slots__ = ("_gate", "_raw", "_t", "_yaw", "_turn", "_position", "_pred", "_seen")
-
-    def __init__(self, gate: BearingGate, raw: Mapping[int, float], t_s: float, yaw_rad: float,
-                 turn_rate: float, position):
-        self._gate, self._raw, self._t, self._yaw = gate, raw, t_s, yaw_rad
-        self._turn, self._position, self._pred = turn_rate, position, None
-        self._seen: dict[int, float | None] = {}
 
     def get(self, bid, default=None):
         seen = self._seen
