@@ -287,7 +287,7 @@ class _Batch:
         self.after_steps = {(p, q): x for p, q, x in model.after_skip_steps_rad}
         self.step_place = np.array(self.steps, dtype=float)
         self.any_steps = bool(np.any(self.step_place != 0.0))
-        self.any_failures = bool(model.failures)
+        self.any_failures = bool(model.failures)       # a beacon that fails at a time
         self.zero_anchor = np.zeros(n, dtype=int)
         self.cornered = model.cornered
         self.tan_track_max = math.tan(MAX_TRACK_CORRECTION_RAD)
@@ -364,7 +364,7 @@ class _Batch:
                np.maximum.accumulate(x[::-1])[::-1] for k, x in enumerate(box)]
         self.beacon_box = [tuple(float(x[p]) for x in box) for p in range(b)] + [
             (math.inf, -math.inf, math.inf, -math.inf)]
-        self.any_failed = bool(s["failed"].any())
+        self.any_dead = bool(s["failed"].any())      # a beacon failed from the start
         self.windy = bool(np.any(s["wn"]) or np.any(s["we"]))
         self.same_latency = bool(n) and float(s["lat"].min()) == float(s["lat"].max())
         self.next_j = 0
@@ -453,7 +453,7 @@ class _Batch:
                 z = z[lo:]
         dn = bn - s["pn"]
         de = be - s["pe"]
-        ok = inside & ~failed if self.any_failed else inside      # (inside: a fresh mask)
+        ok = inside & ~failed if self.any_dead else inside      # (inside: a fresh mask)
         if not self._all_in_range(lo):
             ok &= ~(dn * dn + de * de > m.sensor_range_m ** 2)
         if self.any_failures:
