@@ -9,6 +9,29 @@ import math
 import random
 from typing import NamedTuple
 
+#: the grid's cells are this many to the sensor's range: finer cells list fewer beacons
+#: beyond range, but each beacon is listed in more cells (about 67 at 4)
+CELLS_PER_RANGE = 4
+
+
+def _reach_grid(beacons, range_m: float, cell_m: float) -> dict[tuple[int, int], list]:
+    """Cell (i, j), the square [i, i+1) x [j, j+1) cells north and east, -> the beacons
+    (place, id, north_m, east_m), in sequence, within ``range_m`` of some point of it
+    (with a micrometre's slack for the rounding of a position's cell)."""
+    grid: dict[tuple[int, int], list] = {}
+    reach = range_m + 1e-6
+    for place, (bid, bn, be) in enumerate(beacons):
+        entry = (place, bid, bn, be)
+        i0, i1 = math.floor((bn - reach) / cell_m), math.floor((bn + reach) / cell_m)
+        j0, j1 = math.floor((be - reach) / cell_m), math.floor((be + reach) / cell_m)
+        for i in range(i0, i1 + 1):
+            dn = max(i * cell_m - bn, 0.0, bn - (i + 1) * cell_m)
+            for j in range(j0, j1 + 1):
+                de = max(j * cell_m - be, 0.0, be - (j + 1) * cell_m)
+                if dn * dn + de * de <= reach * reach:
+                    grid.setdefault((i, j), []).append(entry)
+    return grid
+
 
 class BeaconReading(NamedTuple):
     """One detection: beacon id, bearing (rad, clockwise +), elevation (rad), sample time.
@@ -49,9 +72,9 @@ class BeaconSensor:
     misread : float
         Probability that a detection reports another of the layout's ids.
 
-    The beacons are kept in a grid of ``range_m`` cells, and a sample looks only at the
-    nine cells around the vehicle: its cost grows with the beacons within range, not with
-    the layout.
+    Each cell of a grid a quarter of ``range_m`` wide lists, in sequence, the beacons within
+    range of some point of it, and a sample looks only at the vehicle's cell: its cost grows
+    with the beacons within range (and a quarter-range's slack), not with the layout.
     """
 
     def __init__(self, beacons, fov_rad, noise_rad=0.0, dropout=0.0, failed=(), failures=(),
@@ -62,11 +85,8 @@ class BeaconSensor:
         self._ids = sorted({b[0] for b in self.beacons})
         self.range_m = range_m
         self.max_targets = max_targets
-        self._cell_m = max(range_m, 1e-3)
-        self._grid: dict[tuple[int, int], list] = {}
-        for place, (bid, bn, be) in enumerate(self.beacons):
-            key = (math.floor(bn / self._cell_m), math.floor(be / self._cell_m))
-            self._grid.setdefault(key, []).append((place, bid, bn, be))
+        self._cell_m = max(range_m / CELLS_PER_RANGE, 1e-3)
+        self._grid = _reach_grid(self.beacons, range_m, self._cell_m)
         self.fov_rad = fov_rad
         self.noise_rad = noise_rad
         self.dropout = dropout
@@ -79,34 +99,42 @@ class BeaconSensor:
 
     def measure(self, t_s: float, pos_ned_m, yaw_rad: float) -> None:
         """Take a sample now; it becomes deliverable at ``t_s + latency_s``."""
-        if any(a <= t_s < b for a, b in self.blackout):
+        if self.blackout and any(a <= t_s < b for a, b in self.blackout):
             return
         n, e, d = pos_ned_m
         height = max(0.0, -d)
-        ci, cj = math.floor(n / self._cell_m), math.floor(e / self._cell_m)
+        cell = self._cell_m
         in_view = []
-        r2_max, grid, failed, failures = self.range_m ** 2, self._grid, self.failed, self.failures
-        for a in (-1, 0, 1):
-            for c in (-1, 0, 1):
-                for place, bid, bn, be in grid.get((ci + a, cj + c), ()):
-                    dn, de = bn - n, be - e
-                    r2 = dn * dn + de * de
-                    if r2 > r2_max or bid in failed or (bid in failures
-                                                        and t_s >= failures[bid]):
-                        continue
-                    b = (math.atan2(de, dn) - yaw_rad + math.pi) % (2.0 * math.pi) - math.pi
-                    if abs(b) < self.fov_rad:
-                        in_view.append((math.sqrt(r2), place, bid, b))
-        in_view.sort()                        # nearest first; the cap keeps the nearest
-        out = []
-        for r, _place, bid, b in in_view[:self.max_targets]:
-            if self.dropout and self._rng.random() < self.dropout:
+        r2_max, failed, failures, fov = self.range_m ** 2, self.failed, self.failures, self.fov_rad
+        atan2, pi, two_pi = math.atan2, math.pi, 2.0 * math.pi
+        for place, bid, bn, be in self._grid.get((math.floor(n / cell), math.floor(e / cell)),
+                                                 ()):
+            dn, de = bn - n, be - e
+            r2 = dn * dn + de * de
+            if r2 > r2_max or bid in failed or (failures and bid in failures
+                                                and t_s >= failures[bid]):
                 continue
-            if self.noise_rad:
-                b += self._rng.gauss(0.0, self.noise_rad)
-            if self.misread and self._rng.random() < self.misread and len(self._ids) > 1:
-                bid = self._rng.choice([i for i in self._ids if i != bid])
-            out.append(BeaconReading(bid, b, math.atan2(height, r), t_s))
+            b = (atan2(de, dn) - yaw_rad + pi) % two_pi - pi
+            if abs(b) < fov:
+                in_view.append((r2, place, bid, b))
+        in_view.sort()                        # nearest first; the cap keeps the nearest
+        if len(in_view) > self.max_targets:
+            del in_view[self.max_targets:]
+        sqrt = math.sqrt
+        if not (self.dropout or self.noise_rad or self.misread):
+            out = [BeaconReading(bid, b, atan2(height, sqrt(r2)), t_s)
+                   for r2, _place, bid, b in in_view]
+        else:
+            out = []
+            rng = self._rng
+            for r2, _place, bid, b in in_view:
+                if self.dropout and rng.random() < self.dropout:
+                    continue
+                if self.noise_rad:
+                    b += rng.gauss(0.0, self.noise_rad)
+                if self.misread and rng.random() < self.misread and len(self._ids) > 1:
+                    bid = rng.choice([i for i in self._ids if i != bid])
+                out.append(BeaconReading(bid, b, atan2(height, sqrt(r2)), t_s))
         self._queue.append((t_s + self.latency_s, out))
 
     def due(self, t_s: float) -> list[BeaconReading]:

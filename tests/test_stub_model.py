@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from sitl_stub.autopilot import TRANSITIONS, Autopilot, Ev, IllegalModeTransition, Mode
 from sitl_stub.config import SimConfig, StubScenario, _piece_blocks, _pieces
-from sitl_stub.sensor import BeaconSensor
+from sitl_stub.sensor import CELLS_PER_RANGE, BeaconSensor
 from sitl_stub.vehicle import PointMass, VelocityCommand
 
 
@@ -166,3 +166,36 @@ def test_the_truths_nearest_piece_is_the_whole_scans(turns, piece_m, side, point
         best, a_best = sc._nearest(pieces, range(len(pieces)), pn, pe)
         heading = (side * (a_best - 0.3) + math.pi) % (2 * math.pi) - math.pi
         assert sc.wall(pn, pe, 0.3) == (best, heading)
+
+
+_frac = st.floats(-2.0, 2.0, allow_nan=False)
+
+
+@given(beacons=st.lists(st.tuples(_frac, _frac), max_size=40),
+       corner=st.tuples(st.integers(-50, 50), st.integers(-50, 50)),
+       edge=st.floats(0.8, 0.9999), side=st.floats(0.0, math.pi / 2),
+       turn=st.floats(-1.0, 1.0), range_m=st.floats(0.5, 120.0))
+def test_the_camera_sees_what_a_search_of_every_beacon_sees(beacons, corner, edge, side, turn,
+                                                            range_m):
+    """The grid that keeps a sample's cost flat (a beacon listed in every cell it can be seen
+    from) reports the same beacons, in the same order, as a search of the whole layout. The
+    hardest place for it: the vehicle on a corner of its cell, looking out of it at a beacon
+    (``edge`` of the range away, ``side`` south-west of it), with others around."""
+    fov = math.radians(60.0)
+    cell = range_m / CELLS_PER_RANGE
+    vn, ve = corner[0] * cell, corner[1] * cell
+    first = (0, vn - edge * range_m * math.cos(side), ve - edge * range_m * math.sin(side))
+    layout = [first] + [(i + 1, vn + n * range_m, ve + e * range_m)
+                        for i, (n, e) in enumerate(beacons)]
+    yaw = side + math.pi + turn * 0.9 * fov
+    cam = BeaconSensor(layout, fov, range_m=range_m, max_targets=1000)
+    cam.measure(1.0, (vn, ve, -2.0), yaw)
+    got = [(r.beacon_id, r.bearing_rad) for r in cam.due(1.0)]
+    want = []
+    for bid, n, e in layout:
+        r2 = (n - vn) ** 2 + (e - ve) ** 2
+        b = (math.atan2(e - ve, n - vn) - yaw + math.pi) % (2 * math.pi) - math.pi
+        if r2 <= range_m ** 2 and abs(b) < fov:
+            want.append((r2, bid, b))
+    assert 0 in [bid for _r2, bid, _b in want]
+    assert got == [(bid, b) for _r2, bid, b in sorted(want)]
