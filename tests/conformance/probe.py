@@ -1,6 +1,7 @@
 # Charter: the conformance suite's MAVLink client: a ground station on one link to an
 # autopilot (the stub or a real SITL), that heartbeats as a GCS, sends commands and
-# setpoint streams, and records every message it receives with its wall time. Scenarios
+# setpoint streams, and records every message it receives with its time (the autopilot's
+# clock: the wall's, or a sped-up stub's). Scenarios
 # (tests.conformance.scenarios) script it; nothing here interprets what it saw.
 """A scripted ground-station peer that records what an autopilot says."""
 
@@ -57,9 +58,14 @@ class Probe:
     url : str
         pymavlink URL of the autopilot's link (``udpin:...`` where the autopilot sends to
         us, ``tcp:...`` for ArduPilot's serial ports).
+    speed : float
+        The autopilot's clock against the wall's (a stub run with ``--speed``; 1 for a
+        real autopilot). Every time the probe keeps, waits or sends by is on that clock,
+        so a scenario sees the same seconds, rates and timeouts at any speed.
     """
 
-    def __init__(self, url: str):
+    def __init__(self, url: str, speed: float = 1.0):
+        self.speed = speed
         self.conn = mavutil.mavlink_connection(url, source_system=PROBE_SYSID,
                                                source_component=PROBE_COMPID, dialect="common")
         self.conn.mav.robust_parsing = True
@@ -78,7 +84,8 @@ class Probe:
         return self.conn.port.getsockname()[1]
 
     def now(self) -> float:
-        return time.monotonic() - self.t0
+        """Seconds since the probe started, on the autopilot's clock."""
+        return (time.monotonic() - self.t0) * self.speed
 
     def close(self) -> None:
         self.conn.close()
@@ -100,7 +107,8 @@ class Probe:
             if t >= end:
                 return None
             wait = min(end, self._next_hb, self._next_sp if self.stream else end) - t
-            msg = self.conn.recv_match(blocking=True, timeout=max(0.001, min(0.02, wait)))
+            msg = self.conn.recv_match(blocking=True,
+                                       timeout=max(0.001, min(0.02, wait)) / self.speed)
             while msg is not None:
                 if (msg.get_srcSystem() == AUTOPILOT_SYSID and msg.get_type() != "BAD_DATA"):
                     self.log.append((self.now(), msg))

@@ -25,14 +25,22 @@ STUB_CONFIG = {"px4": "px4_sih.yaml", "ardupilot": "ardupilot_sitl.yaml"}
 REAL = {"px4": ("PX4_SITL_BIN", "Px4Sih"), "ardupilot": ("ARDUPILOT_SITL_BIN", "ArduCopterSitl")}
 
 
+#: the stub flies conformance scenarios this many times faster than real time, its probe's
+#: clock sped up alike (every fact is a time, rate or word on the autopilot's clock; the
+#: stub's every timeout is on its simulated clock): a quarter of the suite's wall time
+STUB_SPEED = 4.0
+
+
 class StubTarget:
     """``sitl-stub`` as a subprocess in one personality (``px4`` or ``ardupilot``), from
-    the ground, ideal vehicle, real time; the probe listens on a free port."""
+    the ground, ideal vehicle, at ``speed`` x real time (:data:`STUB_SPEED`); the probe
+    listens on a free port."""
 
     kind = "stub"
 
-    def __init__(self, personality: str, workdir: Path, **sim):
+    def __init__(self, personality: str, workdir: Path, speed: float = STUB_SPEED, **sim):
         self.personality = personality
+        self.speed = speed
         doc = yaml.safe_load((ROOT / "config" / STUB_CONFIG[personality]).read_text())
         doc.setdefault("sim", {}).update({"autopilot": personality, "start_airborne": False,
                                           **sim})
@@ -42,12 +50,12 @@ class StubTarget:
         self.probe: Probe | None = None
 
     def __enter__(self) -> Probe:
-        self.probe = Probe("udpin:127.0.0.1:0")
+        self.probe = Probe("udpin:127.0.0.1:0", self.speed)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "sitl_stub", str(self.path), "--connect",
-             f"udpout:127.0.0.1:{self.probe.port}"], cwd=ROOT, stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE, text=True)
-        if self.probe.wait_for("HEARTBEAT", 10.0) is None:
+             f"udpout:127.0.0.1:{self.probe.port}", "--speed", repr(self.speed)], cwd=ROOT,
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        if self.probe.wait_for("HEARTBEAT", 10.0 * self.speed) is None:   # 10 s of wall
             self.__exit__()
             raise RuntimeError("the stub sent no HEARTBEAT in 10 s")
         self.probe.pump(1.0)            # as the real ones: a second of telemetry first
