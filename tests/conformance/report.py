@@ -1,6 +1,7 @@
 # Charter: `python -m tests.conformance.report`: flies every scenario against the stub in
 # both personalities (under a minute: the stub at its conformance speed, two at once) and
-# prints, as a Markdown table, where each fact agrees with the recorded PX4 SIH / ArduCopter SITL trace.
+# prints, as a Markdown table, where each fact agrees with the recorded PX4 SIH /
+# ArduCopter SITL trace.
 """Print the conformance table: the stub against the recorded real autopilots."""
 
 from __future__ import annotations
