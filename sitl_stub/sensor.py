@@ -120,21 +120,16 @@ class BeaconSensor:
         in_view.sort()                        # nearest first; the cap keeps the nearest
         if len(in_view) > self.max_targets:
             del in_view[self.max_targets:]
-        sqrt = math.sqrt
-        if not (self.dropout or self.noise_rad or self.misread):
-            out = [BeaconReading(bid, b, atan2(height, sqrt(r2)), t_s)
-                   for r2, _place, bid, b in in_view]
-        else:
-            out = []
-            rng = self._rng
-            for r2, _place, bid, b in in_view:
-                if self.dropout and rng.random() < self.dropout:
-                    continue
-                if self.noise_rad:
-                    b += rng.gauss(0.0, self.noise_rad)
-                if self.misread and rng.random() < self.misread and len(self._ids) > 1:
-                    bid = rng.choice([i for i in self._ids if i != bid])
-                out.append(BeaconReading(bid, b, atan2(height, sqrt(r2)), t_s))
+        out = []
+        rng, sqrt = self._rng, math.sqrt
+        for r2, _place, bid, b in in_view:
+            if self.dropout and rng.random() < self.dropout:
+                continue
+            if self.noise_rad:
+                b += rng.gauss(0.0, self.noise_rad)
+            if self.misread and rng.random() < self.misread and len(self._ids) > 1:
+                bid = rng.choice([i for i in self._ids if i != bid])
+            out.append(BeaconReading(bid, b, atan2(height, sqrt(r2)), t_s))
         self._queue.append((t_s + self.latency_s, out))
 
     def due(self, t_s: float) -> list[BeaconReading]:
