@@ -5,8 +5,10 @@
 from __future__ import annotations
 
 import re
+import subprocess
 
-from tests.benchmarks import bench_core, bench_latency, bench_stub
+from tests.benchmarks import alternate, bench_core, bench_latency, bench_stub
+from tests.helpers import ROOT
 
 
 def test_core_benchmarks_measure_something():
@@ -91,3 +93,17 @@ def test_long_path_benchmarks_time_the_nearest_piece_and_plot_the_curves(capsys)
     out = capsys.readouterr().out
     assert "corner_turn_fraction 0.75" in out and "corner_turn_fraction auto" in out
     assert out.count("per degree of turn") == 18
+
+
+def test_alternate_runs_a_benchmark_in_both_checkouts_by_turns(capsys):
+    assert alternate.main(["HEAD", "--runs", "2", "--figure", r"in ([0-9.]+) ms", "--",
+                           "bench_montecarlo", "sweep"]) == 0
+    out = capsys.readouterr().out
+    sides = re.findall(r"^\d (ref|tree): sweep:", out, re.M)
+    assert sides == ["ref", "tree", "ref", "tree"]
+    assert re.search(r"^ref \(HEAD\): best [0-9.]+, median [0-9.]+, worst [0-9.]+ over 2 runs",
+                     out, re.M) and re.search(r"^tree \(this tree\): best .* over 2 runs", out,
+                                              re.M)
+    trees = subprocess.run(["git", "worktree", "list"], cwd=ROOT, capture_output=True,
+                           text=True, check=True).stdout
+    assert "/ref " not in trees                      # its checkout is gone
