@@ -3,15 +3,15 @@
 # tree by turns, the same minutes, and a figure from each output summarised per side.
 """Run a benchmark alternately in a checkout of REF and in this tree.
 
-    python -m tests.benchmarks.alternate REF [--runs N] [--figure REGEX] -- BENCH [ARGS...]
+    python -m tests.benchmarks.alternate REF [--runs N] [--figure REGEX ...] -- BENCH [ARGS...]
 
 ``BENCH`` is a module of ``tests.benchmarks`` (``bench_montecarlo batch 10000 1``, say); it
 must exist at ``REF`` too. REF's checkout is a temporary ``git worktree`` (removed at the
 end) run with this tree's virtual environment, each side with its own code on
-``PYTHONPATH``. Each run's last output line is printed as it comes; with ``--figure``, the
-first number matched by REGEX's group in each output (e.g. ``'in ([0-9.]+) s CPU'``) is
-summarised per side: best and median. This is how docs/performance.md's "alternated"
-figures were measured (sessions 11-17).
+``PYTHONPATH``. Each run's last output line is printed as it comes; with ``--figure`` (as
+often as there are figures), the number matched by REGEX's group in each output (e.g.
+``'in ([0-9.]+) s CPU'``) is summarised per side: best, median and worst. This is how
+docs/performance.md's "alternated" figures were measured (sessions 11-17).
 """
 
 from __future__ import annotations
@@ -42,14 +42,15 @@ def main(argv: list[str] | None = None) -> int:
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("ref", help="the commit to compare this tree with")
     p.add_argument("--runs", type=int, default=5, help="runs on each side (default 5)")
-    p.add_argument("--figure", help="a regular expression with one group: the figure")
+    p.add_argument("--figure", action="append", default=[],
+                   help="a regular expression with one group: a figure (repeatable)")
     argv = sys.argv[1:] if argv is None else argv
     if "--" not in argv or argv.index("--") == len(argv) - 1:
         p.error("name a benchmark after --: ... -- BENCH [ARGS...]")
     cut = argv.index("--")
     args, bench = p.parse_args(argv[:cut]), argv[cut + 1:]
-    figure = re.compile(args.figure) if args.figure else None
-    got: dict[str, list[float]] = {"ref": [], "tree": []}
+    figures = [re.compile(f) for f in args.figure]
+    got: dict[tuple[int, str], list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         old = Path(tmp) / "ref"
         subprocess.run(["git", "worktree", "add", "--detach", "-q", str(old), args.ref],
@@ -60,17 +61,16 @@ def main(argv: list[str] | None = None) -> int:
                     out = _run(tree, bench)
                     last = out.strip().splitlines()[-1] if out.strip() else ""
                     print(f"{i + 1} {side}: {last}", flush=True)
-                    if figure and (m := figure.search(out)):
-                        got[side].append(float(m.group(1)))
+                    for k, figure in enumerate(figures):
+                        if m := figure.search(out):
+                            got.setdefault((k, side), []).append(float(m.group(1)))
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(old)], cwd=ROOT,
                            check=False)
-    if figure:
-        for side, values in got.items():
-            if values:
-                print(f"{side} ({args.ref if side == 'ref' else 'this tree'}): best "
-                      f"{min(values):g}, median {statistics.median(values):g}, worst "
-                      f"{max(values):g} over {len(values)} runs")
+    for (k, side), values in sorted(got.items()):
+        print(f"{args.figure[k]!r} {side} ({args.ref if side == 'ref' else 'this tree'}): "
+              f"best {min(values):g}, median {statistics.median(values):g}, worst "
+              f"{max(values):g} over {len(values)} runs")
     return 0
 
 
