@@ -101,8 +101,8 @@ def test_alternate_runs_a_benchmark_in_both_checkouts_by_turns(capsys):
     out = capsys.readouterr().out
     sides = re.findall(r"^\d (ref|tree): sweep:", out, re.M)
     assert sides == ["ref", "tree", "ref", "tree"]
-    assert re.search(r"ref \(HEAD\): best [0-9.]+, median [0-9.]+, worst [0-9.]+ over 2 runs",
-                     out) and re.search(r"tree \(this tree\): best .* over 2 runs", out)
+    assert re.search(r"ref \(HEAD\): lowest [0-9.]+, median [0-9.]+, highest [0-9.]+ over 2 runs",
+                     out) and re.search(r"tree \(this tree\): lowest .* over 2 runs", out)
     trees = subprocess.run(["git", "worktree", "list"], cwd=ROOT, capture_output=True,
                            text=True, check=True).stdout
     assert "/ref " not in trees                      # its checkout is gone

@@ -10,7 +10,7 @@ must exist at ``REF`` too. REF's checkout is a temporary ``git worktree`` (remov
 end) run with this tree's virtual environment, each side with its own code on
 ``PYTHONPATH``. Each run's last output line is printed as it comes; with ``--figure`` (as
 often as there are figures), the number matched by REGEX's group in each output (e.g.
-``'in ([0-9.]+) s CPU'``) is summarised per side: best, median and worst. This is how
+``'in ([0-9.]+) s CPU'``) is summarised per side: lowest, median and highest. This is how
 docs/performance.md's "alternated" figures were measured (sessions 11-17).
 """
 
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
                            check=False)
     for (k, side), values in sorted(got.items()):
         print(f"{args.figure[k]!r} {side} ({args.ref if side == 'ref' else 'this tree'}): "
-              f"best {min(values):g}, median {statistics.median(values):g}, worst "
+              f"lowest {min(values):g}, median {statistics.median(values):g}, highest "
               f"{max(values):g} over {len(values)} runs")
     return 0
 
