@@ -141,12 +141,16 @@ def test_a_bend_and_a_corner_fly_against_the_stub(tmp_path, bend_deg, heading_to
 @pytest.mark.parametrize(("bend_deg", "outcome", "why"), [
     (-45.0, "corner_too_sharp", "beacon 6 across the corner is behind the vehicle, past the "
                                 "wall or on the far side of the nose"),
-    (120.0, "sensor_lost", "no bearings for 3 s")])
+    (120.0, "sensor_lost", "no bearings for 3 s; the plan: beacon 6 is behind the vehicle "
+                           "or past the wall in its piece's frame at the corner"),
+    (70.0, "sensor_lost", "no bearings for 3 s; the plan: beacon 6 is behind the vehicle "
+                          "or past the wall in its piece's frame at the corner")])
 def test_a_corner_too_sharp_ends_held_with_the_reason(tmp_path, bend_deg, outcome, why):
     """45 deg toward the vehicle: at the switch the next beacon is on the far side of the
     nose (look angle -4.5 deg; eq. 1 fails, the law would turn the vehicle into the wall):
-    the core halts. 120 deg away: the next beacon never comes into view (it is behind the
-    vehicle in its piece's frame): the companion holds, then gives up. Either way the
+    the core halts. 70 and 120 deg away: the next beacon never comes into view (it is
+    behind the vehicle in its piece's frame): the companion holds, then gives up, and its
+    reason adds the plan's (the flight ended where the closed form stops). Either way the
     flight ends held, as a fault, saying why, and `plan` says where the closed form stops."""
     path = write_yaml(tmp_path, bent_case(bend_deg))
     r, d = simulate(path)

@@ -90,15 +90,15 @@ def test_the_stub_camera_sees_within_its_range_and_reports_the_nearest():
     assert [r.beacon_id for r in wide.due(1.0)] == list(range(21, 26))   # 26: 30.02 m
 
 
-def _fly_long(tmp_path, doc) -> tuple[dict, int]:
+def _fly_long(tmp_path, doc) -> tuple[dict, int, int]:
     """`simulate --json` of a long layout, checked: every switch in order, nothing
     dropped, the clearance the closed form predicts. Returns the report and the largest
-    resident memory of the companion's process or the stub's, kB."""
+    resident memory of the companion's process and of the stub's, kB."""
     tmp_path.mkdir(exist_ok=True)
     path = write_yaml(tmp_path, doc)
     probe = ("import resource, runpy, sys; sys.argv = ['companion', 'simulate', sys.argv[1], "
              "'--json']\ntry:\n    runpy.run_module('companion', run_name='__main__')\n"
-             "finally:\n    print('maxrss', max(resource.getrusage(w).ru_maxrss for w in "
+             "finally:\n    print('maxrss', *(resource.getrusage(w).ru_maxrss for w in "
              "(resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)), file=sys.stderr)")
     r = subprocess.run([sys.executable, "-c", probe, str(path)], capture_output=True,
                        text=True, timeout=300.0, cwd=ROOT,
@@ -111,32 +111,30 @@ def _fly_long(tmp_path, doc) -> tuple[dict, int]:
     assert d["dropped"] == {}
     plan = plan_scenario(load_scenario(path))
     assert d["final_clearance_m"] == pytest.approx(plan.final_clearance_m, rel=0.02)
-    return d, int(r.stderr.rsplit("maxrss ", 1)[1].split()[0])
+    companion_kb, stub_kb = (int(x) for x in r.stderr.rsplit("maxrss ", 1)[1].split()[:2])
+    return d, companion_kb, stub_kb
 
 
-@pytest.mark.parametrize(("n", "cycle"), [(1000, None), (600, 50)])
+@pytest.mark.parametrize(("n", "cycle"), [(1000, 200), (600, 50)])
 def test_a_long_layout_flies_to_completion_every_beacon_in_sequence(tmp_path, n, cycle):
     """Case 1's geometry extended to ``n`` beacons 5 m apart at 5 m/s, against the stub in
-    lockstep (its camera sees 30 m, the 16 nearest). With ``cycle`` the ids repeat (0..49
-    every 250 m): each reported id is still taken for the right beacon. Without, ids 0..999
-    do not fit LANDING_TARGET: bearings computed from the position (``virtual``)."""
-    doc = long_case(n, id_cycle=cycle)
-    if cycle is None:
-        doc["beacons"] = [dict(b, id=i) for i, b in enumerate(doc["beacons"])]
-        doc["sensor"] = {"source": "virtual"}
-    _fly_long(tmp_path, doc)
+    lockstep, bearings from its camera as LANDING_TARGETs (it sees 30 m, the 16 nearest).
+    The ids repeat (0..199 every kilometre: 1,000 beacons do not fit LANDING_TARGET's one
+    byte; 0..49 every 250 m): each reported id is still taken for the right beacon."""
+    _fly_long(tmp_path, long_case(n, id_cycle=cycle))
 
 
 def test_memory_does_not_grow_with_the_layout(tmp_path):
-    """100 and 500 beacons (ids 0..99 again every 500 m): both fly to completion, and the
-    larger process (companion or stub) is no bigger for five times the flight (no per-tick
-    list grows; the stub's truth file is read back in one pass). The 1,000-beacon flight
-    is its own test."""
-    _, short_kb = _fly_long(tmp_path / "100", long_case(100))
-    _, long_kb = _fly_long(tmp_path / "500", long_case(500, id_cycle=100))
-    print(f"\nresident memory, the larger process: {short_kb / 1024:.1f} MB for 100 beacons,"
-          f" {long_kb / 1024:.1f} MB for 500")
-    assert long_kb - short_kb < 8 * 1024, (short_kb, long_kb)
+    """100 and 500 beacons (ids 0..99 again every 500 m): both fly to completion, and
+    neither the companion nor the stub is bigger for five times the flight (no per-tick
+    list grows; the stub's truth file is read back in one pass). A list of every setpoint
+    (five floats a tick) would grow the companion by about 5 MB here."""
+    _, comp_short, stub_short = _fly_long(tmp_path / "100", long_case(100))
+    _, comp_long, stub_long = _fly_long(tmp_path / "500", long_case(500, id_cycle=100))
+    print(f"\nresident memory, 100 and 500 beacons: companion {comp_short / 1024:.1f} and "
+          f"{comp_long / 1024:.1f} MB, stub {stub_short / 1024:.1f} and {stub_long / 1024:.1f} MB")
+    assert comp_long - comp_short < 2 * 1024, (comp_short, comp_long)
+    assert stub_long - stub_short < 2 * 1024, (stub_short, stub_long)
 
 
 def test_misread_ids_of_far_beacons_are_ignored(tmp_path):
@@ -152,10 +150,53 @@ def test_misread_ids_of_far_beacons_are_ignored(tmp_path):
     assert d["dropped"]["far_beacon"] > 500
 
 
-def test_a_kilometre_flight_plots(tmp_path):
-    """`simulate --plot` of 200 beacons (1 km): drawn against the distance along the wall
-    from at most PLOT_ROWS truth rows (the figure itself is in the README)."""
+def test_a_kilometre_flight_completes_in_order_and_plots(tmp_path):
+    """`simulate --plot` of 200 beacons (1 km): every switch in order, and the figure drawn
+    against the distance along the wall from at most PLOT_ROWS truth rows."""
     png = tmp_path / "long.png"
-    r = run_cli("simulate", str(write_yaml(tmp_path, long_case(200))), "--plot", str(png))
-    assert r.returncode == 0, r.stderr
+    doc = long_case(200)
+    r, d = simulate(write_yaml(tmp_path, doc), "--plot", str(png))
+    assert r.returncode == 0 and d["outcome"] == "completed", r.stderr
+    ids = [b["id"] for b in doc["beacons"]]
+    assert [s["from_beacon"] for s in d["switches"]] == ids
+    assert [s["to_beacon"] for s in d["switches"]] == ids[1:] + [None]
     assert png.stat().st_size > 20_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_beacon_beyond_the_sensors_range_stops_the_plan_and_explains_the_flight(tmp_path):
+    """Case 1 with a 40 m gap after beacon 3: at the switch onto beacon 4 it is farther than
+    `sensor.range_m` (30 m), so the closed form stops there (rows 1-3, the reason named,
+    on stderr beside `plan --json`); a wider range chains all five. The flight says so before
+    it flies and, ending where the plan stops, adds the plan's reason to its own."""
+    doc = long_case(5, speed_m_s=2.0)
+    for b in doc["beacons"][3:]:
+        b["north_m"] += 35.0
+    sc = parse_scenario(doc)
+    plan = plan_scenario(sc)
+    assert [s.beacon_id for s in plan.segments] == [1, 2, 3] and plan.out_of_reach
+    far = plan_scenario(parse_scenario(dict(doc, sensor={"range_m": 60.0})))
+    assert len(far.segments) == 5 and not far.open_reason
+    assert plan.open_reason.startswith("beacon 4 is ") and "beyond sensor.range_m = 30 m" in (
+        plan.open_reason)
+    path = write_yaml(tmp_path, doc)
+    p = run_cli("plan", str(path), "--json")
+    assert p.returncode == 0 and len(json.loads(p.stdout)["segments"]) == 3
+    assert "segments 4-5 (from beacon 4): not in closed form: beacon 4 is" in p.stderr
+    r, d = simulate(path)
+    assert d["outcome"] == "sensor_lost" and r.returncode == 5
+    assert "warning: plan: segments 4-5" in r.stderr
+    assert "; the plan: beacon 4 is " in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_first_beacon_beyond_the_sensors_range_leaves_no_row(tmp_path):
+    """The first beacon 40 m from the start: no segment is in closed form and `plan` says
+    why, with exit 0, and no table or final clearance."""
+    doc = long_case(3, speed_m_s=2.0)
+    for b in doc["beacons"]:
+        b["north_m"] += 40.0
+    plan = plan_scenario(parse_scenario(doc))
+    assert plan.segments == () and math.isnan(plan.final_clearance_m) and plan.out_of_reach
+    p = run_cli("plan", str(write_yaml(tmp_path, doc)))
+    assert p.returncode == 0, p.stderr
+    assert "segments 1-3 (from beacon 1): not in closed form: beacon 1 is " in p.stdout
+    assert "final clearance" not in p.stdout

@@ -47,6 +47,8 @@ def cmd_plan(args) -> int:
     plan = plan_scenario(scenario)
     if args.json:
         print(json.dumps(plan.to_json(), indent=2))
+        if plan.open_reason:              # the JSON keys are fixed: why it stops, on stderr
+            print(f"beacon-companion: plan: {_open_line(scenario, plan)}", file=sys.stderr)
         return 0
     g = scenario.guidance
     src = (f"Algorithm 1 for {g.desired_clearance_m:g} m" if g.desired_clearance_m is not None
@@ -60,26 +62,30 @@ def cmd_plan(args) -> int:
              f"{s.theta_i_deg:.3f}", f"{s.range_i_m:.3f}", f"{s.alpha_f_deg:.3f}",
              f"{s.theta_f_deg:.3f}", f"{s.range_f_m:.3f}", f"{s.beta:.4f}",
              f"{s.clearance_m:.4f}"] for s in shown]
-    print(_table(["k", "beacon", "N_k", "alpha_i deg", "theta_i deg", "R_i m", "alpha_f deg",
-                  "theta_f deg", "R_f m", "beta", "clearance m"], rows))
+    if rows:
+        print(_table(["k", "beacon", "N_k", "alpha_i deg", "theta_i deg", "R_i m",
+                      "alpha_f deg", "theta_f deg", "R_f m", "beta", "clearance m"], rows))
     if len(shown) < n:
         print(f"({len(shown)} of {n} segments: the first, the last and every tenth; --all "
               "for all)")
     _print_corners(scenario, plan.corners)
-    if plan.open_reason:                             # a broken line, past a corner
-        cut = len(plan.segments)
-        print(f"segments {cut + 1}-{len(scenario.beacons)} (from beacon "
-              f"{scenario.beacons[cut].id}, {_across(scenario, cut)}): not in closed form: "
-              f"{plan.open_reason}")
+    if plan.open_reason:                 # past a corner, or a beacon out of the sensor's reach
+        print(_open_line(scenario, plan))
+    if not plan.segments:
+        return 0
     print(f"n_min (eq. 42): {plan.n_min}   final clearance: {plan.final_clearance_m:.4f} m")
     print(_convergence_line(plan, len(plan.segments), g.final_heading_fraction))
     return 0
 
 
-def _across(scenario, place: int) -> str:
-    """Where the closed form stops: across a corner, or at a switch after one."""
-    return ("across the corner" if place in {a for a, _ in pieces(scenario.beacons)}
-            else "after the corner")
+def _open_line(scenario, plan) -> str:
+    """Where the closed form stops and why (the segments from the first not in it)."""
+    cut = len(plan.segments)
+    where = ("" if plan.out_of_reach else
+             ", across the corner" if cut in {a for a, _ in pieces(scenario.beacons)}
+             else ", after the corner")
+    return (f"segments {cut + 1}-{len(scenario.beacons)} (from beacon "
+            f"{scenario.beacons[cut].id}{where}): not in closed form: {plan.open_reason}")
 
 
 def _print_corners(scenario, corners) -> None:
@@ -238,8 +244,33 @@ def _install_signals(companion) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+def _plan_ahead(scenario):
+    """The closed-form plan of a flight about to be flown; says on stderr, before it flies,
+    when the plan finds a beacon beyond the sensor's range (the flight would end there)."""
+    from companion.core.plan import plan_scenario
+
+    plan = plan_scenario(scenario, frozenset(scenario.sim.get("failed_beacons", ()) or ()))
+    if plan.out_of_reach:
+        print(f"beacon-companion: warning: plan: {_open_line(scenario, plan)}",
+              file=sys.stderr, flush=True)
+    return plan
+
+
+def _why(plan, outcome: str, reason: str, reached: list) -> str:
+    """A failed flight's reason, with the plan's when the flight ended where the closed form
+    stops (``reached``: the beacon ids switched onto, in order): a beacon out of view at a
+    corner, or beyond the sensor's range."""
+    if outcome == "completed" or not plan.open_reason:
+        return reason
+    m = len(plan.segments)           # the first beacon is acquired, not switched onto
+    there = (not reached if m <= 1 else
+             len(reached) == m - 1 and reached[-1] == plan.segments[-1].beacon_id)
+    return f"{reason}; the plan: {plan.open_reason}" if there else reason
+
+
 def cmd_run(args) -> int:
     scenario = load_scenario(args.config)
+    plan = _plan_ahead(scenario)
     url = args.connect or scenario.mavlink.url
     companion, link = _companion_factory(scenario, _log)(url)
     try:
@@ -250,7 +281,8 @@ def cmd_run(args) -> int:
         result = companion.result
         if result.first_heartbeat_wall_s is not None:
             outcome = "error" if result.outcome == "running" else result.outcome
-            print(f"outcome {outcome}{' (' + result.reason + ')' if result.reason else ''}: "
+            why = _why(plan, outcome, result.reason, [s.to_beacon for s in result.switches])
+            print(f"outcome {outcome}{' (' + why + ')' if why else ''}: "
                   f"{len(result.switches)} segment ends, {result.setpoints_sent} setpoints, "
                   f"{link.bad_crc} corrupt frames dropped"
                   + "".join(f", {n} {why}" for why, n in
@@ -274,18 +306,21 @@ def cmd_simulate(args) -> int:
         if out:
             files.check_writable(out, key)
     log = _log
+    plan = _plan_ahead(scenario)
     report = simulate(scenario, _companion_factory(scenario, log), args.realtime, args.truth,
                       log, args.gcs, keep_rows=PLOT_ROWS if args.plot else 0)
+    why = _why(plan, report.outcome, report.reason,
+               [s["to_beacon"] for s in report.switches if s["to_beacon"] is not None])
     if args.json:
         print(json.dumps(report.to_json()))
-        if report.exit_code and report.reason:      # why, on stderr (the JSON keys are fixed)
-            print(f"beacon-companion: {report.outcome}: {report.reason}", file=sys.stderr)
+        if report.exit_code and why:                # why, on stderr (the JSON keys are fixed)
+            print(f"beacon-companion: {report.outcome}: {why}", file=sys.stderr)
     else:
         rows = [[f"{s['t_s']:.3f}", str(s["from_beacon"]), str(s["to_beacon"]),
                  f"{s['clearance_m']:.4f}", f"{s['heading_deg']:.3f}"] for s in report.switches]
         print(_table(["t s", "from", "to", "clearance m", "heading deg"], rows or [[""] * 5]))
         speed = report.sim_time_s / report.wall_time_s if report.wall_time_s > 0 else math.inf
-        print(f"outcome {report.outcome}{' (' + report.reason + ')' if report.reason else ''}; "
+        print(f"outcome {report.outcome}{' (' + why + ')' if why else ''}; "
               f"final clearance {report.final_clearance_m:.4f} m, heading "
               f"{report.final_heading_deg:.3f} deg; sim {report.sim_time_s:.2f} s in "
               f"{report.wall_time_s:.2f} s wall ({speed:.0f}x); {report.setpoints_sent} setpoints")

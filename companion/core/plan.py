@@ -13,6 +13,9 @@ from companion.config import Scenario, pieces
 from companion.core.analysis import HALF_PI, Layout, chain, n_min, segments_to_heading_fraction
 from companion.core.corners import CornerTurn, switch_heading_rad, switch_step_rad
 
+#: how a reason for a beacon beyond the sensor's range ends
+OUT_OF_REACH = "the sensor does not report it"
+
 
 @dataclass(frozen=True, slots=True)
 class SegmentPlan:
@@ -45,11 +48,13 @@ class FlightPlan:
     final_clearance_m: float
     segments: tuple[SegmentPlan, ...]
     segments_needed: int | None = None
-    #: a broken line: why the segments after the last row are not in closed form ("" when
-    #: every segment is)
+    #: why the segments after the last row are not in closed form ("" when every segment
+    #: is): a broken line, past a corner, or a beacon beyond the sensor's range
     open_reason: str = ""
     #: every corner's share of its turn and the switch where it is taken, as flown
     corners: tuple[CornerTurn, ...] = ()
+    #: the rows stop at a beacon beyond ``sensor.range_m`` (not at a corner)
+    out_of_reach: bool = False
 
     def to_json(self) -> dict:
         """The ``plan --json`` document (keys fixed by the CLI contract)."""
@@ -75,7 +80,9 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
     the next switch, where the chain is cut again). A segment whose beacon is not in view
     when it should begin (look angle outside (0, fov)), or is behind the vehicle or past the
     wall in its frame, is not in closed form: the rows stop there and ``open_reason`` says
-    why.
+    why. So does a segment whose beacon is farther than ``sensor.range_m`` when it should
+    begin (the flight would find nothing to switch to); when that is the first, there are no
+    rows and the final clearance is nan.
 
     Parameters
     ----------
@@ -101,6 +108,7 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
     after = scenario.after_skip_course_steps(corners)
     skipped = {p for p, b in enumerate(scenario.beacons) if b.id in skip_beacons}
     after_cuts = {q for p, q in after if p in skipped}
+    reach = scenario.sensor.range_m
     last = -1                             # the place of the last beacon chained
     before = -1                           # ... and of the one chained before it
     for (first, end), frame in zip(pieces(scenario.beacons), frames, strict=True):
@@ -151,6 +159,14 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
                             float(c.clearance_m[k]))
                 for k, bid in enumerate(layout.beacon_ids)
             ]
+            far = next((k0 + k for k in range(len(layout.beacon_ids))
+                        if not c.range_i_m[k] <= reach), None)      # nan: out of reach too
+            if far is not None:
+                reason = (f"beacon {rows[far].beacon_id} is {rows[far].range_i_m:.1f} m away "
+                          f"when its segment should begin, beyond sensor.range_m = "
+                          f"{reach:g} m: {OUT_OF_REACH}")
+                del rows[far:]
+                break
             x_f, y_f = float(c.x_f_m[-1]), float(c.clearance_m[-1])
             n, e = frame.wall2ned(x_f, y_f)
             state = (n, e, float(c.alpha_f_rad[-1]), frame.azimuth_rad)
@@ -165,8 +181,9 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
                scenario.guidance.final_heading_fraction)
     needed = segments_to_heading_fraction(first_layout, alpha1,
                                           scenario.guidance.final_heading_fraction)
-    return FlightPlan(deg(alpha1), int(nm), rows[-1].clearance_m, tuple(rows), needed, reason,
-                      corners)
+    final = rows[-1].clearance_m if rows else math.nan       # not even the first in reach
+    return FlightPlan(deg(alpha1), int(nm), final, tuple(rows), needed, reason, corners,
+                      reason.endswith(OUT_OF_REACH))
 
 
 def closed_form_path(plan: FlightPlan, beacon_x_m: dict, speed_m_s: float,
