@@ -196,7 +196,9 @@ def test_a_first_beacon_beyond_the_sensors_range_leaves_no_row(tmp_path):
         b["north_m"] += 40.0
     plan = plan_scenario(parse_scenario(doc))
     assert plan.segments == () and math.isnan(plan.final_clearance_m) and plan.out_of_reach
-    p = run_cli("plan", str(write_yaml(tmp_path, doc)))
+    path = write_yaml(tmp_path, doc)
+    assert json.loads(run_cli("plan", str(path), "--json").stdout)["final_clearance_m"] is None
+    p = run_cli("plan", str(path))
     assert p.returncode == 0, p.stderr
     assert "segments 1-3 (from beacon 1): not in closed form: beacon 1 is " in p.stdout
     assert "final clearance" not in p.stdout

@@ -61,7 +61,8 @@ class FlightPlan:
         return {
             "alpha1_deg": self.alpha1_deg,
             "n_min": self.n_min,
-            "final_clearance_m": self.final_clearance_m,
+            "final_clearance_m": (None if math.isnan(self.final_clearance_m)
+                                  else self.final_clearance_m),      # strict JSON: null
             "segments": [
                 {f: getattr(s, f) for f in SegmentPlan.__dataclass_fields__}
                 for s in self.segments
