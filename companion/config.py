@@ -16,6 +16,7 @@ The schema (degrees in the file, radians in the objects)::
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -236,6 +237,11 @@ class LogConfig:
     dir: str = "logs"
 
 
+#: the corner schedule of the last few layouts: `plan`, the flight loop and the flight
+#: model each ask for it, and on a long path of many corners "auto" takes seconds to solve
+_corner_schedule = functools.lru_cache(maxsize=4)(corner_schedule)
+
+
 @dataclass(frozen=True, slots=True)
 class Scenario:
     """A whole validated scenario."""
@@ -278,11 +284,11 @@ class Scenario:
         (``guidance.corner_turn_fraction``, or chosen per corner when it is "auto"; see
         :func:`companion.core.corners.corner_schedule`)."""
         g = self.guidance
-        return corner_schedule(self.frames,
-                               [[(b.north_m, b.east_m) for b in self.beacons[a:z]]
-                                for a, z in pieces(self.beacons)],
-                               (self.vehicle.start_north_m, self.vehicle.start_east_m),
-                               g.initial_heading_rad, g.fov_rad, g.corner_turn_fraction)
+        return _corner_schedule(self.frames,
+                                tuple(tuple((b.north_m, b.east_m) for b in self.beacons[a:z])
+                                      for a, z in pieces(self.beacons)),
+                                (self.vehicle.start_north_m, self.vehicle.start_east_m),
+                                g.initial_heading_rad, g.fov_rad, g.corner_turn_fraction)
 
     def place_course_steps(self, corners: tuple[CornerTurn, ...] | None = None
                            ) -> tuple[float, ...]:

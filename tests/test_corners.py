@@ -10,6 +10,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from companion import config
 from companion.config import load_scenario, parse_scenario, pieces
 from companion.core import corners
 from companion.core.corners import switch_heading_rad
@@ -27,6 +28,14 @@ from tests.helpers import (
     write_yaml,
 )
 
+
+@pytest.fixture(autouse=True)
+def _fresh_corner_schedules():
+    """Scenarios cache their corner schedules; a test that patches the solver must not
+    leave its schedules behind for the next."""
+    config._corner_schedule.cache_clear()
+    yield
+    config._corner_schedule.cache_clear()
 
 def test_pieces_and_their_frames():
     sc = parse_scenario(bent_case(45.0))
@@ -273,9 +282,11 @@ def test_auto_takes_the_share_where_the_path_comes_least_near_the_line(monkeypat
     (corner,) = sc.corner_schedule()
     assert corner.deferred
     monkeypatch.setattr(corners, "_best_split", lambda *a, **k: None)
+    config._corner_schedule.cache_clear()        # solved again with the patch
     carried = closed_form_least_m(sc, plan_scenario(sc), 6)
     assert auto >= carried - 1e-12
     monkeypatch.setattr(corners, "_deferred", lambda *a, **k: None)
+    config._corner_schedule.cache_clear()
     (at_switch,) = sc.corner_schedule()
     assert not at_switch.deferred
     assert auto >= closed_form_least_m(sc, plan_scenario(sc), 6) - 1e-12
