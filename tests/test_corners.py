@@ -37,6 +37,7 @@ def _fresh_corner_schedules():
     yield
     config._corner_schedule.cache_clear()
 
+
 def test_pieces_and_their_frames():
     sc = parse_scenario(bent_case(45.0))
     assert pieces(sc.beacons) == ((0, 5), (5, 10))
