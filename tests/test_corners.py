@@ -168,6 +168,8 @@ def test_a_corner_too_sharp_ends_held_with_the_reason(tmp_path, bend_deg, outcom
     assert why in r.stderr and "Traceback" not in r.stderr
     p = run_cli("plan", str(path))
     assert "segments 6-10 (from beacon 6, across the corner): not in closed form" in p.stdout
+    # auto had nothing to solve there: the corner's share is said to be the fallback
+    assert "the fallback share" in p.stdout, p.stdout
 
 
 @pytest.mark.parametrize("bend_deg", [15.0, 45.0, -15.0])

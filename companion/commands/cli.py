@@ -100,9 +100,12 @@ def _print_corners(scenario, corners) -> None:
         shares = [c.share + c.early_share for c in corners]
         later = sum(c.deferred for c in corners)
         split = sum(c.deferred and c.early_share != 0.0 for c in corners)
+        fell = sum(c.fallback for c in corners)
         print(f"{len(corners)} corners: the course takes {min(shares):.3f}-{max(shares):.3f} "
               f"of each turn, {len(corners) - later} at the corner's switch, {later} at the "
-              f"next ({split} of them split with the corner's switch) ({how})")
+              f"next ({split} of them split with the corner's switch) ({how}"
+              + (f"; {fell} take the fallback share, with no closed-form choice" if fell
+                 else "") + ")")
         return
     for c in corners:
         if c.deferred and c.early_share:
@@ -113,8 +116,10 @@ def _print_corners(scenario, corners) -> None:
                     f"(onto beacon {ids[c.at_place]})")
         else:
             when = f"takes {c.share:.3f} of it at the switch"
+        why = ("auto found no closed-form choice at this corner or one before it: the "
+               "fallback share" if c.fallback else how)
         print(f"corner onto beacon {ids[c.place]}: the wall turns {math.degrees(c.turn_rad):+.1f}"
-              f" deg (+: away from the vehicle); the course {when} ({how})")
+              f" deg (+: away from the vehicle); the course {when} ({why})")
 
 
 def _convergence_line(plan, n_beacons: int, fraction: float) -> str:

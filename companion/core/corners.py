@@ -107,6 +107,8 @@ class CornerTurn:
     #: corner), takes this share instead of q's own step; solved, with p's entry in
     #: ``if_skipped``, for the flight that passes over p
     after_skip: tuple[tuple[int, int, float], ...] = ()
+    #: "auto" found no closed-form choice here (or before): the share is FALLBACK_FRACTION
+    fallback: bool = False
 
     @property
     def deferred(self) -> bool:
@@ -305,7 +307,8 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
 
     def fallback(k0: int) -> tuple[CornerTurn, ...]:
         return tuple(out) + tuple(CornerTurn(firsts[k], turns[k - 1], FALLBACK_FRACTION,
-                                             firsts[k]) for k in range(k0, len(frames)))
+                                             firsts[k], fallback=True)
+                                  for k in range(k0, len(frames)))
 
     n0, e0 = start_ne_m
     target = math.nan

@@ -8,8 +8,10 @@ For each bend: the closed form (`plan`, per piece) and a flight against the stub
 corner" is the least clearance from beacon 4 on (the corner's transient);
 "converged" that the heading at the end is within 10 % of the bend too (five segments
 after the corner). Run:
-``.venv/bin/python -m tests.benchmarks.sweep_corners [--turn FRACTION] [FOV_DEG ...]``
-(``--turn``: ``guidance.corner_turn_fraction``, a number or ``auto``, the default).
+``.venv/bin/python -m tests.benchmarks.sweep_corners [--turn FRACTION] [--bends LO:HI:STEP]
+[FOV_DEG ...]`` (``--turn``: ``guidance.corner_turn_fraction``, a number or ``auto``, the
+default; ``--bends``: every bend from LO to HI by STEP degrees instead of the default grid,
+to find where the sharpest that flies is, to the step).
 """
 
 from __future__ import annotations
@@ -62,10 +64,10 @@ def fly(bend_deg: float, fov_deg: float, folder: Path, turn: float | str = "auto
             "converged": flew and abs(d["final_heading_deg"]) < 0.1 * abs(bend_deg)}
 
 
-def main(*fovs: float, turn: float | str = "auto") -> None:
+def main(*fovs: float, turn: float | str = "auto", bends=BENDS_DEG) -> None:
     for fov in fovs or (70.0,):
         with tempfile.TemporaryDirectory() as d:
-            results = [fly(b, fov, Path(d), turn) for b in BENDS_DEG]
+            results = [fly(b, fov, Path(d), turn) for b in bends]
         print(f"fov {fov:g} deg, beacons 5 m apart, alpha_1i 20 deg, 2 m/s,"
               f" corner_turn_fraction {turn}:")
         print("  bend deg  outcome            heading at end  least clearance  across corner"
@@ -89,4 +91,10 @@ if __name__ == "__main__":
     fraction: float | str = "auto"
     if args[:1] == ["--turn"]:
         fraction, args = (args[1] if args[1] == "auto" else float(args[1])), args[2:]
-    main(*(float(a) for a in args), turn=fraction)
+    grid = BENDS_DEG
+    if args[:1] == ["--bends"]:
+        lo, hi, step = (float(v) for v in args[1].split(":"))
+        grid = tuple(b for b in (lo + k * step for k in range(int(round((hi - lo) / step)) + 1))
+                     if b != 0.0)
+        args = args[2:]
+    main(*(float(a) for a in args), turn=fraction, bends=grid)
