@@ -249,12 +249,13 @@ def _install_signals(companion) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
-def _plan_ahead(scenario):
-    """The closed-form plan of a flight about to be flown; says on stderr, before it flies,
-    when the plan finds a beacon beyond the sensor's range (the flight would end there)."""
+def _plan_ahead(scenario, failed=frozenset()):
+    """The closed-form plan of a flight about to be flown (``failed``: the beacon ids the
+    stub fails); says on stderr, before it flies, when the plan finds a beacon beyond the
+    sensor's range (the flight would end there)."""
     from companion.core.plan import plan_scenario
 
-    plan = plan_scenario(scenario, frozenset(scenario.sim.get("failed_beacons", ()) or ()))
+    plan = plan_scenario(scenario, failed)
     if plan.out_of_reach:
         print(f"beacon-companion: warning: plan: {_open_line(scenario, plan)}",
               file=sys.stderr, flush=True)
@@ -311,7 +312,7 @@ def cmd_simulate(args) -> int:
         if out:
             files.check_writable(out, key)
     log = _log
-    plan = _plan_ahead(scenario)
+    plan = _plan_ahead(scenario, frozenset(scenario.sim.get("failed_beacons", ()) or ()))
     report = simulate(scenario, _companion_factory(scenario, log), args.realtime, args.truth,
                       log, args.gcs, keep_rows=PLOT_ROWS if args.plot else 0)
     why = _why(plan, report.outcome, report.reason,
