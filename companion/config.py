@@ -34,7 +34,7 @@ from companion.core.corners import (
 )
 from companion.core.flight_model import Dispersion, FlightModel
 from companion.core.geometry import WallFrame, wrap_pi
-from companion.errors import ConfigError
+from companion.errors import ConfigError, InfeasibleGeometry
 
 COLLINEAR_TOLERANCE = 1e-3  # lateral beacon offset allowed, as a fraction of line length
 
@@ -663,7 +663,7 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
         alpha1 = math.radians(heading_deg)
         look_deg = math.degrees(alpha1 - layout.theta1_rad)
         if not 0.0 < look_deg < math.degrees(fov_rad):
-            raise ConfigError(
+            raise InfeasibleGeometry(
                 f"{path}.initial_heading_deg",
                 f"initial look angle to beacon {beacons[0].id} is {look_deg:.2f} deg, outside"
                 f" (0, fov {math.degrees(fov_rad):g}) (eq. 1); the heading must be in"
@@ -675,7 +675,7 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
     try:
         design = design_initial_heading(layout, clearance, fraction)
     except ClearanceOutOfRange as exc:
-        raise ConfigError(f"{path}.desired_clearance_m", str(exc), clearance) from None
+        raise InfeasibleGeometry(f"{path}.desired_clearance_m", str(exc), clearance) from None
     return GuidanceConfig(fov_rad, design.alpha1_rad, clearance, fraction, yaw_gain,
                           beacon_timeout, *tail)
 

@@ -51,6 +51,12 @@ class ConfigError(CompanionError):
         super().__init__(text)
 
 
+class InfeasibleGeometry(ConfigError):
+    """Every key is valid but the geometry cannot be flown: eq. 1 (the first beacon out of
+    view at the start) or a clearance Algorithm 1 cannot give. A bad input to ``plan``; a
+    point marked infeasible, not an error, to ``sweep``."""
+
+
 class LinkTimeout(CompanionError):
     """No autopilot answered, or its heartbeat stopped: the link's fault.
 

@@ -13,7 +13,7 @@ import pytest
 from companion.config import parse_scenario
 from companion.core.plan import plan_scenario
 from companion.core.sweep import Axis, closed_form_grid
-from tests.helpers import case1, run_cli, write_yaml
+from tests.helpers import ROOT, case1, run_cli, write_yaml
 
 
 def sweep(tmp_path, doc, *args):
@@ -114,3 +114,88 @@ def test_plots_and_bad_input(tmp_path):
     r = run_cli("sweep", str(write_yaml(tmp_path, bent, "b.yaml")), "--param",
                 "beacons.spacing_m=2:5:1")
     assert r.returncode == 2 and "evenly spaced" in r.stderr
+
+
+@pytest.mark.parametrize(("param", "key"), [
+    ("guidance.fov_deg=80:140:30", "guidance.fov_deg=110"),
+    ("vehicle.speed_m_s=-2:0:2", "vehicle.speed_m_s=-2"),
+    ("dispersion.dropout=1:3:2", "dispersion.dropout=3"),
+    ("beacons.spacing_m=0:5:5", "beacons.spacing_m=0"),
+])
+@pytest.mark.parametrize("runs", [(), ("--runs", "2", "--workers", "1")])
+def test_a_value_the_yaml_refuses_is_bad_input(tmp_path, param, key, runs):
+    """Every swept value goes through the YAML's own parser before any work: one it refuses
+    is one line naming the key and the value, exit 2 (not a feasible point, nor a reason)."""
+    path = write_yaml(tmp_path, case1(dispersion={"bearing_noise_deg": 0.1}))
+    r = run_cli("sweep", str(path), "--param", param, "--json", *runs)
+    assert r.returncode == 2, r.stdout
+    assert r.stdout == ""
+    lines = [x for x in r.stderr.splitlines() if x.startswith("beacon-companion:")]
+    assert len(lines) == 1 and key in lines[0] and "Traceback" not in r.stderr, r.stderr
+
+
+def test_a_value_the_geometry_cannot_fly_is_a_point(tmp_path):
+    """eq. 1 and a clearance out of Algorithm 1's reach are refused by `plan`, but to a
+    sweep they are points marked infeasible."""
+    out = sweep(tmp_path, case1(), "--param", "guidance.initial_heading_deg=-20:80:20")
+    assert [p["feasible"] for p in out["points"]] == [False, True, True, True, True, False]
+    assert all("eq. 1" in p["reason"] for p in out["points"] if not p["feasible"])
+    doc = case1(guidance={"fov_deg": 70, "desired_clearance_m": 4.0})
+    out = sweep(tmp_path, doc, "--param", "guidance.fov_deg=20:80:30")
+    assert [p["feasible"] for p in out["points"]] == [False, True, True]
+    assert "Algorithm 1" in out["points"][0]["reason"]
+
+
+@pytest.mark.parametrize(("config", "param"), [
+    ("paper_case2_d4", "guidance.fov_deg=50:80:10"),      # Algorithm 1 at every fov
+    ("paper_case3", "guidance.fov_deg=60:70:10"),         # beacon 3 failed
+    ("paper_case3", "beacons.spacing_m=4:6:1"),
+])
+def test_the_closed_form_is_the_plan_of_the_scenario_monte_carlo_flies(config, param):
+    """At every point the closed form is plan_scenario of that point's scenario, with its
+    failed beacons left out and its alpha_1i designed again for a desired clearance, and
+    the Monte Carlo (nothing dispersed) ends within a centimetre and a half of it (a switch
+    up to a tick late; more segments at fov 60, 7)."""
+    from companion.commands.cli import _with_value
+    from companion.config import load_document
+
+    path = ROOT / "config" / f"{config}.yaml"
+    r = run_cli("sweep", str(path), "--param", param, "--runs", "1", "--workers", "1",
+                "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    doc = load_document(path)
+    base = parse_scenario(doc)
+    key = out["params"][0]["key"]
+    for p in out["points"]:
+        sc = parse_scenario(_with_value(doc, key, p["values"][key], base))
+        plan = plan_scenario(sc, frozenset(sc.sim.get("failed_beacons", ())))
+        assert p["feasible"]
+        assert p["final_clearance_m"] == pytest.approx(plan.final_clearance_m, abs=1e-9)
+        assert p["n_min"] == plan.n_min
+        mc = p["montecarlo"]["final_clearance_m"]["mean"]
+        assert abs(mc - p["final_clearance_m"]) < 0.015
+
+
+def test_the_design_sweep_is_algorithm_1_at_every_point():
+    """design_initial_headings is design_initial_heading, point for point (the grid sweep's
+    alpha_1i where the scenario gives a clearance), out of range and gaps included."""
+    import dataclasses
+
+    from companion.core.analysis import (
+        ClearanceOutOfRange,
+        design_initial_heading,
+        design_initial_headings,
+    )
+
+    layout = parse_scenario(case1()).layout
+    fovs = np.radians(np.arange(20.0, 89.0, 3.0))
+    for clearance in (2.5, 4.0, 6.0):
+        alpha, *_ = design_initial_headings(layout, clearance, fovs)
+        for f, a in zip(fovs, alpha, strict=True):
+            try:
+                want = design_initial_heading(dataclasses.replace(layout, sigma_max_rad=f),
+                                              clearance).alpha1_rad
+            except ClearanceOutOfRange:
+                want = math.nan
+            assert a == pytest.approx(want, abs=1e-12, nan_ok=True), (clearance, f)

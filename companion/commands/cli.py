@@ -402,6 +402,21 @@ def _with_value(doc: dict, key: str, value: float, scenario) -> dict:
     return doc
 
 
+def _check_value(doc: dict, key: str, value: float, scenario, source: str) -> None:
+    """A swept value the YAML refuses is bad input (a ConfigError naming the key and the
+    value); one the YAML takes but the geometry cannot fly (eq. 1, a clearance out of
+    Algorithm 1's reach) is a point the grid marks infeasible."""
+    from companion.config import parse_scenario
+    from companion.errors import InfeasibleGeometry
+
+    try:
+        parse_scenario(_with_value(doc, key, value, scenario), source)
+    except InfeasibleGeometry:
+        pass
+    except ConfigError as exc:
+        raise ConfigError("--param", f"{key}={value:g}: {exc.one_line()}") from None
+
+
 def _regular_spacing(scenario) -> float:
     """The spacing of a straight, evenly spaced layout; a ConfigError otherwise."""
     frame = scenario.frame
@@ -415,7 +430,8 @@ def _regular_spacing(scenario) -> float:
 
 def cmd_sweep(args) -> int:
     from companion.config import DISPERSION_KEYS, flight_model, load_document, parse_scenario
-    from companion.core.sweep import GEOMETRY_KEYS, closed_form_grid, parse_axis
+    from companion.core.sweep import closed_form_grid, parse_axis
+    from companion.errors import InfeasibleGeometry
     from companion.flight.montecarlo import Study, run_study
 
     extra = tuple(f"dispersion.{k}" for k, *_ in DISPERSION_KEYS)
@@ -439,9 +455,15 @@ def cmd_sweep(args) -> int:
         files.check_writable(args.plot, "--plot")
     spacing = (_regular_spacing(scenario) if any(a.key == "beacons.spacing_m" for a in axes)
                else None)
+    for a in axes:                                   # every value, before any work
+        for v in a.values:
+            _check_value(doc, a.key, v, scenario, args.config)
+    failed = frozenset(scenario.sim.get("failed_beacons", ()) or ())
+    if runs is not None:
+        flight_model(scenario)                       # the sim keys, before any flight
     g = scenario.guidance
     grid = closed_form_grid(scenario.layout, g.initial_heading_rad, axes,
-                            g.final_heading_fraction, spacing)
+                            g.final_heading_fraction, spacing, failed, g.desired_clearance_m)
     points = []
     import itertools
 
@@ -454,8 +476,6 @@ def cmd_sweep(args) -> int:
                  "n_min_jump": bool(grid.n_min_jump[idx]),
                  "final_clearance_m": (float(grid.final_clearance_m[idx])
                                        if grid.feasible[idx] else None)}
-        if not any(k in GEOMETRY_KEYS for k in values) and not grid.feasible[idx]:
-            point["reason"] = grid.reason[idx]
         if runs is not None:
             point["montecarlo"] = None
             if grid.feasible[idx]:
@@ -464,7 +484,8 @@ def cmd_sweep(args) -> int:
                     d = _with_value(d, k, v, scenario)
                 try:
                     sc = parse_scenario(d, args.config)
-                except ConfigError as exc:
+                except InfeasibleGeometry as exc:    # the grid says so first; in case
+                    point["feasible"], point["final_clearance_m"] = False, None
                     point["reason"] = exc.one_line()
                 else:
                     summary, _ = run_study(Study(flight_model(sc), sc.dispersion, runs, seed),

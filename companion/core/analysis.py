@@ -85,7 +85,7 @@ class Chain:
 
 
 def chain(layout: Layout, alpha1_rad, sigma_max_rad=None, n_segments: int | None = None,
-          spacing_m=None) -> Chain:
+          spacing_m=None, places=None) -> Chain:
     """Run the paper's closed-form chain over the segments of a layout.
 
     Parameters
@@ -103,6 +103,10 @@ def chain(layout: Layout, alpha1_rad, sigma_max_rad=None, n_segments: int | None
     spacing_m : float or array_like, optional
         A regular layout's spacing instead of the layout's own (beacon k at the first
         beacon's x plus k times it), broadcast with the others: a sweep over spacings.
+    places : sequence of int, optional
+        With ``spacing_m``: the places of the beacons flown, one segment each (beacon k at
+        the first beacon's x plus ``places[k]`` times the spacing): a regular layout with
+        failed beacons left out. Default ``0, 1, ..., n - 1``.
 
     Returns
     -------
@@ -115,7 +119,9 @@ def chain(layout: Layout, alpha1_rad, sigma_max_rad=None, n_segments: int | None
     if spacing_m is not None:
         step = np.asarray(spacing_m, dtype=float)
         alpha, sm, step = np.broadcast_arrays(alpha, sm, step)
-        xs = [xs[0] + k * step for k in range(n)]
+        if places is not None:
+            n = len(places)
+        xs = [xs[0] + k * step for k in (range(n) if places is None else places)]
     else:
         alpha, sm = np.broadcast_arrays(alpha, sm)
         spacing = xs[-1] - xs[-2] if len(xs) >= 2 else 0.0
@@ -387,3 +393,83 @@ def design_initial_heading(layout: Layout, clearance_m: float,
             f"{clearance_m:g} m falls in a gap ({d_lo:.4f}, {d_hi:.4f}) m where n_min changes"
             f" at alpha_1i = {math.degrees(best):.3f} deg; pick a clearance outside it")
     return Design(best, int(n_used), float(d_best))
+
+
+def design_initial_headings(layout: Layout, clearance_m: float, sigma_max_rad,
+                            spacing_m=None, final_heading_fraction: float = 0.01,
+                            tolerance_m: float = 1e-6, scan_elements: int = 1 << 17):
+    """Algorithm 1 (:func:`design_initial_heading`) at many points at once: the same grid
+    scan and bisection, step for step, vectorised over a field of view and a regular
+    spacing (a design sweep of a scenario given by ``desired_clearance_m``).
+
+    Parameters
+    ----------
+    layout : Layout
+        The layout (its first beacon's x, and its own beacons when ``spacing_m`` is None).
+    clearance_m : float
+        Desired clearance, metres.
+    sigma_max_rad : array_like
+        Field of view at every point, radians.
+    spacing_m : array_like, optional
+        A regular layout's spacing at every point (as in :func:`chain`), metres;
+        broadcast with ``sigma_max_rad``.
+    final_heading_fraction, tolerance_m : float
+        As in :func:`design_initial_heading`.
+    scan_elements : int
+        Headings of the grid scan evaluated at once (bounds the memory: the scan is
+        4097 headings a point).
+
+    Returns
+    -------
+    alpha1_rad : ndarray
+        The designed alpha_1i, radians; NaN where Algorithm 1 has no answer.
+    d_min_m, d_max_m : ndarray
+        The achievable clearances' open interval at every point, metres.
+    in_gap : ndarray of bool
+        In range, but in a gap where n_min changes (NaN alpha_1i there too).
+    """
+    sm = np.asarray(sigma_max_rad, dtype=float)
+    step = None if spacing_m is None else np.asarray(spacing_m, dtype=float)
+    shape = np.broadcast_shapes(sm.shape, () if step is None else step.shape)
+    sm = np.broadcast_to(sm, shape).ravel()
+    step = None if step is None else np.broadcast_to(step, shape).ravel()
+    n_beacons = len(layout.beacon_x_m)
+
+    def after_n_min(alpha, fov, spacing):          # clearance_after_n_min, with a spacing
+        c = chain(layout, alpha, fov, spacing_m=spacing)
+        nm = np.asarray(n_min(c.beta[0], c.beta[1], final_heading_fraction))
+        n_used = np.minimum(nm, n_beacons)
+        return np.take_along_axis(c.clearance_m, (n_used - 1)[np.newaxis, ...], axis=0)[0]
+
+    a_max = sm + layout.theta1_rad                  # Layout.alpha1_max_rad, eq. 1
+    lo, hi = np.empty_like(sm), np.empty_like(sm)
+    d_min, d_max = np.empty_like(sm), np.empty_like(sm)
+    per = max(1, scan_elements // 4097)
+    for a in range(0, sm.size, per):
+        z = slice(a, a + per)
+        grid = np.linspace(0.0, a_max[z], 4097, axis=-1)
+        d = after_n_min(grid, sm[z, None], None if step is None else step[z, None])
+        d_min[z], d_max[z] = d[:, 0], d[:, -1]
+        idx = np.argmax(d >= clearance_m, axis=1)
+        rows = np.arange(len(idx))
+        lo[z], hi[z] = grid[rows, idx - 1], grid[rows, idx]
+    ok = (d_min < clearance_m) & (clearance_m < d_max) & math.isfinite(clearance_m)
+
+    def f(alpha):
+        return after_n_min(alpha, sm, step)
+
+    active = ok.copy()
+    for _ in range(80):
+        if not active.any():
+            break
+        mid = 0.5 * (lo + hi)
+        up = f(mid) >= clearance_m
+        hi = np.where(active & up, mid, hi)
+        lo = np.where(active & ~up, mid, lo)
+        active &= ~(hi - lo < 1e-13)
+    d_lo, d_hi = f(lo), f(hi)
+    best = np.where(np.abs(d_lo - clearance_m) < np.abs(d_hi - clearance_m), lo, hi)
+    in_gap = ok & ~(np.abs(f(best) - clearance_m) <= tolerance_m)
+    alpha = np.where(ok & ~in_gap, best, np.nan)
+    return (alpha.reshape(shape), d_min.reshape(shape), d_max.reshape(shape),
+            in_gap.reshape(shape))
