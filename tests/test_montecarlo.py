@@ -166,3 +166,36 @@ def test_merged_statistics_are_numpys(values, cuts):
     for p in (1.0, 50.0, 99.0):
         assert math.isclose(merged.percentile(p), np.percentile(x, p), rel_tol=2e-5,
                             abs_tol=1e-12 * scale), p
+
+
+def test_the_plot_draws_the_plan_of_the_flights_flown(tmp_path, monkeypatch):
+    """Case 3: the fan's closed form is the plan without the failed beacon (switch points
+    after beacons 1, 2, 4, 5), the failed beacon drawn apart from the others."""
+    from companion.commands import cli, plot
+
+    drawn = {}
+    real = plot.plot_montecarlo
+
+    def spy(*args, **kw):
+        drawn.update(real(*args, **kw))
+        return drawn
+
+    monkeypatch.setattr(plot, "plot_montecarlo", spy)
+    png = tmp_path / "mc.png"
+    path = ROOT / "config" / "paper_case3.yaml"
+    assert cli.main(["montecarlo", str(path), "--runs", "20", "--workers", "1",
+                     "--plot", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+    sc = load_scenario(path)
+    plan = plan_scenario(sc, frozenset({3}))
+    assert drawn["closed_form_final_clearance_m"] == pytest.approx(plan.final_clearance_m,
+                                                                   abs=1e-12)
+    assert plan.final_clearance_m == pytest.approx(3.2891, abs=1e-4)
+    assert [x for x, _ in drawn["beacons"]] == pytest.approx([0.0, 5.0, 15.0, 20.0])
+    assert [x for x, _ in drawn["failed"]] == pytest.approx([10.0])
+    ends = drawn["closed_form"][1:]                  # the start, then each segment's end
+    assert len(ends) == len(plan.segments) == 4
+    assert ends[-1][1] == pytest.approx(plan.final_clearance_m, abs=1e-9)
+    for (_, y), s in zip(ends, plan.segments, strict=True):
+        assert y == pytest.approx(s.clearance_m, abs=1e-9)
+

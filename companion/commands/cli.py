@@ -372,7 +372,9 @@ def cmd_montecarlo(args) -> int:
         from companion.commands.plot import plot_montecarlo
         from companion.core.plan import plan_scenario
 
-        plot_montecarlo(scenario, summary, tracks or [], plan_scenario(scenario), args.plot)
+        failed = frozenset(scenario.sim.get("failed_beacons", ()) or ())
+        plot_montecarlo(scenario, summary, tracks or [], plan_scenario(scenario, failed),
+                        args.plot, failed)
     return 0
 
 

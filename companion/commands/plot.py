@@ -177,9 +177,20 @@ def plot_flight(scenario, report, path: str, plan=None) -> None:
     plt.close(fig)
 
 
-def plot_montecarlo(scenario, summary, tracks, plan, path: str) -> None:
+def plot_montecarlo(scenario, summary, tracks, plan, path: str,
+                    failed: frozenset[int] = frozenset()) -> dict:
     """Histograms of the completed flights' final clearance and heading, and a fan of the
-    first flights' trajectories with the beacons and the closed form's switch points."""
+    first flights' trajectories with the beacons (``failed``: ids the flights never see,
+    crossed) and the closed form's switch points (``plan``: the plan of the scenario the
+    flights fly, failed beacons left out).
+
+    Returns
+    -------
+    dict
+        The numbers drawn: ``beacons`` and ``failed`` (x, y of each, along the line),
+        ``closed_form`` (x, y of the start and of every segment's end) and
+        ``closed_form_final_clearance_m``.
+    """
     plt = pyplot()
     line = _Unrolled(scenario)
     fig = plt.figure(figsize=(12, 7))
@@ -190,14 +201,21 @@ def plot_montecarlo(scenario, summary, tracks, plan, path: str) -> None:
             fan.plot([p[0] for p in sd], [p[1] for p in sd], lw=0.6, alpha=0.5, color="C0")
     bxy = [line.frames[line.piece[i]].ned2wall(b.north_m, b.east_m)
            for i, b in enumerate(scenario.beacons)]
-    fan.plot([line.offset[line.piece[i]] + x for i, (x, _) in enumerate(bxy)],
-             [0.0] * len(bxy), "k^", label="beacons")
+    seen = [(line.offset[line.piece[i]] + x, 0.0) for i, (x, _) in enumerate(bxy)
+            if scenario.beacons[i].id not in failed]
+    gone = [(line.offset[line.piece[i]] + x, 0.0) for i, (x, _) in enumerate(bxy)
+            if scenario.beacons[i].id in failed]
+    fan.plot([x for x, _ in seen], [y for _, y in seen], "k^", label="beacons")
+    if gone:
+        fan.plot([x for x, _ in gone], [y for _, y in gone], "rx", ms=9, label="failed beacon")
+    place = {b.id: i for i, b in enumerate(scenario.beacons)}
     start = line.at(scenario.vehicle.start_north_m, scenario.vehicle.start_east_m)
     px, py = [start[0]], [start[1]]
-    for k, s in enumerate(plan.segments):     # where each segment ends, in closed form
+    for s in plan.segments:                   # where each segment ends, in closed form
         th = math.radians(s.theta_f_deg)
-        f = line.frames[line.piece[min(k, len(line.piece) - 1)]]
-        x_b = bxy[k][0] if k < len(bxy) else bxy[-1][0]
+        i = place[s.beacon_id]
+        f = line.frames[line.piece[i]]
+        x_b = bxy[i][0]
         end = line.at(*f.wall2ned(x_b - s.range_f_m * math.cos(th), -s.range_f_m * math.sin(th)))
         px.append(end[0])
         py.append(end[1])
@@ -220,6 +238,8 @@ def plot_montecarlo(scenario, summary, tracks, plan, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+    return {"beacons": seen, "failed": gone, "closed_form": list(zip(px, py, strict=True)),
+            "closed_form_final_clearance_m": plan.final_clearance_m}
 
 
 def plot_sweep(out: dict, grid, np, path: str) -> None:
