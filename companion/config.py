@@ -785,6 +785,23 @@ def _ids_places(beacons, bid, where: str) -> list[int]:
     return places
 
 
+#: ``sim`` keys the stub flies that the flight model of montecarlo does not model, each with
+#: the value under which that makes no difference (docs/montecarlo.md); given another,
+#: montecarlo and sweep --runs name the key in a warning
+UNMODELLED_SIM_KEYS = {
+    "misread_probability": 0, "vehicle": "ideal", "start_offset_ne_m": [0, 0],
+    "start_airborne": True, "pilot_takeover_s": None, "refuse_arming": None,
+    "telemetry_rate_hz": 50, "position_rate_hz": None, "autopilot": "px4",
+}
+
+
+def unmodelled_sim_keys(sc: Scenario) -> tuple[str, ...]:
+    """The ``sim`` keys of a scenario that montecarlo flies as if absent
+    (:data:`UNMODELLED_SIM_KEYS` given a value that changes the stub's flight)."""
+    return tuple(k for k, same in UNMODELLED_SIM_KEYS.items()
+                 if k in sc.sim and sc.sim[k] != same)
+
+
 def flight_model(sc: Scenario, max_time_s: float | None = None) -> FlightModel:
     """The base flight of montecarlo (companion.core.flight_model) from a scenario: the
     companion's sections and the ``sim`` keys that describe the vehicle and the camera, with

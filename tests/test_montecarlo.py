@@ -199,3 +199,22 @@ def test_the_plot_draws_the_plan_of_the_flights_flown(tmp_path, monkeypatch):
     for (_, y), s in zip(ends, plan.segments, strict=True):
         assert y == pytest.approx(s.clearance_m, abs=1e-9)
 
+
+@pytest.mark.parametrize(("sim", "named"), [
+    ({"misread_probability": 0.3}, "misread_probability"),
+    ({"vehicle": "px4_sih", "start_offset_ne_m": [1.0, 0.0]}, "vehicle, start_offset_ne_m"),
+    ({"misread_probability": 0, "bearing_noise_deg": 0.5}, None),
+])
+def test_sim_keys_the_flights_do_not_model_are_named(tmp_path, sim, named):
+    """The stub flies sim.misread_probability, the vehicle presets, a start offset...;
+    the Monte Carlo flights do not: one warning line names them (not an error)."""
+    path = write_yaml(tmp_path, case1(sim=sim))
+    for args in (("montecarlo", str(path), "--runs", "4"),
+                 ("sweep", str(path), "--param", "vehicle.speed_m_s=2:3:1", "--runs", "4")):
+        r = run_cli(*args, "--workers", "1", "--json")
+        assert r.returncode == 0, r.stderr
+        warnings = [x for x in r.stderr.splitlines() if "warning" in x]
+        if named is None:
+            assert warnings == []
+        else:
+            assert len(warnings) == 1 and warnings[0].endswith(f"docs/montecarlo.md): {named}")

@@ -328,6 +328,16 @@ class _Progress:
         self.bar.close()
 
 
+def _warn_unmodelled(scenario) -> None:
+    """One warning line naming the ``sim`` keys the Monte Carlo flights do not model."""
+    from companion.config import unmodelled_sim_keys
+
+    keys = unmodelled_sim_keys(scenario)
+    if keys:
+        _log(f"beacon-companion: warning: sim keys not modelled by the Monte Carlo flights "
+             f"(flown as if absent; docs/montecarlo.md): {', '.join(keys)}")
+
+
 def cmd_montecarlo(args) -> int:
     from companion.config import flight_model
     from companion.flight.montecarlo import BLOCK, CHUNK_BLOCKS, Study, run_study
@@ -344,6 +354,7 @@ def cmd_montecarlo(args) -> int:
         pyplot()
         files.check_writable(args.plot, "--plot")
     study = Study(flight_model(scenario), scenario.dispersion, runs, seed)
+    _warn_unmodelled(scenario)
     bar = _Progress(runs)
     try:
         summary, tracks = run_study(study, workers, args.scheduler, chunk,
@@ -463,6 +474,7 @@ def cmd_sweep(args) -> int:
     failed = frozenset(scenario.sim.get("failed_beacons", ()) or ())
     if runs is not None:
         flight_model(scenario)                       # the sim keys, before any flight
+        _warn_unmodelled(scenario)
     g = scenario.guidance
     grid = closed_form_grid(scenario.layout, g.initial_heading_rad, axes,
                             g.final_heading_fraction, spacing, failed, g.desired_clearance_m)
