@@ -80,13 +80,46 @@ def test_the_spread_is_the_scalar_loops_over_the_same_flights():
                                                  rel=1e-5)
 
 
-def test_a_doubled_dispersion_doubles_the_spread():
-    spread = []
-    for noise in (0.2, 0.4):
-        summary, _ = run_study(study(case1(dispersion={"bearing_noise_deg": noise}), 512, 2),
-                               workers=1)
-        spread.append(summary.stats["final_clearance_m"].std())
-    assert 1.7 < spread[1] / spread[0] < 2.3, spread
+def _fly_noise(noise_deg: float, seed: int, n: int):
+    """n flights of Case 1 with bearing noise only, block 0 of the seed's stream (the same
+    standard normals at every noise level: only their scale differs)."""
+    sc = parse_scenario(case1(dispersion={"bearing_noise_deg": noise_deg}))
+    model = flight_model(sc)
+    rng = block_rng(seed, 0)
+    params = draw_flights(model, sc.dispersion, rng, n)
+    res = fly_batch(model, sc.dispersion, params,
+                    SampleDraws([rng], [n], model.window, noise_deg > 0, False), record=True)
+    ticks = np.array([[round(sw[0] / model.tick_s) for sw in f] for f in res.switches])
+    return res.final_clearance_m, ticks
+
+
+@pytest.mark.parametrize("seed", [0, 3, 7])
+def test_a_doubled_dispersion_doubles_the_spread(seed):
+    """Twice the bearing noise, the same draws: twice the spread, on the flights that
+    switch at the same ticks as the undispersed flight.
+
+    The whole sample's spread does not double (512 flights, seeds 0-5: 1.58-1.76 from
+    0.2 to 0.4 deg; 1.86-1.92 from 0.01 to 0.02; 2.4-2.8 from 0.05 to 0.1), and not from
+    sampling error (the draws are common) but from the 50 Hz tick: a switch is taken at
+    the first tick where the measured look angle is past sigma_max, so noise that crosses
+    the undispersed flight's margin at a switch moves it a whole tick (4 cm at 2 m/s), a
+    jump that does not scale with the noise, with a probability (a Gaussian tail of that
+    fixed margin) that grows faster or slower than the noise. The rest of the response is
+    linear: a flight that keeps every switch tick ends 2 x as far from the undispersed
+    flight with twice the noise (within 0.2 % of its deviation, 0.02 -> 0.04 deg). So the
+    ratio is measured on those flights (the same flights at both levels: 122-158 of 256
+    for seeds 0-9, each giving 2.0000 +- 0.0004; the whole sample 1.90-1.95), and the
+    share of flights that flip a tick is checked to grow with the noise."""
+    nominal, ticks0 = _fly_noise(0.0, seed, 256)
+    (a, ticks_a), (b, ticks_b) = _fly_noise(0.02, seed, 256), _fly_noise(0.04, seed, 256)
+    kept = (ticks_a == ticks0).all(axis=1) & (ticks_b == ticks0).all(axis=1)
+    assert kept.sum() >= 100
+    da, db = a[kept] - nominal[kept], b[kept] - nominal[kept]
+    assert np.abs(db - 2.0 * da).max() < 0.01 * np.abs(da).max()    # linear, flight by flight
+    assert 1.99 < db.std() / da.std() < 2.01
+    flips_a = (~(ticks_a == ticks0).all(axis=1)).sum()
+    flips_b = (~(ticks_b == ticks0).all(axis=1)).sum()
+    assert 0 < flips_a < flips_b                    # the tick: what keeps the whole from 2 x
 
 
 @pytest.fixture(scope="module")
