@@ -35,7 +35,7 @@ from companion.core.corners import (
 )
 from companion.core.flight_model import Dispersion, FlightModel
 from companion.core.geometry import WallFrame, wrap_pi
-from companion.errors import ConfigError
+from companion.errors import ConfigError, InfeasibleGeometry
 
 COLLINEAR_TOLERANCE = 1e-3  # lateral beacon offset allowed, as a fraction of line length
 
@@ -669,7 +669,7 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
         alpha1 = math.radians(heading_deg)
         look_deg = math.degrees(alpha1 - layout.theta1_rad)
         if not 0.0 < look_deg < math.degrees(fov_rad):
-            raise ConfigError(
+            raise InfeasibleGeometry(
                 f"{path}.initial_heading_deg",
                 f"initial look angle to beacon {beacons[0].id} is {look_deg:.2f} deg, outside"
                 f" (0, fov {math.degrees(fov_rad):g}) (eq. 1); the heading must be in"
@@ -681,7 +681,7 @@ def _guidance(node: Any, beacons, vehicle) -> GuidanceConfig:
     try:
         design = design_initial_heading(layout, clearance, fraction)
     except ClearanceOutOfRange as exc:
-        raise ConfigError(f"{path}.desired_clearance_m", str(exc), clearance) from None
+        raise InfeasibleGeometry(f"{path}.desired_clearance_m", str(exc), clearance) from None
     return GuidanceConfig(fov_rad, design.alpha1_rad, clearance, fraction, yaw_gain,
                           beacon_timeout, *tail)
 
@@ -789,6 +789,23 @@ def _ids_places(beacons, bid, where: str) -> list[int]:
     if not places:
         raise ConfigError(where, "is not a beacon id", bid)
     return places
+
+
+#: ``sim`` keys the stub flies that the flight model of montecarlo does not model, each with
+#: the value under which that makes no difference (docs/montecarlo.md); given another,
+#: montecarlo and sweep --runs name the key in a warning
+UNMODELLED_SIM_KEYS = {
+    "misread_probability": 0, "vehicle": "ideal", "start_offset_ne_m": [0, 0],
+    "start_airborne": True, "pilot_takeover_s": None, "refuse_arming": None,
+    "telemetry_rate_hz": 50, "position_rate_hz": None, "autopilot": "px4",
+}
+
+
+def unmodelled_sim_keys(sc: Scenario) -> tuple[str, ...]:
+    """The ``sim`` keys of a scenario that montecarlo flies as if absent
+    (:data:`UNMODELLED_SIM_KEYS` given a value that changes the stub's flight)."""
+    return tuple(k for k, same in UNMODELLED_SIM_KEYS.items()
+                 if k in sc.sim and sc.sim[k] != same)
 
 
 def flight_model(sc: Scenario, max_time_s: float | None = None) -> FlightModel:

@@ -369,6 +369,16 @@ class _Progress:
         self.bar.close()
 
 
+def _warn_unmodelled(scenario) -> None:
+    """One warning line naming the ``sim`` keys the Monte Carlo flights do not model."""
+    from companion.config import unmodelled_sim_keys
+
+    keys = unmodelled_sim_keys(scenario)
+    if keys:
+        _log(f"beacon-companion: warning: sim keys not modelled by the Monte Carlo flights "
+             f"(flown as if absent; docs/montecarlo.md): {', '.join(keys)}")
+
+
 def cmd_montecarlo(args) -> int:
     from companion.config import flight_model
     from companion.flight.montecarlo import BLOCK, CHUNK_BLOCKS, Study, run_study
@@ -385,6 +395,7 @@ def cmd_montecarlo(args) -> int:
         pyplot()
         files.check_writable(args.plot, "--plot")
     study = Study(flight_model(scenario), scenario.dispersion, runs, seed)
+    _warn_unmodelled(scenario)
     bar = _Progress(runs)
     try:
         summary, tracks = run_study(study, workers, args.scheduler, chunk,
@@ -413,7 +424,9 @@ def cmd_montecarlo(args) -> int:
         from companion.commands.plot import plot_montecarlo
         from companion.core.plan import plan_scenario
 
-        plot_montecarlo(scenario, summary, tracks or [], plan_scenario(scenario), args.plot)
+        failed = frozenset(scenario.sim.get("failed_beacons", ()) or ())
+        plot_montecarlo(scenario, summary, tracks or [], plan_scenario(scenario, failed),
+                        args.plot, failed)
     return 0
 
 
@@ -443,6 +456,21 @@ def _with_value(doc: dict, key: str, value: float, scenario) -> dict:
     return doc
 
 
+def _check_value(doc: dict, key: str, value: float, scenario, source: str) -> None:
+    """A swept value the YAML refuses is bad input (a ConfigError naming the key and the
+    value); one the YAML takes but the geometry cannot fly (eq. 1, a clearance out of
+    Algorithm 1's reach) is a point the grid marks infeasible."""
+    from companion.config import parse_scenario
+    from companion.errors import InfeasibleGeometry
+
+    try:
+        parse_scenario(_with_value(doc, key, value, scenario), source)
+    except InfeasibleGeometry:
+        pass
+    except ConfigError as exc:
+        raise ConfigError("--param", f"{key}={value:g}: {exc.one_line()}") from None
+
+
 def _regular_spacing(scenario) -> float:
     """The spacing of a straight, evenly spaced layout; a ConfigError otherwise."""
     frame = scenario.frame
@@ -456,7 +484,8 @@ def _regular_spacing(scenario) -> float:
 
 def cmd_sweep(args) -> int:
     from companion.config import DISPERSION_KEYS, flight_model, load_document, parse_scenario
-    from companion.core.sweep import GEOMETRY_KEYS, closed_form_grid, parse_axis
+    from companion.core.sweep import closed_form_grid, parse_axis
+    from companion.errors import InfeasibleGeometry
     from companion.flight.montecarlo import Study, run_study
 
     extra = tuple(f"dispersion.{k}" for k, *_ in DISPERSION_KEYS)
@@ -480,9 +509,16 @@ def cmd_sweep(args) -> int:
         files.check_writable(args.plot, "--plot")
     spacing = (_regular_spacing(scenario) if any(a.key == "beacons.spacing_m" for a in axes)
                else None)
+    for a in axes:                                   # every value, before any work
+        for v in a.values:
+            _check_value(doc, a.key, v, scenario, args.config)
+    failed = frozenset(scenario.sim.get("failed_beacons", ()) or ())
+    if runs is not None:
+        flight_model(scenario)                       # the sim keys, before any flight
+        _warn_unmodelled(scenario)
     g = scenario.guidance
     grid = closed_form_grid(scenario.layout, g.initial_heading_rad, axes,
-                            g.final_heading_fraction, spacing)
+                            g.final_heading_fraction, spacing, failed, g.desired_clearance_m)
     points = []
     import itertools
 
@@ -495,8 +531,6 @@ def cmd_sweep(args) -> int:
                  "n_min_jump": bool(grid.n_min_jump[idx]),
                  "final_clearance_m": (float(grid.final_clearance_m[idx])
                                        if grid.feasible[idx] else None)}
-        if not any(k in GEOMETRY_KEYS for k in values) and not grid.feasible[idx]:
-            point["reason"] = grid.reason[idx]
         if runs is not None:
             point["montecarlo"] = None
             if grid.feasible[idx]:
@@ -505,7 +539,8 @@ def cmd_sweep(args) -> int:
                     d = _with_value(d, k, v, scenario)
                 try:
                     sc = parse_scenario(d, args.config)
-                except ConfigError as exc:
+                except InfeasibleGeometry as exc:    # the grid says so first; in case
+                    point["feasible"], point["final_clearance_m"] = False, None
                     point["reason"] = exc.one_line()
                 else:
                     summary, _ = run_study(Study(flight_model(sc), sc.dispersion, runs, seed),
