@@ -38,7 +38,7 @@ from sitl_stub.services import (  # noqa: E402
     mission_count,
 )
 from sitl_stub.vehicle import PointMass, VelocityCommand  # noqa: E402
-from sitl_stub.wire import FrameEncoder, split_setpoints  # noqa: E402
+from sitl_stub.wire import FrameEncoder, check_signature, split_setpoints  # noqa: E402
 
 SYSTEM_ID = 1
 COMPONENT_ID = 1
@@ -243,6 +243,9 @@ class Stub:
             self.conn.setup_signing(sim.signing_key, sign_outgoing=True, link_id=0,
                                     allow_unsigned_callback=lambda _mav, msg_id: (
                                         msg_id == M.MAVLINK_MSG_ID_RADIO_STATUS))
+            state = self.conn.mav.signing     # the signature first, then the timestamp
+            self.conn.mav.check_signature = lambda buf, sys_id, comp_id: check_signature(
+                state, buf, sys_id, comp_id)
         self.links = [self.conn]
         if gcs_url:
             gcs = mavutil.mavlink_connection(gcs_url, source_system=SYSTEM_ID,

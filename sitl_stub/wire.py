@@ -3,7 +3,8 @@
 # struct call and one CRC call per frame, and the companion's SET_POSITION_TARGET_LOCAL_NED
 # unpacked the same way; pymavlink's wire formats and CRC extras. Shares the sequence
 # counter with pymavlink so the link's packet-loss accounting stays right. Everything else
-# (commands, signed input) goes through pymavlink.
+# (commands, signed input) goes through pymavlink, whose signature check is replaced by the
+# C library's order.
 """Fast MAVLink 2 framing for the messages the stub sends and reads every tick."""
 
 from __future__ import annotations
@@ -166,3 +167,27 @@ def split_setpoints(data: bytes) -> list:
     if other < n:
         out.append(data[other:])
     return out
+
+
+_SIG_LEN = M.MAVLINK_SIGNATURE_BLOCK_LEN
+
+
+def check_signature(state, frame, src_system: int, src_component: int) -> bool:
+    """The MAVLink C library's check (``mavlink_signature_check``, PX4's and ArduPilot's):
+    the signature first; only a frame that passes it may move its stream's timestamp.
+    pymavlink's own stores the timestamp first, so one forged frame with a future timestamp
+    under the companion's ids locked the companion out. ``state``: pymavlink's
+    ``MAVLinkSigning``."""
+    if hashlib.sha256(state.secret_key + frame[:-6]).digest()[:6] != frame[-6:]:
+        return False
+    stream = (frame[-_SIG_LEN], src_system, src_component)
+    timestamp = int.from_bytes(frame[-_SIG_LEN + 1:-6], "little")
+    last = state.stream_timestamps.get(stream)
+    if last is None:
+        if timestamp + 6000 * 1000 < state.timestamp:     # a new stream a minute old
+            return False
+    elif timestamp <= last:                               # a replay
+        return False
+    state.stream_timestamps[stream] = timestamp
+    state.timestamp = max(state.timestamp, timestamp)
+    return True

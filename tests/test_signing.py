@@ -17,7 +17,15 @@ from pymavlink.dialects.v20 import common as M
 from companion.adapters import link as L
 from companion.adapters import signing, wire
 from companion.errors import ConfigError
-from tests.helpers import case1, simulate, write_yaml
+from tests.helpers import (
+    REALTIME,
+    case1,
+    companion_and_stub,
+    simulate,
+    stop,
+    wait_for_line,
+    write_yaml,
+)
 
 KEY = bytes(range(32))
 OTHER = bytes(range(1, 33))
@@ -119,6 +127,74 @@ def test_hot_frames_are_checked_like_pymavlink_checks_them():
     assert frames == [] and rest == [good]
 
 
+def _forger(ahead_ticks=10**10, sys_id=1, comp_id=1):
+    """A sender under another's ids, with a key of its own and a timestamp ~28 h ahead."""
+    return _mav(os.urandom(32), sys_id, comp_id, ts=signing.wall_timestamp(time.time())
+                + ahead_ticks)
+
+
+def test_a_forged_frame_moves_no_stream_timestamp():
+    """The signature is checked before the timestamp, as MAVLink's C library does: a frame
+    signed with another key and a future timestamp is refused and leaves the stream's
+    timestamp where it was, so the genuine frames after it are still taken. (pymavlink's
+    check_signature stored the forged timestamp first and refused every genuine frame after
+    it as a replay.)"""
+    rx = _mav(KEY)
+    state = rx.signing
+    good = _mav(KEY)
+    first = _att_frame(good)
+    assert signing.check_signature(state, first, 1, 1)
+    stamps = dict(state.stream_timestamps)
+    ours = state.timestamp
+    assert not signing.check_signature(state, _att_frame(_forger()), 1, 1)
+    assert state.stream_timestamps == stamps and state.timestamp == ours
+    for k in range(3):
+        assert signing.check_signature(state, _att_frame(good, 5100 + k), 1, 1)
+    assert not signing.check_signature(state, first, 1, 1)              # a replay still is
+    # and pymavlink's own parser, with the check installed
+    signing.install_check(rx)
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 4, 3)
+    assert rx.parse_char(bytearray(hb.pack(_forger()))).get_type() == "BAD_DATA"
+    assert rx.parse_char(bytearray(hb.pack(good))).get_type() == "HEARTBEAT"
+
+
+def test_one_forged_frame_under_the_autopilots_ids_does_not_lock_it_out(tmp_path):
+    """Over UDP, from the autopilot's own address: a good HEARTBEAT and ATTITUDE, then a
+    HEARTBEAT and an ATTITUDE under its ids signed with another key and a timestamp a day
+    ahead, then good frames again: every good one is taken, the forged ones counted."""
+    key = signing.load_key(str(_key_file(tmp_path)))
+    lk = L.MavLink("udpin:127.0.0.1:0", 1, 191, signing=key)
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    to = ("127.0.0.1", lk.local_port)
+    good, forger = _mav(KEY), _forger()
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
+                                     M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0x03040000, 4, 3)
+
+    def exchange(data, want):
+        ap.sendto(data, to)
+        recs, end = [], time.monotonic() + 1.0
+        while time.monotonic() < end and len(recs) < want:
+            recs += lk.read(0.05)
+        if not want:
+            recs += lk.read(0.1)
+        return recs
+
+    try:
+        assert [type(r) for r in exchange(bytes(hb.pack(good)), 1)] == [L.Heartbeat]
+        assert [type(r) for r in exchange(_att_frame(good, 1000), 1)] == [L.Attitude]
+        assert exchange(bytes(hb.pack(forger)), 0) == []
+        assert exchange(_att_frame(forger, 1010), 0) == []
+        assert lk.dropped["bad_signature"] == 2
+        for k in range(3):
+            assert [type(r) for r in exchange(bytes(hb.pack(good)), 1)] == [L.Heartbeat], k
+            recs = exchange(_att_frame(good, 1100 + 100 * k), 1)
+            assert [r.t_s for r in recs] == [(1100 + 100 * k) / 1e3], k
+        assert lk.dropped["bad_signature"] == 2
+    finally:
+        ap.close()
+        lk.close()
+
+
 def test_the_link_drops_unsigned_frames_from_the_autopilots_own_address(tmp_path):
     """What signing is for: a packet that looks like the autopilot's in every way (its ids,
     its address: a spoofed source, a wire tapped into) but is not signed with the key."""
@@ -200,3 +276,50 @@ def test_a_signed_flight_completes_and_a_wrong_key_flies_nothing(tmp_path):
     assert "signature" in proc.stderr.strip().splitlines()[-1]
     assert report["setpoints_sent"] == 0
     assert json.dumps(report).find(KEY.hex()) < 0
+
+
+def _udp_ports_of(pid: int) -> list[int]:
+    """The local ports of the UDP sockets process ``pid`` holds (Linux: /proc)."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    ports = []
+    with open("/proc/net/udp") as f:
+        for line in f.readlines()[1:]:
+            cols = line.split()
+            if cols[9] in inodes:
+                ports.append(int(cols[1].rsplit(":", 1)[1], 16))
+    return ports
+
+
+@REALTIME
+@pytest.mark.skipif(not os.path.exists("/proc/net/udp"), reason="finds the stub's port in /proc")
+def test_a_signed_flight_survives_a_forged_setpoint_stream(tmp_path):
+    """Mid-flight, one datagram into the stub's port under the companion's ids (1, 191, link
+    0) signed with another key and a timestamp a day ahead: the stub refuses it and goes on
+    taking the companion's setpoints, and the flight completes (with pymavlink's check the
+    stub's stream timestamp jumped a day ahead and every setpoint after it was refused)."""
+    _key_file(tmp_path)
+    doc = case1(mavlink={"signing_key_file": "signing.key"})
+    comp, stub = companion_and_stub(tmp_path, doc)
+    try:
+        wait_for_line(comp, "autopilot: PX4", 30.0)
+        time.sleep(1.0)                                  # setpoints are flowing
+        ports = _udp_ports_of(stub.pid)
+        assert ports
+        forged = M.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, L.MASK_VEL_YAWRATE, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for port in ports:
+            sock.sendto(bytes(forged.pack(_forger(sys_id=1, comp_id=191))), ("127.0.0.1", port))
+        sock.close()
+        out, err = comp.communicate(timeout=180)
+    finally:
+        stop(comp, stub)
+    assert comp.returncode == 0, err
+    assert "outcome completed" in out, out

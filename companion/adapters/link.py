@@ -401,7 +401,8 @@ class MavLink:
                                     allow_unsigned_callback=_signing.allow_unsigned,
                                     initial_timestamp=_signing.start_timestamp(
                                         signing, time.time()), link_id=signing.link_id)
-            self._check_sig = lambda f, s, c: mav.check_signature(bytearray(f), s, c)
+            _signing.install_check(mav)           # the signature first, then the time
+            self._check_sig = mav.check_signature
             self._persist()
 
     @property

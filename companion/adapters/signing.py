@@ -1,7 +1,7 @@
 # Charter: MAVLink 2 message signing's key and clock. Reads the 32-byte secret (refusing a
 # key file others can read, as ssh refuses a private key), keeps the signing timestamp
-# beside it so it never goes backwards across runs, and signs a frame. The link applies
-# it; pymavlink checks what arrives with the same state (its MAVLinkSigning).
+# beside it so it never goes backwards across runs, signs a frame and checks one (as the
+# MAVLink C library does, for the link and for pymavlink's parser: its MAVLinkSigning state).
 """MAVLink 2 signing: key files, the persisted timestamp, and frame signatures.
 
 The MAVLink signing protocol (https://mavlink.io/en/guide/message_signing.html) appends 13
@@ -39,6 +39,11 @@ PERSIST_EVERY_S = 10.0
 #: its own timestamp, and its own follows ours, so ours must stay near the wall clock
 PERSIST_MARGIN_TICKS = 10_000
 _TS = struct.Struct("<Q")
+#: a new stream's first timestamp may be this far behind ours (ticks: one minute), as in
+#: pymavlink and the C library
+NEW_STREAM_MAX_AGE_TICKS = 6000 * 1000
+#: the signature block: link id, 6-byte timestamp, 6-byte signature
+SIGNATURE_TAIL = M.MAVLINK_SIGNATURE_BLOCK_LEN
 
 
 def _secret(data: bytes, where: str) -> bytes:
@@ -133,6 +138,45 @@ def sign(frame: bytes, secret: bytes, link_id: int, timestamp: int) -> bytes:
     with its 13-byte signature block appended."""
     tail = bytes((link_id,)) + _TS.pack(timestamp)[:6]
     return frame + tail + hashlib.sha256(secret + frame + tail).digest()[:6]
+
+
+def check_signature(state, frame, src_system: int, src_component: int) -> bool:
+    """Is ``frame`` (a whole signed MAVLink 2 frame) signed with the key and newer than the
+    last of its stream? The order of the MAVLink C library's ``mavlink_signature_check``
+    (PX4's and ArduPilot's): the signature first, and only a frame that passes it touches
+    the stream's timestamp. pymavlink's ``MAVLink.check_signature`` stores the timestamp
+    before it checks the signature, so one forged frame with a future timestamp under the
+    autopilot's ids made every genuine frame after it look replayed.
+
+    Parameters
+    ----------
+    state : pymavlink MAVLinkSigning
+        ``secret_key``, ``timestamp`` (ours, moved on to the newest accepted) and
+        ``stream_timestamps`` ((link id, system, component) -> the last accepted).
+    frame : bytes or bytearray
+    """
+    if hashlib.sha256(state.secret_key + frame[:-6]).digest()[:6] != frame[-6:]:
+        return False
+    link_id = frame[-SIGNATURE_TAIL]
+    timestamp = int.from_bytes(frame[-SIGNATURE_TAIL + 1:-6], "little")
+    stream = (link_id, src_system, src_component)
+    last = state.stream_timestamps.get(stream)
+    if last is None:
+        if timestamp + NEW_STREAM_MAX_AGE_TICKS < state.timestamp:
+            return False                # a new stream more than a minute old
+    elif timestamp <= last:
+        return False                    # a replay
+    state.stream_timestamps[stream] = timestamp
+    if timestamp > state.timestamp:
+        state.timestamp = timestamp
+    return True
+
+
+def install_check(mav) -> None:
+    """Make pymavlink's parser ``mav`` check signatures with :func:`check_signature`."""
+    state = mav.signing
+    mav.check_signature = lambda msgbuf, sys_id, comp_id: check_signature(
+        state, msgbuf, sys_id, comp_id)
 
 
 def allow_unsigned(_mav, msg_id: int) -> bool:
