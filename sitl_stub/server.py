@@ -331,10 +331,10 @@ class Stub:
 
     @staticmethod
     def _parse_datagram(mav, data: bytes) -> list:
-        """A datagram's messages: setpoints unpacked by ``wire`` (unsigned links), the rest
-        by pymavlink's parser, which forgets any partial frame between datagrams (a datagram
-        is a unit)."""
-        parts = [data] if mav.signing.secret_key is not None else split_setpoints(data)
+        """A datagram's messages, a unit: split into whole good frames by ``wire`` (which
+        unpacks the setpoints of an unsigned link, and resynchronises after a bad frame),
+        the rest decoded one frame at a time by pymavlink's parser."""
+        parts = split_setpoints(data, decode=mav.signing.secret_key is None)
         msgs = []
         for part in parts:
             if part.__class__ is not bytes:

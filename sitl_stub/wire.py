@@ -2,9 +2,10 @@
 # LOCAL_POSITION_NED, LANDING_TARGET, and any pymavlink message it streams) packed with one
 # struct call and one CRC call per frame, and the companion's SET_POSITION_TARGET_LOCAL_NED
 # unpacked the same way; pymavlink's wire formats and CRC extras. Shares the sequence
-# counter with pymavlink so the link's packet-loss accounting stays right. Everything else
-# (commands, signed input) goes through pymavlink, whose signature check is replaced by the
-# C library's order.
+# counter with pymavlink so the link's packet-loss accounting stays right. A datagram is
+# split into whole good frames here (resynchronising after a bad one); everything but an
+# unsigned setpoint is then decoded by pymavlink, whose signature check is replaced by
+# the C library's order.
 """Fast MAVLink 2 framing for the messages the stub sends and reads every tick."""
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import hashlib
 import struct
 
 from pymavlink.dialects.v20 import common as M
+from pymavlink.dialects.v20 import development as DEV  # CURRENT_MODE and the like
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
@@ -129,47 +131,119 @@ class SetpointMessage:
         return self._src[1]
 
 
-def split_setpoints(data: bytes) -> list:
-    """One unsigned datagram as a list of :class:`SetpointMessage` (each unsigned MAVLink 2
-    SET_POSITION_TARGET_LOCAL_NED with a good CRC) and ``bytes`` (everything else, whole
-    frames or the datagram's remainder from the first byte not understood here, for
-    pymavlink's parser), in wire order."""
+_V2, _V1 = M.PROTOCOL_MARKER_V2, M.PROTOCOL_MARKER_V1
+_STARTS = (bytes((_V2,)), bytes((_V1,)))
+_SIGNED = M.MAVLINK_IFLAG_SIGNED
+_SIG_LEN = M.MAVLINK_SIGNATURE_BLOCK_LEN
+_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in DEV.mavlink_map.items()}
+#: what the CRC's last step (the extra byte, any of 256) XORs into the state shifted by 8
+_LAST_STEP = frozenset(((t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF for t in range(256))
+
+
+def _frame_end(data: bytes, i: int, n: int, known_only: bool = False) -> int:
+    """The end of the whole frame at ``i`` with a good CRC (MAVLink 2, signed or not, or
+    MAVLink 1), or -1: garbage, a stray start byte, unknown incompat flags, a frame cut off
+    by the datagram's end or with a bad CRC. A message this dialect does not know (its CRC
+    extra unknown) is taken when its CRC fits one of the 256 extras, it ends where the
+    datagram ends or another frame starts, and no known frame whose CRC checks starts
+    inside it; ``known_only``: it is not."""
+    if data[i] == _V2:
+        if i + 10 > n or data[i + 2] & ~_SIGNED:
+            return -1
+        crc_end = i + 12 + data[i + 1]
+        end = crc_end + _SIG_LEN if data[i + 2] else crc_end
+        msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+    elif data[i] == _V1:
+        if i + 6 > n:
+            return -1
+        end = crc_end = i + 8 + data[i + 1]
+        msg_id = data[i + 5]
+    else:
+        return -1
+    if end > n:
+        return -1
+    extra = _EXTRA.get(msg_id)
+    if extra is None:               # is there a CRC extra its CRC fits (1 in 256 by chance)?
+        if known_only or (end != n and data[end] != _V2 and data[end] != _V1) or (
+                _CRC.unpack_from(data, crc_end - 2)[0]
+                ^ (_mcrf4xx(data[i + 1:crc_end - 2], 0xFFFF) >> 8)) not in _LAST_STEP:
+            return -1
+        j = _next_start(data, i + 1)    # and it does not swallow a frame that checks
+        while j < end:
+            if _frame_end(data, j, n, True) >= 0:
+                return -1
+            j = _next_start(data, j + 1)
+        return end
+    if _mcrf4xx(data[i + 1:crc_end - 2] + extra, 0xFFFF) != _CRC.unpack_from(
+            data, crc_end - 2)[0]:
+        return -1
+    return end
+
+
+def _next_start(data: bytes, i: int) -> int:
+    """The first start byte (MAVLink 2's or 1's) at or after ``i``, else ``len(data)``."""
+    a, b = data.find(_STARTS[0], i), data.find(_STARTS[1], i)
+    if a < 0:
+        return len(data) if b < 0 else b
+    return a if b < 0 or a < b else b
+
+
+def split_setpoints(data: bytes, decode: bool = True) -> list:
+    """One datagram, a unit, as a list in wire order of :class:`SetpointMessage` (each
+    unsigned MAVLink 2 SET_POSITION_TARGET_LOCAL_NED with a good CRC; none when not
+    ``decode``: a signing link gives them all to pymavlink), ``bytes`` (every other whole
+    frame with a good CRC, for pymavlink's parser) and pymavlink ``BAD_DATA`` messages (one
+    for each run of bytes that is no good frame: garbage, a bad CRC, a cut-off frame).
+
+    A bad frame is skipped up to the next start byte after its first byte, never by the
+    length it claims: a flipped length byte or a stray start byte loses no good frame after
+    it (as PX4's and ArduPilot's parsers, byte by byte, resynchronise).
+    """
     out: list = []
     i, n = 0, len(data)
-    other = 0                               # where the bytes not decoded here begin
     unpack = _SPT.unpacker.unpack
     size = _SPT.unpacker.size
     new = object.__new__
+    bad_from = -1                           # where the current run of bad bytes began
     while i < n:
-        if data[i] != M.PROTOCOL_MARKER_V2 or i + 10 > n or data[i + 2] != 0:
-            break
-        plen = data[i + 1]
-        end = i + 12 + plen
-        if end > n:
-            break
-        if (data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)) != _SPT_ID or _mcrf4xx(
-                data[i + 1:end - 2] + _SPT_EXTRA, 0xFFFF) != _CRC.unpack_from(data, end - 2)[0]:
-            i = end                         # another message, or a bad CRC: pymavlink's
+        if decode and data[i] == _V2 and i + 10 <= n and data[i + 2] == 0 and (
+                data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)) == _SPT_ID:
+            end = i + 12 + data[i + 1]
+            if end > n or _mcrf4xx(data[i + 1:end - 2] + _SPT_EXTRA, 0xFFFF) != _CRC.unpack_from(
+                    data, end - 2)[0]:
+                end = -1
+            else:
+                if bad_from >= 0:
+                    out.append(M.MAVLink_bad_data(data[bad_from:i], "bad frame"))
+                    bad_from = -1
+                plen = data[i + 1]
+                payload = data[i + 10:end - 2]
+                if plen < size:             # MAVLink 2 truncates trailing zero bytes
+                    payload += bytes(size - plen)
+                elif plen > size:
+                    payload = payload[:size]
+                msg = new(SetpointMessage)
+                for name, value in zip(_SPT_FIELDS, unpack(payload), strict=True):
+                    setattr(msg, name, value)
+                msg._src = (data[i + 5], data[i + 6])
+                out.append(msg)
+                i = end
+                continue
+        else:
+            end = _frame_end(data, i, n)
+        if end < 0:                         # resynchronise just after its start
+            if bad_from < 0:
+                bad_from = i
+            i = _next_start(data, i + 1)
             continue
-        if other < i:
-            out.append(data[other:i])
-        payload = data[i + 10:end - 2]
-        if plen < size:                     # MAVLink 2 truncates trailing zero bytes
-            payload += bytes(size - plen)
-        elif plen > size:
-            payload = payload[:size]
-        msg = new(SetpointMessage)
-        for name, value in zip(_SPT_FIELDS, unpack(payload), strict=True):
-            setattr(msg, name, value)
-        msg._src = (data[i + 5], data[i + 6])
-        out.append(msg)
-        i = other = end
-    if other < n:
-        out.append(data[other:])
+        if bad_from >= 0:
+            out.append(M.MAVLink_bad_data(data[bad_from:i], "bad frame"))
+            bad_from = -1
+        out.append(data[i:end])
+        i = end
+    if bad_from >= 0:
+        out.append(M.MAVLink_bad_data(data[bad_from:], "bad frame"))
     return out
-
-
-_SIG_LEN = M.MAVLINK_SIGNATURE_BLOCK_LEN
 
 
 def check_signature(state, frame, src_system: int, src_component: int) -> bool:

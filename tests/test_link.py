@@ -152,3 +152,71 @@ def test_a_stream_link_resynchronises_after_a_bad_frame_and_loses_only_it():
         peer.close()
         server.close()
         link.close()
+
+
+def _read_all(link, until, timeout_s: float = 2.0) -> list:
+    recs: list = []
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and not until(recs):
+        recs += link.read(0.05)
+    return recs
+
+
+def test_a_bad_part_of_a_datagram_loses_no_good_frame_after_it():
+    """A stray start byte, a frame with a flipped length byte, a cut-off frame in front of
+    good frames in one datagram: every good frame is decoded (hot ones and pymavlink's),
+    and the bad part is counted once, in bad_crc and in the summary's figure alike."""
+    import socket
+
+    from companion.adapters.link import Attitude, Heartbeat, Position
+
+    enc = M.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def att(t_ms, yaw):
+        return bytes(M.MAVLink_attitude_message(t_ms, 0.1, 0.2, yaw, 0, 0, 0.01).pack(enc))
+
+    def pos(t_ms):
+        return bytes(M.MAVLink_local_position_ned_message(t_ms, 1, 2, 3, 0.1, 0.2, 0.3).pack(enc))
+
+    hb = bytes(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 4,
+                                           3).pack(enc))
+
+    def flipped(frame, bit):
+        bad = bytearray(frame)
+        bad[1] ^= bit
+        return bytes(bad)
+
+    link = MavLink("udpin:127.0.0.1:0", 1, M.MAV_COMP_ID_ONBOARD_COMPUTER)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    to = ("127.0.0.1", link.local_port)
+    try:
+        sock.sendto(hb, to)
+        assert _read_all(link, lambda r: any(isinstance(x, Heartbeat) for x in r))
+        t = 1000
+        for name, bad in (("stray 0xFD", b"\xfd"), ("length +16", flipped(att(t, 0.4), 0x10)),
+                          ("heartbeat length +32", flipped(hb, 0x20)),
+                          ("cut off", att(t, 0.4)[:20])):
+            before = link.bad_crc
+            sock.sendto(bad + pos(t + 10) + hb + att(t + 20, 0.6), to)
+            recs = _read_all(link, lambda r: any(isinstance(x, Attitude) for x in r))
+            by_type = {type(r): r for r in recs}
+            assert len(recs) == 3 and set(by_type) == {Position, Heartbeat, Attitude}, name
+            assert by_type[Position].t_s == (t + 10) / 1e3, name
+            assert by_type[Attitude].t_s == (t + 20) / 1e3, name
+            assert link.bad_crc - before == 1 == link.dropped["bad_crc"] - before, name
+            t += 100
+    finally:
+        sock.close()
+        link.close()
+
+
+def test_the_corrupt_frames_figure_counts_what_pymavlink_finds_too():
+    """`run`'s summary says "N corrupt frames dropped" (link.bad_crc) and then "M bad_crc"
+    (dropped): one figure, whichever decoder found the frame (pymavlink's BAD_DATA on a
+    stream link's frame, say, was in the second only)."""
+    link = MavLink("udpin:127.0.0.1:0", 1, M.MAV_COMP_ID_ONBOARD_COMPUTER)
+    try:
+        assert link._decode(M.MAVLink_bad_data(b"\xfd\x09", "invalid MAVLink CRC")) is None
+        assert link.bad_crc == link.dropped["bad_crc"] == 1
+    finally:
+        link.close()

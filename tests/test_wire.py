@@ -7,6 +7,7 @@ from collections import Counter
 
 os.environ.setdefault("MAVLINK20", "1")
 
+import pytest  # noqa: E402
 from hypothesis import given  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
@@ -109,8 +110,14 @@ def test_setpoints_are_unpacked_like_pymavlink_and_the_rest_handed_over(t, z, vx
         assert a == b or (a != a and b != b), name
     bad = bytearray(sp)
     bad[10 + cut % (len(sp) - 12)] ^= 0x40                # a bit flipped in the payload
-    assert split_setpoints(bytes(bad) + hb) == [bytes(bad) + hb]    # pymavlink's to judge
-    assert split_setpoints(sp[:-1]) == [sp[:-1]]                   # cut off
+    parts = split_setpoints(bytes(bad) + hb)              # the bad part, then the good frame
+    assert [_kind(p) for p in parts] == ["BAD_DATA", "bytes"] and parts[1] == hb
+    assert [_kind(p) for p in split_setpoints(sp[:-1])] == ["BAD_DATA"]     # cut off
+
+
+def _kind(part) -> str:
+    """What the stub's splitter made of a part: bytes (a frame), or its message type."""
+    return "bytes" if isinstance(part, bytes) else part.get_type()
 
 
 def test_the_stub_reads_setpoints_the_same_fast_or_through_pymavlink():
@@ -204,13 +211,21 @@ def test_a_corrupt_frame_is_dropped_and_the_rest_still_decoded():
     assert nbad == 1 and rest == [] and [type(r).__name__ for r in recs] == ["Attitude"]
 
 
-def test_signed_mavlink1_and_cut_off_frames_go_to_pymavlink():
+def test_signed_and_mavlink1_frames_go_to_pymavlink_whole_and_a_cut_off_one_nowhere():
     mav, sink, enc = _pair()
     att = enc.attitude(20, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
-    signed = bytes([att[0], att[1], M.MAVLINK_IFLAG_SIGNED]) + att[3:] + bytes(13)
-    for data in (signed, b"\xfe" + att[1:], att[:-1]):
-        recs, rest, nbad = _records_via_wire(att + data)
-        assert len(recs) == 1 and rest == [data] and nbad == 0
+    signer = M.MAVLink(None, 1, 1)
+    signer.signing.secret_key, signer.signing.sign_outgoing = bytes(32), True
+    signed = bytes(M.MAVLink_attitude_message(20, 0, 0, 0.1, 0, 0, 0).pack(signer))
+    v1 = M.MAVLink(None, 1, 1)
+    v1.WIRE_PROTOCOL_VERSION = "1.0"
+    old = bytes(M.MAVLink_attitude_message(20, 0, 0, 0.1, 0, 0, 0).pack(v1, force_mavlink1=True))
+    assert old[0] == M.PROTOCOL_MARKER_V1
+    for data in (signed, old):
+        recs, rest, nbad = _records_via_wire(att + data + att)
+        assert len(recs) == 2 and rest == [data] and nbad == 0
+    recs, rest, nbad = _records_via_wire(att + att[:-1])     # nothing left to wait for
+    assert len(recs) == 1 and rest == [] and nbad == 1
 
 
 def test_non_beacon_landing_targets_are_ignored_like_pymavlink():
@@ -269,3 +284,83 @@ def test_the_stream_framer_loses_only_bad_frames_whatever_the_chunks(items, cuts
             break
     out += framer.feed(stream[i:])
     assert out == b"".join(good)
+
+
+# --- a datagram is a unit: a bad part loses itself only -------------------------------------
+def _good_frames():
+    """A position, an attitude and a HEARTBEAT (hot, hot, for pymavlink), as the stub
+    sends them."""
+    mav, sink, enc = _pair()
+    mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 4)
+    return [enc.local_position_ned(100, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3),
+            enc.attitude(110, 0.0, 0.0, 0.6, 0.0, 0.0, 0.01), sink.data]
+
+
+def _flipped_length(frame: bytes, bit: int) -> bytes:
+    bad = bytearray(frame)
+    bad[1] ^= bit
+    return bytes(bad)
+
+
+def _bad_parts():
+    """What the audit sent in front of good frames, in the same datagram: a stray start
+    byte, frames with a flipped length byte (longer: it claims the good frames after it;
+    shorter), a frame cut off, garbage."""
+    mav, sink, enc = _pair()
+    att = enc.attitude(90, 0.0, 0.0, 0.4, 0.0, 0.0, 0.0)
+    mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 4)
+    hb = sink.data
+    return {"stray 0xFD": b"\xfd", "stray 0xFE": b"\xfe",
+            "length +16": _flipped_length(att, 0x10), "length -1": _flipped_length(att, 0x01),
+            "heartbeat length +32": _flipped_length(hb, 0x20), "cut off": att[:20],
+            "garbage": b"\x01\x02garbage"}
+
+
+def test_a_bad_part_in_front_of_good_frames_loses_itself_only():
+    good = _good_frames()
+    for name, bad in _bad_parts().items():
+        recs, rest, nbad = _records_via_wire(bad + b"".join(good))
+        assert [type(r).__name__ for r in recs] == ["Position", "Attitude"], name
+        assert recs[1].t_s == 0.11 and rest == [good[2]], name
+        assert nbad == 1, name                        # the bad part, counted once
+
+
+def test_the_stubs_splitter_resynchronises_after_a_bad_part_too():
+    mav, sink, _ = _pair(1, 191)
+    mav.set_position_target_local_ned_send(40, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x05c7, 0.0, 0.0,
+                                           -2.0, 2.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.1)
+    sp = sink.data
+    mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+    cmd = sink.data
+    bads = dict(_bad_parts(), **{"setpoint length +16": _flipped_length(sp, 0x10),
+                                 "setpoint cut off": sp[:30]})
+    for name, bad in bads.items():
+        parts = split_setpoints(bad + sp + cmd)
+        assert [_kind(p) for p in parts] == ["BAD_DATA", "SET_POSITION_TARGET_LOCAL_NED",
+                                             "bytes"], name
+        assert parts[0].data == bad and parts[2] == cmd, name
+        msgs = Stub._parse_datagram(M.MAVLink(None, 1, 1), bad + sp + cmd)
+        assert [m.get_type() for m in msgs] == ["BAD_DATA", "SET_POSITION_TARGET_LOCAL_NED",
+                                                "COMMAND_LONG"], name
+        assert msgs[1].yaw_rate == pytest.approx(0.1), name
+
+
+@given(st.lists(st.tuples(st.integers(0, 2), st.binary(max_size=40)), min_size=1, max_size=8),
+       st.binary(max_size=40))
+def test_garbage_between_good_frames_never_costs_a_good_frame(pieces, tail):
+    """Any bytes between valid frames (start bytes, headers, cut-off frames among them):
+    every valid frame is still decoded, hot or handed over whole, in order."""
+    good = _good_frames()
+    alone = [wire.split(g, link._FAST) for g in good]
+    hot = {k: (f[0].msg_id, f[0].values) for k, (f, _, _) in enumerate(alone) if f}
+    data, want_hot, want_rest = b"", [], []
+    for k, garbage in pieces:
+        data += garbage + good[k]
+        if k in hot:
+            want_hot.append(hot[k])
+        else:
+            want_rest.append(good[k])
+    frames, rest, _ = wire.split(data + tail, link._FAST)
+    assert [(f.msg_id, f.values) for f in frames if (f.msg_id, f.values) in hot.values()
+            ] == want_hot
+    assert [r for r in rest if r in good] == want_rest

@@ -358,7 +358,6 @@ class MavLink:
         self.target_system = 1
         self.target_component = 1
         self.sent_setpoints = 0
-        self.bad_crc = 0
         #: what was dropped, by reason: foreign_address (UDP: not the adopted autopilot's),
         #: foreign_ids (a second autopilot, or telemetry under other ids), bad_crc,
         #: bad_signature (signing: unsigned, another key's, or replayed), bad_value (not
@@ -404,6 +403,12 @@ class MavLink:
             _signing.install_check(mav)           # the signature first, then the time
             self._check_sig = mav.check_signature
             self._persist()
+
+    @property
+    def bad_crc(self) -> int:
+        """Frames (and runs of garbage) dropped as corrupt: ``dropped["bad_crc"]``, whichever
+        decoder found them."""
+        return self.dropped["bad_crc"]
 
     @property
     def local_port(self) -> int:
@@ -482,7 +487,6 @@ class MavLink:
             bad_before = self._framer.bad
             data = self._framer.feed(data)
             if self._framer.bad != bad_before:
-                self.bad_crc += self._framer.bad - bad_before
                 self.dropped["bad_crc"] += self._framer.bad - bad_before
         if self.tlog is not None:          # written once the tick is answered
             self.tlog.defer_data(data, self.rx_age_ref_ns * 1e-9)
@@ -492,7 +496,6 @@ class MavLink:
             frames, rest, bad = wire.split(data, _FAST, self._check_sig, self.dropped,
                                            lambda chunk: self._parse(chunk, out))
         if bad:
-            self.bad_crc += bad
             self.dropped["bad_crc"] += bad
         self._take(frames, out)
         for chunk in rest:

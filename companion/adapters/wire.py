@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as M
+from pymavlink.dialects.v20 import development as DEV  # CURRENT_MODE and the like
 
 MAGIC_V2 = M.PROTOCOL_MARKER_V2
 HEADER_LEN = 10                 # magic .. msgid (3 bytes)
@@ -63,24 +64,93 @@ class Frame(NamedTuple):
 
 SIGNATURE_LEN = M.MAVLINK_SIGNATURE_BLOCK_LEN     # 13: link id, timestamp, signature
 _SIGNED = M.MAVLINK_IFLAG_SIGNED
+#: MAVLink 1's start byte and header length (magic .. msgid)
+MAGIC_V1 = M.PROTOCOL_MARKER_V1
+HEADER_LEN_V1 = 6
+_START_V1, _START_V2 = bytes((MAGIC_V1,)), bytes((MAGIC_V2,))
+#: message id -> CRC extra of every message of MAVLink's development dialect (common and more)
+_CRC_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in DEV.mavlink_map.items()}
+#: the CRC's last step (the CRC extra byte, any of 256) XORs one of these into the state
+#: shifted right by 8: a frame of an unknown message fits some extra iff its CRC, so XORed,
+#: is in this set
+_LAST_STEP = frozenset(((t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF for t in range(256))
+
+
+def next_start(data: bytes, i: int) -> int:
+    """Where the next frame may begin: the first start byte (MAVLink 2's or 1's) at or
+    after ``i``, else ``len(data)``."""
+    a, b = data.find(_START_V2, i), data.find(_START_V1, i)
+    if a < 0:
+        return len(data) if b < 0 else b
+    return a if b < 0 or a < b else b
+
+
+def _other_frame(data: bytes, i: int, n: int, known_only: bool = False) -> int:
+    """The end of the whole, CRC-checked frame (MAVLink 2, signed or not, or MAVLink 1) at
+    ``i``, for pymavlink; -1 when there is none: garbage, unknown incompat flags, a frame cut
+    off by the datagram's end or with a bad CRC. A message this dialect does not know (its
+    CRC extra unknown) is taken when its CRC fits one of the 256 extras, it ends where the
+    datagram ends or another frame starts, and no frame of a known message whose CRC checks
+    starts inside it (pymavlink reads it as MAVLink_unknown); ``known_only``: it is not."""
+    c = data[i]
+    if c == MAGIC_V2:
+        if i + HEADER_LEN > n:
+            return -1
+        incompat = data[i + 2]
+        if incompat & ~_SIGNED:
+            return -1
+        crc_end = i + HEADER_LEN + data[i + 1] + CRC_LEN
+        end = crc_end + SIGNATURE_LEN if incompat else crc_end
+        msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+    elif c == MAGIC_V1:
+        if i + HEADER_LEN_V1 > n:
+            return -1
+        end = crc_end = i + HEADER_LEN_V1 + data[i + 1] + CRC_LEN
+        msg_id = data[i + 5]
+    else:
+        return -1
+    if end > n:
+        return -1
+    extra = _CRC_EXTRA.get(msg_id)
+    if extra is None:               # is there a CRC extra its CRC fits (1 in 256 by chance)?
+        if known_only or (end != n and data[end] != MAGIC_V2 and data[end] != MAGIC_V1) or (
+                _CRC.unpack_from(data, crc_end - CRC_LEN)[0]
+                ^ (_mcrf4xx(data[i + 1:crc_end - CRC_LEN], 0xFFFF) >> 8)) not in _LAST_STEP:
+            return -1
+        j = next_start(data, i + 1)     # and it does not swallow a frame that checks
+        while j < end:
+            if _other_frame(data, j, n, True) >= 0:
+                return -1
+            j = next_start(data, j + 1)
+        return end
+    if _mcrf4xx(data[i + 1:crc_end - CRC_LEN] + extra, 0xFFFF) != _CRC.unpack_from(
+            data, crc_end - CRC_LEN)[0]:
+        return -1
+    return end
 
 
 def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
           dropped=None, on_other=None, unused=None) -> tuple[list[Frame], list[bytes], int]:
-    """Split one datagram into hot frames and bytes for pymavlink.
+    """Split one datagram into hot frames and whole frames for pymavlink.
 
-    Without ``check_signature`` a signed frame, and everything after it, goes to pymavlink.
-    With it (the link signs), a hot frame must be signed and ``check_signature(frame,
-    src_system, src_component)`` true, else it is dropped and counted in
-    ``dropped["bad_signature"]``; other frames, signed or not, go to pymavlink whole (which
-    checks them with the same signing state). ``on_other(bytes)``, if given, receives what
-    would go to ``rest`` at once, in wire order: signing's replay check needs the frames of a
-    stream in the order they were signed.
+    A datagram is a unit: what cannot be a good frame (garbage, a stray start byte, a frame
+    whose CRC fails, one cut off by the datagram's end, unknown incompat flags) is skipped
+    up to the next start byte after its first byte, never by the length it claims, so the
+    good frames after it are still decoded; each run of such bytes between good frames
+    counts once in ``bad_crc``. Nothing is left for pymavlink to wait on.
+
+    Without ``check_signature`` a signed frame goes to pymavlink. With it (the link signs),
+    a hot frame must be signed and ``check_signature(frame, src_system, src_component)``
+    true, else it is dropped and counted in ``dropped["bad_signature"]``; other frames,
+    signed or not, go to pymavlink whole (which checks them with the same signing state).
+    ``on_other(bytes)``, if given, receives what would go to ``rest`` at once, in wire
+    order: signing's replay check needs the frames of a stream in the order they were
+    signed.
 
     Parameters
     ----------
     data : bytes
-        One UDP datagram (any number of whole MAVLink packets).
+        One UDP datagram (any number of MAVLink packets).
     specs : dict
         Message id -> :class:`MessageSpec` for the messages to decode here.
     unused : dict, optional
@@ -93,10 +163,10 @@ def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
     frames : list of Frame
         The hot messages, in arrival order, CRC checked.
     rest : list of bytes
-        Everything else, to be given to pymavlink's ``parse_buffer`` (whole frames, or the
-        datagram's remainder from the first byte this function does not understand).
+        Every other frame, whole and CRC checked (MAVLink 1, signed, HEARTBEAT, ...), for
+        pymavlink's ``parse_buffer``.
     bad_crc : int
-        Hot (and unused) frames dropped for a CRC mismatch.
+        Runs of bytes dropped between good frames: a bad CRC, garbage, a cut-off frame.
     """
     frames: list[Frame] = []
     rest: list[bytes] = []
@@ -104,52 +174,62 @@ def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
     checking = check_signature is not None
     new, crc, crc_at = tuple.__new__, _mcrf4xx, _CRC.unpack_from
     bad = 0
+    in_bad = False                          # inside a run of bad bytes (counted once)
     i, n = 0, len(data)
     while i < n:
         if data[i] != MAGIC_V2 or i + HEADER_LEN > n:
-            other(data[i:])
-            break
-        plen, incompat = data[i + 1], data[i + 2]
-        end = i + HEADER_LEN + plen + CRC_LEN
-        signed = incompat == _SIGNED and checking
-        if signed:
-            end += SIGNATURE_LEN
-        elif incompat:                    # signed (not checked here), or unknown flags
-            other(data[i:])
-            break
-        if end > n:                       # cut off
-            other(data[i:])
-            break
-        msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-        spec = specs.get(msg_id)
-        if spec is None:
-            extra = unused.get(msg_id) if unused is not None and not signed else None
-            if extra is None:
-                other(data[i:end])
-            elif crc(data[i + 1:end - CRC_LEN] + extra, 0xFFFF) != crc_at(data, end - CRC_LEN)[0]:
+            end = _other_frame(data, i, n)
+        else:
+            plen, incompat = data[i + 1], data[i + 2]
+            end = i + HEADER_LEN + plen + CRC_LEN
+            signed = incompat == _SIGNED and checking
+            if signed:
+                end += SIGNATURE_LEN
+            if (incompat and not signed) or end > n:    # signed (unchecked here), or not
+                end = _other_frame(data, i, n)          # a frame
+            else:
+                msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+                spec = specs.get(msg_id)
+                if spec is None:
+                    extra = unused.get(msg_id) if unused is not None and not signed else None
+                    if extra is None:
+                        end = _other_frame(data, i, n)
+                    elif crc(data[i + 1:end - CRC_LEN] + extra,
+                             0xFFFF) != crc_at(data, end - CRC_LEN)[0]:
+                        end = -1
+                    else:
+                        i, in_bad = end, False
+                        continue
+                else:
+                    crc_end = end - SIGNATURE_LEN if signed else end
+                    if crc(data[i + 1:crc_end - CRC_LEN] + spec.crc_extra_byte,
+                           0xFFFF) != crc_at(data, crc_end - CRC_LEN)[0]:
+                        end = -1
+                    elif checking and not (signed and check_signature(
+                            data[i:end], data[i + 5], data[i + 6])):
+                        dropped["bad_signature"] += 1   # unsigned, another key's, or replayed
+                        i, in_bad = end, False
+                        continue
+                    else:
+                        unpacker = spec.unpacker
+                        if plen == unpacker.size:
+                            values = unpacker.unpack_from(data, i + HEADER_LEN)
+                        elif plen < unpacker.size:   # MAVLink 2 truncates trailing zeros
+                            values = unpacker.unpack(data[i + HEADER_LEN:crc_end - CRC_LEN]
+                                                     + bytes(unpacker.size - plen))
+                        else:                        # a newer version with extensions
+                            values = unpacker.unpack_from(data, i + HEADER_LEN)
+                        frames.append(new(Frame, (msg_id, data[i + 5], data[i + 6], values)))
+                        i, in_bad = end, False
+                        continue
+        if end < 0:                         # not a frame: resynchronise after its start
+            if not in_bad:
                 bad += 1
-            i = end
+                in_bad = True
+            i = next_start(data, i + 1)
             continue
-        crc_end = end - SIGNATURE_LEN if signed else end
-        if crc(data[i + 1:crc_end - CRC_LEN] + spec.crc_extra_byte,
-               0xFFFF) != crc_at(data, crc_end - CRC_LEN)[0]:
-            bad += 1
-            i = end
-            continue
-        if checking and not (signed and check_signature(data[i:end], data[i + 5], data[i + 6])):
-            dropped["bad_signature"] += 1       # unsigned, another key's, or replayed
-            i = end
-            continue
-        unpacker = spec.unpacker
-        if plen == unpacker.size:
-            values = unpacker.unpack_from(data, i + HEADER_LEN)
-        elif plen < unpacker.size:        # MAVLink 2 truncates trailing zero bytes
-            values = unpacker.unpack(data[i + HEADER_LEN:crc_end - CRC_LEN]
-                                     + bytes(unpacker.size - plen))
-        else:                             # a newer message version with extensions
-            values = unpacker.unpack_from(data, i + HEADER_LEN)
-        frames.append(new(Frame, (msg_id, data[i + 5], data[i + 6], values)))
-        i = end
+        other(data[i:end])
+        i, in_bad = end, False
     return frames, rest, bad
 
 
@@ -164,9 +244,6 @@ def frame(spec: MessageSpec, payload: bytes, seq: int, src_system: int,
     return header + body + _CRC.pack(_mcrf4xx(header[1:] + body + spec.crc_extra_byte, 0xFFFF))
 
 
-#: MAVLink 1's start byte and header length (magic .. msgid)
-MAGIC_V1 = M.PROTOCOL_MARKER_V1
-HEADER_LEN_V1 = 6
 #: a frame claimed longer than this is not waited for (the longest MAVLink 2 frame)
 MAX_FRAME_LEN = HEADER_LEN + 255 + CRC_LEN + SIGNATURE_LEN
 
