@@ -4,6 +4,7 @@ that skipped beacons (issue: links that trust no one, items 3 and 4). Pure: no s
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 from hypothesis import given
@@ -281,6 +282,113 @@ def test_sensor_allow_from_names_the_camera_and_drops_the_rest():
         for s in (cam, other):
             s.close()
         src.close()
+
+
+def _poll_until(src, done, timeout_s: float = 2.0) -> None:
+    import select
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and not done():
+        select.select([src.sock], [], [], 0.05)
+        src.poll(2.0)
+
+
+def test_junk_from_a_stranger_first_does_not_lock_the_json_camera_on_it():
+    """The first datagram is a stranger's junk: nothing is locked on it; the camera's first
+    good document locks the socket on the camera, and the stranger's later datagrams (good
+    documents too) are dropped as foreign_address."""
+    import socket
+
+    from companion.adapters.bearings import UdpJsonBearings
+    from tests.helpers import free_udp_port
+
+    cam, stranger = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    for s in (cam, stranger):
+        s.bind(("127.0.0.1", 0))
+    src = UdpJsonBearings(f"udp:127.0.0.1:{free_udp_port()}")
+    to = src.sock.getsockname()
+    try:
+        stranger.sendto(b"\x00junk{", to)
+        _poll_until(src, lambda: src.dropped["bad_value"])
+        assert src.dropped["bad_value"] == 1 and src.peer_addr is None
+        cam.sendto(b'{"t_s": 1.0, "bearings_deg": {"1": 12.5}}', to)
+        _poll_until(src, lambda: src.samples)
+        assert src.samples == 1 and src.peer_addr == cam.getsockname()
+        stranger.sendto(b'{"t_s": 1.1, "bearings_deg": {"1": -40.0}}', to)
+        _poll_until(src, lambda: src.dropped["foreign_address"])
+        assert src.dropped["foreign_address"] == 1 and src.samples == 1
+        assert src.sample(2.0, 1.0)[1] == {1: math.radians(12.5)}
+    finally:
+        for s in (cam, stranger):
+            s.close()
+        src.close()
+
+
+def test_json_bearings_off_the_circle_are_dropped_and_counted():
+    """Bearings outside [-180, 180] deg (370, 1e300, -7200) are bad values, as a
+    LANDING_TARGET's |angle_x| > pi is: dropped one by one and counted; the rest of the
+    document is the sample; a document of nothing else is none."""
+    import socket
+
+    from companion.adapters.bearings import UdpJsonBearings
+    from tests.helpers import free_udp_port
+
+    cam = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    src = UdpJsonBearings(f"udp:127.0.0.1:{free_udp_port()}")
+    to = src.sock.getsockname()
+    try:
+        cam.sendto(b'{"t_s": 1.0, "bearings_deg": {"1": 370, "2": 1e300, "3": -7200, '
+                   b'"4": 12.5, "5": 180, "6": -180}}', to)
+        _poll_until(src, lambda: src.samples)
+        assert src.sample(2.0, 1.0)[1] == {4: math.radians(12.5), 5: math.pi, 6: -math.pi}
+        assert src.dropped["bad_value"] == 3
+        cam.sendto(b'{"t_s": 1.1, "bearings_deg": {"1": 180.5}}', to)
+        _poll_until(src, lambda: src.dropped["bad_value"] == 4)
+        assert src.dropped["bad_value"] == 4 and src.samples == 1
+    finally:
+        cam.close()
+        src.close()
+
+
+def test_junk_from_a_stranger_first_does_not_lock_the_mavlink_camera_on_it():
+    """The camera socket (``sensor.url``, mavlink) locks on the first sender of a good frame:
+    a stranger's junk first (a cut-off frame, garbage) locks nothing, the camera's
+    LANDING_TARGETs are then read, and the stranger's later frames are foreign_address."""
+    import socket
+
+    def target(t_us, angle):
+        enc = M.MAVLink(None, srcSystem=1, srcComponent=M.MAV_COMP_ID_CAMERA)
+        return bytes(M.MAVLink_landing_target_message(
+            t_us, 1, M.MAV_FRAME_BODY_FRD, angle, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            [1.0, 0.0, 0.0, 0.0], M.LANDING_TARGET_TYPE_LIGHT_BEACON, 0).pack(enc))
+
+    lk = link.MavLink("udpin:127.0.0.1:0", 1, 191, lock_first_sender=True)
+    cam, stranger = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    for s in (cam, stranger):
+        s.bind(("127.0.0.1", 0))
+    to = ("127.0.0.1", lk.local_port)
+
+    def read_until(done):
+        recs, end = [], time.monotonic() + 2.0
+        while time.monotonic() < end and not done(recs):
+            recs += lk.read(0.05)
+        return recs
+
+    try:
+        stranger.sendto(target(1_000_000, 0.3)[:20] + b"\x01junk", to)
+        read_until(lambda r: lk.dropped["bad_crc"])
+        assert lk.dropped["bad_crc"] == 1 and lk.peer_addr is None
+        cam.sendto(target(1_000_000, 0.1), to)
+        recs = read_until(lambda r: r)
+        assert [(type(r), r.bearing_rad) for r in recs] == [(link.Bearing, pytest.approx(0.1))]
+        assert lk.peer_addr == cam.getsockname()
+        stranger.sendto(target(1_050_000, -0.5), to)
+        assert read_until(lambda r: lk.dropped["foreign_address"]) == []
+        assert lk.dropped["foreign_address"] == 1
+    finally:
+        for s in (cam, stranger):
+            s.close()
+        lk.close()
 
 
 def test_a_reboot_reaches_the_flight_loop_as_a_record():

@@ -95,14 +95,19 @@ class MavlinkBearings:
         return self._stamp, self._bearings
 
 
+#: a JSON bearing beyond this (either way) is not a bearing, deg
+MAX_BEARING_DEG = 180.0
+
+
 class UdpJsonBearings(MavlinkBearings):
     """JSON datagrams ``{"t_s": ..., "bearings_deg": {"1": 12.5}}`` from a vision process.
 
     The sample is stamped with the autopilot time at which it was received (the vision
     process's own ``t_s`` is on its clock, not the autopilot's). Only one sender is
-    listened to: ``allow_from`` (HOST, PORT), or else the first that sends; datagrams from
-    anyone else are dropped and counted (``dropped["foreign_address"]``), and so are those
-    that do not parse (``dropped["bad_value"]``).
+    listened to: ``allow_from`` (HOST, PORT), or else the first that sends a good document
+    (junk from a stranger first locks nothing); datagrams from anyone else are dropped and
+    counted (``dropped["foreign_address"]``), and so are those that do not parse, and each
+    bearing outside [-180, 180] deg or not finite (``dropped["bad_value"]``).
     """
 
     def __init__(self, url: str, allow_from: tuple[str, int] | None = None):
@@ -133,20 +138,25 @@ class UdpJsonBearings(MavlinkBearings):
                 return
             except OSError:       # e.g. ICMP port unreachable, reported on a later recv
                 return
-            if self.peer_addr is None:
-                self.peer_addr = addr
-            elif addr != self.peer_addr:
+            if self.peer_addr is not None and addr != self.peer_addr:
                 self.dropped["foreign_address"] += 1
                 continue
             try:
                 doc = json.loads(data)
-                bearings = {int(k): math.radians(float(v))
-                            for k, v in doc["bearings_deg"].items()}
-                if not all(math.isfinite(b) for b in bearings.values()):
-                    raise ValueError("non-finite bearing")
+                degrees = {int(k): float(v) for k, v in doc["bearings_deg"].items()}
             except (ValueError, KeyError, TypeError, AttributeError, RecursionError):
                 self.dropped["bad_value"] += 1
                 continue
+            # a bearing off the circle (or not finite) is dropped, as the MAVLink path's
+            # |angle_x| <= pi; a document of nothing but those is no sample
+            bearings = {k: math.radians(v) for k, v in degrees.items()
+                        if abs(v) <= MAX_BEARING_DEG}
+            if len(bearings) != len(degrees):
+                self.dropped["bad_value"] += len(degrees) - len(bearings)
+                if not bearings:
+                    continue
+            if self.peer_addr is None:      # the first sender of a good document
+                self.peer_addr = addr
             self._t = self._stamp = now_s
             self._bearings = bearings
             self.samples += 1

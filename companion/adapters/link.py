@@ -335,8 +335,8 @@ class MavLink:
         The autopilot to adopt; by default the first that sends a HEARTBEAT. Once adopted
         (its ids, and on UDP its address), no other is ever listened to or sent to.
     lock_first_sender : bool
-        UDP: adopt the address of the first datagram (a camera's socket, which sends no
-        HEARTBEAT).
+        UDP: adopt the address of the first datagram that holds a good frame (a camera's
+        socket, which sends no HEARTBEAT); junk locks nothing.
     allow_from : (str, int), optional
         UDP: listen to this address only, from the start (``sensor.allow_from``).
     signing : SigningKey, optional
@@ -500,6 +500,9 @@ class MavLink:
         self._take(frames, out)
         for chunk in rest:
             self._parse(chunk, out)
+        if self.peer_addr is None and self._lock_first and self._datagrams and (
+                frames or len(out) > first):
+            self.peer_addr = self._rx_addr    # the first sender of a good frame, not of junk
         return any(out[k].__class__ is Attitude for k in range(len(out) - 1, first - 1, -1))
 
     def _take(self, frames, out: list) -> None:
@@ -581,8 +584,6 @@ class MavLink:
         if self.peer_addr is not None and addr != self.peer_addr:
             self.dropped["foreign_address"] += 1
             return b""
-        if self._lock_first and self.peer_addr is None:
-            self.peer_addr = addr
         self._rx_addr = addr
         return data
 
