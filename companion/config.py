@@ -396,6 +396,33 @@ def _bool(node: Mapping[str, Any], key: str, path: str, default: bool) -> bool:
     return value
 
 
+#: pymavlink's network URL schemes, SCHEME:HOST:PORT (the rest are serial devices or files)
+NETWORK_SCHEMES = ("udp", "udpin", "udpout", "udpbcast", "tcp", "tcpin")
+
+
+def url_problem(url: str) -> str | None:
+    """What is wrong with a network URL's port (``udpin:HOST:PORT``...), or None: a port the
+    socket layer would refuse with a traceback (``bind(): port must be 0-65535``) is caught
+    where the URL is read. Serial devices and files are not looked at."""
+    scheme, sep, rest = url.partition(":")
+    if not sep or scheme.lower() not in NETWORK_SCHEMES:
+        return None
+    _host, sep, port = rest.rpartition(":")
+    if not sep or not port.isdigit():
+        return f"must be {scheme}:HOST:PORT"
+    if int(port) > 65535:
+        return "port must be 0-65535"
+    return None
+
+
+def _url(node: Mapping[str, Any], key: str, path: str, default: str | None) -> str | None:
+    """A pymavlink URL (or udp:HOST:PORT) whose port, if it has one, is a port."""
+    value = _string(node, key, path, default)
+    if value is not None and (problem := url_problem(value)) is not None:
+        raise ConfigError(f"{path}.{key}", problem, value)
+    return value
+
+
 def _string(node: Mapping[str, Any], key: str, path: str, default: str | None) -> str | None:
     value = node.get(key, default)
     if value is not None and not isinstance(value, str):
@@ -535,7 +562,7 @@ def _mavlink(node: Any) -> MavlinkConfig:
     _check_keys(node, path, set(MavlinkConfig.__dataclass_fields__))
     d = MavlinkConfig()
     return MavlinkConfig(
-        url=_string(node, "url", path, d.url),
+        url=_url(node, "url", path, d.url),
         connect_timeout_s=_number(node, "connect_timeout_s", path, d.connect_timeout_s,
                                   lo=0.0, hi=3600.0),
         setpoint_rate_hz=_number(node, "setpoint_rate_hz", path, d.setpoint_rate_hz,
@@ -585,7 +612,7 @@ def _sensor(node: Any) -> SensorConfig:
     if failed and source != "virtual":
         raise ConfigError("sensor.virtual_failed_beacons", "is only for sensor.source "
                           "virtual (a real sensor's failed beacon simply is not seen)", failed)
-    url = _string(node, "url", path, d.url)
+    url = _url(node, "url", path, d.url)
     if source == "udp_json" and url is None:
         raise ConfigError("sensor.url", "is required with source udp_json (e.g. udp:127.0.0.1:14600)")
     return SensorConfig(

@@ -149,3 +149,19 @@ def test_human_table_output():
     assert "after segment 5 of the chain (eq. 42's n_min: 6)" in r.stdout
     r = run_cli("design", "config/paper_case1.yaml", "--clearance", "30")
     assert r.returncode == 2 and "--clearance: must be in (1, " in r.stderr
+
+
+@pytest.mark.parametrize("where, args, doc", [
+    ("--connect", ["--connect", "udpin:127.0.0.1:99999"], case1()),
+    ("mavlink.url", [], case1(mavlink={"url": "udpin:127.0.0.1:99999"})),
+    ("sensor.url", [], case1(sensor={"source": "udp_json", "url": "udp:127.0.0.1:99999"})),
+    ("sensor.url", [], case1(sensor={"url": "udpin:127.0.0.1:70000"})),
+])
+def test_a_port_out_of_range_is_one_line_exit_2(tmp_path, where, args, doc):
+    """A port past 65535 in --connect, mavlink.url or sensor.url: one line naming it, exit
+    2, before anything is opened (it was OverflowError from bind(), exit 1)."""
+    r = run_cli("run", str(write_yaml(tmp_path, doc)), *args, timeout=30)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert f"{where}: port must be 0-65535" in lines[0], lines[0]

@@ -14,7 +14,7 @@ import math
 import sys
 
 from companion.adapters import files
-from companion.config import load_scenario, pieces
+from companion.config import load_scenario, pieces, url_problem
 from companion.core.analysis import MAX_CHAIN_SEGMENTS, ClearanceOutOfRange, design_initial_heading
 from companion.errors import CompanionError, ConfigError
 
@@ -156,7 +156,7 @@ def _make_source(scenario):
     if src == "udp_json":
         try:
             return UdpJsonBearings(scenario.sensor.url, scenario.sensor.allow_from)
-        except (OSError, ValueError) as exc:
+        except (OSError, OverflowError, ValueError) as exc:
             raise ConfigError("sensor.url", f"cannot open: {exc}", scenario.sensor.url) from None
     if src == "virtual":
         return VirtualBearings(scenario.beacon_index(),
@@ -170,7 +170,7 @@ def _make_source(scenario):
                                            scenario.mavlink.component_id,
                                            lock_first_sender=True,
                                            allow_from=scenario.sensor.allow_from))
-        except (OSError, ValueError, ImportError) as exc:
+        except (OSError, OverflowError, ValueError, ImportError) as exc:
             raise ConfigError("sensor.url", f"cannot open: {exc}", scenario.sensor.url) from None
     return MavlinkBearings()
 
@@ -194,7 +194,7 @@ def _companion_factory(scenario, log):
             ml = scenario.mavlink
             link = MavLink(url, ml.system_id, ml.component_id, ml.autopilot_system_id,
                            ml.autopilot_component_id, signing=key)
-        except (OSError, ValueError, ImportError) as exc:    # serial errors are OSErrors
+        except (OSError, OverflowError, ValueError, ImportError) as exc:    # serial errors are OSErrors
             raise ConfigError("--connect", f"cannot open: {exc}", url) from None
         source = _make_source(scenario)
         _open_log(scenario, link, source, log)
@@ -239,6 +239,8 @@ def _install_signals(companion) -> None:
 
 
 def cmd_run(args) -> int:
+    if args.connect is not None and (problem := url_problem(args.connect)) is not None:
+        raise ConfigError("--connect", problem, args.connect)
     scenario = load_scenario(args.config)
     url = args.connect or scenario.mavlink.url
     companion, link = _companion_factory(scenario, _log)(url)
