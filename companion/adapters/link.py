@@ -335,8 +335,8 @@ class MavLink:
         The autopilot to adopt; by default the first that sends a HEARTBEAT. Once adopted
         (its ids, and on UDP its address), no other is ever listened to or sent to.
     lock_first_sender : bool
-        UDP: adopt the address of the first datagram (a camera's socket, which sends no
-        HEARTBEAT).
+        UDP: adopt the address of the first datagram that holds a good frame (a camera's
+        socket, which sends no HEARTBEAT); junk locks nothing.
     allow_from : (str, int), optional
         UDP: listen to this address only, from the start (``sensor.allow_from``).
     signing : SigningKey, optional
@@ -358,7 +358,6 @@ class MavLink:
         self.target_system = 1
         self.target_component = 1
         self.sent_setpoints = 0
-        self.bad_crc = 0
         #: what was dropped, by reason: foreign_address (UDP: not the adopted autopilot's),
         #: foreign_ids (a second autopilot, or telemetry under other ids), bad_crc,
         #: bad_signature (signing: unsigned, another key's, or replayed), bad_value (not
@@ -401,8 +400,15 @@ class MavLink:
                                     allow_unsigned_callback=_signing.allow_unsigned,
                                     initial_timestamp=_signing.start_timestamp(
                                         signing, time.time()), link_id=signing.link_id)
-            self._check_sig = lambda f, s, c: mav.check_signature(bytearray(f), s, c)
+            _signing.install_check(mav)           # the signature first, then the time
+            self._check_sig = mav.check_signature
             self._persist()
+
+    @property
+    def bad_crc(self) -> int:
+        """Frames (and runs of garbage) dropped as corrupt: ``dropped["bad_crc"]``, whichever
+        decoder found them."""
+        return self.dropped["bad_crc"]
 
     @property
     def local_port(self) -> int:
@@ -481,7 +487,6 @@ class MavLink:
             bad_before = self._framer.bad
             data = self._framer.feed(data)
             if self._framer.bad != bad_before:
-                self.bad_crc += self._framer.bad - bad_before
                 self.dropped["bad_crc"] += self._framer.bad - bad_before
         if self.tlog is not None:          # written once the tick is answered
             self.tlog.defer_data(data, self.rx_age_ref_ns * 1e-9)
@@ -491,11 +496,13 @@ class MavLink:
             frames, rest, bad = wire.split(data, _FAST, self._check_sig, self.dropped,
                                            lambda chunk: self._parse(chunk, out))
         if bad:
-            self.bad_crc += bad
             self.dropped["bad_crc"] += bad
         self._take(frames, out)
         for chunk in rest:
             self._parse(chunk, out)
+        if self.peer_addr is None and self._lock_first and self._datagrams and (
+                frames or len(out) > first):
+            self.peer_addr = self._rx_addr    # the first sender of a good frame, not of junk
         return any(out[k].__class__ is Attitude for k in range(len(out) - 1, first - 1, -1))
 
     def _take(self, frames, out: list) -> None:
@@ -577,8 +584,6 @@ class MavLink:
         if self.peer_addr is not None and addr != self.peer_addr:
             self.dropped["foreign_address"] += 1
             return b""
-        if self._lock_first and self.peer_addr is None:
-            self.peer_addr = addr
         self._rx_addr = addr
         return data
 
