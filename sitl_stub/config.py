@@ -11,15 +11,18 @@ own ``sim`` section; other sections belong to the companion and are ignored here
 from __future__ import annotations
 
 import math
+import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from sitl_stub import files
 from sitl_stub.errors import StubConfigError
 from sitl_stub.estimator import IDEAL, VehicleModel, model_from
 
+#: a key file is 32 raw bytes or 64 hex digits and a newline: anything past this is not one
+KEY_FILE_MAX_BYTES = 4096
 LOSS_ACTIONS = ("hold", "rtl", "land")
 AUTOPILOTS = ("px4", "ardupilot")
 
@@ -153,6 +156,20 @@ class StubScenario:
         return best, a_best
 
 
+def _finite(v) -> bool:
+    """Is ``v`` a number (not a bool, not a text) that a float holds, and finite?"""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return False
+    return abs(v) <= 2**1023 if isinstance(v, int) else math.isfinite(v)
+
+
+def _not_finite(where: str, v) -> None:
+    """Refuse ``v`` (a huge integer is not repeated: it may have thousands of digits)."""
+    if isinstance(v, int) and not isinstance(v, bool):
+        raise StubConfigError(where, "must be a finite number: too large for a float")
+    raise StubConfigError(where, "must be a finite number", v, True)
+
+
 def _num(node, key, path, default=None, lo=None, hi=None, lo_closed=False, integer=False):
     where = f"{path}.{key}"
     if key not in node or node[key] is None:
@@ -160,8 +177,8 @@ def _num(node, key, path, default=None, lo=None, hi=None, lo_closed=False, integ
             raise StubConfigError(where, "is required")
         return default
     v = node[key]
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise StubConfigError(where, "must be a finite number", v, True)
+    if not _finite(v):
+        _not_finite(where, v)
     if integer and not isinstance(v, int):
         raise StubConfigError(where, "must be an integer", v, True)
     if (lo is not None and (v < lo if lo_closed else v <= lo)) or (hi is not None and v > hi):
@@ -171,12 +188,28 @@ def _num(node, key, path, default=None, lo=None, hi=None, lo_closed=False, integ
     return v
 
 
+def _real(node: dict, key: str, path: str, integer: bool = False) -> float:
+    """A required finite number (``integer``: a whole one, returned as an int), named by
+    its key path: ``1.0e+999``, ``.nan``, or a text such as ``1e999`` (YAML 1.1 reads it as
+    one) is refused."""
+    where = f"{path}.{key}"
+    if key not in node:
+        raise StubConfigError(where, "is required")
+    v = node[key]
+    if integer and not (isinstance(v, int) and not isinstance(v, bool)):
+        raise StubConfigError(where, "must be an integer", v, True)
+    if integer:
+        return v
+    if not _finite(v):
+        _not_finite(where, v)
+    return float(v)
+
+
 def _pair(node: dict, key: str, path: str) -> tuple[float, float]:
     """An optional [north, east] in metres, each within 1 km; (0, 0) when absent."""
     value = node.get(key, [0.0, 0.0])
     ok = (isinstance(value, list) and len(value) == 2
-          and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-                  and abs(v) <= 1000.0 for v in value))
+          and all(_finite(v) and abs(v) <= 1000.0 for v in value))
     if not ok:
         raise StubConfigError(f"{path}.{key}", "must be [north_m, east_m], each within 1000",
                               value, True)
@@ -193,11 +226,14 @@ def _text(node: dict, key: str, path: str) -> str | None:
 
 
 def _signing_key(path: str, where: str) -> bytes:
-    """A 32-byte signing secret: 32 raw bytes, or 64 hex digits."""
-    try:
-        data = Path(path).read_bytes()[:4096]
-    except OSError as exc:
-        raise StubConfigError(where, f"cannot read: {exc.strerror or exc}", path, True) from None
+    """A 32-byte signing secret: 32 raw bytes, or 64 hex digits, in a regular file no one
+    else may read (as ssh, and the companion's ``mavlink.signing_key_file``)."""
+    data = files.read_bytes(path, where, KEY_FILE_MAX_BYTES)
+    if os.name == "posix":
+        mode = stat.S_IMODE(os.stat(path).st_mode)
+        if mode & 0o077:
+            raise StubConfigError(f"{where} {path!r}", f"is accessible by others (mode "
+                                  f"{mode:04o}); a signing key must be private: chmod 600 it")
     if len(data) == 32:
         return data
     try:
@@ -324,29 +360,24 @@ def load(path: str | Path) -> StubScenario:
     StubConfigError
         With the key path, on any problem.
     """
-    try:
-        doc = yaml.load(Path(path).read_text(encoding="utf-8"),      # libyaml's, if built
-                        Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
-    except OSError as exc:
-        raise StubConfigError(str(path), f"cannot read: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise StubConfigError(str(path), f"not valid YAML{where}") from None
+    text = files.read_text(path, str(path), files.MAX_SCENARIO_BYTES)
+    doc = files.load_yaml(text, str(path))
     if not isinstance(doc, dict):
         raise StubConfigError("(top level)", "must be a mapping")
     try:
-        beacons = tuple((int(b["id"]), float(b["north_m"]), float(b["east_m"]))
-                        for b in doc["beacons"])
-        walls = [None if b.get("wall_deg") is None else math.radians(float(b["wall_deg"]))
-                 for b in doc["beacons"]]
+        beacons = tuple((_real(b, "id", f"beacons[{i}]", True), _real(b, "north_m", f"beacons[{i}]"),
+                         _real(b, "east_m", f"beacons[{i}]")) for i, b in enumerate(doc["beacons"]))
+        walls = [None if b.get("wall_deg") is None else
+                 math.radians(_real(b, "wall_deg", f"beacons[{i}]"))
+                 for i, b in enumerate(doc["beacons"])]
         start = doc["vehicle"]["start"]
-        start_ned = (float(start["north_m"]), float(start["east_m"]),
-                     -float(start["altitude_m"]))
-        speed = float(doc["vehicle"]["speed_m_s"])
+        where = "vehicle.start"
+        start_ned = (_real(start, "north_m", where), _real(start, "east_m", where),
+                     -_real(start, "altitude_m", where))
+        speed = _real(doc["vehicle"], "speed_m_s", "vehicle")
         guidance = doc["guidance"]
-        fov_deg = float(guidance["fov_deg"])
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        fov_deg = _real(guidance, "fov_deg", "guidance")
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
         raise StubConfigError("scenario", f"missing or malformed beacons/vehicle/guidance ({exc})"
                               ) from None
     if len(beacons) < 2:
@@ -360,7 +391,9 @@ def load(path: str | Path) -> StubScenario:
     pieces = _pieces(beacons, walls)
     heading_deg = guidance.get("initial_heading_deg")
     # with desired_clearance_m the start yaw is along the beacon line
-    start_yaw = azimuth - side * math.radians(float(heading_deg or 0.0))
+    if heading_deg is not None:
+        heading_deg = _real(guidance, "initial_heading_deg", "guidance")
+    start_yaw = azimuth - side * math.radians(heading_deg or 0.0)
     sim_node = doc.get("sim") or {}
     mav_node = doc.get("mavlink") if isinstance(doc.get("mavlink"), dict) else {}
     key = (sim_node.get("signing_key_file") if isinstance(sim_node, dict)
@@ -368,11 +401,8 @@ def load(path: str | Path) -> StubScenario:
     if key is not None:                      # relative: to the scenario's folder
         key = str(Path(path).parent / str(key))
     sensor_node = doc.get("sensor") if isinstance(doc.get("sensor"), dict) else {}
-    try:
-        range_m = float(sensor_node.get("range_m", SimConfig().sensor_range_m))
-    except (TypeError, ValueError):
-        raise StubConfigError("sensor.range_m", "must be a number", sensor_node.get("range_m"),
-                              True) from None
+    range_m = (SimConfig().sensor_range_m if sensor_node.get("range_m") is None
+               else _real(sensor_node, "range_m", "sensor"))
     sim = _sim(sim_node, fov_deg, {b[0] for b in beacons}, key, range_m)
     return StubScenario(beacons, start_ned, start_yaw, speed, math.radians(fov_deg), sim,
                         azimuth, side, _bearings_to(doc.get("sensor") or {}), pieces,

@@ -32,6 +32,7 @@ BAD = {
     "laughs": (_billion_laughs().encode(), "expands to more than"),
     "deep": (b"[" * 20000 + b"]" * 20000, "nest"),  # libyaml: "nesting depth"
     "not_yaml": (b"beacons: [1, 2\n", "not valid YAML"),
+    "many_digits": (b"beacons: [" + b"1" * 5000 + b"]\n", "not valid YAML"),  # int() refuses
 }
 
 
@@ -95,3 +96,57 @@ def test_outputs_are_checked_before_the_flight(tmp_path):
                      "directory")
     _one_line_exit_2(run_cli("simulate", str(p), "--truth", str(tmp_path / "no" / "t.csv")),
                      "does not exist")
+
+
+# --- the stub's own reading (sitl-stub CONFIG; it shares no code with the companion) -------
+def _stub(*args: str, timeout: float = 30):
+    """``sitl-stub ARGS`` for a moment (a file wrongly accepted ends the run, not the test)."""
+    return run_cli(*args, "--duration-s", "0.1", module="sitl_stub", timeout=timeout)
+
+
+def _with_number(tmp_path, where: str, text: str):
+    """Case 1 with one number (``vehicle.speed_m_s`` style, or ``beacons[2].north_m``)
+    written as ``text`` in the YAML itself."""
+    doc = case1()
+    node, key = (doc["beacons"][2], "north_m") if where.startswith("beacons") else (
+        doc["vehicle"]["start"] if where.startswith("vehicle.start") else doc["vehicle"],
+        where.rsplit(".", 1)[1])
+    node[key] = "__NUMBER__"
+    p = write_yaml(tmp_path, doc, "s.yaml")
+    p.write_text(p.read_text().replace("'__NUMBER__'", text))
+    return p
+
+
+STUB_NUMBERS = {                     # the key, as YAML writes the number, what is said
+    "inf": ("vehicle.start.north_m", "1.0e+999", "finite"),
+    "nan": ("beacons[2].north_m", ".nan", "finite"),
+    "text_1e999": ("vehicle.speed_m_s", "1e999", "finite"),   # YAML 1.1: a string
+    "big_int": ("vehicle.speed_m_s", "1" + "0" * 400, "finite"),
+}
+
+
+@pytest.mark.parametrize("case", [*BAD, "missing", "directory", "fifo", "huge",
+                                  *STUB_NUMBERS])
+def test_a_bad_stub_scenario_is_one_line_and_exit_2(tmp_path, case):
+    p = tmp_path / "s.yaml"
+    words = ["s.yaml"]
+    if case in BAD:
+        p.write_bytes(BAD[case][0])
+        words.append(BAD[case][1])
+    elif case == "missing":
+        words.append("no such file")
+    elif case == "directory":
+        p.mkdir()
+        words.append("is a directory")
+    elif case == "fifo":
+        os.mkfifo(p)
+        words.append("not a regular file")
+    elif case == "huge":                 # the companion's cap, 4 MiB
+        with p.open("wb") as f:
+            f.truncate(5 * 1024 * 1024)
+        words.append("bytes, more than")
+    else:
+        key, text, said = STUB_NUMBERS[case]
+        p = _with_number(tmp_path, key, text)
+        words = [key, said]
+    _one_line_exit_2(_stub(str(p)), "sitl-stub: error:", *words)

@@ -135,5 +135,7 @@ def load_yaml(text: str, where: str):
         raise ConfigError(where, f"not valid YAML{at}: {problem}") from None
     except RecursionError:
         raise ConfigError(where, "YAML nested too deeply") from None
+    except ValueError as exc:             # a constructor's: an integer of 5,000 digits
+        raise ConfigError(where, f"not valid YAML: {str(exc).split(';')[0]}") from None
     finally:
         loader.dispose()
