@@ -150,3 +150,34 @@ def test_a_bad_stub_scenario_is_one_line_and_exit_2(tmp_path, case):
         p = _with_number(tmp_path, key, text)
         words = [key, said]
     _one_line_exit_2(_stub(str(p)), "sitl-stub: error:", *words)
+
+
+def _key(tmp_path, case: str) -> str:
+    """A bad ``sim.signing_key_file`` (the companion's own key is not set)."""
+    if case == "dev_zero":                # a device that never ends
+        return "/dev/zero"
+    k = tmp_path / "k.key"
+    if case == "directory":
+        k.mkdir()
+    elif case == "fifo":
+        os.mkfifo(k)
+    else:
+        k.write_text("00" * (31 if case == "short" else 32))
+        k.chmod(0o644 if case == "readable" else 0o600)
+    return "k.key"
+
+
+KEY_CASES = {"readable": "chmod 600", "dev_zero": "not a regular file",
+             "directory": "is a directory", "fifo": "not a regular file",
+             "short": "32-byte key"}
+
+
+@pytest.mark.parametrize("case", list(KEY_CASES))
+def test_a_bad_sim_signing_key_is_one_line_and_exit_2(tmp_path, case):
+    """From the stub itself, and from `simulate`, which starts it: the stub's one line,
+    exit 2 (not a wrapped exit 1 after connect_timeout_s)."""
+    p = write_yaml(tmp_path, case1(sim={"signing_key_file": _key(tmp_path, case)}))
+    _one_line_exit_2(_stub(str(p)), "sim.signing_key_file", KEY_CASES[case])
+    r = run_cli("simulate", str(p), timeout=30)
+    _one_line_exit_2(r, "sitl-stub: sim.signing_key_file", KEY_CASES[case])
+    assert "00" * 31 not in r.stderr

@@ -12,17 +12,22 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.config import Scenario
 from companion.core.latency import LatencySummary
-from companion.errors import CompanionError
+from companion.errors import CompanionError, ConfigError
 
 #: in lockstep both ends busy-wait (yielding the CPU) this long for the other's answer before
 #: blocking: waking a sleeping process costs about 60 us here, as much as a tick's work
 LOCKSTEP_SPIN_S = 0.002
+#: the stub's exit code for bad input (sitl_stub.errors.StubConfigError), and how its one
+#: line on stderr then begins
+STUB_CONFIG_ERROR = 2
+STUB_ERROR_PREFIX = "sitl-stub: error: "
 #: lockstep: the stub's pace while the companion is not answering ticks (before its first
 #: setpoint, or while an ArduCopter takes off by command), times real time
 UNANSWERED_SPEED = 10.0
@@ -131,6 +136,18 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
                 "--speed", str(UNANSWERED_SPEED)]
     stub = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, MAVLINK20="1"))
+    flying = threading.Event()
+    flying.set()
+
+    def watch() -> None:
+        """A stub that ends on its own (a scenario it refuses ends it at once) stops the
+        flight now, not after connect_timeout_s of waiting for its heartbeat."""
+        stub.wait()
+        if flying.is_set():
+            companion.stop_signal = signal.SIGTERM
+
+    watcher = threading.Thread(target=watch, name="sitl-stub watcher", daemon=True)
+    watcher.start()
     error: CompanionError | None = None
     wall0 = time.monotonic()
     try:
@@ -139,6 +156,7 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
         error = exc
         result = companion.result
     finally:
+        flying.clear()
         # wall time of the flight itself: from the autopilot's first heartbeat (the stub
         # process start-up excluded) to the end
         wall = time.monotonic() - (companion.result.first_heartbeat_wall_s or wall0)
@@ -151,9 +169,15 @@ def simulate(scenario: Scenario, make_companion, realtime: bool = False,
         except subprocess.TimeoutExpired:
             stub.kill()
             _, stub_err = stub.communicate()
+    watcher.join()
     if stub.returncode not in (0, -signal.SIGTERM):
         tmpdir.cleanup()
-        raise CompanionError(f"sitl-stub failed: {stub_err.strip().splitlines()[-1:] or '?'}")
+        last = (stub_err.strip().splitlines() or ["?"])[-1]
+        if stub.returncode == STUB_CONFIG_ERROR and last.startswith(STUB_ERROR_PREFIX):
+            # the stub refused the scenario or a file it names: the user's, exit 2, in
+            # the stub's own words
+            raise ConfigError("sitl-stub", last[len(STUB_ERROR_PREFIX):])
+        raise CompanionError(f"sitl-stub failed (exit {stub.returncode}): {last}")
     at, last, rows = _scan_truth(truth, [s.t_s for s in result.switches] + [result.end_t_s],
                                  keep_rows)
     t0 = result.guide_start_t_s or 0.0
