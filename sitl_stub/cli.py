@@ -35,10 +35,13 @@ def main(argv: list[str] | None = None) -> int:
         args = p.parse_args(argv)
         if args.speed <= 0:
             raise StubConfigError("--speed", "must be > 0", args.speed, True)
+        from sitl_stub import files
         from sitl_stub.config import load
         from sitl_stub.server import Stub
 
         scenario = load(args.config)
+        if args.truth:            # before any socket: a FIFO would block the open for ever
+            files.check_writable(args.truth, "--truth")
         try:
             stub = Stub(scenario, args.connect, args.lockstep, args.speed, args.lockstep_grace_s,
                         args.truth, args.duration_s, args.lockstep_spin_s, args.gcs)

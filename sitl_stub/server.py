@@ -23,6 +23,7 @@ from pymavlink.dialects.v20 import development as DEV  # noqa: E402  (CURRENT_MO
 from sitl_stub.ardupilot import ArduCopter  # noqa: E402
 from sitl_stub.autopilot import FORCE_DISARM_MAGIC, LOSS_ACTION_PARAM, Autopilot  # noqa: E402
 from sitl_stub.config import StubScenario  # noqa: E402
+from sitl_stub.errors import StubConfigError  # noqa: E402
 from sitl_stub.estimator import Estimator  # noqa: E402
 from sitl_stub.sensor import BeaconSensor  # noqa: E402
 from sitl_stub.services import (  # noqa: E402
@@ -279,7 +280,16 @@ class Stub:
         self._hb_on_change = self.personality != "px4"
         self._mode_sent = (-math.inf, -1)     # CURRENT_MODE: (sim time, custom_mode) sent
         self.running = True
-        self._truth_file = open(truth_path, "w", newline="") if truth_path else None  # noqa: SIM115
+        try:
+            self._truth_file = open(truth_path, "w", newline="") if truth_path else None  # noqa: SIM115
+        except OSError as exc:                # not the links' fault: name --truth
+            for link in self.links:
+                with contextlib.suppress(OSError):
+                    link.close()
+            if self._side is not None:
+                self._side[0].close()
+            raise StubConfigError("--truth", f"cannot write: {exc.strerror or exc}",
+                                  truth_path, True) from None
         self._truth = self._truth_file is not None
         if self._truth:
             self._truth_file.write(",".join(TRUTH_FIELDS) + "\r\n")

@@ -181,3 +181,14 @@ def test_a_bad_sim_signing_key_is_one_line_and_exit_2(tmp_path, case):
     r = run_cli("simulate", str(p), timeout=30)
     _one_line_exit_2(r, "sitl-stub: sim.signing_key_file", KEY_CASES[case])
     assert "00" * 31 not in r.stderr
+
+
+def test_truth_outputs_that_would_block_or_fail(tmp_path):
+    p = write_yaml(tmp_path, case1())
+    fifo = tmp_path / "truth.csv"
+    os.mkfifo(fifo)
+    for r in (run_cli("simulate", str(p), "--truth", str(fifo), timeout=30),
+              _stub(str(p), "--truth", str(fifo))):
+        _one_line_exit_2(r, "--truth", "not a regular file")
+    _one_line_exit_2(_stub(str(p), "--truth", str(tmp_path / "no" / "t.csv")), "--truth",
+                     "does not exist")

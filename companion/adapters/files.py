@@ -77,11 +77,15 @@ def read_text(path: str | os.PathLike, key: str, max_bytes: int) -> str:
 
 def check_writable(path: str | os.PathLike, key: str) -> None:
     """Can a file be written at ``path`` (an output: --truth, --plot)? Checked before a
-    flight, so that a bad path costs one line, not the flight's record."""
+    flight, so that a bad path costs one line, not the flight's record. A directory, a FIFO
+    (opening it would block until someone reads it) or another non-regular file is
+    refused."""
     p = Path(path)
     where = f"{key} {str(p)!r}"
     if p.is_dir():
         raise ConfigError(where, "is a directory, not a file")
+    if p.exists() and not p.is_file():
+        raise ConfigError(where, "is not a regular file")
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir():
         raise ConfigError(where, f"its folder {str(parent)!r} does not exist")
