@@ -192,3 +192,38 @@ def test_truth_outputs_that_would_block_or_fail(tmp_path):
         _one_line_exit_2(r, "--truth", "not a regular file")
     _one_line_exit_2(_stub(str(p), "--truth", str(tmp_path / "no" / "t.csv")), "--truth",
                      "does not exist")
+
+
+# --- replay / report: the log and the scenario in it ----------------------------------------
+def _log_with(tmp_path, text: str):
+    from companion.adapters.tlog import TlogWriter
+
+    log = tmp_path / "x.tlog"
+    w = TlogWriter(log, print)
+    w.scenario(text)
+    w.close()
+    return log
+
+
+LOG_CASES = {
+    "not_yaml": ("x.tlog (its scenario)", "not valid YAML"),
+    "deep": ("x.tlog (its scenario)", "nest"),
+    "laughs": ("x.tlog (its scenario)", "expands to more than"),
+    "fifo": ("x.tlog", "not a regular file"),
+    "directory": ("x.tlog", "is a directory"),
+    "missing": ("x.tlog", "no such file"),
+}
+
+
+@pytest.mark.parametrize("command", ["replay", "report"])
+@pytest.mark.parametrize("case", list(LOG_CASES))
+def test_a_bad_log_is_one_line_and_exit_2(tmp_path, case, command):
+    log = tmp_path / "x.tlog"
+    if case in ("not_yaml", "deep", "laughs"):
+        log = _log_with(tmp_path, BAD[case][0].decode())
+    elif case == "fifo":
+        os.mkfifo(log)
+    elif case == "directory":
+        log.mkdir()
+    plot = ("--plot", str(tmp_path / "r.png")) if command == "report" else ()
+    _one_line_exit_2(run_cli(command, str(log), *plot, timeout=30), *LOG_CASES[case])

@@ -32,6 +32,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as M
 
+from companion.adapters.files import MAX_SCENARIO_BYTES
+
 _STAMP = struct.Struct(">Q")
 #: a flush at least this often, s
 FLUSH_EVERY_S = 1.0
@@ -217,7 +219,11 @@ class TlogWriter:
 
 def read_tlog(path):
     """[(t_s UTC, frame bytes)] of a .tlog (a cut-off last entry is left out)."""
-    data = Path(path).read_bytes()
+    return parse_tlog(Path(path).read_bytes())
+
+
+def parse_tlog(data: bytes):
+    """[(t_s UTC, frame bytes)] of a .tlog's contents (see :func:`read_tlog`)."""
     out, i, n = [], 0, len(data)
     while i + 8 < n:
         (t_us,) = _STAMP.unpack_from(data, i)
@@ -255,7 +261,10 @@ def scenario_text(entries) -> str | None:
         blob += bytes(msg.payload[:msg.payload_length])
     if not blob:
         return None
-    try:
-        return zlib.decompress(blob).decode()
+    try:                # at most a scenario's size: a small blob may inflate to gigabytes
+        text = zlib.decompressobj().decompress(blob, MAX_SCENARIO_BYTES + 1)
+        if len(text) > MAX_SCENARIO_BYTES:
+            return None
+        return text.decode()
     except (zlib.error, UnicodeDecodeError):
         return None

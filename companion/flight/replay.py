@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as M
 
+from companion.adapters import files
 from companion.adapters import tlog as T
 from companion.adapters.bearings import MavlinkBearings, VirtualBearings
 from companion.adapters.link import Bearing, MavLink
@@ -18,6 +19,8 @@ from companion.config import Scenario, parse_scenario
 from companion.errors import CompanionError, ConfigError
 from companion.flight.runner import SIGNAL_EVENT, STALE_EVENT, STALL_EVENT
 
+#: a log larger than this is refused (it is read whole): an hour's flight writes ~110 MB
+MAX_LOG_BYTES = 1 << 30
 _SP_ID = M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 _LT_ID = M.MAVLINK_MSG_ID_LANDING_TARGET
 _TUNNEL_ID = M.MAVLINK_MSG_ID_TUNNEL
@@ -171,18 +174,15 @@ class _ReplayCamera(MavlinkBearings):
 
 
 def load_log(path) -> tuple[Scenario, list]:
-    """The scenario a log begins with, and its entries."""
-    try:
-        entries = T.read_tlog(path)
-    except OSError as exc:
-        raise ConfigError(str(path), f"cannot read: {exc.strerror or exc}") from None
+    """The scenario a log begins with, and its entries. Anything wrong with the file (not
+    a regular file, too large, unreadable) or with the scenario in it (not YAML, nested or
+    expanding without end) is one ConfigError."""
+    entries = T.parse_tlog(files.read_bytes(path, str(path), MAX_LOG_BYTES))
     text = T.scenario_text(entries)
     if text is None:
         raise ConfigError(str(path), "no scenario in this log (not written by "
                                      "beacon-companion, or cut before its start)")
-    import yaml
-
-    return parse_scenario(yaml.safe_load(text), str(path)), entries
+    return parse_scenario(files.load_yaml(text, f"{path} (its scenario)"), str(path)), entries
 
 
 def replay(path) -> ReplayReport:
