@@ -227,3 +227,34 @@ def test_a_bad_log_is_one_line_and_exit_2(tmp_path, case, command):
         log.mkdir()
     plot = ("--plot", str(tmp_path / "r.png")) if command == "report" else ()
     _one_line_exit_2(run_cli(command, str(log), *plot, timeout=30), *LOG_CASES[case])
+
+
+# --- beacon-camera: camera.intrinsics_file --------------------------------------------------
+CALIB_CASES = {
+    "binary": (b"%YAML:1.0\n\x00\x01\x02", "binary"),
+    "broken": (b"%YAML:1.0\ncamera_matrix: [1, 2\n", "not valid OpenCV"),
+    "nan": (b"%YAML:1.0\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+            b"   data: [ .nan, 0., 320., 0., 600., 240., 0., 0., 1. ]\n", "not finite"),
+    "no_matrix": (b"%YAML:1.0\nsomething: 1\n", "3x3 camera_matrix"),
+    "not_utf8": (b"%YAML:1.0\ncaf\xe9: 1\n", "not UTF-8"),
+    "directory": (None, "is a directory"),
+    "fifo": (None, "not a regular file"),
+}
+
+
+@pytest.mark.parametrize("case", list(CALIB_CASES))
+def test_a_bad_intrinsics_file_is_one_line_and_exit_2(tmp_path, case):
+    pytest.importorskip("cv2")
+    data, words = CALIB_CASES[case]
+    calib = tmp_path / "calib.yaml"
+    if case == "directory":
+        calib.mkdir()
+    elif case == "fifo":
+        os.mkfifo(calib)
+    else:
+        calib.write_bytes(data)
+    p = write_yaml(tmp_path, case1(camera={"intrinsics_file": "calib.yaml"}))
+    (tmp_path / "frames").mkdir()
+    r = run_cli(str(p), "--source", str(tmp_path / "frames"),
+                module="companion.commands.camera_cli", timeout=30)
+    _one_line_exit_2(r, "camera.intrinsics_file", "calib.yaml", words)

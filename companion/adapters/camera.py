@@ -56,28 +56,46 @@ class Intrinsics:
 
 
 def load_intrinsics(path, lens: str = "pinhole") -> Intrinsics:
-    """OpenCV's calibration file (YAML or XML, as ``calibrateCamera`` or
+    """OpenCV's calibration file (YAML, XML or JSON, as ``calibrateCamera`` or
     ``cv2.fisheye.calibrate`` samples write it: ``camera_matrix`` and
-    ``distortion_coefficients``; ``K``/``D`` also read), for a ``lens`` of that model."""
+    ``distortion_coefficients``; ``K``/``D`` also read), for a ``lens`` of that model.
+
+    The file is read as a scenario is (a regular UTF-8 text file of at most
+    ``MAX_SCENARIO_BYTES``) and handed to OpenCV from memory; whatever is wrong with it,
+    or with the numbers in it, is one ConfigError naming the file."""
+    from companion.adapters import files
+
+    key = "camera.intrinsics_file"
+    where = f"{key} {str(path)!r}"
+    text = files.read_text(path, key, files.MAX_SCENARIO_BYTES)
     cv = cv2()
-    fs = cv.FileStorage(str(path), cv.FILE_STORAGE_READ)
-    if not fs.isOpened():
-        raise ConfigError("camera.intrinsics_file", "cannot open it as OpenCV YAML or XML",
-                          str(path))
+    try:
+        fs = cv.FileStorage(text, cv.FILE_STORAGE_READ | cv.FILE_STORAGE_MEMORY)
+    except (cv.error, SystemError):    # OpenCV's parser raises, the binding wraps it
+        fs = None
+    if fs is None or not fs.isOpened():
+        raise ConfigError(where, "is not valid OpenCV YAML, XML or JSON")
     try:
         k = next((fs.getNode(n).mat() for n in ("camera_matrix", "K", "cameraMatrix")
                   if not fs.getNode(n).empty()), None)
         d = next((fs.getNode(n).mat() for n in ("distortion_coefficients", "D",
                                                   "dist_coeffs", "distCoeffs")
                   if not fs.getNode(n).empty()), None)
+    except (cv.error, SystemError):
+        raise ConfigError(where, "is not valid OpenCV YAML, XML or JSON") from None
     finally:
         fs.release()
-    if k is None or k.shape != (3, 3):
-        raise ConfigError("camera.intrinsics_file", "has no 3x3 camera_matrix", str(path))
+    if not isinstance(k, np.ndarray) or k.shape != (3, 3):
+        raise ConfigError(where, "has no 3x3 camera_matrix")
     n = 4 if lens == "fisheye" else 5
-    dist = tuple(float(x) for x in (d.ravel() if d is not None else ()))[:n]
-    return Intrinsics(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
-                      dist + (0.0,) * (n - len(dist)), lens)
+    dist = tuple(float(x) for x in (d.ravel() if isinstance(d, np.ndarray) else ()))[:n]
+    fx, fy, cx, cy = (float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]))
+    if not all(math.isfinite(v) for v in (fx, fy, cx, cy, *dist)):
+        raise ConfigError(where, "has a camera_matrix or distortion value that is not finite")
+    if not (fx > 0.0 and fy > 0.0 and cx >= 0.0 and cy >= 0.0):
+        raise ConfigError(where, "camera_matrix needs fx, fy > 0 and cx, cy >= 0",
+                          (fx, fy, cx, cy))
+    return Intrinsics(fx, fy, cx, cy, dist + (0.0,) * (n - len(dist)), lens)
 
 
 def camera_intrinsics(cam) -> Intrinsics:
