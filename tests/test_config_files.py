@@ -258,3 +258,29 @@ def test_a_bad_intrinsics_file_is_one_line_and_exit_2(tmp_path, case):
     r = run_cli(str(p), "--source", str(tmp_path / "frames"),
                 module="companion.commands.camera_cli", timeout=30)
     _one_line_exit_2(r, "camera.intrinsics_file", "calib.yaml", words)
+
+
+# --- --plot and figures --out: checked before any work --------------------------------------
+@pytest.mark.parametrize("command", ["simulate", "montecarlo", "sweep", "replay", "report"])
+@pytest.mark.parametrize("name", ["x.txt", "x", "x.pgf"])
+def test_a_plot_matplotlib_cannot_write_is_refused_first(tmp_path, command, name):
+    pytest.importorskip("matplotlib")
+    p = write_yaml(tmp_path, case1())
+    first = {"simulate": [str(p)], "montecarlo": [str(p), "--runs", "100000"],
+             "sweep": [str(p), "--param", "guidance.fov_deg=60:70:5", "--runs", "100000"],
+             "replay": [str(tmp_path / "none.tlog")],
+             "report": [str(tmp_path / "none.tlog")]}[command]
+    r = run_cli(command, *first, "--plot", str(tmp_path / name), timeout=60)
+    _one_line_exit_2(r, "--plot", "must end in", ".png")
+    assert not r.stdout
+    assert not (tmp_path / name).exists()
+
+
+def test_figures_out_must_be_a_folder(tmp_path):
+    pytest.importorskip("matplotlib")
+    f = tmp_path / "a_file"
+    f.write_text("")
+    _one_line_exit_2(run_cli("figures", "--out", str(f), timeout=60), "--out",
+                     "not a directory")
+    _one_line_exit_2(run_cli("figures", "--out", str(f / "below"), timeout=60), "--out",
+                     "cannot be made")

@@ -1,7 +1,8 @@
-# Charter: reading a file a user pointed at (a scenario, a signing key). Whatever is wrong
-# with it, missing, a directory, a FIFO, unreadable, huge, binary, not UTF-8, YAML that
-# nests or expands without end, is one ConfigError naming the file (exit 2), never a hang,
-# a traceback or a machine out of memory.
+# Charter: reading a file a user pointed at (a scenario, a signing key, a log, a camera's
+# calibration) and checking an output (--truth, --plot, --out). Whatever is wrong with it,
+# missing, a directory, a FIFO, unreadable, huge, binary, not UTF-8, YAML that nests or
+# expands without end, is one ConfigError naming the file (exit 2), never a hang, a
+# traceback or a machine out of memory.
 """Careful file reading for user-supplied paths."""
 
 from __future__ import annotations
@@ -90,6 +91,22 @@ def check_writable(path: str | os.PathLike, key: str) -> None:
     if not parent.is_dir():
         raise ConfigError(where, f"its folder {str(parent)!r} does not exist")
     if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise ConfigError(where, "cannot be written (permission denied)")
+
+
+def check_directory(path: str | os.PathLike, key: str) -> None:
+    """Is ``path`` a directory that can be written (an output folder: figures --out)? It is
+    made, with its parents, when it does not exist; a file there, or a folder that cannot
+    be made or written, is a ConfigError."""
+    p = Path(path)
+    where = f"{key} {str(p)!r}"
+    if p.exists() and not p.is_dir():
+        raise ConfigError(where, "is not a directory")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(where, f"cannot be made: {exc.strerror or exc}") from None
+    if not os.access(p, os.W_OK | os.X_OK):
         raise ConfigError(where, "cannot be written (permission denied)")
 
 

@@ -267,12 +267,11 @@ def cmd_simulate(args) -> int:
 
     scenario = load_scenario(args.config)
     if args.plot:
-        from companion.commands.plot import pyplot
+        from companion.commands.plot import check_output
 
-        pyplot()           # fail before the flight, not after it
-    for key, out in (("--truth", args.truth), ("--plot", args.plot)):
-        if out:
-            files.check_writable(out, key)
+        check_output(args.plot)      # fail before the flight, not after it
+    if args.truth:
+        files.check_writable(args.truth, "--truth")
     log = _log
     report = simulate(scenario, _companion_factory(scenario, log), args.realtime, args.truth,
                       log, args.gcs, keep_rows=PLOT_ROWS if args.plot else 0)
@@ -339,10 +338,9 @@ def cmd_montecarlo(args) -> int:
              -(-_whole(args.chunk_size, "--chunk-size", 1) // BLOCK))
     scenario = load_scenario(args.config)
     if args.plot:
-        from companion.commands.plot import pyplot
+        from companion.commands.plot import check_output
 
-        pyplot()
-        files.check_writable(args.plot, "--plot")
+        check_output(args.plot)
     study = Study(flight_model(scenario), scenario.dispersion, runs, seed)
     bar = _Progress(runs)
     try:
@@ -433,10 +431,9 @@ def cmd_sweep(args) -> int:
     doc = load_document(args.config)
     scenario = parse_scenario(doc, args.config)
     if args.plot:
-        from companion.commands.plot import pyplot
+        from companion.commands.plot import check_output
 
-        pyplot()
-        files.check_writable(args.plot, "--plot")
+        check_output(args.plot)
     spacing = (_regular_spacing(scenario) if any(a.key == "beacons.spacing_m" for a in axes)
                else None)
     g = scenario.guidance
@@ -512,6 +509,10 @@ def cmd_figures(args) -> int:
     if not (CONFIG / "paper_case1.yaml").exists():
         raise ConfigError("figures", f"needs the paper's scenarios in {CONFIG} (a source "
                           "checkout of the project)")
+    from companion.commands.plot import pyplot
+
+    pyplot()                          # before any work: the extra, then the folder
+    files.check_directory(args.out, "--out")
     numbers = draw_figures(args.out)
     f5 = numbers["fig5"]
     print(f"Fig. 5: theta_1i {f5['theta1_deg']:.2f} deg, alpha_1i up to "
@@ -531,10 +532,9 @@ def cmd_replay(args) -> int:
     from companion.flight.replay import replay
 
     if args.plot:
-        from companion.commands.plot import pyplot
+        from companion.commands.plot import check_output
 
-        pyplot()
-        files.check_writable(args.plot, "--plot")
+        check_output(args.plot)
     rep = replay(args.log)
     if args.json:
         print(json.dumps(rep.to_json()))
@@ -557,12 +557,11 @@ def cmd_replay(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from companion.commands.plot import pyplot
+    from companion.commands.plot import check_output
     from companion.core.plan import plan_scenario
     from companion.flight.replay import flown_report, replay
 
-    pyplot()
-    files.check_writable(args.plot, "--plot")
+    check_output(args.plot)
     rep = replay(args.log)
     sc = rep.scenario
     failed = frozenset(sc.sim.get("failed_beacons", ()) or ())

@@ -26,6 +26,25 @@ def pyplot():
     return plt
 
 
+def check_output(path: str, key: str = "--plot") -> None:
+    """Before any work: matplotlib is there (:func:`pyplot`), ``path`` can be written and
+    its extension names a format matplotlib writes here (.png, .pdf, .svg...; not .pgf,
+    which needs LaTeX). A ConfigError (exit 2) otherwise."""
+    import os
+
+    from companion.adapters import files
+
+    pyplot()
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    formats = sorted(set(FigureCanvasAgg.get_supported_filetypes()) - {"pgf"})
+    ext = os.path.splitext(str(path))[1].lower().lstrip(".")
+    if ext not in formats:
+        raise ConfigError(f"{key} {str(path)!r}", "must end in a format matplotlib writes: "
+                          + ", ".join("." + f for f in formats))
+    files.check_writable(path, key)
+
+
 #: a flight longer than this along the wall is drawn against distance, not time, m
 LONG_FLIGHT_M = 100.0
 #: at most this many segments get a legend entry
