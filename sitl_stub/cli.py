@@ -16,6 +16,22 @@ class _Parser(argparse.ArgumentParser):
         raise StubConfigError("command line", message)
 
 
+#: pymavlink URL schemes with a HOST:PORT (a port the socket layer would refuse with an
+#: OverflowError at the first send is caught on the command line)
+_NETWORK_SCHEMES = ("udp", "udpin", "udpout", "udpbcast", "tcp", "tcpin")
+
+
+def _url_problem(url: str) -> str | None:
+    """What is wrong with a network URL's port, or None (serial devices are not looked at)."""
+    scheme, sep, rest = url.partition(":")
+    if not sep or scheme.lower() not in _NETWORK_SCHEMES:
+        return None
+    _host, sep, port = rest.rpartition(":")
+    if not sep or not port.isdigit() or int(port) > 65535:
+        return f"must be {scheme}:HOST:PORT with a port in 0-65535"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     p = _Parser(prog="sitl-stub", description=__doc__)
     p.add_argument("config")
@@ -35,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
         args = p.parse_args(argv)
         if args.speed <= 0:
             raise StubConfigError("--speed", "must be > 0", args.speed, True)
+        for key, url in (("--connect", args.connect), ("--gcs", args.gcs)):
+            if url is not None and (problem := _url_problem(url)) is not None:
+                raise StubConfigError(key, problem, url, True)
         from sitl_stub import files
         from sitl_stub.config import load
         from sitl_stub.server import Stub

@@ -165,3 +165,20 @@ def test_a_port_out_of_range_is_one_line_exit_2(tmp_path, where, args, doc):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert f"{where}: port must be 0-65535" in lines[0], lines[0]
+
+
+@pytest.mark.parametrize(("module", "args", "where"), [
+    ("companion", ("simulate", "--gcs", "udpout:127.0.0.1:99999"), "--gcs"),
+    ("sitl_stub", ("--connect", "udpout:127.0.0.1:99999"), "--connect"),
+    ("sitl_stub", ("--gcs", "udpout:127.0.0.1:70000"), "--gcs")])
+def test_the_stubs_links_and_simulates_gcs_check_their_ports(tmp_path, module, args, where):
+    """A port past 65535 for the stub's links (`sitl-stub --connect/--gcs`, `simulate
+    --gcs`): one line naming the option, exit 2, nothing flown (it was an OverflowError at
+    the stub's first send)."""
+    path = str(write_yaml(tmp_path, case1()))
+    argv = (args[0], path, *args[1:]) if module == "companion" else (path, *args)
+    r = run_cli(*argv, module=module, timeout=30)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert f"{where}: " in lines[0] and "65535" in lines[0], lines[0]

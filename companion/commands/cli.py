@@ -305,6 +305,8 @@ def cmd_run(args) -> int:
 def cmd_simulate(args) -> int:
     from companion.flight.simulate import simulate
 
+    if args.gcs is not None and (problem := url_problem(args.gcs)) is not None:
+        raise ConfigError("--gcs", problem, args.gcs)
     scenario = load_scenario(args.config)
     if args.plot:
         from companion.commands.plot import check_output
