@@ -276,6 +276,26 @@ def test_a_signed_flight_completes_and_a_wrong_key_flies_nothing(tmp_path):
     assert "signature" in proc.stderr.strip().splitlines()[-1]
     assert report["setpoints_sent"] == 0
     assert json.dumps(report).find(KEY.hex()) < 0
+    assert "ahead of this computer's clock" not in proc.stderr    # the clocks agree
+
+
+def test_a_signing_clock_far_ahead_is_named_when_the_autopilot_seems_silent(tmp_path):
+    """The companion's persisted timestamp a day ahead (a clock set back since, or a corrupt
+    file): it never goes back, so the stub's frames, stamped by the wall clock, are a new
+    stream more than a minute old and dropped. The flight flies nothing, and its one line
+    says which file holds the clock and what to do, not only "does it sign with the key"."""
+    key = _key_file(tmp_path)
+    day = signing.wall_timestamp(time.time()) + int(86400 / signing.TICK_S)
+    (tmp_path / "signing.key.timestamp").write_text(f"{day}\n")
+    doc = case1(mavlink={"signing_key_file": str(key), "connect_timeout_s": 3.0},
+                sim={"signing_key_file": str(tmp_path / "stub.key")})
+    _key_file(tmp_path, name="stub.key")
+    proc, report = simulate(write_yaml(tmp_path, doc, "ahead.yaml"), "--json")
+    assert proc.returncode == 3, proc.stderr
+    line = proc.stderr.strip().splitlines()[-1]
+    assert "signature" in line and "ahead of this computer's clock" in line, line
+    assert "signing.key.timestamp" in line and "delete that file" in line, line
+    assert report["setpoints_sent"] == 0
 
 
 def _udp_ports_of(pid: int) -> list[int]:

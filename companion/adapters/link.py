@@ -404,6 +404,16 @@ class MavLink:
             self._check_sig = mav.check_signature
             self._persist()
 
+    def signing_ahead_s(self) -> float:
+        """How far our signing clock runs ahead of this computer's, s (0 unsigned): it
+        never goes back (``KEY.timestamp``), so a clock set back, or a corrupt file, leaves
+        it ahead, and an autopilot's frames on the wall clock then look over a minute old
+        (the MAVLink signing rule for a new stream)."""
+        if self.signing is None:
+            return 0.0
+        now = _signing.wall_timestamp(time.time())
+        return max(0.0, (self.conn.mav.signing.timestamp - now) * _signing.TICK_S)
+
     @property
     def bad_crc(self) -> int:
         """Frames (and runs of garbage) dropped as corrupt: ``dropped["bad_crc"]``, whichever

@@ -89,6 +89,10 @@ STALE_EVENT = "tick too old to answer"
 POSITION_MAX_AGE_S = 0.3         # an older LOCAL_POSITION_NED is not the vehicle's position
 
 
+#: a signing clock this far ahead of the wall clock (s) is named in a silent autopilot's
+#: hint: a new stream's frames may be at most a minute behind ours
+SIGNING_AHEAD_WARN_S = 60.0
+
 @dataclass(frozen=True, slots=True)
 class SwitchRecord:
     """A segment switch (or the completion), autopilot time."""
@@ -451,8 +455,17 @@ class Companion:
         """What the drop counts say about a silent autopilot (signing, a stranger's ids)."""
         dropped = self.link.dropped
         if dropped["bad_signature"]:
-            return (f"{dropped['bad_signature']} packets dropped for a bad or missing signature:"
-                    " does the autopilot sign with the key in mavlink.signing_key_file?")
+            hint = (f"{dropped['bad_signature']} packets dropped for a bad or missing "
+                    "signature: does the autopilot sign with the key in "
+                    "mavlink.signing_key_file?")
+            ahead_s = self.link.signing_ahead_s()
+            if ahead_s > SIGNING_AHEAD_WARN_S:
+                hint += (f" Or is its clock right? Our signing timestamp is {ahead_s:.0f} s "
+                         "ahead of this computer's clock (it never goes back: the "
+                         f"{self.link.signing.timestamp_path.name} beside the key), so "
+                         "frames stamped by the wall clock look over a minute old; if this "
+                         "computer's clock is right, delete that file")
+            return hint
         if dropped["foreign_ids"] and self.link.peer_ids is None:
             return (f"{dropped['foreign_ids']} packets dropped from other system ids than "
                     "mavlink.autopilot_system_id / autopilot_component_id")
