@@ -5,6 +5,7 @@ as the unattacked one does, and the drops be counted under the right reason."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import random
@@ -157,8 +158,12 @@ def test_three_thousand_senders_do_not_slow_the_answer(tmp_path, unattacked):
         def flood():
             time.sleep(1.0)
             while not halt.is_set():
-                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                    s.sendto(b"\xfd\x09hello", ("127.0.0.1", port))
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.sendto(b"\xfd\x09hello", ("127.0.0.1", port))
+                if sent[0] % 30 == 0:
+                    listening.append(s)         # one in 30 stays open to see what comes
+                else:
+                    s.close()
                 sent[0] += 1
                 time.sleep(0.0025)
 
@@ -169,12 +174,20 @@ def test_three_thousand_senders_do_not_slow_the_answer(tmp_path, unattacked):
             halt.set()
             thread.join(timeout=5)
             senders.append(sent[0])
+            for s in listening:
+                s.setblocking(False)
+                with contextlib.suppress(BlockingIOError):
+                    leaked.append(s.recv(65535))
+                s.close()
         return end
 
     senders: list[int] = []
+    listening: list[socket.socket] = []
+    leaked: list[bytes] = []
     code, out, err, clearance = _fly(tmp_path, case1(), "flood", during)
     assert code == 0, err
     assert senders[0] >= 3000, senders
+    assert len(listening) >= 100 and not leaked, (len(listening), leaked[:1])
     # each sender's one datagram was read and dropped (the kernel may drop a few itself
     # when its receive buffer is full)
     dropped = int(re.search(r"(\d+) foreign_address", out).group(1))
