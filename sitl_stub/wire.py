@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import hashlib
+import re
 import struct
 
 from pymavlink.dialects.v20 import common as M
@@ -132,12 +133,19 @@ class SetpointMessage:
 
 
 _V2, _V1 = M.PROTOCOL_MARKER_V2, M.PROTOCOL_MARKER_V1
-_STARTS = (bytes((_V2,)), bytes((_V1,)))
 _SIGNED = M.MAVLINK_IFLAG_SIGNED
 _SIG_LEN = M.MAVLINK_SIGNATURE_BLOCK_LEN
 _EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in DEV.mavlink_map.items()}
 #: what the CRC's last step (the extra byte, any of 256) XORs into the state shifted by 8
 _LAST_STEP = frozenset(((t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF for t in range(256))
+
+
+#: message id -> the longest payload a MAVLink 1 frame of it may have (no extensions in
+#: MAVLink 1): a longer one is not that message, and costs no CRC
+_V1_MAX_LEN = {mid: cls.unpacker.size for mid, cls in DEV.mavlink_map.items()}
+#: bad starts one datagram may cost before the rest of it is dropped as one bad run
+MAX_RESYNCS = 512
+_START = re.compile(b"[\xfd\xfe]")
 
 
 def _frame_end(data: bytes, i: int, n: int, known_only: bool = False) -> int:
@@ -158,6 +166,8 @@ def _frame_end(data: bytes, i: int, n: int, known_only: bool = False) -> int:
             return -1
         end = crc_end = i + 8 + data[i + 1]
         msg_id = data[i + 5]
+        if data[i + 1] > _V1_MAX_LEN.get(msg_id, 255):
+            return -1
     else:
         return -1
     if end > n:
@@ -168,9 +178,10 @@ def _frame_end(data: bytes, i: int, n: int, known_only: bool = False) -> int:
                 _CRC.unpack_from(data, crc_end - 2)[0]
                 ^ (_mcrf4xx(data[i + 1:crc_end - 2], 0xFFFF) >> 8)) not in _LAST_STEP:
             return -1
-        j = _next_start(data, i + 1)    # and it does not swallow a frame that checks
-        while j < end:
-            if _frame_end(data, j, n, True) >= 0:
+        j = _next_start(data, i + 1)    # and it does not swallow a frame that checks and
+        while j < end:                  # ends where a frame starts, or the datagram does
+            inner = _frame_end(data, j, n, True)
+            if inner >= 0 and (inner == n or data[inner] == _V2 or data[inner] == _V1):
                 return -1
             j = _next_start(data, j + 1)
         return end
@@ -181,11 +192,10 @@ def _frame_end(data: bytes, i: int, n: int, known_only: bool = False) -> int:
 
 
 def _next_start(data: bytes, i: int) -> int:
-    """The first start byte (MAVLink 2's or 1's) at or after ``i``, else ``len(data)``."""
-    a, b = data.find(_STARTS[0], i), data.find(_STARTS[1], i)
-    if a < 0:
-        return len(data) if b < 0 else b
-    return a if b < 0 or a < b else b
+    """The first start byte (MAVLink 2's or 1's) at or after ``i``, else ``len(data)`` (one
+    search that stops at the first)."""
+    m = _START.search(data, i)
+    return len(data) if m is None else m.start()
 
 
 def split_setpoints(data: bytes, decode: bool = True) -> list:
@@ -205,6 +215,7 @@ def split_setpoints(data: bytes, decode: bool = True) -> list:
     size = _SPT.unpacker.size
     new = object.__new__
     bad_from = -1                           # where the current run of bad bytes began
+    resyncs = 0
     while i < n:
         if decode and data[i] == _V2 and i + 10 <= n and data[i + 2] == 0 and (
                 data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)) == _SPT_ID:
@@ -234,6 +245,10 @@ def split_setpoints(data: bytes, decode: bool = True) -> list:
         if end < 0:                         # resynchronise just after its start
             if bad_from < 0:
                 bad_from = i
+            resyncs += 1
+            if resyncs > MAX_RESYNCS:       # the rest of a datagram of garbage: dropped
+                i = n
+                break
             i = _next_start(data, i + 1)
             continue
         if bad_from >= 0:

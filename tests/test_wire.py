@@ -364,3 +364,82 @@ def test_garbage_between_good_frames_never_costs_a_good_frame(pieces, tail):
     assert [(f.msg_id, f.values) for f in frames if (f.msg_id, f.values) in hot.values()
             ] == want_hot
     assert [r for r in rest if r in good] == want_rest
+
+
+# --- what a stranger's datagram may cost, and a frame hidden in an unknown one -------------
+def _v2(cls, payload: bytes) -> bytes:
+    """An unsigned MAVLink 2 frame of ``cls`` (pymavlink's class) around ``payload``."""
+    import struct
+    body = payload.rstrip(b"\0") or payload[:1]
+    head = struct.pack("<BBBBBBBHB", 0xFD, len(body), 0, 0, 0, 1, 1, cls.id & 0xFFFF,
+                       cls.id >> 16)
+    return head + body + struct.pack("<H", M.mcrf4xx(head[1:] + body + bytes((cls.crc_extra,)),
+                                                     0xFFFF))
+
+
+def _hidden_phantom(cls, payload: bytes) -> bytes:
+    """ArduPilot's AHRS (a message the development dialect lacks) whose payload holds the
+    start of a MAVLink 1 DEBUG frame that checks and ends 12 bytes into the next frame, a
+    valid ``cls`` (its first two payload bytes chosen for that: any value is valid there).
+    All of it is valid MAVLink; pymavlink reads AHRS, then ``cls``."""
+    import struct
+
+    from pymavlink.dialects.v20 import ardupilotmega as A
+    ahrs, at = A.MAVLink_ahrs_message, 4
+    span_end = 10 + ahrs.unpacker.size + 2 + 12
+    pay = bytearray(b"\x11" * ahrs.unpacker.size)
+    pay[at:at + 6] = bytes((0xFE, span_end - (10 + at) - 8, 7, 7, 7, 254))
+    outer = _v2(ahrs, bytes(pay))
+    phantom = (outer + _v2(cls, payload))[10 + at:span_end]
+    crc = M.mcrf4xx(phantom[1:-2] + bytes((M.mavlink_map[254].crc_extra,)), 0xFFFF)
+    return outer + _v2(cls, struct.pack("<H", crc) + payload[2:])
+
+
+def test_a_frame_that_checks_inside_an_unknown_one_does_not_swallow_the_next():
+    """A chance MAVLink 1 frame that checks inside an unknown message's payload, running past
+    its end, once vetoed the unknown frame and swallowed the hot frame after it (about 1
+    in 65,536 per start byte in such a payload: a real ArduPilot stream has many). It vetoes
+    only when it also ends where a frame starts or the datagram ends."""
+    lt = M.MAVLink_landing_target_message(
+        123456, 0, M.MAV_FRAME_BODY_FRD, 0.1, 0.0, 0, 0, 0, 0, 0, 0, [1, 0, 0, 0],
+        M.LANDING_TARGET_TYPE_LIGHT_BEACON, 0)
+    data = _hidden_phantom(M.MAVLink_landing_target_message, lt.unpacker.pack(
+        lt.time_usec, lt.angle_x, lt.angle_y, lt.distance, lt.size_x, lt.size_y, lt.target_num,
+        lt.frame, lt.x, lt.y, lt.z, *lt.q, lt.type, lt.position_valid))
+    frames, rest, bad = wire.split(data, link._FAST, unused=link._UNUSED)
+    assert [f.msg_id for f in frames] == [M.MAVLINK_MSG_ID_LANDING_TARGET] and bad == 0
+    assert len(rest) == 1 and rest[0][7] == 163                      # AHRS, whole
+    spc = M.MAVLink_set_position_target_local_ned_message
+    data = _hidden_phantom(spc, spc.unpacker.pack(1000, 1.0, 2.0, -3.0, 0, 0, 0, 0, 0, 0, 0, 0,
+                                                  0b110111111000, 1, 1, 1))
+    out = split_setpoints(data)
+    assert [type(p).__name__ for p in out] == ["bytes", "SetpointMessage"], out
+
+
+@pytest.mark.parametrize("garbage", [b"\xfe" * 65507, b"\xfd" * 65507,
+                                     (b"\xfd\xff\x00" + bytes(7)) * 6550])
+def test_a_datagram_of_start_bytes_costs_a_bounded_search(monkeypatch, garbage):
+    """64 KB of start bytes (or of headers claiming 255 bytes) from anyone: at most
+    MAX_RESYNCS candidate starts are tried, and MAVLink 1 frames longer than their message
+    (0xFE ... reads as a 254-byte DEBUG) cost no CRC; the datagram is one bad run. (It cost
+    75-215 ms before: several ticks of a 50 Hz loop.)"""
+    from sitl_stub import wire as swire
+    calls = Counter()
+    for mod, name in ((wire, "_mcrf4xx"), (swire, "_mcrf4xx"), (wire, "next_start"),
+                      (swire, "_next_start")):
+        real = getattr(mod, name)
+
+        def counted(*a, _real=real, _key=(mod.__name__, name)):
+            calls[_key] += 1
+            return _real(*a)
+        monkeypatch.setattr(mod, name, counted)
+    good = _v2(M.MAVLink_attitude_message, M.MAVLink_attitude_message(
+        1, 0, 0, 0.3, 0, 0, 0).pack(M.MAVLink(None))[10:-2])
+    frames, _rest, bad = wire.split(garbage + good, link._FAST)
+    assert bad == 1 and frames == []                   # the rest of it went with the garbage
+    out = split_setpoints(garbage)
+    assert len(out) == 1 and type(out[0]).__name__ == "MAVLink_bad_data"
+    for mod in ("companion.adapters.wire", "sitl_stub.wire"):
+        starts = calls[(mod, "next_start" if mod.startswith("companion") else "_next_start")]
+        assert starts <= wire.MAX_RESYNCS + 1, (mod, starts)
+        assert calls[(mod, "_mcrf4xx")] <= 2 * (wire.MAX_RESYNCS + 1), calls

@@ -16,6 +16,7 @@ pymavlink keep it a fair oracle.)
 
 from __future__ import annotations
 
+import re
 import struct
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -67,7 +68,6 @@ _SIGNED = M.MAVLINK_IFLAG_SIGNED
 #: MAVLink 1's start byte and header length (magic .. msgid)
 MAGIC_V1 = M.PROTOCOL_MARKER_V1
 HEADER_LEN_V1 = 6
-_START_V1, _START_V2 = bytes((MAGIC_V1,)), bytes((MAGIC_V2,))
 #: message id -> CRC extra of every message of MAVLink's development dialect (common and more)
 _CRC_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in DEV.mavlink_map.items()}
 #: the CRC's last step (the CRC extra byte, any of 256) XORs one of these into the state
@@ -76,13 +76,21 @@ _CRC_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in DEV.mavlink_map.items
 _LAST_STEP = frozenset(((t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF for t in range(256))
 
 
+#: message id -> the longest payload a MAVLink 1 frame of it may have (MAVLink 1 has no
+#: extensions a newer sender could add): a longer one is not that message, and costs no CRC
+_V1_MAX_LEN = {mid: cls.unpacker.size for mid, cls in DEV.mavlink_map.items()}
+#: bad starts one datagram may cost before the rest of it is dropped as one bad run: a
+#: datagram of 64 KB of start bytes must not cost a 50 Hz loop several ticks
+MAX_RESYNCS = 512
+_START = re.compile(b"[\xfd\xfe]")
+
+
 def next_start(data: bytes, i: int) -> int:
     """Where the next frame may begin: the first start byte (MAVLink 2's or 1's) at or
-    after ``i``, else ``len(data)``."""
-    a, b = data.find(_START_V2, i), data.find(_START_V1, i)
-    if a < 0:
-        return len(data) if b < 0 else b
-    return a if b < 0 or a < b else b
+    after ``i``, else ``len(data)`` (one search that stops at the first: a datagram with
+    only one kind of start byte costs no scan to its end at every step)."""
+    m = _START.search(data, i)
+    return len(data) if m is None else m.start()
 
 
 def _other_frame(data: bytes, i: int, n: int, known_only: bool = False) -> int:
@@ -107,6 +115,8 @@ def _other_frame(data: bytes, i: int, n: int, known_only: bool = False) -> int:
             return -1
         end = crc_end = i + HEADER_LEN_V1 + data[i + 1] + CRC_LEN
         msg_id = data[i + 5]
+        if data[i + 1] > _V1_MAX_LEN.get(msg_id, 255):
+            return -1
     else:
         return -1
     if end > n:
@@ -117,9 +127,11 @@ def _other_frame(data: bytes, i: int, n: int, known_only: bool = False) -> int:
                 _CRC.unpack_from(data, crc_end - CRC_LEN)[0]
                 ^ (_mcrf4xx(data[i + 1:crc_end - CRC_LEN], 0xFFFF) >> 8)) not in _LAST_STEP:
             return -1
-        j = next_start(data, i + 1)     # and it does not swallow a frame that checks
-        while j < end:
-            if _other_frame(data, j, n, True) >= 0:
+        j = next_start(data, i + 1)     # and it does not swallow a frame that checks and
+        while j < end:                  # ends where a frame starts, or the datagram does
+            inner = _other_frame(data, j, n, True)
+            if inner >= 0 and (inner == n or data[inner] == MAGIC_V2
+                               or data[inner] == MAGIC_V1):
                 return -1
             j = next_start(data, j + 1)
         return end
@@ -173,7 +185,7 @@ def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
     other = rest.append if on_other is None else on_other
     checking = check_signature is not None
     new, crc, crc_at = tuple.__new__, _mcrf4xx, _CRC.unpack_from
-    bad = 0
+    bad = resyncs = 0
     in_bad = False                          # inside a run of bad bytes (counted once)
     i, n = 0, len(data)
     while i < n:
@@ -226,6 +238,9 @@ def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
             if not in_bad:
                 bad += 1
                 in_bad = True
+            resyncs += 1
+            if resyncs > MAX_RESYNCS:       # the rest of a datagram of garbage: dropped
+                break
             i = next_start(data, i + 1)
             continue
         other(data[i:end])
