@@ -343,3 +343,33 @@ def test_a_signed_flight_survives_a_forged_setpoint_stream(tmp_path):
         stop(comp, stub)
     assert comp.returncode == 0, err
     assert "outcome completed" in out, out
+
+
+def test_a_signature_cut_short_loses_only_its_own_frame(tmp_path):
+    """A signed ATTITUDE whose signature block is cut short mid-datagram (its CRC intact)
+    fails the check; the signed LOCAL_POSITION_NED after it is still read (split once
+    jumped by the length the cut frame claimed, into the next frame)."""
+    import struct
+    now = signing.wall_timestamp(time.time())
+
+    def signed(cls, payload, ts):
+        head = struct.pack("<BBBBBBBHB", 0xFD, len(payload), M.MAVLINK_IFLAG_SIGNED, 0, 0, 1,
+                           1, cls.id & 0xFFFF, cls.id >> 16)
+        body = head + payload + struct.pack("<H", M.mcrf4xx(
+            head[1:] + payload + bytes((cls.crc_extra,)), 0xFFFF))
+        return signing.sign(body, KEY, 0, ts)
+
+    att = signed(M.MAVLink_attitude_message, struct.pack("<Iffffff", 1000, 0, 0, 0.5, 0, 0,
+                                                         0.1), now + 1)
+    pos = signed(M.MAVLink_local_position_ned_message, struct.pack("<Iffffff", 1000, 1, 2, -3,
+                                                                   0, 0, 0), now + 2)
+    lk = L.MavLink("udpin:127.0.0.1:0", signing=signing.SigningKey(
+        str(_key_file(tmp_path)), 0, KEY))
+    try:
+        lk.rx_age_ref_ns = time.time_ns()
+        out: list = []
+        lk._process(att[:-8] + pos, out)
+        assert [type(r).__name__ for r in out] == ["Position"], out
+        assert lk.dropped["bad_signature"] == 1 and lk.dropped["bad_crc"] == 0, lk.dropped
+    finally:
+        lk.close()

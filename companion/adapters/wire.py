@@ -220,7 +220,10 @@ def split(data: bytes, specs: dict[int, MessageSpec], check_signature=None,
                     elif checking and not (signed and check_signature(
                             data[i:end], data[i + 5], data[i + 6])):
                         dropped["bad_signature"] += 1   # unsigned, another key's, or replayed
-                        i, in_bad = end, False
+                        if end == n or data[end] == MAGIC_V2 or data[end] == MAGIC_V1:
+                            i, in_bad = end, False      # a whole frame
+                        else:                           # its signature cut short: what
+                            i = next_start(data, i + 1)     # follows is the next frame's
                         continue
                     else:
                         unpacker = spec.unpacker
