@@ -51,6 +51,8 @@ def test_security_benchmark_measures_the_checks_the_gate_and_signing():
     assert c["checked_us"] > 0.0 and c["bare_us"] > 0.0 and 0.0 < c["gate_us"] <= c["gate_all_us"]
     s = bench_security.bench_signing(n=500)
     assert s["signed_setpoint_us"] > 0.0 and s["bad_signature"] == 0   # every frame checked good
+    g = bench_security.bench_garbage(repeats=1)
+    assert set(g) == {"0xFE", "0xFD"} and all(v > 0.0 for v in g.values())
 
 
 def test_corner_sweep_flies_a_gentle_bend_and_reports_a_sharp_one(tmp_path):

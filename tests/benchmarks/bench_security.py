@@ -4,7 +4,8 @@ a tick on the core path; signing's cost per setpoint measured).
 A case-1 tick as the stub sends it: one datagram with five LANDING_TARGETs, a
 LOCAL_POSITION_NED and an ATTITUDE. Timed: decoding it the way ``MavLink.read`` does, with the
 checks (peer lock on ids, value and clock checks) and with the decoders alone; the bearing
-gate on its five bearings; a setpoint packed unsigned and signed; a signed datagram checked.
+gate on its five bearings; a setpoint packed unsigned and signed; a signed datagram checked;
+a stranger's 64 KB datagram of start bytes split.
 
 Run: ``.venv/bin/python -m tests.benchmarks.bench_security``
 """
@@ -146,6 +147,21 @@ def bench_signing(n: int = 20_000) -> dict:
     return out
 
 
+def bench_garbage(repeats: int = 20) -> dict:
+    """A stranger's largest datagram, 64 KB of start bytes (0xFE: each reads as the start of a
+    MAVLink 1 frame; 0xFD: of a MAVLink 2 one): what splitting it costs, best of
+    ``repeats``, ms."""
+    out = {}
+    for name, data in (("0xFE", b"\xfe" * 65507), ("0xFD", b"\xfd" * 65507)):
+        best = math.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            wire.split(data, L._FAST)
+            best = min(best, time.perf_counter() - t0)
+        out[name] = best * 1e3
+    return out
+
+
 def main() -> None:
     c = bench_checks()
     extra = c["checked_us"] - c["bare_us"]
@@ -161,6 +177,9 @@ def main() -> None:
     print(f"tick datagram split: {s['unsigned_tick_split_us']:.2f} us unsigned, "
           f"{s['signed_tick_split_us']:.2f} us signed and checked "
           f"({s['bad_signature']} rejected)")
+    g = bench_garbage()
+    print(f"a 64 KB datagram of start bytes, split: {g['0xFE']:.2f} ms (0xFE), "
+          f"{g['0xFD']:.2f} ms (0xFD)")
 
 
 if __name__ == "__main__":
