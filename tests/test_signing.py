@@ -370,6 +370,8 @@ def test_a_signature_cut_short_loses_only_its_own_frame(tmp_path):
         out: list = []
         lk._process(att[:-8] + pos, out)
         assert [type(r).__name__ for r in out] == ["Position"], out
-        assert lk.dropped["bad_signature"] == 1 and lk.dropped["bad_crc"] == 0, lk.dropped
+        # (a start byte among the cut frame's own bytes, which the search resumes in, may
+        # count once as a bad run: its timestamp and signature differ every run)
+        assert lk.dropped["bad_signature"] == 1 and lk.dropped["bad_crc"] <= 1, lk.dropped
     finally:
         lk.close()
