@@ -260,6 +260,12 @@ class Scenario:
     camera: CameraConfig | None = None
 
     @property
+    def stub_failed_beacons(self) -> frozenset[int]:
+        """The beacon ids the stub fails (``sim.failed_beacons``): what `plan_scenario`
+        leaves out to predict the flight `simulate` flies."""
+        return frozenset(self.sim.get("failed_beacons", ()) or ())
+
+    @property
     def signing_key_path(self) -> str | None:
         """``mavlink.signing_key_file``, a relative path taken from the scenario's folder."""
         key = self.mavlink.signing_key_file

@@ -315,7 +315,7 @@ def cmd_simulate(args) -> int:
     if args.truth:
         files.check_writable(args.truth, "--truth")
     log = _log
-    plan = _plan_ahead(scenario, frozenset(scenario.sim.get("failed_beacons", ()) or ()))
+    plan = _plan_ahead(scenario, scenario.stub_failed_beacons)
     report = simulate(scenario, _companion_factory(scenario, log), args.realtime, args.truth,
                       log, args.gcs, keep_rows=PLOT_ROWS if args.plot else 0)
     why = _why(plan, report.outcome, report.reason,
@@ -426,7 +426,7 @@ def cmd_montecarlo(args) -> int:
         from companion.commands.plot import plot_montecarlo
         from companion.core.plan import plan_scenario
 
-        failed = frozenset(scenario.sim.get("failed_beacons", ()) or ())
+        failed = scenario.stub_failed_beacons
         plot_montecarlo(scenario, summary, tracks or [], plan_scenario(scenario, failed),
                         args.plot, failed)
     return 0
@@ -513,7 +513,7 @@ def cmd_sweep(args) -> int:
     for a in axes:                                   # every value, before any work
         for v in a.values:
             _check_value(doc, a.key, v, scenario, args.config)
-    failed = frozenset(scenario.sim.get("failed_beacons", ()) or ())
+    failed = scenario.stub_failed_beacons
     if runs is not None:
         flight_model(scenario)                       # the sim keys, before any flight
         _warn_unmodelled(scenario)
@@ -644,7 +644,7 @@ def cmd_report(args) -> int:
     check_output(args.plot)
     rep = replay(args.log)
     sc = rep.scenario
-    failed = frozenset(sc.sim.get("failed_beacons", ()) or ())
+    failed = sc.stub_failed_beacons
     plan = plan_scenario(sc, failed)
     flown = flown_report(rep)
     if flown.guide_start_t_s is None:

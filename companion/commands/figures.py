@@ -54,7 +54,7 @@ def _flown(name: str) -> dict:
     active = np.clip(place.astype(int), 0, len(bx) - 1)
     theta = np.arctan2(-xy[:, 1], bx[active] - xy[:, 0])
     moving = np.hypot(gn, ge) > 1e-6
-    failed = frozenset(sc.sim.get("failed_beacons", ()))
+    failed = sc.stub_failed_beacons
     plan = plan_scenario(sc, failed)
     return {"scenario": sc, "t": t, "x": xy[:, 0], "y": xy[:, 1],
             "alpha": np.where(moving, alpha, np.nan), "look": np.where(
