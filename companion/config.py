@@ -16,7 +16,7 @@ The schema (degrees in the file, radians in the objects)::
 
 from __future__ import annotations
 
-import functools
+import collections
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -237,9 +237,32 @@ class LogConfig:
     dir: str = "logs"
 
 
-#: the corner schedule of the last few layouts: `plan`, the flight loop and the flight
-#: model each ask for it, and on a long path of many corners "auto" takes seconds to solve
-_corner_schedule = functools.lru_cache(maxsize=4)(corner_schedule)
+class _ScheduleCache:
+    """The corner schedules of the last few layouts: `plan`, the flight loop and the flight
+    model each ask for one, and on a long path of many corners "auto" takes seconds to
+    solve. A schedule without contingencies is served by the full one when that is here
+    (its corners' own shares are the same)."""
+
+    def __init__(self, size: int = 4):
+        self._size = size
+        self._got: collections.OrderedDict = collections.OrderedDict()
+
+    def __call__(self, *args, contingencies: bool = True) -> tuple[CornerTurn, ...]:
+        for key in ((args, True), (args, contingencies)):
+            if key in self._got:
+                self._got.move_to_end(key)
+                return self._got[key]
+        got = self._got[key] = corner_schedule(*args, contingencies=contingencies)
+        while len(self._got) > self._size:
+            self._got.popitem(last=False)
+        return got
+
+    def cache_clear(self) -> None:
+        """Forget every schedule (a test that patches the solver)."""
+        self._got.clear()
+
+
+_corner_schedule = _ScheduleCache()
 
 
 @dataclass(frozen=True, slots=True)
@@ -285,16 +308,18 @@ class Scenario:
         return _piece_frames(self.beacons, (self.vehicle.start_north_m,
                                             self.vehicle.start_east_m))
 
-    def corner_schedule(self) -> tuple[CornerTurn, ...]:
+    def corner_schedule(self, contingencies: bool = True) -> tuple[CornerTurn, ...]:
         """Every corner's share of its turn and the switch where the course takes it
         (``guidance.corner_turn_fraction``, or chosen per corner when it is "auto"; see
-        :func:`companion.core.corners.corner_schedule`)."""
+        :func:`companion.core.corners.corner_schedule`); ``contingencies=False``: without
+        the shares of flights that pass over a failed beacon (a plan with none failed)."""
         g = self.guidance
         return _corner_schedule(self.frames,
                                 tuple(tuple((b.north_m, b.east_m) for b in self.beacons[a:z])
                                       for a, z in pieces(self.beacons)),
                                 (self.vehicle.start_north_m, self.vehicle.start_east_m),
-                                g.initial_heading_rad, g.fov_rad, g.corner_turn_fraction)
+                                g.initial_heading_rad, g.fov_rad, g.corner_turn_fraction,
+                                contingencies=contingencies)
 
     def place_course_steps(self, corners: tuple[CornerTurn, ...] | None = None
                            ) -> tuple[float, ...]:

@@ -466,3 +466,25 @@ def test_a_broken_lines_flight_is_plotted_unrolled_in_its_pieces_frames(tmp_path
     assert max(abs(a) for a in moving) < 25.0
     assert series["plan_clearance"][-1] == pytest.approx(plan.final_clearance_m, abs=1e-6)
     assert series["plan_along"][-1] > 40.0
+
+
+def test_a_plan_with_no_beacon_failed_solves_no_contingencies():
+    """Without failed beacons `plan` asks for the corners' own shares alone (the shares of
+    flights that pass over a failed beacon are half the work on a winding path): they are
+    the full schedule's, and once the full one is solved (a flight asked for it) it serves
+    the plan too."""
+    sc = parse_scenario(bent_case(20.0, after=10))
+    own = sc.corner_schedule(contingencies=False)
+    full = sc.corner_schedule()
+    assert own is not full and len(own) == len(full) == 1
+    assert any(c.if_skipped for c in full) and not any(c.if_skipped or c.after_skip
+                                                       for c in own)
+    strip = [(c.place, c.turn_rad, c.share, c.at_place, c.early_share, c.fallback)
+             for c in full]
+    assert [(c.place, c.turn_rad, c.share, c.at_place, c.early_share, c.fallback)
+            for c in own] == strip
+    assert sc.corner_schedule(contingencies=False) is full       # the full one serves
+    config._corner_schedule.cache_clear()
+    plan = plan_scenario(sc)
+    assert plan.corners == own                                    # solved without them
+    assert plan_scenario(sc, frozenset({6})).corners == full

@@ -85,7 +85,7 @@ class Chain:
 
 
 def chain(layout: Layout, alpha1_rad, sigma_max_rad=None, n_segments: int | None = None,
-          spacing_m=None, places=None) -> Chain:
+          spacing_m=None, places=None, start_m=None) -> Chain:
     """Run the paper's closed-form chain over the segments of a layout.
 
     Parameters
@@ -107,6 +107,9 @@ def chain(layout: Layout, alpha1_rad, sigma_max_rad=None, n_segments: int | None
         With ``spacing_m``: the places of the beacons flown, one segment each (beacon k at
         the first beacon's x plus ``places[k]`` times the spacing): a regular layout with
         failed beacons left out. Default ``0, 1, ..., n - 1``.
+    start_m : (array_like, array_like), optional
+        The start (x, y) in the wall frame, metres, instead of the layout's: one per
+        heading, broadcast against ``alpha1_rad`` (chains from many places at once).
 
     Returns
     -------
@@ -128,8 +131,7 @@ def chain(layout: Layout, alpha1_rad, sigma_max_rad=None, n_segments: int | None
         while len(xs) < n:
             xs.append(xs[-1] + spacing)
     sin_sm = np.sin(sm)
-    x = np.full(alpha.shape, float(layout.start_x_m))
-    y = np.full(alpha.shape, float(layout.start_y_m))
+    x, y = _start(layout, alpha.shape, start_m)
     rows: dict[str, list[np.ndarray]] = {k: [] for k in Chain.__dataclass_fields__}
     for k in range(n):
         seg = _segment(xs[k], x, y, alpha, sm, sin_sm)
@@ -137,6 +139,14 @@ def chain(layout: Layout, alpha1_rad, sigma_max_rad=None, n_segments: int | None
             rows[name].append(val)
         x, y, alpha = seg[9], seg[8], seg[4]                    # eq. 19
     return Chain(**{k: np.stack(v) for k, v in rows.items()})
+
+
+def _start(layout: Layout, shape, start_m):
+    """The start's x and y as fresh float arrays of ``shape``: the layout's, or ``start_m``
+    broadcast."""
+    x0, y0 = (layout.start_x_m, layout.start_y_m) if start_m is None else start_m
+    return (np.array(np.broadcast_to(np.asarray(x0, dtype=float), shape)),
+            np.array(np.broadcast_to(np.asarray(y0, dtype=float), shape)))
 
 
 def _segment(beacon_x_m, x, y, alpha, sm, sin_sm):
@@ -156,7 +166,8 @@ def _segment(beacon_x_m, x, y, alpha, sm, sin_sm):
 
 
 def converged_clearance_m(layout: Layout, alpha1_rad, spacing_m: float | None = None,
-                          tolerance_rad: float = 1e-10, max_segments: int = 1000):
+                          tolerance_rad: float = 1e-10, max_segments: int = 1000,
+                          start_m=None, tail: bool = False):
     """The clearance the chain converges to: the layout's beacons, then more beyond the
     last at ``spacing_m`` (default: the last two's) until the heading is within
     ``tolerance_rad`` of the wall's, vectorised over ``alpha1_rad``.
@@ -172,6 +183,15 @@ def converged_clearance_m(layout: Layout, alpha1_rad, spacing_m: float | None = 
         Stop once every |alpha| is under this, radians.
     max_segments : int
         Or after this many segments.
+    start_m : (array_like, array_like), optional
+        The start (x, y), metres, instead of the layout's, broadcast against
+        ``alpha1_rad`` (as :func:`chain`).
+    tail : bool
+        Add the rest of the clearance's geometric tail (Aitken's extrapolation of the last
+        three clearances on beacons at ``spacing_m``) once every heading is under
+        ``tolerance_rad``: near the wall's direction the chain's heading and clearance
+        steps shrink by a nearly constant ratio (beta), so a tolerance of 1e-5 rad with the
+        tail gives what 1e-10 rad gives without it to about 1e-9 m, in half the segments.
 
     Returns
     -------
@@ -184,16 +204,24 @@ def converged_clearance_m(layout: Layout, alpha1_rad, spacing_m: float | None = 
     alpha = np.asarray(alpha1_rad, dtype=float)
     sm = np.full(alpha.shape, float(layout.sigma_max_rad))
     sin_sm = np.sin(sm)
-    x = np.full(alpha.shape, float(layout.start_x_m))
-    y = np.full(alpha.shape, float(layout.start_y_m))
+    x, y = _start(layout, alpha.shape, start_m)
+    # with the tail, three clearances on the regular beacons beyond the layout's are needed
+    least = len(xs) + (2 if tail else 0)
+    ys = [y, y, y]                # the last three clearances
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         for k in range(max_segments):
             bx = xs[k] if k < len(xs) else xs[-1] + (k - len(xs) + 1) * step
             seg = _segment(bx, x, y, alpha, sm, sin_sm)
             x, y, alpha = seg[9], seg[8], seg[4]
+            ys = [ys[1], ys[2], y]
             a = np.abs(alpha)
-            if k + 1 >= len(xs) and not (a[np.isfinite(a)] >= tolerance_rad).any():
+            if k + 1 >= least and not (a[np.isfinite(a)] >= tolerance_rad).any():
                 break
+        if tail:
+            before, last = ys[1] - ys[0], ys[2] - ys[1]
+            ratio = last / before
+            geometric = ((np.abs(alpha) < tolerance_rad) & (ratio >= 0.0) & (ratio < 1.0))
+            y = y + np.where(geometric, last * ratio / (1.0 - ratio), 0.0)
     return np.where(np.isfinite(alpha), y, np.nan)
 
 

@@ -48,7 +48,11 @@ from companion.core.geometry import BrokenLine, WallFrame, wrap_pi
 FALLBACK_FRACTION = 0.75
 _GRID = 17          # points per pass; two passes, then the root between the bracketing
 _PASSES = 2         # two by linear interpolation: (1/16)^2 of the interval, ~1e-6 in f
-_CONVERGED_RAD = 1e-9   # the heading that counts as converged (~1e-8 m of clearance)
+#: the heading that counts as converged, with the clearance's geometric tail added
+#: (converged_clearance_m's ``tail``: ~1e-9 m, as 1e-10 rad without it)
+_CONVERGED_RAD = 1e-6
+#: (while searching an early share: ~1e-5 m, against the search's 1e-2 m)
+_SEARCH_CONVERGED_RAD = 1e-4
 _LOOK_MARGIN_RAD = 1e-6
 #: across a corner the closed-form path is measured at this many points a segment, over
 #: the first segments of the new piece, to the pieces this near the corner; where an early
@@ -62,11 +66,13 @@ _NEAR_PIECES = 2
 #: path comes no nearer the line than the switch but for this, m
 _DIP_SLACK_M = 1e-3
 #: the early share's search (a corner away whose carried path dips): the interval, as a
-#: share of the turn (negative: a step away from the new wall), a grid over it, and golden
-#: section steps around the grid's best
+#: share of the turn (negative: a step away from the new wall), a grid over it, and finer
+#: grids around the grid's best (each of _REFINE_GRID shares between two of the last grid's
+#: points: 2 / (_REFINE_GRID + 1) of the interval each time, 1/64 after two)
 _EARLY_RANGE = (-0.5, 1.0)
 _EARLY_GRID = 9
-_EARLY_REFINE = 8
+_EARLY_REFINE = 2
+_REFINE_GRID = 15
 #: the early step keeps the corner's beacon this far inside the field of view, radians
 _EARLY_LOOK_MARGIN_RAD = math.radians(5.0)
 #: a split's second share must be a root: its flight converges this near the target, m
@@ -74,7 +80,7 @@ _SPLIT_TARGET_M = 1e-3
 #: (while searching, with the rest's share solved in one grid pass: this near)
 _SEARCH_TARGET_M = 1e-2
 #: ... and the early share is searched for only when the carried path dips more than this
-#: under the switch (less is not worth a second step, nor the search's 20-60 ms a corner)
+#: under the switch (less is not worth a second step, nor the search's 5-10 ms a corner)
 _SPLIT_MIN_DIP_M = 5e-3
 #: a failed beacon at a corner away from the vehicle (the corner's first, or the one
 #: before it) gets a split of its own from this turn on (under it, the corner's share
@@ -234,41 +240,98 @@ def solve_fraction(layout: Layout, spacing_m: float, alpha_rad: float, turn_rad:
         nearest the target; None when the piece does not start in closed form (its first
         beacon behind the vehicle, or out of view from the course carried into the corner).
     """
-    theta = layout.theta1_rad
-    if not (-HALF_PI < theta < 0.0 and layout.start_y_m > 0.0):
-        return None
+    f = solve_fractions(layout.beacon_x_m, np.array([float(layout.start_x_m)]),
+                        np.array([float(layout.start_y_m)]), layout.sigma_max_rad, spacing_m,
+                        np.array([float(alpha_rad)]), turn_rad, target_m, passes, most)[0]
+    return None if math.isnan(f) else float(f)
+
+
+def solve_fractions(beacon_x_m, start_x_m, start_y_m, fov_rad: float, spacing_m: float,
+                    alpha_rad, turn_rad: float, target_m: float, passes: int = _PASSES,
+                    most: float = 1.0, converged_rad: float = _CONVERGED_RAD) -> np.ndarray:
+    """:func:`solve_fraction` for many starts and headings on one piece at once.
+
+    Parameters
+    ----------
+    beacon_x_m : tuple of float
+        The piece's beacons along its wall, metres.
+    start_x_m, start_y_m, alpha_rad : ndarray
+        One start (metres) and heading in the old frame (radians) a row.
+    fov_rad, spacing_m, turn_rad, target_m, passes, most
+        As :func:`solve_fraction`.
+    converged_rad : float
+        The heading at which a flight counts as converged (:func:`_converged_m`), radians.
+
+    Returns
+    -------
+    ndarray
+        ``f`` a row; nan where :func:`solve_fraction` gives None.
+    """
+    theta = np.arctan2(-start_y_m, beacon_x_m[0] - start_x_m)
     # look(f) = alpha(f) - theta = c0 - f turn must lie in (0, fov), and at f = 0 too: the
     # flight acquires the beacon from the course it carries into the corner
-    c0, fov = alpha_rad + turn_rad - theta, layout.sigma_max_rad
-    if not 0.0 < c0 < fov:
-        return None
-    lo, hi = 0.0, most
+    c0 = alpha_rad + turn_rad - theta
+    lo, hi = np.zeros(c0.shape), np.full(c0.shape, float(most))
     if turn_rad != 0.0:
-        a, b = (c0 - fov) / turn_rad, c0 / turn_rad
-        lo, hi = max(lo, min(a, b)), min(hi, max(a, b))
+        a, b = (c0 - fov_rad) / turn_rad, c0 / turn_rad
+        lo, hi = np.maximum(lo, np.minimum(a, b)), np.minimum(hi, np.maximum(a, b))
     width = hi - lo
     lo, hi = lo + _LOOK_MARGIN_RAD * width, hi - _LOOK_MARGIN_RAD * width
-    if not lo < hi:
-        return None
+    live = ((theta > -HALF_PI) & (theta < 0.0) & (start_y_m > 0.0) & (c0 > 0.0) & (c0 < fov_rad)
+            & (lo < hi))
+    out = np.full(c0.shape, math.nan)
+    d_lo, d_hi = np.zeros(c0.shape), np.zeros(c0.shape)
+    piece = Layout(tuple(range(len(beacon_x_m))), tuple(beacon_x_m), 0.0, 0.0, fov_rad)
+    rows = np.flatnonzero(live)
     for _ in range(passes):
-        f = np.linspace(lo, hi, _GRID)
-        d = converged_clearance_m(layout, alpha_rad + (1.0 - f) * turn_rad, spacing_m,
-                                  _CONVERGED_RAD) - target_m
-        ok = np.isfinite(d)
-        if not ok.any():
-            return None
-        f, d = f[ok], d[ok]
-        change = np.nonzero(np.sign(d[:-1]) != np.sign(d[1:]))[0]
-        if not len(change):
-            return float(f[np.argmin(np.abs(d))])
-        j = int(change[0])
-        lo, hi, d_lo, d_hi = float(f[j]), float(f[j + 1]), float(d[j]), float(d[j + 1])
-    return lo + (hi - lo) * d_lo / (d_lo - d_hi)        # d is smooth and nearly linear in f
+        if not len(rows):
+            return out
+        f = np.linspace(lo[rows], hi[rows], _GRID, axis=1)
+        d = _converged_m(piece, alpha_rad[rows, None] + (1.0 - f) * turn_rad, spacing_m,
+                         (start_x_m[rows, None], start_y_m[rows, None]),
+                         converged_rad) - target_m
+        bracketed = []
+        for i, r in enumerate(rows):
+            got = _bracket(f[i], d[i])
+            if got is None:
+                continue
+            if isinstance(got, float):
+                out[r] = got
+                continue
+            lo[r], hi[r], d_lo[r], d_hi[r] = got
+            bracketed.append(r)
+        rows = np.array(bracketed, dtype=int)
+    # d is smooth and nearly linear in f: the root between the bracketing two
+    out[rows] = lo[rows] + (hi[rows] - lo[rows]) * d_lo[rows] / (d_lo[rows] - d_hi[rows])
+    return out
+
+
+def _converged_m(layout: Layout, alpha_rad, spacing_m: float, start_m=None,
+                 converged_rad: float = _CONVERGED_RAD) -> np.ndarray:
+    """The clearance a chain converges to (:func:`converged_clearance_m` with the tail: to
+    about 1e-9 m with the default ``converged_rad``), metres."""
+    return converged_clearance_m(layout, alpha_rad, spacing_m, converged_rad, start_m=start_m,
+                                 tail=True)
+
+
+def _bracket(f: np.ndarray, d: np.ndarray):
+    """One row of a grid pass: None when no point is finite; the point nearest the target
+    (a float) when ``d`` does not change sign; else (f, f', d, d') around the first
+    change."""
+    ok = np.isfinite(d)
+    if not ok.any():
+        return None
+    f, d = f[ok], d[ok]
+    change = np.nonzero(np.sign(d[:-1]) != np.sign(d[1:]))[0]
+    if not len(change):
+        return float(f[np.argmin(np.abs(d))])
+    j = int(change[0])
+    return float(f[j]), float(f[j + 1]), float(d[j]), float(d[j + 1])
 
 
 def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_m,
-                    alpha1_rad: float, fov_rad: float, fixed: float | None = None
-                    ) -> tuple[CornerTurn, ...]:
+                    alpha1_rad: float, fov_rad: float, fixed: float | None = None,
+                    contingencies: bool = True) -> tuple[CornerTurn, ...]:
     """Every corner's share of its turn, and the switch where the course takes it.
 
     Parameters
@@ -288,6 +351,11 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
         corner away from the vehicle taken at the switch after the corner's (when that is in
         closed form); a corner with no closed-form choice, and every corner after it, takes
         :data:`FALLBACK_FRACTION` at its own switch.
+    contingencies : bool
+        Solve, too, the shares of the flights that pass over a failed beacon at a corner
+        (:attr:`CornerTurn.if_skipped`, :attr:`CornerTurn.after_skip`): what a flight needs,
+        where any beacon may fail. False: every corner's own share alone, as a plan of a
+        flight with no failed beacon needs it (half the work on a long winding path).
 
     Returns
     -------
@@ -322,7 +390,7 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
         layout = Layout(tuple(range(len(xs))), tuple(xs), x0, y0, fov_rad)
         spacing = _spacing(xs, before, bs[0])
         if k == 0:
-            target = float(converged_clearance_m(layout, alpha1_rad, spacing, _CONVERGED_RAD))
+            target = float(_converged_m(layout, alpha1_rad, spacing))
             c = _chain(layout, alpha)
         elif not math.isfinite(target):
             return fallback(k)
@@ -340,8 +408,7 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
             if away and (later is None or later[2] < at_switch - _SPLIT_MIN_DIP_M):
                 samples = _FINE_PATH_SAMPLES         # every path measured finely from here
                 if later is not None:
-                    later = _deferred(frame, line, layout, spacing, alpha, turn, target,
-                                      samples=samples)
+                    later = _remeasured(frame, line, layout, alpha, turn, later, samples)
                 split = _best_split(frame, line, layout, spacing, alpha, turn, target,
                                     at_switch - _DIP_SLACK_M)
                 # a split is a second step: worth it only for more than the slack
@@ -357,14 +424,14 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
                     now = (f, c, _least_clearance_m(frame, line, xs, c, samples=samples))
             # a failed corner beacon: the switch onto the one after it takes a share
             # solved for it (the vehicle switches where it would have onto the first)
-            first_off = _without_first(layout)
+            first_off = _without_first(layout) if contingencies else None
             f_off = (solve_fraction(first_off, spacing, alpha, turn, target, passes=1)
                      if first_off is not None else None)
             skipped = () if f_off is None else ((firsts[k], f_off),)
             # the beacon before the corner failed: the switch onto the corner's beacon
             # comes where the one onto it would have, earlier (from there, in this frame)
             from_before = None
-            if before_last is not None:
+            if before_last is not None and contingencies:
                 nb, eb, a_b = before_last
                 from_before = (Layout(layout.beacon_ids, layout.beacon_x_m,
                                       *frame.ned2wall(nb, eb), fov_rad), a_b,
@@ -372,7 +439,7 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
             if later is not None and (now is None or later[2] > now[2]):
                 f, c, _least, rest, a_rest, early = later
                 after: tuple[tuple[int, int, float], ...] = ()
-                if turn >= _FAILED_SPLIT_MIN_TURN_RAD:
+                if turn >= _FAILED_SPLIT_MIN_TURN_RAD and contingencies:
                     # a failed corner beacon: the switch onto the one after it comes before
                     # the corner; it takes an early share too, and the switch after it the
                     # rest (with a piece of three beacons or more: that switch is the
@@ -390,7 +457,7 @@ def corner_schedule(frames: tuple[WallFrame, ...], piece_beacons_ne_m, start_ne_
                         if got is not None:
                             skipped = ((firsts[k] - 1, got[5]),) + skipped
                             after = ((firsts[k] - 1, firsts[k] + 1, got[0]),) + after
-                second_off = _without_first(rest)
+                second_off = _without_first(rest) if contingencies else None
                 f_off = (solve_fraction(second_off, spacing, a_rest - turn, turn, target,
                                         passes=1)
                          if second_off is not None else None)
@@ -442,19 +509,32 @@ def _least_clearance_m(frame: WallFrame, line: BrokenLine, beacon_x_m, c: Chain,
     """The least distance from the line along a chain's closed-form path across a corner
     (eq. 6 along its first ``segments``, ``samples`` points a segment), metres
     (inf: none finite)."""
-    least = math.inf
+    return float(_least_clearances_m(frame, line, beacon_x_m, c, segments, samples)[0])
+
+
+def _least_clearances_m(frame: WallFrame, line: BrokenLine, beacon_x_m, c: Chain,
+                        segments: int, samples: int) -> np.ndarray:
+    """:func:`_least_clearance_m` of every column of a chain of many flights (a chain of one
+    flight is one column), metres."""
     u = np.linspace(0.0, 1.0, samples)
-    for k in range(min(len(c.gain), segments)):
-        th_i, th_f, gain = float(c.theta_i_rad[k]), float(c.theta_f_rad[k]), float(c.gain[k])
-        look_i = float(c.alpha_i_rad[k]) - th_i
-        th = th_i + (th_f - th_i) * u
-        with np.errstate(all="ignore"):
-            r = float(c.range_i_m[k]) * (np.sin(look_i + (gain - 1.0) * (th - th_i))
-                                         / math.sin(look_i)) ** (1.0 / (gain - 1.0))
-        x, y = beacon_x_m[k] - r * np.cos(th), -r * np.sin(th)
-        ok = np.isfinite(x) & np.isfinite(y)
-        if ok.any():
-            least = min(least, float(line.clearances_m(*frame.wall2ned(x[ok], y[ok])).min()))
+    width = int(np.size(c.gain[0])) if len(c.gain) else 1
+    least = np.full(width, math.inf)
+    with np.errstate(all="ignore"):
+        for k in range(min(len(c.gain), segments)):
+            th_i = np.reshape(c.theta_i_rad[k], (-1, 1))
+            th_f = np.reshape(c.theta_f_rad[k], (-1, 1))
+            gain = np.reshape(c.gain[k], (-1, 1))
+            look_i = np.reshape(c.alpha_i_rad[k], (-1, 1)) - th_i
+            th = th_i + (th_f - th_i) * u
+            r = np.reshape(c.range_i_m[k], (-1, 1)) * (
+                np.sin(look_i + (gain - 1.0) * (th - th_i)) / np.sin(look_i)
+            ) ** (1.0 / (gain - 1.0))
+            x, y = beacon_x_m[k] - r * np.cos(th), -r * np.sin(th)
+            ok = np.isfinite(x) & np.isfinite(y)
+            if ok.any():
+                d = line.clearances_m(*frame.wall2ned(np.where(ok, x, 0.0),
+                                                      np.where(ok, y, 0.0)))
+                least = np.minimum(least, np.where(ok, d, math.inf).min(axis=1))
     return least
 
 
@@ -495,32 +575,79 @@ def _deferred(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: flo
         (the corner's beacon must be in view from the course carried into the switch, where
         the flight acquires it, and from the stepped one).
     """
-    theta, fov = layout.theta1_rad, layout.sigma_max_rad
-    carried = alpha_rad + turn_rad
-    stepped = carried - early * turn_rad
-    if not (-HALF_PI < theta < 0.0 and layout.start_y_m > 0.0 and 0.0 < carried - theta < fov
-            and 0.0 < stepped - theta < fov):
+    f, least, x, y, alpha = _deferred_many(frame, line, layout, spacing_m, alpha_rad, turn_rad,
+                                           target_m, np.array([float(early)]), root_only,
+                                           samples, most, passes, root_tol_m)
+    if math.isnan(f[0]):
         return None
-    first = _chain(layout, stepped, n_segments=1)
-    x, y, alpha = float(first.x_f_m[0]), float(first.clearance_m[0]), float(first.alpha_f_rad[0])
-    if not all(map(math.isfinite, (x, y, alpha))):
-        return None
-    rest = Layout(layout.beacon_ids[1:], layout.beacon_x_m[1:], x, y, layout.sigma_max_rad)
-    # solve_fraction's heading is alpha' + (1 - f) turn: from alpha - turn, alpha - f turn
-    f = solve_fraction(rest, spacing_m, alpha - turn_rad, turn_rad, target_m, passes, most)
-    if f is None:
-        return None
-    a_rest = switch_heading_rad(alpha, 1.0, 0.0, 0.0, f * turn_rad)
-    if root_only:
-        with np.errstate(all="ignore"):
-            miss = converged_clearance_m(rest, a_rest, spacing_m, _CONVERGED_RAD) - target_m
-        if not abs(float(miss)) <= root_tol_m:
-            return None
-    c = _chain(rest, a_rest)
+    rest = Layout(layout.beacon_ids[1:], layout.beacon_x_m[1:], float(x[0]), float(y[0]),
+                  layout.sigma_max_rad)
+    a_rest = switch_heading_rad(float(alpha[0]), 1.0, 0.0, 0.0, float(f[0]) * turn_rad)
+    return float(f[0]), _chain(rest, a_rest), float(least[0]), rest, float(alpha[0]), early
+
+
+def _remeasured(frame: WallFrame, line: BrokenLine, layout: Layout, alpha_rad: float,
+                turn_rad: float, got, samples: int):
+    """:func:`_deferred`'s ``got`` (from ``layout`` and ``alpha_rad``) with the least
+    clearance of its path measured again, at ``samples`` points a segment."""
+    f, c, _least, rest, a_rest, early = got
+    first = _chain(layout, np.array([alpha_rad + turn_rad - early * turn_rad]), n_segments=1)
     least = min(_least_clearance_m(frame, line, layout.beacon_x_m, first, 1, samples),
                 _least_clearance_m(frame, line, rest.beacon_x_m, c, _ACROSS_SEGMENTS - 1,
                                    samples))
-    return f, c, least, rest, alpha, early
+    return f, c, least, rest, a_rest, early
+
+
+def _deferred_many(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: float,
+                   alpha_rad: float, turn_rad: float, target_m: float, early: np.ndarray,
+                   root_only: bool, samples: int, most: float, passes: int,
+                   root_tol_m: float, converged_rad: float = _CONVERGED_RAD):
+    """:func:`_deferred` for many early shares at once (``converged_rad``: as
+    :func:`solve_fractions`).
+
+    Returns
+    -------
+    tuple of ndarray
+        A row per early share: the rest's share (nan: None), the least clearance across the
+        corner (-inf: None), and the next switch's place (x, y, metres) and heading before
+        its step (radians).
+    """
+    theta, fov = layout.theta1_rad, layout.sigma_max_rad
+    carried = alpha_rad + turn_rad
+    stepped = carried - early * turn_rad
+    nan = np.full(early.shape, math.nan)
+    none = (nan, np.full(early.shape, -math.inf), nan, nan, nan)
+    if not (-HALF_PI < theta < 0.0 and layout.start_y_m > 0.0 and 0.0 < carried - theta < fov):
+        return none
+    stepped = np.where((stepped - theta > 0.0) & (stepped - theta < fov), stepped, math.nan)
+    first = _chain(layout, stepped, n_segments=1)
+    x, y, alpha = first.x_f_m[0], first.clearance_m[0], first.alpha_f_rad[0]
+    live = np.isfinite(x) & np.isfinite(y) & np.isfinite(alpha)
+    if not live.any():
+        return none
+    x, y, alpha = np.where(live, x, 0.0), np.where(live, y, -1.0), np.where(live, alpha, 0.0)
+    rest_x = layout.beacon_x_m[1:]
+    # solve_fraction's heading is alpha' + (1 - f) turn: from alpha - turn, alpha - f turn
+    f = solve_fractions(rest_x, x, y, fov, spacing_m, alpha - turn_rad, turn_rad, target_m,
+                        passes, most, converged_rad)
+    a_rest = wrap_pi(alpha - f * turn_rad)                   # as switch_heading_rad
+    rest = Layout(layout.beacon_ids[1:], rest_x, 0.0, 0.0, fov)
+    if root_only:
+        with np.errstate(all="ignore"):
+            miss = _converged_m(rest, a_rest, spacing_m, (x, y), converged_rad) - target_m
+        f = np.where(np.abs(miss) <= root_tol_m, f, math.nan)
+    f = np.where(live, f, math.nan)
+    ok = np.isfinite(f)
+    if not ok.any():
+        return none
+    with np.errstate(all="ignore"):
+        c = chain(rest, np.where(ok, a_rest, 0.0), n_segments=min(len(rest_x),
+                                                                  _ACROSS_SEGMENTS - 1),
+                  start_m=(x, y))
+    least = np.minimum(_least_clearances_m(frame, line, layout.beacon_x_m, first, 1, samples),
+                       _least_clearances_m(frame, line, rest_x, c, _ACROSS_SEGMENTS - 1,
+                                           samples))
+    return f, np.where(ok, least, -math.inf), x, y, alpha
 
 
 def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: float,
@@ -530,10 +657,11 @@ def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: f
     comes least near the line, as :func:`_deferred` returns it, or None.
 
     A grid over the early shares that keep the corner's beacon in view (only splits whose
-    rest converges to the target), then around its best: where some early share keeps the
-    path as far from the line as the switch is (``cap_m``, no path can do better), the
-    smallest such share (bisection toward 0: the least step that does not dip), else
-    golden-section steps to the best. ``most``: the largest share tried for the rest.
+    rest converges to the target), then around its best, each time a finer grid worked out
+    at once: where some early share keeps the path as far from the line as the switch is
+    (``cap_m``, no path can do better), toward the smallest such share (the least step
+    that does not dip), else toward the best. ``most``: the largest share tried for the
+    rest.
     """
     c0 = alpha_rad + turn_rad - layout.theta1_rad      # the look from the carried course
     margin = _EARLY_LOOK_MARGIN_RAD
@@ -541,53 +669,56 @@ def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: f
     hi = min(_EARLY_RANGE[1], (c0 - margin) / turn_rad)
     if not lo < hi:
         return None
-    memo: dict[float, tuple | None] = {}
+    memo: dict[float, float] = {}
 
-    def score(e: float) -> float:
-        if e not in memo:
-            memo[e] = _deferred(frame, line, layout, spacing_m, alpha_rad, turn_rad, target_m,
-                                e, root_only=True, samples=_FINE_PATH_SAMPLES, most=most,
-                                passes=1, root_tol_m=_SEARCH_TARGET_M)
-        got = memo[e]
-        return -math.inf if got is None else min(got[2], cap_m)
+    def scores(es) -> list[float]:
+        todo = np.array([e for e in es if e not in memo])
+        if len(todo):
+            least = _deferred_many(frame, line, layout, spacing_m, alpha_rad, turn_rad,
+                                   target_m, todo, True, _FINE_PATH_SAMPLES, most, 1,
+                                   _SEARCH_TARGET_M, _SEARCH_CONVERGED_RAD)[1]
+            memo.update(zip(todo.tolist(), np.minimum(least, cap_m).tolist(), strict=True))
+        return [memo[e] for e in es]
 
     def _final(e: float):       # the search solves the rest's share in one pass; this in full
         got = _deferred(frame, line, layout, spacing_m, alpha_rad, turn_rad, target_m, e,
                         root_only=True, samples=_FINE_PATH_SAMPLES, most=most)
-        return memo[e] if got is None else got
+        if got is None:
+            got = _deferred(frame, line, layout, spacing_m, alpha_rad, turn_rad, target_m, e,
+                            root_only=True, samples=_FINE_PATH_SAMPLES, most=most, passes=1,
+                            root_tol_m=_SEARCH_TARGET_M)
+        return got
 
     grid = sorted({*(float(e) for e in np.linspace(lo, hi, _EARLY_GRID)),
                    *((0.0,) if lo < 0.0 < hi else ())})
-    scores = [score(e) for e in grid]
-    best = max(scores)
+    got = scores(grid)
+    best = max(got)
     if best == -math.inf:
         return None
     if best >= cap_m:
         # the plateau's edge nearest 0: between the capped share nearest 0 and the next
-        # share toward 0 (one that dips, or 0 itself)
-        on = min((e for e, x in zip(grid, scores, strict=True) if x >= cap_m), key=abs)
+        # share toward 0 (one that dips, or 0 itself), narrowed by finer grids
+        on = min((e for e, x in zip(grid, got, strict=True) if x >= cap_m), key=abs)
         toward = [e for e in grid if abs(e) < abs(on) and (e <= 0.0) == (on <= 0.0)]
         if toward:
             off = max(toward, key=abs)
             for _ in range(_EARLY_REFINE):
-                mid = 0.5 * (on + off)
-                if score(mid) >= cap_m:
-                    on = mid
+                inner = [float(e) for e in np.linspace(off, on, _REFINE_GRID + 2)[1:-1]]
+                capped = [e for e, x in zip(inner, scores(inner), strict=True) if x >= cap_m]
+                if capped:        # the first capped share from off's side
+                    k = inner.index(capped[0])
+                    on, off = capped[0], (inner[k - 1] if k else off)
                 else:
-                    off = mid
+                    off = inner[-1]
         return _final(on)
-    j = scores.index(best)
+    j = got.index(best)
     a, b = grid[max(j - 1, 0)], grid[min(j + 1, len(grid) - 1)]
-    g = (math.sqrt(5.0) - 1.0) / 2.0
-    u, v = b - g * (b - a), a + g * (b - a)
     for _ in range(_EARLY_REFINE):
-        if score(u) >= score(v):
-            b, v = v, u
-            u = b - g * (b - a)
-        else:
-            a, u = u, v
-            v = a + g * (b - a)
-    return _final(max(memo, key=score))
+        inner = [float(e) for e in np.linspace(a, b, _REFINE_GRID + 2)]
+        got = scores(inner)
+        j = got.index(max(got))
+        a, b = inner[max(j - 1, 0)], inner[min(j + 1, len(inner) - 1)]
+    return _final(max(memo, key=memo.__getitem__))
 
 
 def _failed_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: float,

@@ -103,7 +103,9 @@ def plan_scenario(scenario: Scenario, skip_beacons: frozenset[int] = frozenset()
     layout = scenario.layout.without(skip_beacons)
     first_layout, reason = layout, ""
     state = None                          # (north, east, alpha, azimuth) at the last switch
-    corners = scenario.corner_schedule()
+    # with no beacon failed, no corner's contingencies are flown: not solved (on a long
+    # winding path they are half the work)
+    corners = scenario.corner_schedule(contingencies=bool(skip_beacons))
     steps = scenario.place_course_steps(corners)
     skips = scenario.skip_course_steps(corners)
     after = scenario.after_skip_course_steps(corners)
