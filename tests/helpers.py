@@ -87,6 +87,29 @@ def curved_case(n: int, bend_deg: float, every: int = 5, speed_m_s: float = 5.0,
     return doc
 
 
+def winding_case(n: int, bend_deg: float, every: int = 5, speed_m_s: float = 5.0,
+                 **sections) -> dict:
+    """:func:`curved_case`'s layout, but the wall bends by ``bend_deg`` away from the
+    vehicle and back, then toward it and back, every ``every`` beacons (a winding tunnel:
+    half the corners away from the vehicle); ids cycle through 0..49."""
+    doc = case1(**sections)
+    beacons, north, east, az, turn = [], 7.0, 0.0, 0.0, 1.0
+    for i in range(n):
+        if i and i % every == 0:
+            if az == 0.0:
+                az, turn = turn * bend_deg, -turn
+            else:
+                az = 0.0
+        if i:
+            north += 5.0 * math.cos(math.radians(az))
+            east += 5.0 * math.sin(math.radians(az))
+        beacons.append({"id": i % 50, "north_m": round(north, 9), "east_m": round(east, 9),
+                        "wall_deg": az})
+    doc["beacons"] = beacons
+    doc["vehicle"]["speed_m_s"] = speed_m_s
+    return doc
+
+
 def write_yaml(tmp_path: Path, doc, name: str = "scenario.yaml") -> Path:
     path = tmp_path / name
     path.write_text(doc if isinstance(doc, str) else yaml.safe_dump(doc, sort_keys=False))

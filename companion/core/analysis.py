@@ -132,13 +132,15 @@ def chain(layout: Layout, alpha1_rad, sigma_max_rad=None, n_segments: int | None
             xs.append(xs[-1] + spacing)
     sin_sm = np.sin(sm)
     x, y = _start(layout, alpha.shape, start_m)
-    rows: dict[str, list[np.ndarray]] = {k: [] for k in Chain.__dataclass_fields__}
+    rows = []
     for k in range(n):
         seg = _segment(xs[k], x, y, alpha, sm, sin_sm)
-        for name, val in zip(Chain.__dataclass_fields__, seg, strict=True):
-            rows[name].append(val)
+        rows.append(seg)
         x, y, alpha = seg[9], seg[8], seg[4]                    # eq. 19
-    return Chain(**{k: np.stack(v) for k, v in rows.items()})
+    # one array of (segment, field, ...), each field a view of it
+    table = np.array(rows, dtype=float).reshape((n, len(Chain.__dataclass_fields__))
+                                                + alpha.shape)
+    return Chain(*(table[:, i] for i in range(table.shape[1])))
 
 
 def _start(layout: Layout, shape, start_m):

@@ -73,6 +73,12 @@ _EARLY_RANGE = (-0.5, 1.0)
 _EARLY_GRID = 9
 _EARLY_REFINE = 2
 _REFINE_GRID = 15
+#: ... or, where some share does not dip, toward the least such share, to this (a share of
+#: the turn), in rounds of a grid and a cluster at the linear estimate of the edge
+_EARLY_TOL = 1e-3
+_EARLY_EDGE_ROUNDS = 4
+_EDGE_GRID = 7
+_EDGE_CLUSTER = 6
 #: the early step keeps the corner's beacon this far inside the field of view, radians
 _EARLY_LOOK_MARGIN_RAD = math.radians(5.0)
 #: a split's second share must be a root: its flight converges this near the target, m
@@ -669,7 +675,7 @@ def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: f
     hi = min(_EARLY_RANGE[1], (c0 - margin) / turn_rad)
     if not lo < hi:
         return None
-    memo: dict[float, float] = {}
+    memo: dict[float, float] = {}        # early share -> least clearance (-inf: None)
 
     def scores(es) -> list[float]:
         todo = np.array([e for e in es if e not in memo])
@@ -677,8 +683,8 @@ def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: f
             least = _deferred_many(frame, line, layout, spacing_m, alpha_rad, turn_rad,
                                    target_m, todo, True, _FINE_PATH_SAMPLES, most, 1,
                                    _SEARCH_TARGET_M, _SEARCH_CONVERGED_RAD)[1]
-            memo.update(zip(todo.tolist(), np.minimum(least, cap_m).tolist(), strict=True))
-        return [memo[e] for e in es]
+            memo.update(zip(todo.tolist(), least.tolist(), strict=True))
+        return [min(memo[e], cap_m) for e in es]
 
     def _final(e: float):       # the search solves the rest's share in one pass; this in full
         got = _deferred(frame, line, layout, spacing_m, alpha_rad, turn_rad, target_m, e,
@@ -697,19 +703,11 @@ def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: f
         return None
     if best >= cap_m:
         # the plateau's edge nearest 0: between the capped share nearest 0 and the next
-        # share toward 0 (one that dips, or 0 itself), narrowed by finer grids
+        # share toward 0 (one that dips, or 0 itself)
         on = min((e for e, x in zip(grid, got, strict=True) if x >= cap_m), key=abs)
         toward = [e for e in grid if abs(e) < abs(on) and (e <= 0.0) == (on <= 0.0)]
         if toward:
-            off = max(toward, key=abs)
-            for _ in range(_EARLY_REFINE):
-                inner = [float(e) for e in np.linspace(off, on, _REFINE_GRID + 2)[1:-1]]
-                capped = [e for e, x in zip(inner, scores(inner), strict=True) if x >= cap_m]
-                if capped:        # the first capped share from off's side
-                    k = inner.index(capped[0])
-                    on, off = capped[0], (inner[k - 1] if k else off)
-                else:
-                    off = inner[-1]
+            on = _plateau_edge(scores, memo, cap_m, max(toward, key=abs), on)
         return _final(on)
     j = got.index(best)
     a, b = grid[max(j - 1, 0)], grid[min(j + 1, len(grid) - 1)]
@@ -718,7 +716,50 @@ def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: f
         got = scores(inner)
         j = got.index(max(got))
         a, b = inner[max(j - 1, 0)], inner[min(j + 1, len(inner) - 1)]
-    return _final(max(memo, key=memo.__getitem__))
+    return _final(max(memo, key=lambda e: min(memo[e], cap_m)))
+
+
+def _edge_estimate(memo: dict, cap_m: float, off: float, on: float) -> float | None:
+    """Where the least clearance reaches ``cap_m`` between ``off`` and ``on``, extrapolated
+    along the line through ``off`` and the nearest share worked out beyond it (the path's
+    least rises toward the cap and stops there: a line from ``off`` to ``on`` would cut the
+    corner); None when there is no such share, or the least does not rise toward ``on``."""
+    width = on - off
+    beyond = [e for e, v in memo.items() if (e - off) / width < 0.0 and math.isfinite(v)]
+    v_off = memo[off]
+    if not beyond or not math.isfinite(v_off):
+        return None
+    e2 = max(beyond, key=lambda e: (e - off) / width)          # the nearest beyond off
+    rise = (v_off - memo[e2]) / (off - e2)
+    if not rise * width > 0.0:
+        return None
+    return off + (cap_m - v_off) / rise
+
+
+def _plateau_edge(scores, memo: dict, cap_m: float, off: float, on: float) -> float:
+    """The early share nearest ``off`` (a share whose path dips under ``cap_m``) of those
+    whose path does not (``on`` is one), to :data:`_EARLY_TOL`: each round works out at once
+    a grid between the two and a cluster around where the least clearance reaches the cap
+    (:func:`_edge_estimate`; when the cluster brackets the edge one round does), and keeps
+    the two shares either side of the first that does not dip."""
+    for _ in range(_EARLY_EDGE_ROUNDS):
+        width = on - off
+        if abs(width) <= _EARLY_TOL:
+            break
+        pts = {float(e) for e in np.linspace(off, on, _EDGE_GRID + 2)[1:-1]}
+        est = _edge_estimate(memo, cap_m, off, on)
+        if est is not None:
+            step = math.copysign(0.5 * _EARLY_TOL, width)
+            pts |= {est + k * step for k in range(-_EDGE_CLUSTER, _EDGE_CLUSTER + 1)}
+        inner = sorted((e for e in pts if 0.0 < (e - off) / width < 1.0),
+                       key=lambda e: (e - off) / width)
+        capped = [e for e, x in zip(inner, scores(inner), strict=True) if x >= cap_m]
+        if capped:            # the first that does not dip, from off's side
+            k = inner.index(capped[0])
+            on, off = capped[0], (inner[k - 1] if k else off)
+        else:
+            off = inner[-1]
+    return on
 
 
 def _failed_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: float,

@@ -166,6 +166,8 @@ class BrokenLine:
             hi[p] = a.ned2wall(*corner)[0]
             lo[p + 1] = b.ned2wall(*corner)[0]
         bounds = tuple(zip(lo, hi, strict=True))
+        if len(frames) <= SCAN_PIECES:          # every piece is tried: no grid needed
+            return cls(frames, bounds)
         return cls(frames, bounds, *_piece_cells(frames, bounds))
 
     def clearance_m(self, north_m: float, east_m: float) -> float:
@@ -182,6 +184,8 @@ class BrokenLine:
         if len(frames) == 1:               # a straight line (every tick of most flights)
             y = frames[0].ned2wall(north_m, east_m)[1]
             return (y if abs(y) < math.inf else math.inf), 0
+        if len(frames) <= SCAN_PIECES:
+            return self._nearest_of(range(len(frames)), north_m, east_m)
         # the pieces that can be nearest: those indexed near this cell and the unbounded
         # ones; when none is within PIECE_REACH_M, any may be (see _piece_cells)
         near = self._cells.get((math.floor(north_m / PIECE_CELL_M),
@@ -237,6 +241,8 @@ class BrokenLine:
 #: layout; a point farther from every piece than that tries the whole line
 PIECE_CELL_M = 10.0
 PIECE_REACH_M = 10.0
+#: a line of this many pieces or fewer (a corner's neighbourhood) tries every piece
+SCAN_PIECES = 6
 #: two pieces whose distances differ by less than this are a tie, and the first is the
 #: nearest (outside an outer corner both are the distance to the corner, equal but for the
 #: rounding of hypot, which differs between math and numpy)

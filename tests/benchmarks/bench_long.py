@@ -5,7 +5,8 @@ Targets: the same flight with 5 and with 500 beacons ahead costs the same per ti
 20 %, the companion's and the stub's; `simulate` of 200 beacons >= 100 x real time; the
 camera's LANDING_TARGETs at 50 Hz within a 921,600-baud link (about 92 KB/s), any layout.
 Also `plan` of 1,000 beacons (target: well under a second). Run:
-``.venv/bin/python -m tests.benchmarks.bench_long [RUNS]``
+``.venv/bin/python -m tests.benchmarks.bench_long [RUNS]`` (``... bench_long plan``: the
+plans alone)
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from companion.core.guidance import BearingSample, SequentialPN
 from sitl_stub.sensor import BeaconSensor
 from sitl_stub.wire import FrameEncoder
 from tests.benchmarks import bench_simulate
-from tests.helpers import ROOT, curved_case, long_case
+from tests.helpers import ROOT, curved_case, long_case, winding_case
 
 #: what a 921,600-baud serial link carries: 10 bits a byte on the wire
 LINK_BYTES_S = 921_600 / 10
@@ -98,22 +99,45 @@ def simulate_long(n: int = 200, runs: int = 5) -> None:
 
 def plan_long(n: int = 1000) -> float:
     """Seconds for `plan` of ``n`` beacons, the whole command (Python's start-up in it)."""
+    return plan_command(long_case(n, id_cycle=200))
+
+
+def plan_command(doc, repeats: int = 1) -> float:
+    """Seconds for `plan` of a scenario, the whole command (Python's start-up in it), the
+    best of ``repeats``."""
+    best = math.inf
     with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / f"long_{n}.yaml"
-        path.write_text(yaml.safe_dump(long_case(n, id_cycle=200), sort_keys=False))
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "companion", "plan", str(path)], cwd=ROOT,
-                       check=True, capture_output=True)
-        return time.perf_counter() - t0
+        path = Path(d) / "plan.yaml"
+        path.write_text(yaml.safe_dump(doc, sort_keys=False))
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "companion", "plan", str(path)], cwd=ROOT,
+                           check=True, capture_output=True)
+            best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def plans() -> None:
+    """`plan` of 1,000 beacons: straight, a gentle curve, and winding paths (the wall bends
+    away and back, toward and back, every 5 beacons: 199 corners, half of them away, where
+    "auto" searches a split from about 6 deg of bend on)."""
+    print(f"plan of 1,000 beacons, the whole command: {plan_long():.2f} s (target well under 1 s)")
+    print(f"plan of a 1,000-beacon curve (1.5 deg every 5 beacons), in-process: "
+          f"{plan_curve():.2f} s")
+    for bend in (1.5, 5.0, 8.0, 15.0):
+        print(f"plan of a 1,000-beacon winding path ({bend:g} deg bends every 5 beacons), the "
+              f"whole command: {plan_command(winding_case(1000, bend), 3):.2f} s (best of 3)")
 
 
 def plan_curve(n: int = 1000, bend_deg: float = 1.5) -> float:
     """Seconds for the closed form of a curve of ``n`` beacons turning ``bend_deg`` every
     fifth (``plan_scenario`` in this process, each corner's share solved), best of three."""
+    from companion import config
     from companion.core.plan import plan_scenario
     sc = parse_scenario(curved_case(n, bend_deg))
     best = math.inf
     for _ in range(3):
+        config._corner_schedule.cache_clear()       # solved each time, not served
         t0 = time.perf_counter()
         plan_scenario(sc)
         best = min(best, time.perf_counter() - t0)
@@ -156,11 +180,12 @@ def main(runs: int = 5) -> None:
     bps = landing_target_bytes_s()
     print(f"stub camera at its cap (16 targets, 50 Hz): {bps / 1e3:.1f} KB/s of LANDING_TARGET,"
           f" {100 * bps / LINK_BYTES_S:.0f} % of a 921,600-baud link")
-    print(f"plan of 1,000 beacons, the whole command: {plan_long():.2f} s (target well under 1 s)")
-    print(f"plan of a 1,000-beacon curve (1.5 deg every 5 beacons), in-process: "
-          f"{plan_curve():.2f} s")
+    plans()
     simulate_long(200, runs)
 
 
 if __name__ == "__main__":
-    main(*(int(a) for a in sys.argv[1:2]))
+    if sys.argv[1:2] == ["plan"]:
+        plans()
+    else:
+        main(*(int(a) for a in sys.argv[1:2]))
