@@ -488,3 +488,25 @@ def test_a_plan_with_no_beacon_failed_solves_no_contingencies():
     plan = plan_scenario(sc)
     assert plan.corners == own                                    # solved without them
     assert plan_scenario(sc, frozenset({6})).corners == full
+
+
+@given(st.lists(st.lists(st.one_of(st.floats(-2.0, 2.0), st.just(0.0), st.just(math.nan),
+                                   st.just(math.inf)), min_size=17, max_size=17),
+                min_size=1, max_size=12))
+def test_a_grid_pass_brackets_every_row_as_it_would_alone(rows):
+    """The root search's grid pass, all rows at once (``corners._brackets``), gives each row
+    what the one-row rule (``corners._bracket``) gives it: nothing finite, the point nearest
+    the target, or the two points around the first change of sign among its finite points
+    (rows with gaps of non-finite points between finite ones too)."""
+    import numpy as np
+    d = np.array(rows, dtype=float)
+    f = np.linspace(0.0, 1.0, d.shape[1]) + np.arange(len(d))[:, None]
+    kind, at, d_at = corners._brackets(f, d)
+    for i in range(len(d)):
+        alone = corners._bracket(f[i], d[i])
+        if alone is None:
+            assert kind[i] == 0
+        elif isinstance(alone, float):
+            assert kind[i] == 1 and at[i, 0] == alone
+        else:
+            assert kind[i] == 2 and (*at[i], *d_at[i]) == alone

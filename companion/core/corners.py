@@ -296,17 +296,12 @@ def solve_fractions(beacon_x_m, start_x_m, start_y_m, fov_rad: float, spacing_m:
         d = _converged_m(piece, alpha_rad[rows, None] + (1.0 - f) * turn_rad, spacing_m,
                          (start_x_m[rows, None], start_y_m[rows, None]),
                          converged_rad) - target_m
-        bracketed = []
-        for i, r in enumerate(rows):
-            got = _bracket(f[i], d[i])
-            if got is None:
-                continue
-            if isinstance(got, float):
-                out[r] = got
-                continue
-            lo[r], hi[r], d_lo[r], d_hi[r] = got
-            bracketed.append(r)
-        rows = np.array(bracketed, dtype=int)
+        kind, at, d_at = _brackets(f, d)
+        out[rows[kind == 1]] = at[kind == 1, 0]
+        two = kind == 2
+        hit = rows[two]
+        lo[hit], hi[hit], d_lo[hit], d_hi[hit] = at[two, 0], at[two, 1], d_at[two, 0], d_at[two, 1]
+        rows = hit
     # d is smooth and nearly linear in f: the root between the bracketing two
     out[rows] = lo[rows] + (hi[rows] - lo[rows]) * d_lo[rows] / (d_lo[rows] - d_hi[rows])
     return out
@@ -318,6 +313,45 @@ def _converged_m(layout: Layout, alpha_rad, spacing_m: float, start_m=None,
     about 1e-9 m with the default ``converged_rad``), metres."""
     return converged_clearance_m(layout, alpha_rad, spacing_m, converged_rad, start_m=start_m,
                                  tail=True)
+
+
+def _brackets(f: np.ndarray, d: np.ndarray):
+    """:func:`_bracket` of every row of a grid pass at once.
+
+    Returns
+    -------
+    kind : ndarray of int
+        0: no point finite; 1: no change of sign (``at[:, 0]`` the point nearest the
+        target); 2: ``at`` and ``d_at`` the two points around the first change.
+    at, d_at : ndarray, shape (rows, 2)
+    """
+    rows = len(f)
+    kind, at, d_at = np.zeros(rows, dtype=int), np.zeros((rows, 2)), np.zeros((rows, 2))
+    ok = np.isfinite(d)
+    sign = np.sign(d)
+    change = ok[:, :-1] & ok[:, 1:] & (sign[:, :-1] != sign[:, 1:])
+    # a row whose finite points are one run: its first change between neighbours is the
+    # first between its finite points (any other row is worked out by itself)
+    one_run = ok[:, 0] + (~ok[:, :-1] & ok[:, 1:]).sum(axis=1) <= 1
+    has = change.any(axis=1)
+    k = np.arange(rows)
+    flat = one_run & ok.any(axis=1) & ~has
+    at[flat, 0] = f[k[flat], np.where(ok, np.abs(d), math.inf).argmin(axis=1)[flat]]
+    kind[flat] = 1
+    two = one_run & has
+    j = change.argmax(axis=1)[two]
+    at[two] = np.stack((f[k[two], j], f[k[two], j + 1]), axis=1)
+    d_at[two] = np.stack((d[k[two], j], d[k[two], j + 1]), axis=1)
+    kind[two] = 2
+    for i in np.flatnonzero(~one_run):
+        got = _bracket(f[i], d[i])
+        if got is None:
+            continue
+        if isinstance(got, float):
+            kind[i], at[i, 0] = 1, got
+        else:
+            kind[i], at[i], d_at[i] = 2, got[:2], got[2:]
+    return kind, at, d_at
 
 
 def _bracket(f: np.ndarray, d: np.ndarray):
