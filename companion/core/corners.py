@@ -615,15 +615,21 @@ def _deferred(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: flo
         (the corner's beacon must be in view from the course carried into the switch, where
         the flight acquires it, and from the stepped one).
     """
-    f, least, x, y, alpha = _deferred_many(frame, line, layout, spacing_m, alpha_rad, turn_rad,
-                                           target_m, np.array([float(early)]), root_only,
-                                           samples, most, passes, root_tol_m)
-    if math.isnan(f[0]):
+    f, least, x, y, alpha, _miss = _deferred_many(frame, line, layout, spacing_m, alpha_rad,
+                                                  turn_rad, target_m, np.array([float(early)]),
+                                                  root_only, samples, most, passes,
+                                                  root_tol_m)
+    return _deferred_of(layout, turn_rad, early, f[0], least[0], x[0], y[0], alpha[0])
+
+
+def _deferred_of(layout: Layout, turn_rad: float, early: float, f, least, x, y, alpha):
+    """:func:`_deferred`'s tuple from one row of :func:`_deferred_many` (None: nan share)."""
+    if math.isnan(f):
         return None
-    rest = Layout(layout.beacon_ids[1:], layout.beacon_x_m[1:], float(x[0]), float(y[0]),
+    rest = Layout(layout.beacon_ids[1:], layout.beacon_x_m[1:], float(x), float(y),
                   layout.sigma_max_rad)
-    a_rest = switch_heading_rad(float(alpha[0]), 1.0, 0.0, 0.0, float(f[0]) * turn_rad)
-    return float(f[0]), _chain(rest, a_rest), float(least[0]), rest, float(alpha[0]), early
+    a_rest = switch_heading_rad(float(alpha), 1.0, 0.0, 0.0, float(f) * turn_rad)
+    return float(f), _chain(rest, a_rest), float(least), rest, float(alpha), early
 
 
 def _remeasured(frame: WallFrame, line: BrokenLine, layout: Layout, alpha_rad: float,
@@ -649,14 +655,15 @@ def _deferred_many(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m
     -------
     tuple of ndarray
         A row per early share: the rest's share (nan: None), the least clearance across the
-        corner (-inf: None), and the next switch's place (x, y, metres) and heading before
-        its step (radians).
+        corner (-inf: None), the next switch's place (x, y, metres) and heading before its
+        step (radians), and how far the rest's flight converges from the target (metres;
+        nan unless ``root_only``).
     """
     theta, fov = layout.theta1_rad, layout.sigma_max_rad
     carried = alpha_rad + turn_rad
     stepped = carried - early * turn_rad
     nan = np.full(early.shape, math.nan)
-    none = (nan, np.full(early.shape, -math.inf), nan, nan, nan)
+    none = (nan, np.full(early.shape, -math.inf), nan, nan, nan, nan)
     if not (-HALF_PI < theta < 0.0 and layout.start_y_m > 0.0 and 0.0 < carried - theta < fov):
         return none
     stepped = np.where((stepped - theta > 0.0) & (stepped - theta < fov), stepped, math.nan)
@@ -672,6 +679,7 @@ def _deferred_many(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m
                         passes, most, converged_rad)
     a_rest = wrap_pi(alpha - f * turn_rad)                   # as switch_heading_rad
     rest = Layout(layout.beacon_ids[1:], rest_x, 0.0, 0.0, fov)
+    miss = nan
     if root_only:
         with np.errstate(all="ignore"):
             miss = _converged_m(rest, a_rest, spacing_m, (x, y), converged_rad) - target_m
@@ -687,7 +695,7 @@ def _deferred_many(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m
     least = np.minimum(_least_clearances_m(frame, line, layout.beacon_x_m, first, 1, samples),
                        _least_clearances_m(frame, line, rest_x, c, _ACROSS_SEGMENTS - 1,
                                            samples))
-    return f, np.where(ok, least, -math.inf), x, y, alpha
+    return f, np.where(ok, least, -math.inf), x, y, alpha, miss
 
 
 def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: float,
@@ -710,17 +718,26 @@ def _best_split(frame: WallFrame, line: BrokenLine, layout: Layout, spacing_m: f
     if not lo < hi:
         return None
     memo: dict[float, float] = {}        # early share -> least clearance (-inf: None)
+    solved: dict[float, tuple] = {}      # early share -> a _deferred_many row, solved in full
 
-    def scores(es) -> list[float]:
+    def scores(es, full: bool = False) -> list[float]:
+        """The shares' least clearances, capped; ``full``: the rest's share solved as
+        _final solves it (the search's last round: its result needs no second solve)."""
         todo = np.array([e for e in es if e not in memo])
         if len(todo):
-            least = _deferred_many(frame, line, layout, spacing_m, alpha_rad, turn_rad,
-                                   target_m, todo, True, _FINE_PATH_SAMPLES, most, 1,
-                                   _SEARCH_TARGET_M, _SEARCH_CONVERGED_RAD)[1]
-            memo.update(zip(todo.tolist(), least.tolist(), strict=True))
+            got = _deferred_many(frame, line, layout, spacing_m, alpha_rad, turn_rad,
+                                 target_m, todo, True, _FINE_PATH_SAMPLES, most,
+                                 _PASSES if full else 1, _SEARCH_TARGET_M,
+                                 _CONVERGED_RAD if full else _SEARCH_CONVERGED_RAD)
+            memo.update(zip(todo.tolist(), got[1].tolist(), strict=True))
+            if full:
+                solved.update((e, row) for e, *row in zip(todo.tolist(), *got, strict=True))
         return [min(memo[e], cap_m) for e in es]
 
     def _final(e: float):       # the search solves the rest's share in one pass; this in full
+        if e in solved and math.isfinite(solved[e][0]):    # as in full (a root to 1e-2 m)
+            f, least, x, y, alpha, _miss = solved[e]
+            return _deferred_of(layout, turn_rad, e, f, least, x, y, alpha)
         got = _deferred(frame, line, layout, spacing_m, alpha_rad, turn_rad, target_m, e,
                         root_only=True, samples=_FINE_PATH_SAMPLES, most=most)
         if got is None:
@@ -787,7 +804,7 @@ def _plateau_edge(scores, memo: dict, cap_m: float, off: float, on: float) -> fl
             pts |= {est + k * step for k in range(-_EDGE_CLUSTER, _EDGE_CLUSTER + 1)}
         inner = sorted((e for e in pts if 0.0 < (e - off) / width < 1.0),
                        key=lambda e: (e - off) / width)
-        capped = [e for e, x in zip(inner, scores(inner), strict=True) if x >= cap_m]
+        capped = [e for e, x in zip(inner, scores(inner, True), strict=True) if x >= cap_m]
         if capped:            # the first that does not dip, from off's side
             k = inner.index(capped[0])
             on, off = capped[0], (inner[k - 1] if k else off)
