@@ -148,13 +148,16 @@ MAX_RESYNCS = 512
 _START = re.compile(b"[\xfd\xfe]")
 
 
-def _frame_end(data: bytes, i: int, n: int, known_only: bool = False) -> int:
+def _frame_end(data: bytes, i: int, n: int, known_only: bool = False,
+               look_inside: bool = True) -> int:
     """The end of the whole frame at ``i`` with a good CRC (MAVLink 2, signed or not, or
     MAVLink 1), or -1: garbage, a stray start byte, unknown incompat flags, a frame cut off
     by the datagram's end or with a bad CRC. A message this dialect does not know (its CRC
     extra unknown) is taken when its CRC fits one of the 256 extras, it ends where the
     datagram ends or another frame starts, and no known frame whose CRC checks starts
-    inside it; ``known_only``: it is not."""
+    inside it and ends where the datagram ends or another whole frame that checks starts;
+    ``known_only``: it is not; ``look_inside`` False: the frames inside it are not searched
+    (one level deep, whatever a stranger nests)."""
     if data[i] == _V2:
         if i + 10 > n or data[i + 2] & ~_SIGNED:
             return -1
@@ -178,10 +181,10 @@ def _frame_end(data: bytes, i: int, n: int, known_only: bool = False) -> int:
                 _CRC.unpack_from(data, crc_end - 2)[0]
                 ^ (_mcrf4xx(data[i + 1:crc_end - 2], 0xFFFF) >> 8)) not in _LAST_STEP:
             return -1
-        j = _next_start(data, i + 1)    # and it does not swallow a frame that checks and
-        while j < end:                  # ends where a frame starts, or the datagram does
-            inner = _frame_end(data, j, n, True)
-            if inner >= 0 and (inner == n or data[inner] == _V2 or data[inner] == _V1):
+        j = _next_start(data, i + 1) if look_inside else end
+        while j < end:      # and it does not swallow a frame that checks and is followed by
+            inner = _frame_end(data, j, n, True)        # one that checks (or the end)
+            if inner >= 0 and (inner == n or _frame_end(data, inner, n, False, False) >= 0):
                 return -1
             j = _next_start(data, j + 1)
         return end

@@ -443,3 +443,39 @@ def test_a_datagram_of_start_bytes_costs_a_bounded_search(monkeypatch, garbage):
         starts = calls[(mod, "next_start" if mod.startswith("companion") else "_next_start")]
         assert starts <= wire.MAX_RESYNCS + 1, (mod, starts)
         assert calls[(mod, "_mcrf4xx")] <= 2 * (wire.MAX_RESYNCS + 1), calls
+
+
+def _phantom_at_a_start_byte() -> bytes:
+    """ArduPilot's AHRS whose payload holds a MAVLink 1 DEBUG frame that checks and ends on
+    a 0xFE inside the same payload (a start byte that begins no frame), then a
+    LANDING_TARGET. All of it is valid MAVLink: pymavlink reads AHRS, then the target."""
+    import struct
+
+    from pymavlink.dialects.v20 import ardupilotmega as A
+    ahrs = A.MAVLink_ahrs_message
+    debug = M.MAVLink_debug_message
+    body = struct.pack("<IfB", 1234, 5.0, 1)
+    head = bytes((0xFE, len(body), 7, 7, 7, debug.id))
+    inner = head + body + struct.pack(
+        "<H", M.mcrf4xx(head[1:] + body + bytes((debug.crc_extra,)), 0xFFFF))
+    pay = bytearray(b"\x11" * ahrs.unpacker.size)
+    pay[4:4 + len(inner)] = inner
+    pay[4 + len(inner)] = 0xFE                  # where the phantom ends: a start byte
+    lt = M.MAVLink_landing_target_message(
+        123456, 0, M.MAV_FRAME_BODY_FRD, 0.1, 0.0, 0, 0, 0, 0, 0, 0, [1, 0, 0, 0],
+        M.LANDING_TARGET_TYPE_LIGHT_BEACON, 0)
+    return _v2(ahrs, bytes(pay)) + _v2(M.MAVLink_landing_target_message, lt.unpacker.pack(
+        lt.time_usec, lt.angle_x, lt.angle_y, lt.distance, lt.size_x, lt.size_y, lt.target_num,
+        lt.frame, lt.x, lt.y, lt.z, *lt.q, lt.type, lt.position_valid))
+
+
+def test_a_frame_that_checks_inside_an_unknown_one_and_ends_at_a_stray_start_byte():
+    """A chance frame that checks inside an unknown message and ends on a start byte that
+    begins no frame that checks vetoes nothing (it once did: the unknown message was lost
+    and the phantom DEBUG passed on to pymavlink); both ends agree."""
+    data = _phantom_at_a_start_byte()
+    frames, rest, bad = wire.split(data, link._FAST, unused=link._UNUSED)
+    assert [f.msg_id for f in frames] == [M.MAVLINK_MSG_ID_LANDING_TARGET] and bad == 0
+    assert len(rest) == 1 and rest[0][7] == 163                      # AHRS, whole
+    out = split_setpoints(data)        # the stub passes what is not a setpoint on whole
+    assert [(type(p).__name__, p[7]) for p in out] == [("bytes", 163), ("bytes", 149)], out

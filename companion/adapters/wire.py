@@ -93,13 +93,17 @@ def next_start(data: bytes, i: int) -> int:
     return len(data) if m is None else m.start()
 
 
-def _other_frame(data: bytes, i: int, n: int, known_only: bool = False) -> int:
+def _other_frame(data: bytes, i: int, n: int, known_only: bool = False,
+                 look_inside: bool = True) -> int:
     """The end of the whole, CRC-checked frame (MAVLink 2, signed or not, or MAVLink 1) at
     ``i``, for pymavlink; -1 when there is none: garbage, unknown incompat flags, a frame cut
     off by the datagram's end or with a bad CRC. A message this dialect does not know (its
     CRC extra unknown) is taken when its CRC fits one of the 256 extras, it ends where the
     datagram ends or another frame starts, and no frame of a known message whose CRC checks
-    starts inside it (pymavlink reads it as MAVLink_unknown); ``known_only``: it is not."""
+    starts inside it and ends where the datagram ends or another whole frame that checks
+    starts (pymavlink reads it as MAVLink_unknown); ``known_only``: it is not;
+    ``look_inside`` False: the frames inside it are not searched (the frame after such a
+    known one, checked: one level deep, whatever a stranger nests)."""
     c = data[i]
     if c == MAGIC_V2:
         if i + HEADER_LEN > n:
@@ -127,11 +131,10 @@ def _other_frame(data: bytes, i: int, n: int, known_only: bool = False) -> int:
                 _CRC.unpack_from(data, crc_end - CRC_LEN)[0]
                 ^ (_mcrf4xx(data[i + 1:crc_end - CRC_LEN], 0xFFFF) >> 8)) not in _LAST_STEP:
             return -1
-        j = next_start(data, i + 1)     # and it does not swallow a frame that checks and
-        while j < end:                  # ends where a frame starts, or the datagram does
-            inner = _other_frame(data, j, n, True)
-            if inner >= 0 and (inner == n or data[inner] == MAGIC_V2
-                               or data[inner] == MAGIC_V1):
+        j = next_start(data, i + 1) if look_inside else end
+        while j < end:      # and it does not swallow a frame that checks and is followed by
+            inner = _other_frame(data, j, n, True)      # one that checks (or the end)
+            if inner >= 0 and (inner == n or _other_frame(data, inner, n, False, False) >= 0):
                 return -1
             j = next_start(data, j + 1)
         return end
