@@ -111,7 +111,13 @@ def winding_case(n: int, bend_deg: float, every: int = 5, speed_m_s: float = 5.0
 
 
 def write_yaml(tmp_path: Path, doc, name: str = "scenario.yaml") -> Path:
+    """``doc`` (a mapping, or YAML text as it is) written to ``tmp_path / name``. A mapping
+    without a ``log`` section gets one in ``tmp_path``: a test's flights leave their
+    telemetry logs with the test, not in the checkout's ``logs/`` (a full run wrote 1.5 GB
+    there)."""
     path = tmp_path / name
+    if isinstance(doc, dict) and "log" not in doc:
+        doc = {**doc, "log": {"dir": str(tmp_path / "logs")}}
     path.write_text(doc if isinstance(doc, str) else yaml.safe_dump(doc, sort_keys=False))
     return path
 
