@@ -345,6 +345,13 @@ class _Batch:
         # every bearing the camera can report is ahead of the vehicle (see _measure)
         self.narrow_fov = model.sensor_fov_rad + float(np.max(np.abs(s["bias"]), initial=0.0)
                                                        ) < HALF_PI - 1e-6
+        if self.narrow_fov:     # the field of view as bounds on right / ahead (see _measure)
+            s["tan_hi"] = np.tan(model.sensor_fov_rad - s["bias"])
+            s["tan_lo"] = -np.tan(model.sensor_fov_rad + s["bias"])
+        # a dropout is u < p_drop in float64; for a float32 u, as u < the least float32 at
+        # or above p_drop (exactly the same test, in float32)
+        p32 = np.float32(self.p_drop)
+        self.p_drop32 = p32 if float(p32) >= self.p_drop else np.nextafter(p32, np.float32(2))
         s["buf_t"] = np.full((depth, n), np.inf)
         s["buf_tm"] = np.full((depth, n), np.inf)
         s["buf_anchor"] = np.zeros((depth, n), dtype=int)
@@ -466,19 +473,9 @@ class _Batch:
         ahead += de * sn
         right = de * c
         right -= dn * sn
-        if self.narrow_fov:                 # what is not ahead is not in view
-            ok &= ahead > 0.0
-            with np.errstate(divide="ignore", invalid="ignore"):
-                b = np.arctan(np.divide(right, ahead, out=right), out=right)
-        else:
-            b = np.arctan2(right, ahead, out=right)
-        b += s["bias"]
-        ok &= np.abs(b) < m.sensor_fov_rad
         ids = None if self.n == self.n_all else s["id"]       # compacted: by id
-        if u is not None:
-            ok &= ~((u if ids is None else u[:, ids]).astype(float) < self.p_drop)
-        if z is not None:
-            b += np.multiply(z if ids is None else z[:, ids], self.sigma_n64)   # in float64
+        if u is not None:                       # the dropout: u < p_drop (see __init__)
+            ok &= (u if ids is None else u[:, ids]) >= self.p_drop32
         if m.blackouts:
             blind = np.zeros(n, dtype=bool)
             for a, bb in m.blackouts:
@@ -489,7 +486,25 @@ class _Batch:
         s["buf_anchor"][slot] = anchor
         buf = s["buf_b"][slot]
         buf[:lo] = np.nan
-        buf[lo:] = np.where(ok, b, np.nan)
+        b = buf[lo:]
+        if self.narrow_fov:                 # what is not ahead is not in view
+            ok &= ahead > 0.0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                x = np.divide(right, ahead, out=right)
+            # |atan(x) + bias| < fov as bounds on x (equal but for the last bit), so that
+            # the arctan is taken only of what is kept: the others stay nan
+            ok &= x < s["tan_hi"]
+            ok &= x > s["tan_lo"]
+            b.fill(np.nan)
+            np.arctan(x, out=b, where=ok)
+            b += s["bias"]
+        else:
+            np.arctan2(right, ahead, out=b)
+            b += s["bias"]
+            ok &= np.abs(b) < m.sensor_fov_rad
+            np.copyto(b, np.nan, where=~ok)
+        if z is not None:
+            b += np.multiply(z if ids is None else z[:, ids], self.sigma_n64)   # in float64
         s["buf_full"][slot] = ok.any(axis=0)
 
     def _all_in_range(self, lo: int) -> bool:
