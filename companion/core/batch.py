@@ -253,7 +253,24 @@ def fly_batch(model: FlightModel, disp: Dispersion, params: FlightParams, draws:
     keep_tracks : int
         Keep the position at every tick of the first this many flights.
     """
+    _warm_allocator()
     return _Batch(model, disp, params, draws, record, keep_tracks).run()
+
+
+#: the block :func:`_warm_allocator` takes and gives back, bytes
+WARM_BLOCK_BYTES = 16 << 20
+
+
+def _warm_allocator() -> None:
+    """Take and give back one large block. glibc's malloc maps every block over its mmap
+    threshold afresh (128 KB in a new process) and raises the threshold to the size of a
+    mapped block when it is freed, the trim threshold to twice that. Until then a batch's
+    temporaries (400 KB a (5, 10,000) array) are mapped or trimmed and faulted in again
+    every tick: in a fresh process, until the first draw batch (13 MB) was freed, 64
+    samples in, some 35,000 page faults and 0.2-0.3 s of 10,000 flights. With this, the
+    heap serves them from the first tick (and keeps up to 32 MB free). Elsewhere: a
+    no-op."""
+    np.empty(WARM_BLOCK_BYTES, dtype=np.uint8)
 
 
 class _Batch:
