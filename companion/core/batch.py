@@ -380,6 +380,7 @@ class _Batch:
         s["cur_b"] = np.full((self.w, n), np.nan)
         s["has_cur"] = np.zeros(n, dtype=bool)
         self.s = s
+        self.places_at = None                      # see _places_at
         # the bounding box of the beacons from each place on, over every flight: north low,
         # high, east low, high (see _all_in_range)
         box = [s["bn"].min(axis=1, initial=np.inf), s["bn"].max(axis=1, initial=-np.inf),
@@ -413,6 +414,7 @@ class _Batch:
         self.vb_cols = [tuple(c[keep] for c in col) for col in self.vb_cols]
         self.n = int(keep.sum())
         self.ended = np.zeros(self.n, dtype=bool)
+        self.places_at = None
 
     def _vb_feed(self, t, pn, pe, vn, ve) -> None:
         """VelocityBias.feed for every flight at time t."""
@@ -550,7 +552,11 @@ class _Batch:
                 np.copyto(s["cur_t"], s["buf_tm"][slot], where=where)
                 if self.m.sliding:              # (else every anchor is place 0)
                     np.copyto(s["cur_anchor"], s["buf_anchor"][slot], where=where)
-                np.copyto(s["cur_b"], s["buf_b"][slot], where=where)
+                if where is True:           # the sample's own row of the ring (it is not
+                    s["cur_b"] = s["buf_b"][slot]     # written again before it is replaced)
+                else:
+                    self._own_cur_b()
+                    np.copyto(s["cur_b"], s["buf_b"][slot], where=where)
                 s["has_cur"] |= take
                 self.next_j += 1
             return
@@ -566,9 +572,17 @@ class _Batch:
                 ct = cols[take]
                 s["cur_t"][take] = s["buf_tm"][sl, ct]
                 s["cur_anchor"][take] = s["buf_anchor"][sl, ct]
+                self._own_cur_b()
                 s["cur_b"][:, take] = s["buf_b"][sl, :, ct].T
                 s["has_cur"][take] = True
             s["next_j"] = s["next_j"] + due
+
+    def _own_cur_b(self) -> None:
+        """The sample in hand as an array of its own (not a row of the ring), before it
+        is written in place."""
+        s = self.s
+        if np.may_share_memory(s["cur_b"], s["buf_b"]):
+            s["cur_b"] = s["cur_b"].copy()
 
     # --- the core, on the flights in g -------------------------------------------------
     def _acquire(self, g, start, t, yaw, inview, places, b_all, events):
@@ -660,11 +674,12 @@ class _Batch:
         with np.errstate(invalid="ignore"):
             inview = np.abs(b_all) < sig           # |side b|; nan: False
         index = s["index"]
-        rows = np.arange(self.n)
-        nxt = index + 1
-        # the next beacon never in view (before this sample): the one after it is tracked too
-        unseen = (nxt < self.n_b) & ~_at(s["seen"], np.minimum(nxt, self.n_b - 1), rows)
         if m.sliding:
+            rows = np.arange(self.n)
+            nxt = index + 1
+            # the next beacon never in view (before this sample): the one after it is
+            # tracked too
+            unseen = (nxt < self.n_b) & ~_at(s["seen"], np.minimum(nxt, self.n_b - 1), rows)
             places = s["cur_anchor"] + self.slot[:, None]
             upd = g & inview & (places > index)
             if upd.any():
@@ -675,21 +690,29 @@ class _Batch:
                 hit2 = unseen & (upd & (places == nxt + 1)).any(axis=0)
                 np.copyto(s["next2_seen"], t, where=hit2)
             k_act = index - s["cur_anchor"]
+            in_win = (k_act >= 0) & (k_act < self.w)
+            b_act = _at(b_all, np.clip(k_act, 0, self.w - 1), rows)
+            if not in_win.all():
+                b_act[~in_win] = np.nan
         else:                                   # slot = place
+            at = self._places_at()
+            seen = s["seen"]
+            unseen = at["has_nxt"] & ~seen.reshape(-1).take(at["nxt"])     # (see above)
             # "ever in view" stands for SequentialPN's "in view while after the active
             # beacon": a beacon is only passed over while it is after the active one, and
             # the active beacon only moves on, so the two agree on every beacon passed over
-            np.logical_or(s["seen"], inview, out=s["seen"], where=g)
-            hit = g & (nxt < self.n_b) & _at(inview, np.minimum(nxt, self.n_b - 1), rows)
+            if (g | self.ended).all():
+                np.logical_or(seen, inview, out=seen)
+            else:
+                np.logical_or(seen, inview, out=seen, where=g)
+            flat = inview.reshape(-1)
+            hit = g & at["has_nxt"] & flat.take(at["nxt"])
             np.copyto(s["next_seen"], t, where=hit)       # (rare: in place)
-            hit2 = g & unseen & (nxt + 1 < self.n_b) & _at(
-                inview, np.minimum(nxt + 1, self.n_b - 1), rows)
+            hit2 = g & unseen & at["has_nxt2"] & flat.take(at["nxt2"])
             np.copyto(s["next2_seen"], t, where=hit2)
-            k_act = index
-        in_win = (k_act >= 0) & (k_act < self.w)
-        b_act = _at(b_all, np.clip(k_act, 0, self.w - 1), rows)
-        if not in_win.all():
-            b_act[~in_win] = np.nan
+            b_act = b_all.reshape(-1).take(at["act"])
+            if at["out_win"] is not None:
+                b_act[at["out_win"]] = np.nan
         phase0 = s["phase"]
         tracking = g & ((phase0 == TRACKING) | (phase0 == COASTING))
         absent = np.isnan(b_act)
@@ -706,6 +729,7 @@ class _Batch:
         odd = g & ~steady & ~coast
         if odd.any():
             self._core_rows(np.nonzero(odd)[0], t, yaw, inview, events)
+            self.places_at = None               # (their indices may have moved on)
         course = _wrap(s["az"] - side * s["alpha"])
         flown = course
         ph = s["phase"]
@@ -802,6 +826,23 @@ class _Batch:
             end = lost | reached
             if end.any():
                 self._advance(end, t, yaw, inview, places, b_all, events)
+
+    def _places_at(self):
+        """With slot = place: the flat indices (as for _at) of each flight's active beacon,
+        the next and the one after, and which flights have them; kept until an index
+        changes (only on the full path, and when the arrays are compacted)."""
+        if self.places_at is None:
+            index, n, last = self.s["index"], self.n, self.n_b - 1
+            rows = np.arange(n)
+            out_win = (index < 0) | (index >= self.w)
+            self.places_at = {
+                "act": np.clip(index, 0, self.w - 1) * n + rows,
+                "out_win": out_win if out_win.any() else None,
+                "nxt": np.minimum(index + 1, last) * n + rows,
+                "has_nxt": index + 1 <= last,
+                "nxt2": np.minimum(index + 2, last) * n + rows,
+                "has_nxt2": index + 2 <= last}
+        return self.places_at
 
     def _pick(self, g):
         """np.where(g, new, old), or just new when g holds every live flight (what happens
