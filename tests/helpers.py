@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 import math
 import os
@@ -72,19 +73,9 @@ def curved_case(n: int, bend_deg: float, every: int = 5, speed_m_s: float = 5.0,
     """Case 1's first beacon, then ``n`` beacons 5 m apart along a wall that turns by
     ``bend_deg`` (positive: away from the vehicle) every ``every`` beacons: a curved
     tunnel made of straight pieces; ids cycle through 0..49."""
-    doc = case1(**sections)
-    beacons, north, east, az = [], 7.0, 0.0, 0.0
-    for i in range(n):
-        if i and i % every == 0:
-            az += bend_deg
-        if i:
-            north += 5.0 * math.cos(math.radians(az))
-            east += 5.0 * math.sin(math.radians(az))
-        beacons.append({"id": i % 50, "north_m": round(north, 9), "east_m": round(east, 9),
-                        "wall_deg": az})
-    doc["beacons"] = beacons
-    doc["vehicle"]["speed_m_s"] = speed_m_s
-    return doc
+    # each piece's direction summed as the wall turns (one addition a corner)
+    dirs = list(itertools.accumulate([0.0] + [bend_deg] * ((n - 1) // every)))
+    return _pieces_case(n, dirs.__getitem__, every, speed_m_s, **sections)
 
 
 def winding_case(n: int, bend_deg: float, every: int = 5, speed_m_s: float = 5.0,
@@ -92,14 +83,17 @@ def winding_case(n: int, bend_deg: float, every: int = 5, speed_m_s: float = 5.0
     """:func:`curved_case`'s layout, but the wall bends by ``bend_deg`` away from the
     vehicle and back, then toward it and back, every ``every`` beacons (a winding tunnel:
     half the corners away from the vehicle); ids cycle through 0..49."""
+    return _pieces_case(n, lambda k: (0.0, bend_deg, 0.0, -bend_deg)[k % 4], every,
+                        speed_m_s, **sections)
+
+
+def _pieces_case(n: int, piece_deg, every: int, speed_m_s: float, **sections) -> dict:
+    """Case 1 with ``n`` beacons 5 m apart from its first, ``every`` to a piece, piece k
+    along ``piece_deg(k)`` (its wall direction, degrees)."""
     doc = case1(**sections)
-    beacons, north, east, az, turn = [], 7.0, 0.0, 0.0, 1.0
+    beacons, north, east = [], 7.0, 0.0
     for i in range(n):
-        if i and i % every == 0:
-            if az == 0.0:
-                az, turn = turn * bend_deg, -turn
-            else:
-                az = 0.0
+        az = piece_deg(i // every)
         if i:
             north += 5.0 * math.cos(math.radians(az))
             east += 5.0 * math.sin(math.radians(az))
