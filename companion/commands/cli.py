@@ -255,6 +255,7 @@ def _plan_ahead(scenario, failed=frozenset()):
     sensor's range (the flight would end there)."""
     from companion.core.plan import plan_scenario
 
+    scenario.corner_schedule()    # the flight's, with its contingencies: the plan's served
     plan = plan_scenario(scenario, failed)
     if plan.out_of_reach:
         print(f"beacon-companion: warning: plan: {_open_line(scenario, plan)}",
