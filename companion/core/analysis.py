@@ -192,8 +192,9 @@ def converged_clearance_m(layout: Layout, alpha1_rad, spacing_m: float | None = 
         Add the rest of the clearance's geometric tail (Aitken's extrapolation of the last
         three clearances on beacons at ``spacing_m``) once every heading is under
         ``tolerance_rad``: near the wall's direction the chain's heading and clearance
-        steps shrink by a nearly constant ratio (beta), so a tolerance of 1e-5 rad with the
-        tail gives what 1e-10 rad gives without it to about 1e-9 m, in half the segments.
+        steps shrink by a nearly constant ratio (beta), so a tolerance of 1e-6 rad with the
+        tail gives what 1e-13 rad gives without it to about 1e-9 m (1e-5 rad: 1e-7 m), in
+        about 30 % fewer segments than 1e-10 rad without it.
 
     Returns
     -------
