@@ -248,3 +248,25 @@ def test_a_dropout_in_the_first_sample_does_not_start_the_flight_from_beacon_2()
         assert [s[1] for s in sw] == [0, 1, 2, 3, 4]
     assert 50 < searched < 150
     assert (res.segments == 5).all()
+
+
+@pytest.mark.parametrize("shape", [(64, 5, 2001), (3, 1, 1)])
+def test_the_sensor_noise_draws_are_standard_normal(shape):
+    """SampleDraws' normals (Box-Muller, float32): the shape asked for, finite, mean 0 and
+    variance 1, and each tail as heavy as a normal's (the share beyond 1, 2 and 3 sigma),
+    the same numbers again from the same seed."""
+    from companion.core.flight_model import standard_normals
+    z = standard_normals(np.random.default_rng(7), shape)
+    assert z.shape == shape and z.dtype == np.float32 and np.isfinite(z).all()
+    assert np.array_equal(z, standard_normals(np.random.default_rng(7), shape))
+    if z.size < 1000:
+        return
+    x = z.astype(float).ravel()
+    n = x.size                                     # 640,320 draws: tolerances ~5 sigma
+    assert abs(x.mean()) < 5.0 / math.sqrt(n)
+    assert abs(x.var() - 1.0) < 5.0 * math.sqrt(2.0 / n)
+    for k in (1.0, 2.0, 3.0):
+        p = math.erfc(k / math.sqrt(2.0))          # P(|z| > k)
+        share = float(np.mean(np.abs(x) > k))
+        assert abs(share - p) < 5.0 * math.sqrt(p * (1.0 - p) / n)
+        assert abs(float(np.mean(x > k)) - p / 2) < 5.0 * math.sqrt(p / 2 / n)  # each side

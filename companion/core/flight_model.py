@@ -303,6 +303,30 @@ def draw_flights(model: FlightModel, disp: Dispersion, rng: np.random.Generator,
                         failed)
 
 
+def standard_normals(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """Standard normals of ``shape``, float32, by the Box-Muller transform of float32
+    uniforms: r = sqrt(-2 ln(1 - u1)) times the cosine and the sine of 2 pi u2, each pair
+    of uniforms giving two normals (the first half of the array and the second). Here a
+    third of the cost of numpy's float32 ziggurat (33.5 M draws: 0.14 s against 0.46 s, a
+    fifth of a 10,000-flight batch). The uniforms' 2**-24 steps cut the tails at 5.8 sigma
+    (a draw beyond that has probability 8e-9)."""
+    size = math.prod(shape)
+    half = (size + 1) // 2
+    u = rng.random(2 * half, dtype=np.float32)
+    r, a = u[:half], u[half:]
+    np.subtract(np.float32(1.0), r, out=r)          # (0, 1]: the logarithm is finite
+    np.log(r, out=r)
+    r *= np.float32(-2.0)
+    np.sqrt(r, out=r)
+    a *= np.float32(2.0 * math.pi)
+    z = np.empty(2 * half, dtype=np.float32)
+    np.cos(a, out=z[:half])
+    np.sin(a, out=z[half:])
+    z[:half] *= r
+    z[half:] *= r
+    return z[:size].reshape(shape)
+
+
 class SampleDraws:
     """The camera's random numbers for a group of flights: for sample ``j`` and each
     flight, one standard normal (noise) and one uniform (dropout) per beacon slot, made
@@ -348,7 +372,7 @@ class SampleDraws:
         zs, us = [], []
         for rng, n in zip(self._rngs, self._sizes, strict=True):
             if self._noise:
-                zs.append(rng.standard_normal(shape + (self._slots, n), dtype=np.float32))
+                zs.append(standard_normals(rng, shape + (self._slots, n)))
             if self._dropout:
                 us.append(rng.random(shape + (self._slots, n), dtype=np.float32))
         self._z = (zs[0] if len(zs) == 1 else np.concatenate(zs, axis=2)) if zs else None
