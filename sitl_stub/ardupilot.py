@@ -230,7 +230,7 @@ class ArduCopter(Commander):
         if self.landed:
             return VelocityCommand((0.0, 0.0, 0.0), 0.0)   # targets do not lift off
         if self.mode is CopterMode.GUIDED and self.setpoint is not None:
-            return self._guided(pos_ned_m, yaw_rad, self.setpoint)
+            return self._setpoint_command(self._guided, pos_ned_m, yaw_rad, self.setpoint)
         if self.mode is CopterMode.RTL:
             return self._return_velocity(pos_ned_m)
         # LOITER with the sticks centred, BRAKE, GUIDED without a target, STABILIZE: hold

@@ -335,7 +335,7 @@ class Autopilot(Commander):
         if not self.armed:
             return VelocityCommand((0.0, 0.0, 0.0), 0.0)
         if self.mode is Mode.OFFBOARD and self.setpoint is not None:
-            return self._offboard(pos_ned_m, yaw_rad, self.setpoint)
+            return self._setpoint_command(self._offboard, pos_ned_m, yaw_rad, self.setpoint)
         if self.mode is Mode.TAKEOFF and self.takeoff_alt_m > -pos_ned_m[2]:
             return self._takeoff_velocity(pos_ned_m, self.takeoff_alt_m)
         if self.mode is Mode.LAND:
@@ -349,15 +349,16 @@ class Autopilot(Commander):
 
     @staticmethod
     def _offboard(pos, yaw, sp: Setpoint) -> VelocityCommand:
+        # each axis its velocity, else a P loop on its position (not x and y in the body
+        # frame: a body-frame position means nothing here), else 0 (straight-line code:
+        # this runs at every physics step)
         body = sp.frame == M.MAV_FRAME_BODY_NED
-        v = []
-        for axis in range(3):
-            if sp.vel[axis] is not None:
-                v.append(sp.vel[axis])
-            elif sp.pos[axis] is not None and not body:
-                v.append((sp.pos[axis] - pos[axis]) * POS_GAIN_1_S)
-            else:
-                v.append(0.0)
-        if body and sp.pos[2] is not None and sp.vel[2] is None:
-            v[2] = (sp.pos[2] - pos[2]) * POS_GAIN_1_S
+        (vx, vy, vz), (px, py, pz) = sp.vel, sp.pos
+        if vx is None:
+            vx = 0.0 if px is None or body else (px - pos[0]) * POS_GAIN_1_S
+        if vy is None:
+            vy = 0.0 if py is None or body else (py - pos[1]) * POS_GAIN_1_S
+        if vz is None:
+            vz = 0.0 if pz is None else (pz - pos[2]) * POS_GAIN_1_S
+        v = (vx, vy, vz)
         return VelocityCommand(limit_velocity(v), yaw_rate_of(sp, yaw), body)

@@ -35,11 +35,23 @@ MAX_DOWN_SPEED_M_S = 1.5     # PX4 MPC_Z_VEL_MAX_DN (ArduCopter WPNAV_SPEED_DN 1
 def limit_velocity(v) -> tuple[float, float, float]:
     """A commanded velocity within the position controller's limits, NED m/s; an axis the
     setpoint leaves uncontrolled (None: ignored, or not finite) is 0."""
-    vx, vy, vz = (0.0 if a is None else a for a in v)
-    speed = math.hypot(vx, vy)
-    if speed > MAX_XY_SPEED_M_S:
-        vx, vy = vx * MAX_XY_SPEED_M_S / speed, vy * MAX_XY_SPEED_M_S / speed
+    vx, vy, vz = v
+    if vx is None:
+        vx = 0.0
+    if vy is None:
+        vy = 0.0
+    if vz is None:
+        vz = 0.0
+    if vx * vx + vy * vy > _NEAR_XY_LIMIT_SQ:       # a cheap test first (rare: then exactly)
+        speed = math.hypot(vx, vy)
+        if speed > MAX_XY_SPEED_M_S:
+            vx, vy = vx * MAX_XY_SPEED_M_S / speed, vy * MAX_XY_SPEED_M_S / speed
     return vx, vy, max(-MAX_UP_SPEED_M_S, min(MAX_DOWN_SPEED_M_S, vz))
+
+
+#: under the speed limit squared by far more than rounding: a speed whose square is below
+#: it is certainly within the limit
+_NEAR_XY_LIMIT_SQ = (MAX_XY_SPEED_M_S * (1.0 - 1e-9)) ** 2
 
 
 class IllegalModeTransition(RuntimeError):
@@ -91,6 +103,22 @@ class Commander:
         self.hold_pos = list(start_ned_m)
         self._took_over = False
         self.messages: list[tuple[int, str]] = []   # (severity, text) to send
+        self._sp_memo: tuple[Setpoint, VelocityCommand] | None = None
+
+    def _setpoint_command(self, build, pos_ned_m, yaw_rad: float, sp: Setpoint):
+        """``build(pos_ned_m, yaw_rad, sp)``, the command a setpoint asks for: built once per
+        setpoint when it depends on the setpoint alone (a velocity on every axis, no
+        position, a yaw rate or no yaw: what a companion streams), and that one returned at
+        every physics step until the next setpoint (the same command, a quarter of the
+        work), else built at every step."""
+        memo = self._sp_memo
+        if memo is not None and memo[0] is sp:
+            return memo[1]
+        cmd = build(pos_ned_m, yaw_rad, sp)
+        if None not in sp.vel and sp.pos == (None, None, None) and (
+                sp.yaw_rate is not None or sp.yaw is None):
+            self._sp_memo = (sp, cmd)
+        return cmd
 
     @property
     def external(self) -> bool:
