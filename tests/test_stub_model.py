@@ -199,3 +199,29 @@ def test_the_camera_sees_what_a_search_of_every_beacon_sees(beacons, corner, edg
             want.append((r2, bid, b))
     assert 0 in [bid for _r2, bid, _b in want]
     assert got == [(bid, b) for _r2, bid, b in sorted(want)]
+
+
+def test_an_offboard_command_follows_its_setpoint_and_only_a_fixed_one_is_kept():
+    """The command a setpoint asks for is built once when it depends on the setpoint alone
+    (a velocity and a yaw rate): it must still change with the next setpoint, and one that
+    reads the position (an altitude held by position) or the yaw must be built anew at
+    every step."""
+    from sitl_stub.commander import Setpoint
+    ap = Autopilot((0.0, 0.0, -2.0), airborne=True)
+    ap.mode = Mode.OFFBOARD
+    lned = 1     # MAV_FRAME_LOCAL_NED
+
+    def sp(t, pos, vel, yaw=None, rate=None):
+        return Setpoint(t, int(t * 1e3), lned, 0, pos, vel, yaw, rate)
+
+    ap.setpoint = sp(1.0, (None, None, None), (2.0, 0.5, 0.0), rate=0.1)
+    a = ap.command((0.0, 0.0, -2.0), 0.0)
+    assert ap.command((5.0, 1.0, -3.0), 1.0) == a == VelocityCommand((2.0, 0.5, 0.0), 0.1)
+    ap.setpoint = sp(1.02, (None, None, None), (1.0, -0.5, 0.0), rate=-0.2)
+    assert ap.command((5.0, 1.0, -3.0), 1.0) == VelocityCommand((1.0, -0.5, 0.0), -0.2)
+    ap.setpoint = sp(1.04, (None, None, -2.0), (1.0, 0.0, None), rate=0.0)   # z by position
+    assert ap.command((0.0, 0.0, -2.0), 0.0).vel_m_s == (1.0, 0.0, 0.0)
+    assert ap.command((0.0, 0.0, -1.5), 0.0).vel_m_s[2] == pytest.approx(-0.5)
+    ap.setpoint = sp(1.06, (None, None, None), (1.0, 0.0, 0.0), yaw=0.5)    # yaw by a P loop
+    r0 = ap.command((0.0, 0.0, -2.0), 0.0).yaw_rate_rad_s
+    assert r0 > 0.0 and ap.command((0.0, 0.0, -2.0), 0.5).yaw_rate_rad_s == 0.0
