@@ -270,3 +270,33 @@ def test_the_sensor_noise_draws_are_standard_normal(shape):
         share = float(np.mean(np.abs(x) > k))
         assert abs(share - p) < 5.0 * math.sqrt(p * (1.0 - p) / n)
         assert abs(float(np.mean(x > k)) - p / 2) < 5.0 * math.sqrt(p / 2 / n)  # each side
+
+
+@pytest.mark.parametrize("case", ["paper_case1", "paper_case4_fov50"])
+@pytest.mark.parametrize("fraction", [0.0, 0.25, 0.5, 0.75])
+def test_the_flight_is_the_closed_form_whatever_the_ticks_phase(case, fraction):
+    """Nothing dispersed, the start moved along the first course by a fraction of a tick's
+    travel (so the ticks fall elsewhere against each switch): the final clearance is the
+    closed form's to 1e-3 m at 50 Hz every time, in the batch and in the scalar loop, but
+    for the end itself: the flight ends at the tick where the last look angle is found
+    past sigma_max, up to a tick of travel after the closed form's end, on a heading
+    alpha_f still off the wall's (case 4: 2.3 deg, up to 1.6 mm nearer or farther). With
+    each switch's segment started at its tick, the same flights ended 0 to -13 mm (case 1)
+    and -7 to -12 mm (case 4) from the plan, by the phase alone."""
+    import yaml
+
+    from tests.helpers import ROOT
+    doc = yaml.safe_load((ROOT / "config" / f"{case}.yaml").read_text())
+    sc = parse_scenario(doc)
+    step = fraction * sc.vehicle.speed_m_s / sc.mavlink.setpoint_rate_hz
+    course = sc.frame.wall2ned_angle(sc.guidance.initial_heading_rad)
+    doc["vehicle"]["start"]["north_m"] += step * math.cos(course)
+    doc["vehicle"]["start"]["east_m"] += step * math.sin(course)
+    sc = parse_scenario(doc)
+    plan = plan_scenario(sc)
+    refs, res = run_both(doc, Dispersion(), 1, 0)
+    assert res.outcome[0] == OUTCOMES.index("completed")
+    last_tick_m = (sc.vehicle.speed_m_s / sc.mavlink.setpoint_rate_hz
+                   * abs(math.sin(math.radians(plan.segments[-1].alpha_f_deg))))
+    assert abs(res.final_clearance_m[0] - plan.final_clearance_m) < 1e-3 + last_tick_m
+    assert abs(refs[0].final_clearance_m - res.final_clearance_m[0]) < TOL

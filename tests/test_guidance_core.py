@@ -112,8 +112,11 @@ def test_a_dropout_of_the_beacon_after_a_failed_one_does_not_skip_it_too():
     c = core.step(_sample(p, YAW0, 0.0, [1, 3, 4]))
     assert c.active_beacon == 1
     core.step(_sample(p, YAW0, 0.02, [1, 3, 4]))
-    at_fov = {1: FRAME.look2bearing(math.radians(71.0)), 4: bearing(p, YAW0, BEACONS[4])}
+    # beacon 1 past the field of view: its line of sight turned so far that the law's look
+    # angle, alpha - theta (the heading the PN update gives, not the nose's), is past 70 deg
+    at_fov = {1: FRAME.look2bearing(math.radians(86.0)), 4: bearing(p, YAW0, BEACONS[4])}
     c = core.step(BearingSample(0.04, YAW0, at_fov))
+    assert c.look_rad >= SIGMA70
     assert c.phase is Phase.SEARCHING and c.active_beacon == 1
     c = core.step(_sample(p, YAW0, 0.06, [3, 4]))
     assert c.active_beacon == 3 and core.skipped == ((2, False),)

@@ -30,12 +30,15 @@ def study(doc, runs: int, seed: int = 0) -> Study:
     return Study(flight_model(sc), sc.dispersion, runs, seed)
 
 
-@pytest.mark.parametrize(("case", "to_plan_m"), [
-    ("paper_case1", 1e-3), ("paper_case3", 1e-3),
-    # more segments, each switch up to a tick (4 cm at 2 m/s) late, and the camera on a
-    # nose that lags the course: the loop flown ends within a centimetre of the closed form
-    ("paper_case4_fov50", 1e-2), ("paper_case2_d4", 1e-2)])
-def test_with_nothing_dispersed_every_flight_is_the_plan_and_simulate(case, to_plan_m):
+@pytest.mark.parametrize("case", ["paper_case1", "paper_case3", "paper_case4_fov50",
+                                  "paper_case2_d4"])
+def test_with_nothing_dispersed_every_flight_is_the_plan_and_simulate(case):
+    """Every flight the same, and the closed form's final clearance to 1e-3 m (measured:
+    0.00-0.17 mm at 50 Hz): each switch found up to a tick late starts its segment where
+    the look angle got to sigma_max (interpolated), and the held course is the law's half a
+    tick ahead (guidance.held_course_rad). Without those two the four cases ended -9 to +1
+    mm from the plan, by the phase of the ticks against the switches."""
+    to_plan_m = 1e-3
     path = ROOT / "config" / f"{case}.yaml"
     sc = load_scenario(path)
     summary, _ = run_study(Study(flight_model(sc), sc.dispersion, 5, 1), workers=1)
@@ -95,31 +98,23 @@ def _fly_noise(noise_deg: float, seed: int, n: int):
 
 @pytest.mark.parametrize("seed", [0, 3, 7])
 def test_a_doubled_dispersion_doubles_the_spread(seed):
-    """Twice the bearing noise, the same draws: twice the spread, on the flights that
-    switch at the same ticks as the undispersed flight.
+    """Twice the bearing noise, the same draws: twice the spread of final clearance, over
+    the whole sample, for small noise and for noise ten times larger.
 
-    The whole sample's spread does not double (512 flights, seeds 0-5: 1.58-1.76 from
-    0.2 to 0.4 deg; 1.86-1.92 from 0.01 to 0.02; 2.4-2.8 from 0.05 to 0.1), and not from
-    sampling error (the draws are common) but from the 50 Hz tick: a switch is taken at
-    the first tick where the measured look angle is past sigma_max, so noise that crosses
-    the undispersed flight's margin at a switch moves it a whole tick (4 cm at 2 m/s), a
-    jump that does not scale with the noise, with a probability (a Gaussian tail of that
-    fixed margin) that grows faster or slower than the noise. The rest of the response is
-    linear: a flight that keeps every switch tick ends 2 x as far from the undispersed
-    flight with twice the noise (within 0.2 % of its deviation, 0.02 -> 0.04 deg). So the
-    ratio is measured on those flights (the same flights at both levels: 122-158 of 256
-    for seeds 0-9, each giving 2.0000 +- 0.0004; the whole sample 1.90-1.95), and the
-    share of flights that flip a tick is checked to grow with the noise."""
-    nominal, ticks0 = _fly_noise(0.0, seed, 256)
-    (a, ticks_a), (b, ticks_b) = _fly_noise(0.02, seed, 256), _fly_noise(0.04, seed, 256)
-    kept = (ticks_a == ticks0).all(axis=1) & (ticks_b == ticks0).all(axis=1)
-    assert kept.sum() >= 100
-    da, db = a[kept] - nominal[kept], b[kept] - nominal[kept]
-    assert np.abs(db - 2.0 * da).max() < 0.01 * np.abs(da).max()    # linear, flight by flight
-    assert 1.99 < db.std() / da.std() < 2.01
-    flips_a = (~(ticks_a == ticks0).all(axis=1)).sum()
-    flips_b = (~(ticks_b == ticks0).all(axis=1)).sum()
-    assert 0 < flips_a < flips_b                    # the tick: what keeps the whole from 2 x
+    A switch is taken at the first tick where the look angle is found past sigma_max, so
+    noise near a switch can move it a whole tick (4 cm at 2 m/s); the segment after it
+    starts where the look angle got there, interpolated between the two samples
+    (SequentialPN._crossing), so the moved tick no longer moves the flight. Before the
+    interpolation the whole sample's ratio was 1.58-1.76 from 0.2 to 0.4 deg (512 flights,
+    seeds 0-5), and only the flights that kept every switch tick doubled; now 256 flights,
+    seeds 0-7: 1.997-2.004 from 0.02 to 0.04 deg, 1.967-2.015 from 0.2 to 0.4. (Flight by
+    flight the response is linear to 3-7 % of the largest deviation at 0.02 deg: the
+    interpolation's fraction has the noise in its denominator.)"""
+    nominal, _ticks = _fly_noise(0.0, seed, 256)
+    for low, tol in ((0.02, 0.01), (0.2, 0.05)):
+        (a, _ta), (b, _tb) = _fly_noise(low, seed, 256), _fly_noise(2.0 * low, seed, 256)
+        ratio = (b - nominal).std() / (a - nominal).std()
+        assert 2.0 - tol < ratio < 2.0 + tol, (low, ratio)
 
 
 @pytest.fixture(scope="module")

@@ -61,7 +61,8 @@ OUTCOME = {name: k for k, name in enumerate(OUTCOMES)}
 #: the core's state (the last two are only read)
 CORE_KEYS = ("phase", "index", "segment", "gain", "alpha_ki", "theta_ki", "alpha",
              "last_seen", "next_seen", "next2_seen", "first_t", "az", "seen", "skipped_seen",
-             "passed",
+             "passed", "look", "look_t", "prev_t",
+             "bf_t", "bf_yaw", "bf_p1", "bf_b1", "bf_p2", "bf_b2",
              "cur_b", "cur_anchor")
 #: the camera's ring of samples: (depth, flights, ...) arrays
 BUFFERS = ("buf_t", "buf_tm", "buf_anchor", "buf_b", "buf_full")
@@ -333,8 +334,14 @@ class _Batch:
         s["index"] = np.full(n, -1)
         s["segment"] = np.zeros(n, dtype=int)
         for k in ("gain", "alpha_ki", "theta_ki", "alpha", "last_seen", "prev_t",
-                  "prev_course", "course_t", "next_seen", "next2_seen", "first_t"):
+                  "prev_course", "course_t", "next_seen", "next2_seen", "first_t",
+                  "look", "look_t"):
             s[k] = nan.copy()
+        # the sample before (SequentialPN._before): its time and yaw, and the bearings of
+        # the next beacon and (while that one was never in view) the one after, by place
+        s["bf_t"], s["bf_yaw"] = nan.copy(), nan.copy()
+        s["bf_p1"], s["bf_p2"] = np.full(n, -1), np.full(n, -1)
+        s["bf_b1"], s["bf_b2"] = nan.copy(), nan.copy()
         s["rate_ff"], s["course_fix"] = np.zeros(n), np.zeros(n)
         s["az"] = np.full(n, model.frames[0].azimuth_rad)
         s["seen"] = np.zeros((b, n), dtype=bool)     # ever in view (see _core)
@@ -585,9 +592,10 @@ class _Batch:
             s["cur_b"] = s["cur_b"].copy()
 
     # --- the core, on the flights in g -------------------------------------------------
-    def _acquire(self, g, start, t, yaw, inview, places, b_all, events):
-        """SequentialPN._acquire for the flights in g (bool), from places ``start``.
-        Returns (acquired, halted) masks."""
+    def _acquire(self, g, start, t, yaw, inview, places, b_all, events, cross=None):
+        """SequentialPN._acquire for the flights in g (bool), from places ``start``;
+        ``cross``: at a switch the look angle found past sigma_max, (mask, t0, look0,
+        alpha0, look1) as SequentialPN._cross (see _crossing). Returns (acquired, halted) masks."""
         s, m = self.s, self.m
         cand = inview & (places >= start) & g
         has = cand.any(axis=0)
@@ -603,6 +611,7 @@ class _Batch:
         ok = has & ~(wait & (i > start)) & ~(wait2 & (i > start + 1))
         halted = np.zeros(self.n, dtype=bool)
         side = m.side
+        moved = None                # the flights whose frame or course stepped here
         if (self.cornered or self.any_steps) and ok.any():
             place = np.minimum(i, self.n_b - 1)
             a_new = self.az_place[place]
@@ -624,6 +633,7 @@ class _Batch:
                     step[r] = switch_step_rad(self.steps, self.skip_steps, int(start[r]),
                                               int(i[r]), self.after_steps, int(s["passed"][r]))
             move = ok & (turn | (step != 0.0))
+            moved = move
             if move.any():
                 # as companion.core.corners.switch_heading_rad
                 a_to = np.where(move, a_new, s["az"])
@@ -636,20 +646,46 @@ class _Batch:
         for r in np.nonzero(ok & (i > start))[0]:          # beacons passed over (rare)
             if s["seen"][start[r]:i[r], r].any():
                 s["skipped_seen"][r] = True
+        alpha_ki, theta_ki = s["alpha"], theta
+        if cross is not None:
+            alpha_ki, theta_ki = self._crossing(ok, i, yaw, theta, moved, cross)
         s["passed"] = np.where(ok, np.where(i == start + 1, start, -1), s["passed"])
         s["index"] = np.where(ok, i, s["index"])
         s["segment"] = s["segment"] + ok
-        s["alpha_ki"] = np.where(ok, s["alpha"], s["alpha_ki"])
-        s["theta_ki"] = np.where(ok, theta, s["theta_ki"])
+        s["alpha_ki"] = np.where(ok, alpha_ki, s["alpha_ki"])
+        s["theta_ki"] = np.where(ok, theta_ki, s["theta_ki"])
         with np.errstate(divide="ignore", invalid="ignore"):
-            s["gain"] = np.where(ok, -s["alpha"] / (-HALF_PI - theta), s["gain"])
+            gain = -alpha_ki / (-HALF_PI - theta_ki)                    # eq. 9
+            s["gain"] = np.where(ok, gain, s["gain"])
+            s["alpha"] = np.where(ok, alpha_ki + gain * (theta - theta_ki), s["alpha"])
         s["last_seen"] = np.where(ok, t, s["last_seen"])
         s["next_seen"] = np.where(ok, np.nan, s["next_seen"])
         s["next2_seen"] = np.where(ok, np.nan, s["next2_seen"])
         s["phase"] = np.where(ok, TRACKING, s["phase"])
         return ok, halted
 
-    def _advance(self, g, t, yaw, inview, places, b_all, events) -> None:
+    def _crossing(self, ok, i, yaw, theta, moved, cross):
+        """SequentialPN._crossing for the flights acquiring place ``i`` (theta: its line
+        of sight now): (alpha_ki, theta_ki), interpolated to where the look angle reached
+        sigma_max where the sample before holds beacon ``i``, else this sample's."""
+        s, m = self.s, self.m
+        mask, t0, look0, alpha0, look1 = cross
+        b0 = np.where(i == s["bf_p1"], s["bf_b1"], np.where(i == s["bf_p2"], s["bf_b2"],
+                                                              np.nan))
+        use = ok & mask & (s["bf_t"] == t0) & ~np.isnan(b0)
+        if moved is not None:
+            use &= ~moved
+        alpha = s["alpha"]
+        if not use.any():
+            return alpha, theta
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f = (look1 - m.sigma_max_rad) / (look1 - look0)
+            theta0 = _wrap(m.side * (s["az"] - s["bf_yaw"] - b0))
+            alpha_c = alpha - f * (alpha - alpha0)
+            theta_c = theta - f * _wrap(theta - theta0)
+        return np.where(use, alpha_c, alpha), np.where(use, theta_c, theta)
+
+    def _advance(self, g, t, yaw, inview, places, b_all, events, cross=None) -> None:
         s = self.s
         last = g & (s["index"] == self.n_b - 1)
         s["phase"] = np.where(last, COMPLETE, s["phase"])
@@ -658,7 +694,7 @@ class _Batch:
         if rest.any():
             prev = s["index"].copy()
             ok, halted = self._acquire(rest, s["index"] + 1, t, yaw, inview, places, b_all,
-                                       events)
+                                       events, cross)
             events.append(("switch", ok, prev))
             s["phase"] = np.where(rest & ~ok & ~halted, SEARCHING, s["phase"])
 
@@ -694,6 +730,12 @@ class _Batch:
             b_act = _at(b_all, np.clip(k_act, 0, self.w - 1), rows)
             if not in_win.all():
                 b_act[~in_win] = np.nan
+            ahead = []                          # SequentialPN.step's ahead: next, after
+            for k, has in ((k_act + 1, nxt < self.n_b), (k_act + 2, unseen & (nxt + 1 < self.n_b))):
+                inside = has & (k >= 0) & (k < self.w)
+                ahead.append((np.where(inside, index + (k - k_act), -1),
+                              np.where(inside, _at(b_all, np.clip(k, 0, self.w - 1), rows),
+                                       np.nan)))
         else:                                   # slot = place
             at = self._places_at()
             seen = s["seen"]
@@ -713,19 +755,28 @@ class _Batch:
             b_act = b_all.reshape(-1).take(at["act"])
             if at["out_win"] is not None:
                 b_act[at["out_win"]] = np.nan
+            flat_b = b_all.reshape(-1)          # SequentialPN.step's ahead: next, after
+            two = unseen & at["has_nxt2"]
+            ahead = [(np.where(at["has_nxt"], index + 1, -1),
+                      np.where(at["has_nxt"], flat_b.take(at["nxt"]), np.nan)),
+                     (np.where(two, index + 2, -1),
+                      np.where(two, flat_b.take(at["nxt2"]), np.nan))]
         phase0 = s["phase"]
         tracking = g & ((phase0 == TRACKING) | (phase0 == COASTING))
         absent = np.isnan(b_act)
+        theta = _wrap(side * (s["az"] - yaw - b_act))
+        alpha = s["alpha_ki"] + s["gain"] * (theta - s["theta_ki"])
+        look = alpha - theta                                  # eq. 11
         with np.errstate(invalid="ignore"):
-            steady = tracking & (side * b_act < sig)          # (nan: absent, not steady)
+            steady = tracking & (look < sig)                  # (nan: absent, not steady)
         # the active beacon missing a while (a dropout): coast, the heading held
         coast = tracking & absent & ~(t - s["last_seen"] > m.beacon_timeout_s)
         if coast.any() or (steady & (phase0 == COASTING)).any():
             s["phase"] = np.where(steady, TRACKING, np.where(coast, COASTING, phase0))
         s["last_seen"] = np.where(steady, t, s["last_seen"])
-        theta = _wrap(side * (s["az"] - yaw - b_act))
-        s["alpha"] = np.where(steady, s["alpha_ki"] + s["gain"] * (theta - s["theta_ki"]),
-                              s["alpha"])
+        s["alpha"] = np.where(steady, alpha, s["alpha"])
+        s["look"] = np.where(steady, look, s["look"])
+        s["look_t"] = np.where(steady, t, s["look_t"])
         odd = g & ~steady & ~coast
         if odd.any():
             self._core_rows(np.nonzero(odd)[0], t, yaw, inview, events)
@@ -761,6 +812,11 @@ class _Batch:
         pick = self._pick(g)
         s["prev_t"] = pick(t, s["prev_t"])
         s["prev_course"] = pick(course, s["prev_course"])
+        s["bf_t"] = pick(t, s["bf_t"])
+        s["bf_yaw"] = pick(yaw, s["bf_yaw"])
+        (p1, b1), (p2, b2) = ahead
+        s["bf_p1"], s["bf_b1"] = pick(p1, s["bf_p1"]), pick(b1, s["bf_b1"])
+        s["bf_p2"], s["bf_b2"] = pick(p2, s["bf_p2"]), pick(b2, s["bf_b2"])
         yaw_rate = s["rate_ff"] + m.yaw_gain_1_s * _wrap(course - yaw)
         return flown, yaw_rate, events
 
@@ -792,6 +848,7 @@ class _Batch:
         b_all = s["cur_b"]
         places = s["cur_anchor"] + self.slot[:, None]
         phase0 = s["phase"].copy()
+        seg0 = s["segment"].copy()
         ready = phase0 == READY
         if ready.any():
             s["alpha"] = np.where(ready, m.alpha_1i_rad, s["alpha"])
@@ -819,13 +876,28 @@ class _Batch:
             s["phase"] = np.where(present, TRACKING, s["phase"])
             s["last_seen"] = np.where(present, t, s["last_seen"])
             theta = _wrap(side * (s["az"] - yaw - b_act))
+            alpha0, look0, t0 = s["alpha"], s["look"], s["look_t"]
             s["alpha"] = np.where(present, s["alpha_ki"] + s["gain"] * (theta - s["theta_ki"]),
                                   s["alpha"])
+            look = s["alpha"] - theta                          # eq. 11
+            s["look"] = np.where(present, look, s["look"])
+            s["look_t"] = np.where(present, t, s["look_t"])
             with np.errstate(invalid="ignore"):
-                reached = present & (side * b_act >= sig)
+                reached = present & (look >= sig)
+                # found past sigma_max, having been short of it at the sample before
+                crossed = reached & (t0 == s["prev_t"]) & (look0 < sig)
             end = lost | reached
             if end.any():
-                self._advance(end, t, yaw, inview, places, b_all, events)
+                self._advance(end, t, yaw, inview, places, b_all, events,
+                              (crossed, t0, look0, alpha0, look))
+        # a beacon acquired at this sample: its look angle (SequentialPN.step, after events)
+        acq = (s["segment"] != seg0) & (s["phase"] == TRACKING)
+        if acq.any():
+            rows = np.arange(self.n)
+            k_act = np.clip(s["index"] - s["cur_anchor"], 0, self.w - 1)
+            theta = _wrap(side * (s["az"] - yaw - b_all[k_act, rows]))
+            s["look"] = np.where(acq, s["alpha"] - theta, s["look"])
+            s["look_t"] = np.where(acq, t, s["look_t"])
 
     def _places_at(self):
         """With slot = place: the flat indices (as for _at) of each flight's active beacon,
@@ -965,7 +1037,9 @@ class _Batch:
                 halted = g & (ph == HALTED)
                 self._end(halted, "corner_too_sharp", t, clearance, heading)
                 fly = g & ~done & ~halted
-                c, sn = self._track(fly, t, flown, s["pn"], s["pe"])
+                # held for a tick: the course half a tick ahead (guidance.held_course_rad)
+                c, sn = self._track(fly, t, flown + 0.5 * m.tick_s * s["rate_ff"], s["pn"],
+                                    s["pe"])
                 lead = m.lead_tau_s * s["rate_ff"]
                 vn = m.speed_m_s * (c - lead * sn)
                 ve = m.speed_m_s * (sn + lead * c)

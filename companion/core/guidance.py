@@ -12,9 +12,17 @@ with ``alpha_ki`` and ``theta_ki`` captured at the segment start. Because the co
 heading is a function of the measured line of sight, not of its derivative, bearing noise
 enters the heading once, scaled by ``N_k < 1``, instead of being differentiated.
 
-The segment ends when the look angle to the active beacon reaches ``sigma_max``; the
-next beacon in sequence that is in view becomes active, with ``alpha_k+1,i = alpha_kf``
-(eq. 19). A beacon missing from the samples for longer than ``beacon_timeout_s`` is
+The segment ends when the look angle to the active beacon, ``sigma = alpha - theta``
+(eq. 11: the line of sight from the heading the law commands, as the paper's sensor on the
+velocity sees it), reaches ``sigma_max``; the next beacon in sequence that is in view
+becomes active, with ``alpha_k+1,i = alpha_kf`` (eq. 19). Samples come at ticks, so the
+look angle is found past ``sigma_max`` up to a tick after it got there: the new segment
+starts where it got there, ``alpha_k+1,i`` and ``theta_k+1,i`` interpolated between the
+sample before and this one, and its law gives this sample's heading (see
+:meth:`SequentialPN._acquire`). A switch found a tick late would otherwise start the next
+segment from wherever the tick fell, and the flight would end up to a centimetre from the
+closed form, by the phase of the ticks; interpolated, within a few tenths of a millimetre.
+A beacon missing from the samples for longer than ``beacon_timeout_s`` is
 declared lost and handled the same way (the paper's Case 3 failed beacon). After the last
 beacon the flight is complete.
 """
@@ -162,7 +170,9 @@ class GuidanceCommand:
     alpha_rad : float
         Commanded heading in the wall frame, radians.
     look_rad : float
-        Look angle sigma to the active beacon at this sample (nan when not seen), rad.
+        Look angle sigma = alpha - theta to the active beacon at this sample (nan when not
+        seen), rad: the commanded heading's, which the camera on the nose sees within the
+        yaw loop's error.
     active_beacon : int or None
         Id of the beacon being tracked.
     segment : int
@@ -254,7 +264,7 @@ class SequentialPN:
                  "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i",
                  "_index_of", "_seen", "_skipped", "_next_seen_s", "_after_next_seen_s",
                  "_frames", "_cornered", "_steps", "_skip_steps", "_after_steps", "_passed",
-                 "_last_step", "_first_t")
+                 "_last_step", "_first_t", "_look", "_look_t", "_cross", "_before")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
@@ -313,6 +323,12 @@ class SequentialPN:
                 f.side != frame.side for f in self._frames)):
             raise ValueError("frames: one per beacon, all with the wall on the same side")
         self._cornered = False                # the last acquisition changed the frame
+        self._look = NAN                      # the active beacon's look angle, rad...
+        self._look_t = NAN                    # ...at this sample time, s
+        #: at a switch: (the sample before's time, look angle and alpha, this sample's look)
+        self._cross: tuple[float, float, float, float] | None = None
+        #: the sample before: (t_s, yaw_rad, {place: bearing_rad} of the next beacons)
+        self._before: tuple[float, float, dict[int, float]] | None = None
 
     @property
     def phase(self) -> Phase:
@@ -393,19 +409,48 @@ class SequentialPN:
                                                      a_new, step)
                     self._azimuth = a_new
                 theta = self._theta(sample.yaw_rad, b)
+                alpha_ki, theta_ki = self._alpha, theta
+                crossed = self._crossing(i, sample, theta)
+                if crossed is not None:
+                    alpha_ki, theta_ki = crossed
                 self._skipped.extend(range(start, i))
                 self._passed = start if i == start + 1 else -1
                 self._index = i
                 self._segment += 1
-                self._alpha_ki = self._alpha
-                self._theta_ki = theta
-                self._gain = -self._alpha / (-HALF_PI - theta)        # eq. 9
+                self._alpha_ki = alpha_ki
+                self._theta_ki = theta_ki
+                self._gain = -alpha_ki / (-HALF_PI - theta_ki)        # eq. 9
+                self._alpha = alpha_ki + self._gain * (theta - theta_ki)
                 self._last_seen_s = sample.t_s
                 self._next_seen_s = NAN
                 self._after_next_seen_s = NAN
                 self._go(Trigger.ACQUIRED)
                 return True
         return False
+
+    def _crossing(self, i: int, sample: BearingSample, theta: float):
+        """Where the segment that ends at this sample reached ``sigma_max``: (alpha,
+        theta of beacon ``i``) there, linear between the sample before and this one, or
+        None (a switch that did not come from the look angle, one across a corner or with a
+        step of the course, or no sample before with both beacons in it).
+
+        The look angle was ``look0 < sigma_max`` at the sample before and is ``look1 >=
+        sigma_max`` now: it got there ``f = (look1 - sigma_max) / (look1 - look0)`` of the
+        way back. The old law's heading and the new beacon's line of sight are taken there;
+        the vehicle flew the old law's heading over that part of a tick, which moves it by
+        a second-order amount only."""
+        cross, before = self._cross, self._before
+        if (cross is None or before is None or self._cornered or self._last_step != 0.0
+                or before[0] != cross[0]):
+            return None
+        b0 = before[2].get(i)
+        if b0 is None:
+            return None
+        _t0, look0, alpha0, look1 = cross
+        f = (look1 - self._sigma_max) / (look1 - look0)        # in [0, 1)
+        theta0 = self._theta(before[1], b0)
+        return (self._alpha - f * (self._alpha - alpha0),
+                theta - f * wrap_pi(theta - theta0))
 
     def _advance(self, sample: BearingSample, events: list, lost: bool) -> None:
         """End the active segment: next beacon in view, or searching, or complete."""
@@ -455,10 +500,13 @@ class SequentialPN:
         nxt = self._index + 1
         # the one after the next too, while the next has never been in view (failed?)
         after = nxt + 1 if nxt not in seen else -1
+        ahead: dict[int, float] = {}        # this sample's bearings of those two
         for bid in bearings:                # ids reported; a beacon is read once seen, but
             i = index_of.get(bid)           # the next one at every sample
             if i is not None and i > self._index and (i not in seen or i in (nxt, after)):
                 b = bearings.get(bid)
+                if b is not None and i in (nxt, after):
+                    ahead[i] = b
                 if b is not None and abs(self._side * b) < self._sigma_max:
                     seen.add(i)
                     if i == nxt:
@@ -498,12 +546,19 @@ class SequentialPN:
                     self._go(Trigger.REACQUIRED)
                 self._last_seen_s = sample.t_s
                 theta = self._theta(sample.yaw_rad, b)
+                alpha0, look0, t0 = self._alpha, self._look, self._look_t
                 self._alpha = self._alpha_ki + self._gain * (theta - self._theta_ki)
-                look = self._side * b
+                look = self._alpha - theta                            # eq. 11
+                self._look, self._look_t = look, sample.t_s
                 if look >= self._sigma_max:                           # eq. 7
+                    if t0 == self._prev_t and look0 < self._sigma_max:   # the sample before
+                        self._cross = (t0, look0, alpha0, look)
                     self._advance(sample, events, lost=False)
+                    self._cross = None
             if events and self._phase is Phase.TRACKING:
-                look = self._side * sample.bearings_rad[self._ids[self._index]]
+                look = self._alpha - self._theta(
+                    sample.yaw_rad, sample.bearings_rad[self._ids[self._index]])
+                self._look, self._look_t = look, sample.t_s
         course = wrap_pi(self._azimuth - self._side * self._alpha)
         flown = course
         if self._phase is Phase.TRACKING or self._phase is Phase.COASTING:
@@ -518,6 +573,7 @@ class SequentialPN:
                 self._course_fix = max(-MAX_COURSE_CORRECTION_RAD,
                                        min(MAX_COURSE_CORRECTION_RAD, fix))
             flown = wrap_pi(course + self._course_fix)
+        self._before = (sample.t_s, sample.yaw_rad, ahead)
         yaw_rate = self._yaw_rate(sample, course)     # the nose follows the law's course
         return GuidanceCommand(sample.t_s, flown, yaw_rate, self._alpha, look,
                                self.active_beacon, self._segment, self._gain, self._phase,
@@ -535,6 +591,20 @@ class SequentialPN:
             self._rate_ff = 0.0
         self._prev_t, self._prev_course = t, course
         return self._rate_ff + self._yaw_gain * wrap_pi(course - sample.yaw_rad)
+
+
+def held_course_rad(course_rad: float, course_rate_rad_s: float, period_s: float) -> float:
+    """The course to command for a setpoint held ``period_s`` (until the next one): the
+    law's course half a period ahead, ``course + course_rate * period / 2``.
+
+    The vehicle flies a held setpoint's course for the whole period while the law's course
+    moves on: given the course at the period's middle it flies the chord of the law's path,
+    and the hold's lag of half a period is gone (with it, a few millimetres of final
+    clearance at 50 Hz). ``course_rate_rad_s`` is the law's filtered rate
+    (``GuidanceCommand.course_rate_rad_s``); the cross-track hold's reference follows the
+    course given here.
+    """
+    return course_rad + 0.5 * period_s * course_rate_rad_s
 
 
 def velocity_setpoint_ned(course_rad: float, course_rate_rad_s: float, speed_m_s: float,

@@ -30,6 +30,7 @@ from companion.core.guidance import (
     EventKind,
     Phase,
     SequentialPN,
+    held_course_rad,
     velocity_setpoint_ned,
 )
 from companion.core.track import BIAS_WINDOW_S, TrackHold, VelocityBias, reference_start
@@ -236,7 +237,9 @@ def fly_reference(model: FlightModel, disp: Dispersion, params: FlightParams, i:
                 elif cmd.phase is Phase.HALTED:
                     end = "corner_too_sharp"
                 else:
-                    course = track.step(t, cmd.course_rad, model.speed_m_s, t, (pos[0], pos[1]))
+                    course = track.step(t, held_course_rad(cmd.course_rad, cmd.course_rate_rad_s,
+                                                           model.tick_s),
+                                        model.speed_m_s, t, (pos[0], pos[1]))
                     vn, ve = velocity_setpoint_ned(course, cmd.course_rate_rad_s,
                                                    model.speed_m_s, model.lead_tau_s)
                     if model.bias_window_s > 0.0:

@@ -38,6 +38,7 @@ from companion.core.guidance import (
     EventKind,
     Phase,
     SequentialPN,
+    held_course_rad,
     velocity_setpoint_ned,
 )
 from companion.core.latency import LatencyLog
@@ -222,6 +223,8 @@ class Companion:
         self._position_said = -math.inf  # waiting for a position estimate: last line
         self._end_reason = ("completed", "")
         self._clock = SetpointClock(scenario.mavlink.setpoint_rate_hz)
+        #: how long a setpoint is held (the course is given half of it ahead)
+        self._setpoint_period_s = 1.0 / scenario.mavlink.setpoint_rate_hz
         self._att_wall_s = 0.0          # wall time the last ATTITUDE came
         self._samples_used = 0          # bearing samples answered so far (separate sources)
         self._budget = AnswerBudget(2.0 * scenario.mavlink.setpoint_rate_hz)
@@ -961,8 +964,9 @@ class Companion:
             return
         veh = self.sc.vehicle
         pos = self.pos
-        course = self.track.step(t, cmd.course_rad, veh.speed_m_s,
-                                 *((pos.t_s, pos.pos_ned_m[:2]) if pos else ()))
+        course = self.track.step(t, held_course_rad(cmd.course_rad, cmd.course_rate_rad_s,
+                                                    self._setpoint_period_s),
+                                 veh.speed_m_s, *((pos.t_s, pos.pos_ned_m[:2]) if pos else ()))
         vn, ve = velocity_setpoint_ned(course, cmd.course_rate_rad_s, veh.speed_m_s,
                                        veh.velocity_tau_s)
         if self._bias_feedforward:     # the autopilot flies its velocity estimate: offset it
