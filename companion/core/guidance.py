@@ -19,7 +19,7 @@ becomes active, with ``alpha_k+1,i = alpha_kf`` (eq. 19). Samples come at ticks,
 look angle is found past ``sigma_max`` up to a tick after it got there: the new segment
 starts where it got there, ``alpha_k+1,i`` and ``theta_k+1,i`` interpolated between the
 sample before and this one, and its law gives this sample's heading (see
-:meth:`SequentialPN._acquire`). A switch found a tick late would otherwise start the next
+:meth:`SequentialPN._crossing`). A switch found a tick late would otherwise start the next
 segment from wherever the tick fell, and the flight would end up to a centimetre from the
 closed form, by the phase of the ticks; interpolated, within a few tenths of a millimetre.
 A beacon missing from the samples for longer than ``beacon_timeout_s`` is
