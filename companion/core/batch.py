@@ -36,6 +36,7 @@ from companion.core.guidance import (
     HALF_PI,
     MAX_COURSE_CORRECTION_RAD,
     MAX_COURSE_DT_S,
+    held_course_rad,
 )
 from companion.core.reference import OUTCOMES
 from companion.core.track import (
@@ -1037,9 +1038,8 @@ class _Batch:
                 halted = g & (ph == HALTED)
                 self._end(halted, "corner_too_sharp", t, clearance, heading)
                 fly = g & ~done & ~halted
-                # held for a tick: the course half a tick ahead (guidance.held_course_rad)
-                c, sn = self._track(fly, t, flown + 0.5 * m.tick_s * s["rate_ff"], s["pn"],
-                                    s["pe"])
+                c, sn = self._track(fly, t, held_course_rad(flown, s["rate_ff"], m.tick_s),
+                                    s["pn"], s["pe"])
                 lead = m.lead_tau_s * s["rate_ff"]
                 vn = m.speed_m_s * (c - lead * sn)
                 ve = m.speed_m_s * (sn + lead * c)
