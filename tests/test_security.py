@@ -188,10 +188,12 @@ def test_three_thousand_senders_do_not_slow_the_answer(tmp_path, unattacked):
     assert code == 0, err
     assert senders[0] >= 3000, senders
     assert len(listening) >= 100 and not leaked, (len(listening), leaked[:1])
-    # each sender's one datagram was read and dropped (the kernel may drop a few itself
-    # when its receive buffer is full)
+    # each sender's one datagram was read and dropped; the kernel drops some itself when the
+    # socket's receive buffer is full (a few hundred such datagrams: a loaded machine's
+    # pause fills it), 2.8 % of them once in a fresh-clone CI run with the other test
+    # worker beside it (4,754 counted of 4,892 sent)
     dropped = int(re.search(r"(\d+) foreign_address", out).group(1))
-    assert dropped >= 0.98 * senders[0], (dropped, senders)
+    assert dropped >= 0.95 * senders[0], (dropped, senders)
     median_ms = float(re.search(r"answer latency median ([\d.]+) ms", out).group(1))
     print(f"FLOOD {senders[0]} senders, {dropped} dropped as foreign_address; "
           + out.splitlines()[-1])
