@@ -649,7 +649,7 @@ class _Batch:
                 s["skipped_seen"][r] = True
         alpha_ki, theta_ki = s["alpha"], theta
         if cross is not None:
-            alpha_ki, theta_ki = self._crossing(ok, i, yaw, theta, moved, cross)
+            alpha_ki, theta_ki = self._crossing(ok, i, theta, moved, cross)
         s["passed"] = np.where(ok, np.where(i == start + 1, start, -1), s["passed"])
         s["index"] = np.where(ok, i, s["index"])
         s["segment"] = s["segment"] + ok
@@ -665,7 +665,7 @@ class _Batch:
         s["phase"] = np.where(ok, TRACKING, s["phase"])
         return ok, halted
 
-    def _crossing(self, ok, i, yaw, theta, moved, cross):
+    def _crossing(self, ok, i, theta, moved, cross):
         """SequentialPN._crossing for the flights acquiring place ``i`` (theta: its line
         of sight now): (alpha_ki, theta_ki), interpolated to where the look angle reached
         sigma_max where the sample before holds beacon ``i``, else this sample's."""
