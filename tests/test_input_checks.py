@@ -162,7 +162,9 @@ def test_scattered_stamps_never_move_the_clock():
        st.sampled_from([M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_BODY_NED, M.MAV_FRAME_LOCAL_NED]),
        st.floats())
 def test_a_landing_target_is_a_bearing_only_when_understood_and_on_the_circle(kind, frame, ax):
-    rec = link._bearing(kind, frame, ax, 1_000_000, 3)
+    msg = M.MAVLink_landing_target_message(1_000_000, 3, frame, ax, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                           0.0, 0.0, [1.0, 0.0, 0.0, 0.0], kind, 0)
+    rec = link._fast_bearing(link._FAST[M.MAVLINK_MSG_ID_LANDING_TARGET].values_of(msg))
     understood = kind in (M.LANDING_TARGET_TYPE_LIGHT_BEACON,          # the stub's
                           M.LANDING_TARGET_TYPE_VISION_FIDUCIAL        # beacon-camera's
                           ) and frame in link.BODY_FRAMES

@@ -162,17 +162,6 @@ BEACON_KINDS = frozenset((M.LANDING_TARGET_TYPE_LIGHT_BEACON,
 BODY_FRAMES = frozenset((M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_BODY_NED))
 
 
-def _bearing(kind: int, frame: int, angle_x: float, time_usec: int, target_num: int):
-    """A Bearing; ``False`` for a LANDING_TARGET this companion does not understand (not a
-    light beacon, or not in a body frame); None for a bad value (a bearing off the circle,
-    not finite)."""
-    if kind not in BEACON_KINDS or frame not in BODY_FRAMES:
-        return False
-    if not abs(angle_x) <= math.pi:
-        return None
-    return Bearing(time_usec / 1e6, target_num, angle_x)     # ints and floats as unpacked
-
-
 @dataclass(frozen=True, slots=True)
 class Reboot:
     """The autopilot's clock restarted: it rebooted (treated as the link lost)."""
@@ -264,41 +253,45 @@ MAX_POSITION_M = 1e6
 MAX_SPEED_M_S = 1e3
 
 
-def _attitude(t_ms, yaw, yaw_rate) -> Attitude | None:
-    """An ATTITUDE, or None when a value is not finite or not physical (a NaN fails every
-    comparison, an infinity the bound: one comparison per value on the hot path)."""
-    if not (abs(yaw) <= 2 * math.pi and abs(yaw_rate) <= MAX_YAW_RATE_RAD_S):
+def _fast_attitude(v, t=_I_ATT["time_boot_ms"], y=_I_ATT["yaw"], r=_I_ATT["yawspeed"],
+                   lim_yaw=2 * math.pi, lim_rate=MAX_YAW_RATE_RAD_S):
+    """An ATTITUDE's values as unpacked: an Attitude, or None when a value is not finite or
+    not physical (a NaN fails every comparison, an infinity the bound: one comparison per
+    value on the hot path)."""
+    yaw, rate = v[y], v[r]
+    if not (abs(yaw) <= lim_yaw and abs(rate) <= lim_rate):
         return None
-    return Attitude(t_ms / 1e3, yaw, yaw_rate)
+    return Attitude(v[t] / 1e3, yaw, rate)
 
 
-def _position(t_ms, pos, vel) -> Position | None:
-    """A LOCAL_POSITION_NED, or None when a value is not finite or not physical."""
-    x, y, z = pos
-    vx, vy, vz = vel
-    lim, vlim = MAX_POSITION_M, MAX_SPEED_M_S
+if (_I_POS["y"], _I_POS["z"], _I_POS["vx"], _I_POS["vy"], _I_POS["vz"]) != tuple(
+        _I_POS["x"] + k for k in range(1, 6)):
+    raise ImportError("LOCAL_POSITION_NED's wire order is not x, y, z, vx, vy, vz")
+
+
+def _fast_position(v, t=_I_POS["time_boot_ms"], i=_I_POS["x"], lim=MAX_POSITION_M,
+                   vlim=MAX_SPEED_M_S):
+    """A LOCAL_POSITION_NED's values: a Position, or None when a value is not finite or not
+    physical."""
+    x, y, z, vx, vy, vz = v[i:i + 6]
     if not (abs(x) <= lim and abs(y) <= lim and abs(z) <= lim and abs(vx) <= vlim
             and abs(vy) <= vlim and abs(vz) <= vlim):
         return None
-    return Position(t_ms / 1e3, pos, vel)
-
-
-def _fast_attitude(v, t=_I_ATT["time_boot_ms"], y=_I_ATT["yaw"], r=_I_ATT["yawspeed"]):
-    return _attitude(v[t], v[y], v[r])
-
-
-if (_I_POS["y"], _I_POS["z"], _I_POS["vy"], _I_POS["vz"]) != (
-        _I_POS["x"] + 1, _I_POS["x"] + 2, _I_POS["vx"] + 1, _I_POS["vx"] + 2):
-    raise ImportError("LOCAL_POSITION_NED's wire order is not x, y, z and vx, vy, vz")
-
-
-def _fast_position(v, t=_I_POS["time_boot_ms"], x=_I_POS["x"], vx=_I_POS["vx"]):
-    return _position(v[t], v[x:x + 3], v[vx:vx + 3])
+    return Position(v[t] / 1e3, (x, y, z), (vx, vy, vz))
 
 
 def _fast_bearing(v, k=_I_LT["type"], f=_I_LT["frame"], a=_I_LT["angle_x"],
-                  t=_I_LT["time_usec"], n=_I_LT["target_num"]):
-    return _bearing(v[k], v[f], v[a], v[t], v[n])
+                  t=_I_LT["time_usec"], n=_I_LT["target_num"], kinds=BEACON_KINDS,
+                  frames=BODY_FRAMES, lim=math.pi):
+    """A LANDING_TARGET's values: a Bearing; ``False`` for one this companion does not
+    understand (not a beacon, or not in a body frame); None for a bad value (a bearing off
+    the circle, not finite)."""
+    if v[k] not in kinds or v[f] not in frames:
+        return False
+    angle_x = v[a]
+    if not abs(angle_x) <= lim:
+        return None
+    return Bearing(v[t] / 1e6, v[n], angle_x)     # ints and floats as unpacked
 
 
 def _reset_parser(mav) -> None:
@@ -705,14 +698,8 @@ class MavLink:
         elif t in ("ATTITUDE", "LOCAL_POSITION_NED", "LANDING_TARGET"):
             if not self._from_autopilot(ids, t == "LANDING_TARGET"):
                 return None
-            if t == "ATTITUDE":
-                rec = _attitude(msg.time_boot_ms, msg.yaw, msg.yawspeed)
-            elif t == "LOCAL_POSITION_NED":
-                rec = _position(msg.time_boot_ms, (msg.x, msg.y, msg.z),
-                                (msg.vx, msg.vy, msg.vz))
-            else:
-                rec = _bearing(msg.type, msg.frame, msg.angle_x, msg.time_usec, msg.target_num)
-            return self._checked(rec)
+            mid = msg.get_msgId()       # the same decoders as the fast path's frames
+            return self._checked(_FAST_DECODE[mid](_FAST[mid].values_of(msg)))
         if t == "HEARTBEAT":
             return Heartbeat(mavutil.mode_string_v10(msg),
                              bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode,

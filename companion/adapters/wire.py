@@ -52,6 +52,18 @@ class MessageSpec:
         return cls(mavlink_class.id, bytes((mavlink_class.crc_extra,)), mavlink_class.unpacker,
                    index)
 
+    def values_of(self, msg) -> tuple:
+        """A pymavlink message's fields as :meth:`unpacker` gives them (wire order, arrays
+        flattened): what a frame decoded here carries as ``values``."""
+        out: list = []
+        for name in msg.ordered_fieldnames:
+            v = getattr(msg, name)
+            if isinstance(v, (list, tuple)):
+                out.extend(v)
+            else:
+                out.append(v)
+        return tuple(out)
+
 
 class Frame(NamedTuple):
     """One decoded hot message: the unpacked payload and who sent it (a tuple, made with
