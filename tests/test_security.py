@@ -285,16 +285,18 @@ def test_non_finite_telemetry_is_dropped_and_counted():
 
 @given(st.integers(0, 2**32 - 1), st.floats(), st.floats())
 def test_the_attitude_decoder_never_passes_a_non_finite_value(t_ms, yaw, rate):
-    from companion.adapters.link import _attitude
+    from companion.adapters.link import _FAST, _fast_attitude
 
-    rec = _attitude(t_ms, yaw, rate)
+    msg = M.MAVLink_attitude_message(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, rate)
+    rec = _fast_attitude(_FAST[msg.id].values_of(msg))
     assert rec is None or (math.isfinite(rec.yaw_rad) and math.isfinite(rec.yaw_rate_rad_s))
 
 
 @given(st.integers(0, 2**32 - 1), st.tuples(st.floats(), st.floats(), st.floats()),
        st.tuples(st.floats(), st.floats(), st.floats()))
 def test_the_position_decoder_never_passes_a_non_finite_value(t_ms, pos, vel):
-    from companion.adapters.link import _position
+    from companion.adapters.link import _FAST, _fast_position
 
-    rec = _position(t_ms, pos, vel)
+    msg = M.MAVLink_local_position_ned_message(t_ms, *pos, *vel)
+    rec = _fast_position(_FAST[msg.id].values_of(msg))
     assert rec is None or all(math.isfinite(v) for v in (*rec.pos_ned_m, *rec.vel_ned_m_s))
