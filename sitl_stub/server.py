@@ -70,6 +70,9 @@ PX4_ONLY_STREAMS = ("CURRENT_MODE",)
 #: PX4's vehicle_status, which CURRENT_MODE reports, is published at 2 Hz and at once on a
 #: mode change (Commander.cpp); the stream sends only when it was (CURRENT_MODE.hpp)
 STATUS_PERIOD_S = 0.5
+#: the slow streams framed with the tick (the mode: a companion must know it before it
+#: answers); the rest go out in a datagram after the tick's, framed while it answers
+WITH_TICK_STREAMS = ("CURRENT_MODE",)
 TICK_STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED")
 #: the type_mask of the autopilot's own target in POSITION_TARGET_LOCAL_NED: position and
 #: velocity, no acceleration or yaw
@@ -616,10 +619,13 @@ class Stub:
         if "ATTITUDE" not in off:
             out.write(enc.attitude(t_ms, 0.0, 0.0, self.est_yaw, 0.0, 0.0, v.yaw_rate))
 
-    def slow_streams(self) -> None:
-        """The slow streams due at this tick (on the nearest tick to their period)."""
+    def slow_streams(self, with_tick: bool) -> None:
+        """The slow streams due at this tick (on the nearest tick to their period): those
+        framed with the tick (``WITH_TICK_STREAMS``), or the others."""
         t = self.t_s
         for name, slot in self.slow.items():
+            if (name in WITH_TICK_STREAMS) != with_tick:
+                continue
             period, due = slot
             if period <= 0.0 or t < due - 0.5 * self.tel_dt:
                 continue
@@ -734,7 +740,7 @@ class Stub:
                 self._hb_state = state      # ArduCopter: a change is announced at once
                 self.heartbeat()
             self.telemetry()
-            self.slow_streams()
+            self.slow_streams(with_tick=True)
             if ap.messages:
                 self.flush_text()
             self.out.flush()      # the tick goes out as one datagram
@@ -751,6 +757,11 @@ class Stub:
                 # rate to learn again (with the short wait of an unknown period)
                 self._side_seen_t = None
                 self.answer_period_ms = 0
+            # the other slow streams (GLOBAL_POSITION_INT, SYS_STATUS, ...) in a datagram of
+            # their own after the tick's: a companion answers the tick while they are framed
+            # (PX4 packs whatever its streams have due; which datagram carries what varies)
+            self.slow_streams(with_tick=False)
+            self.out.flush()
             if self._truth:
                 self.truth_row()
             if self.lockstep and self._stream_engaged():

@@ -354,3 +354,43 @@ def test_a_datagram_is_a_unit_for_the_stub(tmp_path, stub_factory, mav_client):
         c.send_raw(frame[: 5 + k])                  # the start of a frame, then nothing
         c.send_raw(frame)
     assert c.pump(3.0, lambda: len(_acks(c, M.MAV_CMD_USER_1)) == 5)
+
+
+def test_a_tick_datagram_holds_what_a_companion_answers_and_the_slow_streams_follow(tmp_path):
+    """The tick's datagram carries the bearings, position, attitude and the mode (what a
+    companion needs before it answers); GLOBAL_POSITION_INT, SYS_STATUS and the other slow
+    streams come after it in a datagram of their own, framed while the companion answers."""
+    import socket
+
+    from tests.mavclient import StubProcess
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(5.0)
+    proc = StubProcess(write_yaml(tmp_path, case1()), sock.getsockname()[1], "--speed", "5")
+    from pymavlink.dialects.v20 import development as DEV
+
+    parser = DEV.MAVLink(None)
+    req = M.MAVLink(None, srcSystem=42, srcComponent=191)
+    try:
+        grams = []
+        while len(grams) < 400:
+            data, addr = sock.recvfrom(65535)
+            if len(grams) == 0:          # CURRENT_MODE at the tick rate, as a companion asks
+                sock.sendto(bytes(M.MAVLink_command_long_message(
+                    1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, DEV.MAVLINK_MSG_ID_CURRENT_MODE,
+                    20_000, 0, 0, 0, 0, 0).pack(req)), addr)
+            grams.append([m.get_type() for m in parser.parse_buffer(data) or ()])
+    finally:
+        proc.stop()
+        sock.close()
+    slow = {"GLOBAL_POSITION_INT", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION"}
+    ticks = [g for g in grams if "ATTITUDE" in g]
+    assert len(ticks) > 100 and all("LANDING_TARGET" in g and "LOCAL_POSITION_NED" in g
+                                    for g in ticks[5:])
+    assert not any(slow & set(g) for g in ticks)
+    # CURRENT_MODE is sent when PX4's vehicle_status was (2 Hz): always with a tick
+    modes = [g for g in grams if "CURRENT_MODE" in g]
+    assert len(modes) >= 3 and all("ATTITUDE" in g for g in modes)
+    after = [b for a, b in zip(grams, grams[1:], strict=False) if "ATTITUDE" in a]
+    assert sum("GLOBAL_POSITION_INT" in g for g in after) > 0.9 * len(after)
