@@ -3,6 +3,8 @@
 import os
 import time
 
+import pytest
+
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
@@ -220,3 +222,29 @@ def test_the_corrupt_frames_figure_counts_what_pymavlink_finds_too():
         assert link.bad_crc == link.dropped["bad_crc"] == 1
     finally:
         link.close()
+
+
+def test_the_udp_sockets_ask_for_a_receive_buffer_a_burst_cannot_fill():
+    """A burst of small datagrams (a stranger's flood) costs the kernel a kilobyte or more
+    each: the autopilot link and the camera socket ask for RX_BUFFER_BYTES, which the
+    kernel grants up to net.core.rmem_max (Linux reports twice what it keeps)."""
+    import socket
+
+    from companion.adapters import link
+    from companion.adapters.bearings import UdpJsonBearings
+    from tests.helpers import free_udp_port
+
+    try:
+        with open("/proc/sys/net/core/rmem_max") as f:
+            cap = int(f.read())
+    except OSError:
+        pytest.skip("no /proc/sys/net/core/rmem_max: not Linux")
+    want = min(link.RX_BUFFER_BYTES, cap)
+    lk = MavLink("udpin:127.0.0.1:0")
+    cam = UdpJsonBearings(f"udp:127.0.0.1:{free_udp_port()}")
+    try:
+        for sock in (lk.conn.port, cam.sock):
+            assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) >= want
+    finally:
+        lk.close()
+        cam.close()

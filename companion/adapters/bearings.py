@@ -20,7 +20,15 @@ import socket
 import time
 from collections import Counter
 
-from companion.adapters.link import Attitude, Bearing, Position, enable_rx_stamps, recv_stamped, resolve
+from companion.adapters.link import (
+    Attitude,
+    Bearing,
+    Position,
+    enable_rx_stamps,
+    enlarge_rx_buffer,
+    recv_stamped,
+    resolve,
+)
 
 
 class MavlinkBearings:
@@ -120,6 +128,7 @@ class UdpJsonBearings(MavlinkBearings):
         self.sock.setblocking(False)
         self.dropped: Counter = Counter()
         self._stamps = enable_rx_stamps(self.sock)
+        enlarge_rx_buffer(self.sock)
 
     def feed(self, rec) -> None:
         return None

@@ -118,6 +118,24 @@ def enable_rx_stamps(sock: socket.socket) -> bool:
     return True
 
 
+#: the receive buffer asked for on a UDP socket, bytes (the kernel caps it at
+#: net.core.rmem_max: 212,992 by default on Linux, often raised): a burst of strangers'
+#: datagrams (each costs a kernel buffer of a kilobyte or more, however small) must not
+#: fill it and make the kernel drop the autopilot's
+RX_BUFFER_BYTES = 4 * 1024 * 1024
+
+
+def enlarge_rx_buffer(sock: socket.socket, size: int = RX_BUFFER_BYTES) -> int:
+    """Ask for a receive buffer of ``size`` bytes on ``sock``; the size granted (Linux
+    reports twice what it keeps for the data), or 0 when the socket refused."""
+    try:
+        if sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) < size:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+        return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    except OSError:
+        return 0
+
+
 def recv_stamped(sock: socket.socket, size: int = 65535) -> tuple[bytes, tuple, int | None]:
     """One datagram, its sender and its arrival time (CLOCK_REALTIME ns) in one system call
     (``recvmsg``); the time is None when the kernel did not stamp it. Raises what
@@ -378,6 +396,8 @@ class MavLink:
         self._clocks = {Attitude: BootClock(), Position: BootClock(), Bearing: BootClock(),
                         ModeReport: None}     # no time field: nothing to check
         self._stamps = self._datagrams and enable_rx_stamps(self.conn.port)
+        if self._datagrams:
+            enlarge_rx_buffer(self.conn.port)
         self._rx_stamp_ns: int | None = None
         #: the flight's telemetry log (adapters.tlog.TlogWriter), or None: every frame in
         #: and out is appended (see attach_log)
