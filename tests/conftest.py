@@ -2,7 +2,9 @@ import os
 
 from hypothesis import HealthCheck, settings
 
-settings.register_profile("ci", max_examples=40, deadline=None,
+# CI (.ci/run) draws the same examples on every run, so a commit's verdict does not depend on
+# the luck of the draw; local runs ("dev") draw new ones each time and explore
+settings.register_profile("ci", max_examples=40, deadline=None, derandomize=True,
                           suppress_health_check=[HealthCheck.too_slow])
 settings.register_profile("dev", max_examples=15, deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
