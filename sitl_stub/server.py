@@ -207,6 +207,10 @@ class Stub:
         #: slow streams: name -> [period_s (0: off), next due sim time]
         self.slow = {name: [1.0 / hz if hz > 0 else 0.0, 0.0]
                      for name, hz in SLOW_STREAMS_HZ[sim.autopilot].items()}
+        # the same slots, (name, slot) in the datagram that carries them
+        self._slow_with_tick = [(k, v) for k, v in self.slow.items() if k in WITH_TICK_STREAMS]
+        self._slow_after_tick = [(k, v) for k, v in self.slow.items()
+                                 if k not in WITH_TICK_STREAMS]
         self.home = Home(*sim.home)
         self.hb_every = round(sim.physics_rate_hz)
         start = list(scenario.start_ned_m)
@@ -599,10 +603,7 @@ class Stub:
             mav.srcComponent = SENSOR_COMPONENT_ID
             # LANDING_TARGET.target_num is one byte: a camera on MAVLink cannot report a
             # beacon with a larger id (a layout for udp_json or virtual bearings)
-            frames = [enc.landing_target_beacon(int(round(r.t_s * 1e6)), r.beacon_id,
-                                                r.bearing_rad, r.elevation_rad)
-                      for r in readings if 0 <= r.beacon_id <= 255
-                      ] if self._side_kind != "json" else []
+            frames = enc.landing_target_beacons(readings) if self._side_kind != "json" else []
             mav.srcComponent = COMPONENT_ID
             if self._side is None:
                 for f in frames:
@@ -623,9 +624,7 @@ class Stub:
         """The slow streams due at this tick (on the nearest tick to their period): those
         framed with the tick (``WITH_TICK_STREAMS``), or the others."""
         t = self.t_s
-        for name, slot in self.slow.items():
-            if (name in WITH_TICK_STREAMS) != with_tick:
-                continue
+        for name, slot in self._slow_with_tick if with_tick else self._slow_after_tick:
             period, due = slot
             if period <= 0.0 or t < due - 0.5 * self.tel_dt:
                 continue

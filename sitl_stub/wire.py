@@ -97,6 +97,35 @@ class FrameEncoder:
             time_usec, angle_x, angle_y, 0.0, 0.0, 0.0, target_num, M.MAV_FRAME_BODY_FRD,
             0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, M.LANDING_TARGET_TYPE_LIGHT_BEACON, 0))
 
+    def landing_target_beacons(self, readings) -> list[bytes]:
+        """One :meth:`landing_target_beacon` frame per reading (``beacon_id``, ``t_s``,
+        ``bearing_rad``, ``elevation_rad``) whose id fits LANDING_TARGET's one byte, framed
+        in one loop on an unsigned link (a tick's camera frames were a third of the stub's
+        work before its answer on a long layout)."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            return [self.landing_target_beacon(round(r.t_s * 1e6), r.beacon_id, r.bearing_rad,
+                                               r.elevation_rad)
+                    for r in readings if 0 <= r.beacon_id <= 255]
+        lt = self._lt
+        pack, header_of, crc, crc_of = lt.unpacker.pack, _HEADER.pack, _mcrf4xx, _CRC.pack
+        extra, lo, hi = bytes((lt.crc_extra,)), lt.id & 0xFFFF, lt.id >> 16
+        magic, src_system, src_component = M.PROTOCOL_MARKER_V2, mav.srcSystem, mav.srcComponent
+        frd, light = M.MAV_FRAME_BODY_FRD, M.LANDING_TARGET_TYPE_LIGHT_BEACON
+        seq, out = mav.seq, []
+        for r in readings:
+            bid = r.beacon_id
+            if not 0 <= bid <= 255:
+                continue
+            payload = pack(round(r.t_s * 1e6), r.bearing_rad, r.elevation_rad, 0.0, 0.0, 0.0,
+                           bid, frd, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, light, 0)
+            body = payload.rstrip(b"\0") or payload[:1]       # as frame(): truncated
+            header = header_of(magic, len(body), 0, 0, seq, src_system, src_component, lo, hi)
+            seq = (seq + 1) % 256
+            out.append(header + body + crc_of(crc(header[1:] + body + extra, 0xFFFF)))
+        mav.seq = seq
+        return out
+
 
 #: message class -> [(field name, is an array)] in wire order, for FrameEncoder.message
 _PLANS: dict = {}

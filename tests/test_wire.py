@@ -63,6 +63,34 @@ def test_landing_target_frames_are_byte_identical_to_pymavlink(t, num, ax, ay):
     assert enc.landing_target_beacon(t, num, ax, ay) == sink.data
 
 
+@given(st.lists(st.tuples(st.integers(-3, 300), st.floats(0.0, 1e6), f32, f32), max_size=8),
+       u8, st.booleans())
+def test_a_ticks_landing_targets_are_framed_as_pymavlink_frames_them_one_by_one(
+        readings, seq, signed):
+    """The stub frames a tick's camera readings in one loop: the bytes of pymavlink's
+    frames one by one, ids outside LANDING_TARGET's byte left out, the sequence run on."""
+    from sitl_stub.sensor import BeaconReading
+
+    mav, sink, enc = _pair(1, M.MAV_COMP_ID_CAMERA)
+    if signed:
+        mav.signing.secret_key, mav.signing.sign_outgoing = bytes(range(32)), True
+        mav.signing.timestamp = 1
+    mav.seq = seq
+    rs = [BeaconReading(bid, ax, ay, t_s) for bid, t_s, ax, ay in readings]
+    frames = enc.landing_target_beacons(rs)
+    mav.seq, mav.signing.timestamp = seq, 1
+    sent = []
+    for bid, t_s, ax, ay in readings:
+        if 0 <= bid <= 255:
+            mav.landing_target_send(round(t_s * 1e6), bid, M.MAV_FRAME_BODY_FRD, ax, ay, 0.0,
+                                    0.0, 0.0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                                    M.LANDING_TARGET_TYPE_LIGHT_BEACON, 0)
+            sent.append(sink.data)
+    assert frames == sent
+    assert len(frames) == sum(0 <= bid <= 255 for bid, *_ in readings)
+    assert mav.seq == (seq + len(frames)) % 256
+
+
 def _slow_messages(t, x, v, q):
     from pymavlink.dialects.v20 import development as DEV
     return [M.MAVLink_sys_status_message(0, 0, 0, 100, 16000, -1, 100, 0, 0, 0, 0, 0, 0),
