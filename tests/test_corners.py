@@ -81,7 +81,9 @@ def test_across_a_corner_the_heading_is_carried_into_the_new_frame():
     b = WallFrame((10.0, 0.0), math.radians(30.0), 1)
     core = SequentialPN(a, [0, 1], math.radians(70.0), initial_alpha_rad=0.0,
                         frames=(a, b))
-    c = core.step(BearingSample(0.0, 0.0, {0: math.radians(10.0), 1: math.radians(20.0)}))
+    # beacon 1 first seen at the switch: the segment starts at this sample (see the next
+    # test for one whose start is interpolated back to where the look angle crossed)
+    c = core.step(BearingSample(0.0, 0.0, {0: math.radians(10.0)}))
     assert c.active_beacon == 0
     c = core.step(BearingSample(0.02, 0.0, {0: math.radians(71.0), 1: math.radians(40.0)}))
     kinds = [e.kind for e in c.events]
@@ -90,6 +92,35 @@ def test_across_a_corner_the_heading_is_carried_into_the_new_frame():
     assert c.course_rad == pytest.approx(0.0, abs=1e-12)
     theta = math.radians(30.0) - 0.0 - math.radians(40.0)      # s (A - yaw - b)
     assert c.gain == pytest.approx(-math.radians(30.0) / (-math.pi / 2 - theta))
+
+
+@pytest.mark.parametrize("step_deg", [0.0, 22.5])
+def test_across_a_corner_the_segment_starts_where_the_look_angle_crossed(step_deg):
+    """A switch found a tick late starts its segment where the look angle reached sigma_max
+    (linear between the two samples), across a corner too, and with a step of the course:
+    the heading there carried into the new frame (the old frame's change over that part of
+    the tick, the step at both ends), the new beacon's line of sight there in its frame."""
+    a = WallFrame((0.0, 0.0), 0.0, 1)
+    b = WallFrame((10.0, 0.0), math.radians(30.0), 1)
+    r = math.radians
+    core = SequentialPN(a, [0, 1], r(70.0), initial_alpha_rad=r(20.0), frames=(a, b),
+                        course_steps_rad=(0.0, r(step_deg)))
+    c0 = core.step(BearingSample(0.0, 0.0, {0: r(10.0), 1: r(20.0)}))
+    c1 = core.step(BearingSample(0.02, 0.0, {0: r(66.0), 1: r(40.0)}))
+    assert c1.active_beacon == 1
+    alpha0 = c0.alpha_rad                       # the old law's heading at the sample before
+    theta_old = -r(66.0)                        # beacon 0 now: s (A - yaw - b), A = 0
+    alpha1 = r(20.0) + c0.gain * (theta_old - (-r(10.0)))      # the old law's heading now
+    look0, look1 = alpha0 + r(10.0), alpha1 + r(66.0)          # alpha - theta
+    assert look0 < r(70.0) <= look1
+    f = (look1 - r(70.0)) / (look1 - look0)
+    carried = r(30.0) - r(step_deg)            # + s (A' - A) - step
+    alpha_ki = alpha1 + carried - f * (alpha1 - alpha0)
+    theta_now, theta_before = r(30.0) - r(40.0), r(30.0) - r(20.0)
+    theta_ki = theta_now - f * (theta_now - theta_before)
+    gain = -alpha_ki / (-math.pi / 2 - theta_ki)                # eq. 9 at the crossing
+    assert c1.gain == pytest.approx(gain, abs=1e-12)
+    assert c1.alpha_rad == pytest.approx(alpha_ki + gain * (theta_now - theta_ki), abs=1e-12)
 
 
 def test_a_beacon_behind_the_vehicle_in_its_pieces_frame_halts_the_core():
@@ -196,7 +227,7 @@ def test_a_course_step_turns_that_share_of_the_corner_at_the_switch():
         core = SequentialPN(a, [0, 1], math.radians(70.0), initial_alpha_rad=0.0,
                             frames=(a, b),
                             course_steps_rad=(0.0, fraction * math.radians(30.0)))
-        core.step(BearingSample(0.0, 0.0, {0: math.radians(10.0), 1: math.radians(20.0)}))
+        core.step(BearingSample(0.0, 0.0, {0: math.radians(10.0)}))   # (as above)
         c = core.step(BearingSample(0.02, 0.0, {0: math.radians(71.0), 1: math.radians(40.0)}))
         assert c.active_beacon == 1
         assert c.alpha_rad == pytest.approx(math.radians(30.0) * (1.0 - fraction), abs=1e-12)

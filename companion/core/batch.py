@@ -612,7 +612,7 @@ class _Batch:
         ok = has & ~(wait & (i > start)) & ~(wait2 & (i > start + 1))
         halted = np.zeros(self.n, dtype=bool)
         side = m.side
-        moved = None                # the flights whose frame or course stepped here
+        alpha_old = s["alpha"]      # the old frames' headings (for _crossing)
         if (self.cornered or self.any_steps) and ok.any():
             place = np.minimum(i, self.n_b - 1)
             a_new = self.az_place[place]
@@ -634,7 +634,6 @@ class _Batch:
                     step[r] = switch_step_rad(self.steps, self.skip_steps, int(start[r]),
                                               int(i[r]), self.after_steps, int(s["passed"][r]))
             move = ok & (turn | (step != 0.0))
-            moved = move
             if move.any():
                 # as companion.core.corners.switch_heading_rad
                 a_to = np.where(move, a_new, s["az"])
@@ -649,7 +648,7 @@ class _Batch:
                 s["skipped_seen"][r] = True
         alpha_ki, theta_ki = s["alpha"], theta
         if cross is not None:
-            alpha_ki, theta_ki = self._crossing(ok, i, theta, moved, cross)
+            alpha_ki, theta_ki = self._crossing(ok, i, theta, alpha_old, cross)
         s["passed"] = np.where(ok, np.where(i == start + 1, start, -1), s["passed"])
         s["index"] = np.where(ok, i, s["index"])
         s["segment"] = s["segment"] + ok
@@ -665,24 +664,23 @@ class _Batch:
         s["phase"] = np.where(ok, TRACKING, s["phase"])
         return ok, halted
 
-    def _crossing(self, ok, i, theta, moved, cross):
+    def _crossing(self, ok, i, theta, alpha_old, cross):
         """SequentialPN._crossing for the flights acquiring place ``i`` (theta: its line
-        of sight now): (alpha_ki, theta_ki), interpolated to where the look angle reached
-        sigma_max where the sample before holds beacon ``i``, else this sample's."""
+        of sight now; alpha_old: the heading before a corner's or a step's change of it):
+        (alpha_ki, theta_ki), interpolated to where the look angle reached sigma_max where
+        the sample before holds beacon ``i``, else this sample's."""
         s, m = self.s, self.m
         mask, t0, look0, alpha0, look1 = cross
         b0 = np.where(i == s["bf_p1"], s["bf_b1"], np.where(i == s["bf_p2"], s["bf_b2"],
                                                               np.nan))
         use = ok & mask & (s["bf_t"] == t0) & ~np.isnan(b0)
-        if moved is not None:
-            use &= ~moved
         alpha = s["alpha"]
         if not use.any():
             return alpha, theta
         with np.errstate(invalid="ignore", divide="ignore"):
             f = (look1 - m.sigma_max_rad) / (look1 - look0)
             theta0 = _wrap(m.side * (s["az"] - s["bf_yaw"] - b0))
-            alpha_c = alpha - f * (alpha - alpha0)
+            alpha_c = alpha - f * (alpha_old - alpha0)
             theta_c = theta - f * _wrap(theta - theta0)
         return np.where(use, alpha_c, alpha), np.where(use, theta_c, theta)
 

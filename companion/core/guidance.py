@@ -18,7 +18,8 @@ velocity sees it), reaches ``sigma_max``; the next beacon in sequence that is in
 becomes active, with ``alpha_k+1,i = alpha_kf`` (eq. 19). Samples come at ticks, so the
 look angle is found past ``sigma_max`` up to a tick after it got there: the new segment
 starts where it got there, ``alpha_k+1,i`` and ``theta_k+1,i`` interpolated between the
-sample before and this one, and its law gives this sample's heading (see
+sample before and this one (across a corner and a step of the course too, in the new
+beacon's frame), and its law gives this sample's heading (see
 :meth:`SequentialPN._crossing`). A switch found a tick late would otherwise start the next
 segment from wherever the tick fell, and the flight would end up to a centimetre from the
 closed form, by the phase of the ticks; interpolated, within a few tenths of a millimetre.
@@ -404,13 +405,14 @@ class SequentialPN:
                 step = self._steps[i] if i == start and self._passed < 0 else switch_step_rad(
                     self._steps, self._skip_steps, start, i, self._after_steps, self._passed)
                 self._last_step = step
+                alpha_old = self._alpha             # the old frame's (for _crossing)
                 if self._cornered or step != 0.0:
                     self._alpha = switch_heading_rad(self._alpha, self._side, self._azimuth,
                                                      a_new, step)
                     self._azimuth = a_new
                 theta = self._theta(sample.yaw_rad, b)
                 alpha_ki, theta_ki = self._alpha, theta
-                crossed = self._crossing(i, sample, theta)
+                crossed = self._crossing(i, sample, theta, alpha_old)
                 if crossed is not None:
                     alpha_ki, theta_ki = crossed
                 self._skipped.extend(range(start, i))
@@ -428,20 +430,23 @@ class SequentialPN:
                 return True
         return False
 
-    def _crossing(self, i: int, sample: BearingSample, theta: float):
+    def _crossing(self, i: int, sample: BearingSample, theta: float, alpha_old: float):
         """Where the segment that ends at this sample reached ``sigma_max``: (alpha,
         theta of beacon ``i``) there, linear between the sample before and this one, or
-        None (a switch that did not come from the look angle, one across a corner or with a
-        step of the course, or no sample before with both beacons in it).
+        None (a switch that did not come from the look angle, or no sample before with both
+        beacons in it).
 
         The look angle was ``look0 < sigma_max`` at the sample before and is ``look1 >=
         sigma_max`` now: it got there ``f = (look1 - sigma_max) / (look1 - look0)`` of the
-        way back. The old law's heading and the new beacon's line of sight are taken there;
-        the vehicle flew the old law's heading over that part of a tick, which moves it by
-        a second-order amount only."""
+        way back. The old law's heading and the new beacon's line of sight are taken there
+        (in the new beacon's frame: across a corner, or with a step of the course, the
+        heading's change over that part of a tick, ``alpha_old - alpha0``, is the old
+        frame's, and the step is added to both ends); the vehicle flew the old law's heading
+        over that part of a tick, which moves it by a second-order amount only (with a step
+        of the course, by the step's share of it: a tick's fraction of travel times the
+        step)."""
         cross, before = self._cross, self._before
-        if (cross is None or before is None or self._cornered or self._last_step != 0.0
-                or before[0] != cross[0]):
+        if cross is None or before is None or before[0] != cross[0]:
             return None
         b0 = before[2].get(i)
         if b0 is None:
@@ -449,7 +454,7 @@ class SequentialPN:
         _t0, look0, alpha0, look1 = cross
         f = (look1 - self._sigma_max) / (look1 - look0)        # in [0, 1)
         theta0 = self._theta(before[1], b0)
-        return (self._alpha - f * (self._alpha - alpha0),
+        return (self._alpha - f * (alpha_old - alpha0),
                 theta - f * wrap_pi(theta - theta0))
 
     def _advance(self, sample: BearingSample, events: list, lost: bool) -> None:
