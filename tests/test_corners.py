@@ -15,7 +15,13 @@ from companion.config import load_scenario, parse_scenario, pieces
 from companion.core import corners
 from companion.core.corners import switch_heading_rad
 from companion.core.geometry import BrokenLine, WallFrame
-from companion.core.guidance import BearingSample, EventKind, Phase, SequentialPN
+from companion.core.guidance import (
+    BearingSample,
+    EventKind,
+    Phase,
+    SequentialPN,
+    held_course_rad,
+)
 from companion.core.plan import plan_scenario
 from companion.errors import ConfigError
 from tests.helpers import (
@@ -121,6 +127,15 @@ def test_across_a_corner_the_segment_starts_where_the_look_angle_crossed(step_de
     gain = -alpha_ki / (-math.pi / 2 - theta_ki)                # eq. 9 at the crossing
     assert c1.gain == pytest.approx(gain, abs=1e-12)
     assert c1.alpha_rad == pytest.approx(alpha_ki + gain * (theta_now - theta_ki), abs=1e-12)
+    # the old course was flown for f of the tick where the law's had stepped (side * step):
+    # the next held setpoint makes that up
+    assert c1.course_step_rad == pytest.approx(r(step_deg), abs=1e-12)
+    assert c1.step_late_s == pytest.approx(f * 0.02 if step_deg else 0.0, abs=1e-12)
+    period = 0.02
+    assert held_course_rad(c1.course_rad, 0.0, period, c1.course_step_rad, c1.step_late_s) == (
+        pytest.approx(c1.course_rad + r(step_deg) * f if step_deg else c1.course_rad))
+    c2 = core.step(BearingSample(0.04, 0.0, {1: r(41.0)}))
+    assert c2.course_step_rad == 0.0 and c2.step_late_s == 0.0      # once
 
 
 def test_a_beacon_behind_the_vehicle_in_its_pieces_frame_halts_the_core():

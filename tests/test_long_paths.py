@@ -18,7 +18,7 @@ from companion.core.beacon_index import BeaconIndex
 from companion.core.plan import plan_scenario
 from companion.errors import ConfigError
 from sitl_stub.sensor import BeaconSensor
-from tests.helpers import ROOT, long_case, run_cli, simulate, write_yaml
+from tests.helpers import ROOT, long_case, run_cli, simulate, winding_case, write_yaml
 
 
 def _line(n: int, spacing_m: float, cycle: int) -> BeaconIndex:
@@ -202,3 +202,19 @@ def test_a_first_beacon_beyond_the_sensors_range_leaves_no_row(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "segments 1-3 (from beacon 1): not in closed form: beacon 1 is " in p.stdout
     assert "final clearance" not in p.stdout
+
+
+def test_a_winding_path_holds_the_closed_form_corner_after_corner(tmp_path):
+    """200 beacons whose wall bends 15 deg away and back, toward and back, every 5 (39
+    corners, each turning its own share): every switch of the stub's flight within 3 cm of
+    the closed form's. A switch found a tick late starts its segment where the look angle
+    crossed, across a corner too, and the next setpoint makes up the part of the tick flown
+    on the old course where the law's had stepped (without both, the error grew by about
+    5 mm a corner: -0.22 m at the end)."""
+    path = write_yaml(tmp_path, winding_case(200, 15.0))
+    plan = plan_scenario(load_scenario(path))
+    assert len(plan.segments) == 200 and not plan.open_reason
+    r, d = simulate(path)
+    assert d["outcome"] == "completed", r.stderr
+    got = [s["clearance_m"] for s in d["switches"]]
+    assert got == pytest.approx([s.clearance_m for s in plan.segments], abs=0.03)

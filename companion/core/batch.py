@@ -63,7 +63,7 @@ OUTCOME = {name: k for k, name in enumerate(OUTCOMES)}
 CORE_KEYS = ("phase", "index", "segment", "gain", "alpha_ki", "theta_ki", "alpha",
              "last_seen", "next_seen", "next2_seen", "first_t", "az", "seen", "skipped_seen",
              "passed", "look", "look_t", "prev_t",
-             "bf_t", "bf_yaw", "bf_p1", "bf_b1", "bf_p2", "bf_b2",
+             "bf_t", "bf_yaw", "bf_p1", "bf_b1", "bf_p2", "bf_b2", "step_course", "step_late",
              "cur_b", "cur_anchor")
 #: the camera's ring of samples: (depth, flights, ...) arrays
 BUFFERS = ("buf_t", "buf_tm", "buf_anchor", "buf_b", "buf_full")
@@ -344,6 +344,10 @@ class _Batch:
         s["bf_p1"], s["bf_p2"] = np.full(n, -1), np.full(n, -1)
         s["bf_b1"], s["bf_b2"] = nan.copy(), nan.copy()
         s["rate_ff"], s["course_fix"] = np.zeros(n), np.zeros(n)
+        # at this tick's switch found late with a step of the course: the course's step and
+        # how late (GuidanceCommand.course_step_rad, step_late_s); 0 elsewhere
+        s["step_course"], s["step_late"] = np.zeros(n), np.zeros(n)
+        self.stepped_late = False
         s["az"] = np.full(n, model.frames[0].azimuth_rad)
         s["seen"] = np.zeros((b, n), dtype=bool)     # ever in view (see _core)
         s["skipped_seen"] = np.zeros(n, dtype=bool)
@@ -613,6 +617,7 @@ class _Batch:
         halted = np.zeros(self.n, dtype=bool)
         side = m.side
         alpha_old = s["alpha"]      # the old frames' headings (for _crossing)
+        step = None                 # the course's step at this switch, rad
         if (self.cornered or self.any_steps) and ok.any():
             place = np.minimum(i, self.n_b - 1)
             a_new = self.az_place[place]
@@ -648,7 +653,13 @@ class _Batch:
                 s["skipped_seen"][r] = True
         alpha_ki, theta_ki = s["alpha"], theta
         if cross is not None:
-            alpha_ki, theta_ki = self._crossing(ok, i, theta, alpha_old, cross)
+            alpha_ki, theta_ki, late = self._crossing(ok, i, theta, alpha_old, cross, t)
+            if step is not None and late is not None:
+                owed = late * (step != 0.0) > 0.0
+                if owed.any():
+                    s["step_course"] = np.where(owed, side * step, s["step_course"])
+                    s["step_late"] = np.where(owed, late, s["step_late"])
+                    self.stepped_late = True
         s["passed"] = np.where(ok, np.where(i == start + 1, start, -1), s["passed"])
         s["index"] = np.where(ok, i, s["index"])
         s["segment"] = s["segment"] + ok
@@ -664,11 +675,12 @@ class _Batch:
         s["phase"] = np.where(ok, TRACKING, s["phase"])
         return ok, halted
 
-    def _crossing(self, ok, i, theta, alpha_old, cross):
+    def _crossing(self, ok, i, theta, alpha_old, cross, t):
         """SequentialPN._crossing for the flights acquiring place ``i`` (theta: its line
         of sight now; alpha_old: the heading before a corner's or a step's change of it):
         (alpha_ki, theta_ki), interpolated to where the look angle reached sigma_max where
-        the sample before holds beacon ``i``, else this sample's."""
+        the sample before holds beacon ``i``, else this sample's; and how long before ``t``
+        that was (0 where not interpolated; None: nowhere)."""
         s, m = self.s, self.m
         mask, t0, look0, alpha0, look1 = cross
         b0 = np.where(i == s["bf_p1"], s["bf_b1"], np.where(i == s["bf_p2"], s["bf_b2"],
@@ -676,13 +688,14 @@ class _Batch:
         use = ok & mask & (s["bf_t"] == t0) & ~np.isnan(b0)
         alpha = s["alpha"]
         if not use.any():
-            return alpha, theta
+            return alpha, theta, None
         with np.errstate(invalid="ignore", divide="ignore"):
             f = (look1 - m.sigma_max_rad) / (look1 - look0)
             theta0 = _wrap(m.side * (s["az"] - s["bf_yaw"] - b0))
             alpha_c = alpha - f * (alpha_old - alpha0)
             theta_c = theta - f * _wrap(theta - theta0)
-        return np.where(use, alpha_c, alpha), np.where(use, theta_c, theta)
+        return (np.where(use, alpha_c, alpha), np.where(use, theta_c, theta),
+                np.where(use, f * (t - t0), 0.0))
 
     def _advance(self, g, t, yaw, inview, places, b_all, events, cross=None) -> None:
         s = self.s
@@ -1036,8 +1049,14 @@ class _Batch:
                 halted = g & (ph == HALTED)
                 self._end(halted, "corner_too_sharp", t, clearance, heading)
                 fly = g & ~done & ~halted
-                c, sn = self._track(fly, t, held_course_rad(flown, s["rate_ff"], m.tick_s),
-                                    s["pn"], s["pe"])
+                if self.stepped_late:      # a switch found late with a step: made up
+                    held = held_course_rad(flown, s["rate_ff"], m.tick_s, s["step_course"],
+                                           s["step_late"])
+                    s["step_course"], s["step_late"] = np.zeros(self.n), np.zeros(self.n)
+                    self.stepped_late = False
+                else:
+                    held = held_course_rad(flown, s["rate_ff"], m.tick_s)
+                c, sn = self._track(fly, t, held, s["pn"], s["pe"])
                 lead = m.lead_tau_s * s["rate_ff"]
                 vn = m.speed_m_s * (c - lead * sn)
                 ve = m.speed_m_s * (sn + lead * c)

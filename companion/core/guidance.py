@@ -196,6 +196,11 @@ class GuidanceCommand:
     phase: Phase
     events: tuple[GuidanceEvent, ...]
     course_rate_rad_s: float = 0.0      # rate of the law's course (filtered), rad/s
+    #: at a switch found late with a step of the course: the step (rad) and how long after
+    #: the crossing the old course was flown (s); the flight loop makes that up in the next
+    #: held setpoint (:func:`held_course_rad`). 0 elsewhere
+    course_step_rad: float = 0.0
+    step_late_s: float = 0.0
 
     @property
     def done(self) -> bool:
@@ -265,7 +270,8 @@ class SequentialPN:
                  "_azimuth", "_course_ki", "_course_fix", "_course_t", "_alpha_1i",
                  "_index_of", "_seen", "_skipped", "_next_seen_s", "_after_next_seen_s",
                  "_frames", "_cornered", "_steps", "_skip_steps", "_after_steps", "_passed",
-                 "_last_step", "_first_t", "_look", "_look_t", "_cross", "_before")
+                 "_last_step", "_first_t", "_look", "_look_t", "_cross", "_before",
+                 "_step_late")
 
     def __init__(self, frame: WallFrame, beacon_ids, sigma_max_rad: float, *,
                  yaw_gain_1_s: float = 4.0, beacon_timeout_s: float = 0.2,
@@ -328,6 +334,8 @@ class SequentialPN:
         self._look_t = NAN                    # ...at this sample time, s
         #: at a switch: (the sample before's time, look angle and alpha, this sample's look)
         self._cross: tuple[float, float, float, float] | None = None
+        #: at this sample's switch: (the course's step, rad; how late it was found, s)
+        self._step_late = (0.0, 0.0)
         #: the sample before: (t_s, yaw_rad, {place: bearing_rad} of the next beacons)
         self._before: tuple[float, float, dict[int, float]] | None = None
 
@@ -414,7 +422,9 @@ class SequentialPN:
                 alpha_ki, theta_ki = self._alpha, theta
                 crossed = self._crossing(i, sample, theta, alpha_old)
                 if crossed is not None:
-                    alpha_ki, theta_ki = crossed
+                    alpha_ki, theta_ki, late_s = crossed
+                    if step != 0.0:     # the course steps by side * step (a corner alone:
+                        self._step_late = (self._side * step, late_s)    # carried on)
                 self._skipped.extend(range(start, i))
                 self._passed = start if i == start + 1 else -1
                 self._index = i
@@ -432,9 +442,9 @@ class SequentialPN:
 
     def _crossing(self, i: int, sample: BearingSample, theta: float, alpha_old: float):
         """Where the segment that ends at this sample reached ``sigma_max``: (alpha,
-        theta of beacon ``i``) there, linear between the sample before and this one, or
-        None (a switch that did not come from the look angle, or no sample before with both
-        beacons in it).
+        theta of beacon ``i``) there, linear between the sample before and this one, and
+        how long before this sample that was (s); or None (a switch that did not come from
+        the look angle, or no sample before with both beacons in it).
 
         The look angle was ``look0 < sigma_max`` at the sample before and is ``look1 >=
         sigma_max`` now: it got there ``f = (look1 - sigma_max) / (look1 - look0)`` of the
@@ -442,20 +452,20 @@ class SequentialPN:
         (in the new beacon's frame: across a corner, or with a step of the course, the
         heading's change over that part of a tick, ``alpha_old - alpha0``, is the old
         frame's, and the step is added to both ends); the vehicle flew the old law's heading
-        over that part of a tick, which moves it by a second-order amount only (with a step
-        of the course, by the step's share of it: a tick's fraction of travel times the
-        step)."""
+        over that part of a tick, which moves it by a second-order amount only; with a step
+        of the course, by that part of a tick's travel times the step, which the flight
+        loop makes up in the next setpoint (``GuidanceCommand.step_late_s``)."""
         cross, before = self._cross, self._before
         if cross is None or before is None or before[0] != cross[0]:
             return None
         b0 = before[2].get(i)
         if b0 is None:
             return None
-        _t0, look0, alpha0, look1 = cross
+        t0, look0, alpha0, look1 = cross
         f = (look1 - self._sigma_max) / (look1 - look0)        # in [0, 1)
         theta0 = self._theta(before[1], b0)
         return (self._alpha - f * (alpha_old - alpha0),
-                theta - f * wrap_pi(theta - theta0))
+                theta - f * wrap_pi(theta - theta0), f * (sample.t_s - t0))
 
     def _advance(self, sample: BearingSample, events: list, lost: bool) -> None:
         """End the active segment: next beacon in view, or searching, or complete."""
@@ -580,9 +590,12 @@ class SequentialPN:
             flown = wrap_pi(course + self._course_fix)
         self._before = (sample.t_s, sample.yaw_rad, ahead)
         yaw_rate = self._yaw_rate(sample, course)     # the nose follows the law's course
+        step, late_s = self._step_late
+        if late_s:
+            self._step_late = (0.0, 0.0)
         return GuidanceCommand(sample.t_s, flown, yaw_rate, self._alpha, look,
                                self.active_beacon, self._segment, self._gain, self._phase,
-                               tuple(events), self._rate_ff)
+                               tuple(events), self._rate_ff, step, late_s)
 
     def _yaw_rate(self, sample: BearingSample, course: float) -> float:
         """Feed-forward of the commanded course's rate plus P on the yaw error."""
@@ -598,18 +611,23 @@ class SequentialPN:
         return self._rate_ff + self._yaw_gain * wrap_pi(course - sample.yaw_rad)
 
 
-def held_course_rad(course_rad: float, course_rate_rad_s: float, period_s: float) -> float:
+def held_course_rad(course_rad: float, course_rate_rad_s: float, period_s: float,
+                    course_step_rad: float = 0.0, step_late_s: float = 0.0) -> float:
     """The course to command for a setpoint held ``period_s`` (until the next one): the
-    law's course half a period ahead, ``course + course_rate * period / 2``.
+    law's course half a period ahead, ``course + course_rate * period / 2``, plus, after a
+    switch found ``step_late_s`` late with a step of the course, ``step * late / period``.
 
     The vehicle flies a held setpoint's course for the whole period while the law's course
     moves on: given the course at the period's middle it flies the chord of the law's path,
     and the hold's lag of half a period is gone (with it, a few millimetres of final
     clearance at 50 Hz). ``course_rate_rad_s`` is the law's filtered rate
     (``GuidanceCommand.course_rate_rad_s``); the cross-track hold's reference follows the
-    course given here.
+    course given here. A switch found late by a part of a tick flew the old course over that
+    part where the law had stepped it (``GuidanceCommand.course_step_rad``, ``step_late_s``):
+    the vehicle owes the sideways ``speed * late * step``, which this period makes up.
     """
-    return course_rad + 0.5 * period_s * course_rate_rad_s
+    return (course_rad + 0.5 * period_s * course_rate_rad_s
+            + course_step_rad * step_late_s / period_s)
 
 
 def velocity_setpoint_ned(course_rad: float, course_rate_rad_s: float, speed_m_s: float,

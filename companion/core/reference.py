@@ -238,7 +238,8 @@ def fly_reference(model: FlightModel, disp: Dispersion, params: FlightParams, i:
                     end = "corner_too_sharp"
                 else:
                     course = track.step(t, held_course_rad(cmd.course_rad, cmd.course_rate_rad_s,
-                                                           model.tick_s),
+                                                           model.tick_s, cmd.course_step_rad,
+                                                           cmd.step_late_s),
                                         model.speed_m_s, t, (pos[0], pos[1]))
                     vn, ve = velocity_setpoint_ned(course, cmd.course_rate_rad_s,
                                                    model.speed_m_s, model.lead_tau_s)

@@ -965,7 +965,8 @@ class Companion:
         veh = self.sc.vehicle
         pos = self.pos
         course = self.track.step(t, held_course_rad(cmd.course_rad, cmd.course_rate_rad_s,
-                                                    self._setpoint_period_s),
+                                                    self._setpoint_period_s,
+                                                    cmd.course_step_rad, cmd.step_late_s),
                                  veh.speed_m_s, *((pos.t_s, pos.pos_ned_m[:2]) if pos else ()))
         vn, ve = velocity_setpoint_ned(course, cmd.course_rate_rad_s, veh.speed_m_s,
                                        veh.velocity_tau_s)
