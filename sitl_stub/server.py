@@ -70,8 +70,10 @@ PX4_ONLY_STREAMS = ("CURRENT_MODE",)
 #: PX4's vehicle_status, which CURRENT_MODE reports, is published at 2 Hz and at once on a
 #: mode change (Commander.cpp); the stream sends only when it was (CURRENT_MODE.hpp)
 STATUS_PERIOD_S = 0.5
-#: the slow streams framed with the tick (the mode: a companion must know it before it
-#: answers); the rest go out in a datagram after the tick's, framed while it answers
+#: the slow streams framed with the tick in lockstep (the mode: a companion must know it
+#: before it answers); the rest go out in a datagram after the tick's, framed while it
+#: answers. In real time every stream rides in the tick's datagram: a reader that falls
+#: behind (a loaded test client) must not have twice the datagrams to keep up with
 WITH_TICK_STREAMS = ("CURRENT_MODE",)
 TICK_STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED")
 #: the type_mask of the autopilot's own target in POSITION_TARGET_LOCAL_NED: position and
@@ -207,9 +209,11 @@ class Stub:
         #: slow streams: name -> [period_s (0: off), next due sim time]
         self.slow = {name: [1.0 / hz if hz > 0 else 0.0, 0.0]
                      for name, hz in SLOW_STREAMS_HZ[sim.autopilot].items()}
-        # the same slots, (name, slot) in the datagram that carries them
-        self._slow_with_tick = [(k, v) for k, v in self.slow.items() if k in WITH_TICK_STREAMS]
-        self._slow_after_tick = [(k, v) for k, v in self.slow.items()
+        # the same slots as (name, slot): all of them, and split by the datagram that
+        # carries them in lockstep
+        self._slow_all = list(self.slow.items())
+        self._slow_with_tick = [(k, v) for k, v in self._slow_all if k in WITH_TICK_STREAMS]
+        self._slow_after_tick = [(k, v) for k, v in self._slow_all
                                  if k not in WITH_TICK_STREAMS]
         self.home = Home(*sim.home)
         self.hb_every = round(sim.physics_rate_hz)
@@ -620,11 +624,11 @@ class Stub:
         if "ATTITUDE" not in off:
             out.write(enc.attitude(t_ms, 0.0, 0.0, self.est_yaw, 0.0, 0.0, v.yaw_rate))
 
-    def slow_streams(self, with_tick: bool) -> None:
-        """The slow streams due at this tick (on the nearest tick to their period): those
-        framed with the tick (``WITH_TICK_STREAMS``), or the others."""
+    def slow_streams(self, slots) -> None:
+        """The slow streams of ``slots`` (name, [period, due]) due at this tick (on the
+        nearest tick to their period)."""
         t = self.t_s
-        for name, slot in self._slow_with_tick if with_tick else self._slow_after_tick:
+        for name, slot in slots:
             period, due = slot
             if period <= 0.0 or t < due - 0.5 * self.tel_dt:
                 continue
@@ -739,7 +743,8 @@ class Stub:
                 self._hb_state = state      # ArduCopter: a change is announced at once
                 self.heartbeat()
             self.telemetry()
-            self.slow_streams(with_tick=True)
+            split = self.lockstep and self._stream_engaged()
+            self.slow_streams(self._slow_with_tick if split else self._slow_all)
             if ap.messages:
                 self.flush_text()
             self.out.flush()      # the tick goes out as one datagram
@@ -756,11 +761,13 @@ class Stub:
                 # rate to learn again (with the short wait of an unknown period)
                 self._side_seen_t = None
                 self.answer_period_ms = 0
-            # the other slow streams (GLOBAL_POSITION_INT, SYS_STATUS, ...) in a datagram of
-            # their own after the tick's: a companion answers the tick while they are framed
-            # (PX4 packs whatever its streams have due; which datagram carries what varies)
-            self.slow_streams(with_tick=False)
-            self.out.flush()
+            if split:
+                # in lockstep the other slow streams (GLOBAL_POSITION_INT, SYS_STATUS, ...)
+                # go in a datagram of their own after the tick's: the companion answers the
+                # tick while they are framed (PX4 packs whatever its streams have due; which
+                # datagram carries what varies)
+                self.slow_streams(self._slow_after_tick)
+                self.out.flush()
             if self._truth:
                 self.truth_row()
             if self.lockstep and self._stream_engaged():

@@ -356,41 +356,52 @@ def test_a_datagram_is_a_unit_for_the_stub(tmp_path, stub_factory, mav_client):
     assert c.pump(3.0, lambda: len(_acks(c, M.MAV_CMD_USER_1)) == 5)
 
 
-def test_a_tick_datagram_holds_what_a_companion_answers_and_the_slow_streams_follow(tmp_path):
-    """The tick's datagram carries the bearings, position, attitude and the mode (what a
-    companion needs before it answers); GLOBAL_POSITION_INT, SYS_STATUS and the other slow
-    streams come after it in a datagram of their own, framed while the companion answers."""
+def test_in_lockstep_the_slow_streams_follow_the_tick_in_a_datagram_of_their_own(tmp_path):
+    """In lockstep, while a companion answers, the tick's datagram carries the bearings,
+    position, attitude and the mode (what it needs before it answers); GLOBAL_POSITION_INT,
+    SYS_STATUS and the other slow streams follow in a datagram of their own, framed while
+    it answers. Until it answers (and in real time) every stream rides in the tick's."""
     import socket
 
-    from tests.mavclient import StubProcess
+    from pymavlink.dialects.v20 import development as DEV
+
+    from tests.mavclient import VEL_YAWRATE, StubProcess
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.settimeout(5.0)
-    proc = StubProcess(write_yaml(tmp_path, case1()), sock.getsockname()[1], "--speed", "5")
-    from pymavlink.dialects.v20 import development as DEV
-
+    proc = StubProcess(write_yaml(tmp_path, case1()), sock.getsockname()[1], "--lockstep",
+                       "--speed", "5")
     parser = DEV.MAVLink(None)
-    req = M.MAVLink(None, srcSystem=42, srcComponent=191)
+    me = M.MAVLink(None, srcSystem=42, srcComponent=191)
     try:
-        grams = []
-        while len(grams) < 400:
+        quiet, answered = [], []
+        while len(answered) < 300:
             data, addr = sock.recvfrom(65535)
-            if len(grams) == 0:          # CURRENT_MODE at the tick rate, as a companion asks
+            if not quiet:                # CURRENT_MODE at the tick rate, as a companion asks
                 sock.sendto(bytes(M.MAVLink_command_long_message(
                     1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, DEV.MAVLINK_MSG_ID_CURRENT_MODE,
-                    20_000, 0, 0, 0, 0, 0).pack(req)), addr)
-            grams.append([m.get_type() for m in parser.parse_buffer(data) or ()])
+                    20_000, 0, 0, 0, 0, 0).pack(me)), addr)
+            msgs = parser.parse_buffer(data) or ()
+            (quiet if len(quiet) < 150 else answered).append([m.get_type() for m in msgs])
+            for m in msgs:
+                if len(quiet) >= 150 and m.get_type() == "ATTITUDE":    # answer each tick
+                    sock.sendto(bytes(M.MAVLink_set_position_target_local_ned_message(
+                        m.time_boot_ms, 1, 1, M.MAV_FRAME_LOCAL_NED, VEL_YAWRATE, 0.0, 0.0,
+                        0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(me)), addr)
     finally:
         proc.stop()
         sock.close()
     slow = {"GLOBAL_POSITION_INT", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION"}
+    ticks = [g for g in quiet if "ATTITUDE" in g]
+    assert sum("GLOBAL_POSITION_INT" in g for g in ticks) > 0.9 * len(ticks)
+    grams = answered[50:]                # engaged by then
     ticks = [g for g in grams if "ATTITUDE" in g]
     assert len(ticks) > 100 and all("LANDING_TARGET" in g and "LOCAL_POSITION_NED" in g
-                                    for g in ticks[5:])
+                                    for g in ticks)
     assert not any(slow & set(g) for g in ticks)
     # CURRENT_MODE is sent when PX4's vehicle_status was (2 Hz): always with a tick
     modes = [g for g in grams if "CURRENT_MODE" in g]
-    assert len(modes) >= 3 and all("ATTITUDE" in g for g in modes)
+    assert len(modes) >= 2 and all("ATTITUDE" in g for g in modes)
     after = [b for a, b in zip(grams, grams[1:], strict=False) if "ATTITUDE" in a]
     assert sum("GLOBAL_POSITION_INT" in g for g in after) > 0.9 * len(after)

@@ -591,7 +591,7 @@ class SequentialPN:
         self._before = (sample.t_s, sample.yaw_rad, ahead)
         yaw_rate = self._yaw_rate(sample, course)     # the nose follows the law's course
         step, late_s = self._step_late
-        if late_s:
+        if step:                                  # reported once
             self._step_late = (0.0, 0.0)
         return GuidanceCommand(sample.t_s, flown, yaw_rate, self._alpha, look,
                                self.active_beacon, self._segment, self._gain, self._phase,
